@@ -1,0 +1,44 @@
+"""rcmdp: fast robust and robust-constrained dynamic programming on tabular MDPs.
+
+The first implementation of Russel, Benosman, Van Baar, Corcodel, "Lyapunov Robust
+Constrained-MDPs": s,a-rectangular L1 ambiguity sets, robust and RCMDP Bellman operators
+(``r' = r + lam * d``), certified robust value and policy iteration, on a Rust core.
+"""
+
+from ._core import __version__, get_num_threads, set_num_threads
+from ._core import worst_case_l1 as _worst_case_l1
+from ._validate import float_array
+from .ambiguity import hoeffding_budget
+from .model import RCMDP, Solution
+
+__all__ = [
+    "RCMDP",
+    "Solution",
+    "hoeffding_budget",
+    "worst_case_l1",
+    "set_num_threads",
+    "get_num_threads",
+    "__version__",
+]
+
+
+def worst_case_l1(pbar, z, budget, support=None):
+    """Exact ``argmin { p @ z : p in simplex, ||p - pbar||_1 <= budget }``: returns ``(p, value)``.
+
+    ``support``, a boolean mask, restricts where ``p`` may put mass (it must contain every state
+    with ``pbar > 0``). Sort-based, O(S log S); ties in ``z`` are broken by index.
+    """
+    import numpy as np
+
+    from ._validate import real_scalar
+
+    pbar = float_array(pbar, "pbar", ndim=(1,))
+    z = float_array(z, "z", ndim=(1,))
+    psi = real_scalar(budget, "budget")
+    mask = None
+    if support is not None:
+        mask = np.asarray(support)
+        if mask.dtype != np.bool_:
+            raise TypeError(f"support: expected a boolean mask, got dtype {mask.dtype}")
+        mask = np.ascontiguousarray(mask)
+    return _worst_case_l1(pbar, z, psi, mask)

@@ -1,0 +1,58 @@
+"""Stubs of the compiled module ``rcmdp._core`` (the PyO3 binding of rcmdp-core)."""
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+def worst_case_l1(
+    pbar: npt.NDArray[np.float64],
+    z: npt.NDArray[np.float64],
+    budget: float,
+    mask: npt.NDArray[np.bool_] | None = None,
+) -> tuple[npt.NDArray[np.float64], float]: ...
+def set_num_threads(n: int) -> None: ...
+def get_num_threads() -> int: ...
+
+class Model:
+    def __new__(
+        cls,
+        n_states: int,
+        n_actions: int,
+        p: npt.NDArray[np.float64],
+        indptr: npt.NDArray[np.uint64] | None,
+        indices: npt.NDArray[np.uint32] | None,
+        r: npt.NDArray[np.float64],
+        r_kind: str,
+        d: npt.NDArray[np.float64] | None,
+        d_kind: str,
+        budget: float | npt.NDArray[np.float64],
+        gamma: float,
+        support: str,
+    ) -> Model: ...
+    def q(
+        self, v: npt.NDArray[np.float64], w_r: float, w_d: float, threads: int | None = None
+    ) -> npt.NDArray[np.float64]: ...
+    def worst_case(
+        self, v: npt.NDArray[np.float64], w_r: float, w_d: float, threads: int | None = None
+    ) -> tuple[npt.NDArray[np.uint64], npt.NDArray[np.uint32], npt.NDArray[np.float64]]: ...
+    def solve(
+        self,
+        w_r: float,
+        w_d: float,
+        tol: float,
+        method: str,
+        max_iter: int | None = None,
+        threads: int | None = None,
+    ) -> tuple[
+        npt.NDArray[np.float64], npt.NDArray[np.uint32], npt.NDArray[np.float64], int, float, bool
+    ]: ...
+    def evaluate(
+        self,
+        policy: npt.NDArray[np.uint32] | npt.NDArray[np.float64],
+        w_r: float,
+        w_d: float,
+        tol: float,
+        max_iter: int | None = None,
+        threads: int | None = None,
+    ) -> tuple[npt.NDArray[np.float64], int, float, bool]: ...

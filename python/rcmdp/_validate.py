@@ -1,0 +1,93 @@
+"""Input checks shared by the public API. Every error names the argument and what was expected."""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+
+def float_array(x, name: str, shape: tuple | None = None, ndim: tuple | None = None) -> np.ndarray:
+    """A C-contiguous float64 array (copied only when `x` is non-contiguous or not an array).
+
+    numpy arrays must already be float64: silently casting integer or float32 models hides
+    mistakes, so those raise TypeError. Lists and scalars are converted.
+    """
+    if isinstance(x, np.ndarray):
+        if x.dtype != np.float64:
+            raise TypeError(
+                f"{name}: expected float64 entries, got dtype {x.dtype} "
+                f"(convert with .astype(np.float64))"
+            )
+    else:
+        try:
+            x = np.asarray(x, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"{name}: expected an array of float64 numbers ({exc})") from None
+    if ndim is not None and x.ndim not in ndim:
+        raise ValueError(f"{name}: expected {' or '.join(f'{d}-D' for d in ndim)}, got shape {x.shape}")
+    if shape is not None and x.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {x.shape}")
+    return np.ascontiguousarray(x)
+
+
+def check_finite(x: np.ndarray, name: str) -> None:
+    if not np.all(np.isfinite(x)):
+        idx = tuple(int(i) for i in np.argwhere(~np.isfinite(x))[0])
+        raise ValueError(f"{name}: entry {idx} is not finite ({x[idx]})")
+
+
+def real_scalar(x, name: str) -> float:
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, numbers.Real):
+        raise TypeError(f"{name}: expected a real number, got {type(x).__name__}")
+    return float(x)
+
+
+def gamma_value(gamma) -> float:
+    g = real_scalar(gamma, "gamma")
+    if not (0.0 <= g < 1.0):
+        raise ValueError(f"gamma: expected 0 <= gamma < 1, got {g}")
+    return g
+
+
+def choice(x, name: str, options: tuple) -> str:
+    if x not in options:
+        raise ValueError(f"{name}: expected one of {', '.join(map(repr, options))}, got {x!r}")
+    return x
+
+
+def distribution(x, name: str, n: int) -> np.ndarray:
+    p = float_array(x, name, shape=(n,))
+    check_finite(p, name)
+    if np.any(p < 0):
+        raise ValueError(f"{name}: entries must be >= 0 (entry {int(np.argmin(p))} is {p.min()})")
+    if abs(p.sum() - 1.0) > 1e-9:
+        raise ValueError(f"{name}: expected a distribution summing to 1, got sum {p.sum()}")
+    return p
+
+
+def threads_value(threads) -> int | None:
+    if threads is None:
+        return None
+    if isinstance(threads, (bool, np.bool_)) or not isinstance(threads, numbers.Integral):
+        raise TypeError(f"threads: expected a positive integer or None, got {threads!r}")
+    if threads < 1:
+        raise ValueError(f"threads: expected at least 1, got {threads}")
+    return int(threads)
+
+
+def max_iter_value(max_iter) -> int | None:
+    if max_iter is None:
+        return None
+    if isinstance(max_iter, (bool, np.bool_)) or not isinstance(max_iter, numbers.Integral):
+        raise TypeError(f"max_iter: expected a positive integer or None, got {max_iter!r}")
+    if max_iter < 1:
+        raise ValueError(f"max_iter: expected at least 1, got {max_iter}")
+    return int(max_iter)
+
+
+def tol_value(tol) -> float:
+    t = real_scalar(tol, "tol")
+    if not (t > 0 and np.isfinite(t)):
+        raise ValueError(f"tol: expected a finite number > 0, got {t}")
+    return t

@@ -1,0 +1,395 @@
+"""The robust constrained MDP: model construction, robust solves and evaluation.
+
+Conventions (see README):
+
+* ``P`` is the nominal kernel ``pbar``: a dense ``(S, A, S)`` array, or a scipy.sparse matrix of
+  shape ``(S*A, S)`` whose row ``s*A + a`` is ``pbar[s, a]``. Sparse input is canonicalised once
+  (CSR, sorted indices, duplicates summed) on a copy: the caller's matrix is never modified.
+* ``r`` and ``d`` are rewards, ``(S, A)`` or ``(S, A, S)`` (with sparse ``P``: ``(S, A)`` or a sparse
+  matrix with ``P``'s pattern). ``d = -cost`` as in the paper: the constraint is
+  ``rho(pi, d) >= beta``.
+* ``budget`` is the L1 radius ``psi`` of the s,a-rectangular set
+  ``{p in simplex : ||p - pbar[s, a]||_1 <= psi[s, a]}``.
+* ``support="simplex"``: the paper's set, nature may move mass to any state.
+  ``support="nominal"``: only to states in the nominal support (nonzero entries of dense ``P``;
+  stored entries, even explicit zeros, of sparse ``P``), the convention of CRAAM.
+
+The model keeps references to the validated float64 arrays (no copy when they are already
+contiguous float64): do not modify them afterwards.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import _core
+from ._validate import (
+    check_finite,
+    choice,
+    distribution,
+    float_array,
+    gamma_value,
+    max_iter_value,
+    real_scalar,
+    threads_value,
+    tol_value,
+)
+from .ambiguity import hoeffding_budget
+
+SUPPORTS = ("simplex", "nominal")
+METHODS = ("vi", "pi")
+REWARDS = ("lagrangian", "r", "d")
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Result of :meth:`RCMDP.solve`.
+
+    ``v`` is within ``residual`` of the robust optimal value in the sup norm (when
+    ``converged``); ``policy`` is greedy for ``v`` and ``q`` are the robust q-values of ``v``.
+    """
+
+    v: np.ndarray
+    policy: np.ndarray
+    q: np.ndarray
+    iterations: int
+    residual: float
+    converged: bool
+
+
+def _canonical_csr(P, name: str) -> sp.csr_array:
+    """CSR float64 with sorted, unique indices; copies before any in-place canonicalisation."""
+    if P.dtype != np.float64:
+        raise TypeError(f"{name}: expected float64 entries, got dtype {P.dtype}")
+    csr = sp.csr_array(P)
+    if csr is P or not csr.has_canonical_format:
+        csr = csr.copy()
+        csr.sum_duplicates()
+        csr.sort_indices()
+    return csr
+
+
+def _kernel(P):
+    """(S, A, flat data, indptr, indices, csr or None) from dense or sparse P."""
+    if sp.issparse(P):
+        csr = _canonical_csr(P, "P")
+        n_rows, n_states = csr.shape
+        if n_states == 0 or n_rows == 0 or n_rows % n_states:
+            raise ValueError(f"P: a sparse P must have shape (S*A, S), got {csr.shape}")
+        indptr = csr.indptr.astype(np.uint64)
+        # int32 indices are reinterpreted in place (they are >= 0); int64 ones are narrowed.
+        idx = csr.indices
+        indices = idx.view(np.uint32) if idx.dtype == np.int32 else idx.astype(np.uint32)
+        data = np.ascontiguousarray(csr.data)
+        return n_states, n_rows // n_states, data, indptr, indices, csr
+    if hasattr(P, "dtype") and not isinstance(P, np.ndarray):
+        raise TypeError(f"P: expected a numpy array or a scipy.sparse matrix, got {type(P).__name__}")
+    dense = float_array(P, "P", ndim=(3,))
+    n_states, n_actions, n_next = dense.shape
+    if n_states == 0 or n_actions == 0 or n_next != n_states:
+        raise ValueError(f"P: expected shape (S, A, S) with S, A >= 1, got {dense.shape}")
+    return n_states, n_actions, dense.reshape(-1), None, None, None
+
+
+def _reward(x, name: str, n_states: int, n_actions: int, csr):
+    """(flat float64 array, 'sa' | 'transition') in the kernel's layout."""
+    if sp.issparse(x):
+        if csr is None:
+            raise TypeError(f"{name}: a sparse {name} needs a sparse P")
+        if x.shape != csr.shape:
+            raise ValueError(f"{name}: expected shape {csr.shape} (P's), got {x.shape}")
+        xc = _canonical_csr(x, name)
+        rows = np.repeat(np.arange(csr.shape[0]), np.diff(csr.indptr))
+        on_pattern = np.asarray(xc[rows, csr.indices]).ravel().astype(np.float64)
+        if np.count_nonzero(xc.data) != np.count_nonzero(on_pattern):
+            raise ValueError(f"{name}: has nonzero entries outside P's sparsity pattern")
+        check_finite(on_pattern, name)
+        return np.ascontiguousarray(on_pattern), "transition"
+    arr = float_array(x, name, ndim=(2, 3))
+    if arr.shape == (n_states, n_actions):
+        check_finite(arr, name)
+        return arr.reshape(-1), "sa"
+    if arr.ndim == 3 and arr.shape == (n_states, n_actions, n_states):
+        check_finite(arr, name)
+        if csr is not None:
+            raise ValueError(
+                f"{name}: with a sparse P, pass per-transition rewards as a sparse matrix "
+                f"with P's pattern, not a dense (S, A, S) array"
+            )
+        return arr.reshape(-1), "transition"
+    raise ValueError(
+        f"{name}: expected shape ({n_states}, {n_actions}) or ({n_states}, {n_actions}, {n_states}), "
+        f"got {arr.shape}"
+    )
+
+
+def _budget(budget, n_states: int, n_actions: int):
+    if np.ndim(budget) == 0 and not isinstance(budget, np.ndarray):
+        psi = real_scalar(budget, "budget")
+        if not (psi >= 0 and np.isfinite(psi)):
+            raise ValueError(f"budget: expected a finite number >= 0, got {psi}")
+        return psi
+    arr = float_array(budget, "budget")
+    if arr.ndim == 0:
+        return _budget(float(arr), n_states, n_actions)
+    if arr.shape != (n_states, n_actions):
+        raise ValueError(f"budget: expected a float or shape ({n_states}, {n_actions}), got {arr.shape}")
+    check_finite(arr, "budget")
+    if np.any(arr < 0):
+        s, a = np.argwhere(arr < 0)[0]
+        raise ValueError(f"budget: entry ({s}, {a}) is negative ({arr[s, a]})")
+    return arr.reshape(-1)
+
+
+class RCMDP:
+    """A robust constrained MDP with s,a-rectangular L1 ambiguity sets (Russel et al., section 2).
+
+    Parameters
+    ----------
+    P : (S, A, S) float64 array, or scipy.sparse (S*A, S)
+        Nominal transition probabilities ``pbar``; each row a distribution (within 1e-9).
+    r : (S, A) or (S, A, S) float64 array (sparse P: (S, A) or sparse with P's pattern)
+        Rewards.
+    gamma : float in [0, 1)
+        Discount factor.
+    budget : float or (S, A) float64 array
+        L1 radius ``psi`` of every ambiguity ball.
+    d : like ``r``, optional
+        Constraint rewards, ``d = -cost``; the constraint is ``rho(pi, d) >= beta``.
+    beta : float
+        Constraint threshold (used by the learning algorithms).
+    p0 : (S,) float64, optional
+        Initial distribution; uniform by default.
+    support : "simplex" or "nominal"
+        Where nature may move mass (see module docstring).
+    """
+
+    def __init__(self, P, r, gamma, budget, d=None, beta=0.0, p0=None, support="simplex"):
+        self.support = choice(support, "support", SUPPORTS)
+        self.gamma = gamma_value(gamma)
+        n_states, n_actions, data, indptr, indices, csr = _kernel(P)
+        self.n_states, self.n_actions = n_states, n_actions
+        self._csr = csr
+        self._p_flat = data
+        r_flat, r_kind = _reward(r, "r", n_states, n_actions, csr)
+        d_flat, d_kind = (None, "sa") if d is None else _reward(d, "d", n_states, n_actions, csr)
+        self._r, self._r_kind, self._d, self._d_kind = r_flat, r_kind, d_flat, d_kind
+        self.budget = _budget(budget, n_states, n_actions)
+        self.beta = real_scalar(beta, "beta")
+        self.p0 = (
+            np.full(n_states, 1.0 / n_states)
+            if p0 is None
+            else distribution(p0, "p0", n_states)
+        )
+        self._model = _core.Model(
+            n_states, n_actions, data, indptr, indices, r_flat, r_kind, d_flat, d_kind,
+            self.budget, self.gamma, self.support,
+        )  # fmt: skip
+
+    # -- construction helpers -------------------------------------------------------------
+    @classmethod
+    def from_counts(cls, counts, r, gamma, delta, d=None, beta=0.0, p0=None, support="simplex"):
+        """The paper's data-driven model: empirical frequencies and Hoeffding budgets.
+
+        ``counts`` is ``(S, A, S)`` (dense) or ``(S*A, S)`` (sparse). Pairs never visited get a
+        self-loop as nominal row and budget 2 (anything goes in the simplex support).
+        """
+        budget = hoeffding_budget(counts, delta)
+        n_states, n_actions = budget.shape
+        if sp.issparse(counts):
+            c = sp.csr_array(counts, dtype=np.float64)
+            n = np.asarray(c.sum(axis=1)).ravel()
+            unseen = np.flatnonzero(n == 0)
+            loops = sp.csr_array(
+                (np.ones(unseen.size), (unseen, unseen // n_actions)), shape=c.shape
+            )
+            scale = sp.diags_array(1.0 / np.where(n > 0, n, 1.0))
+            P = sp.csr_array(scale @ c + loops)
+        else:
+            c = np.asarray(counts, dtype=np.float64)
+            n = c.sum(axis=2, keepdims=True)
+            P = np.divide(c, n, out=np.zeros_like(c), where=n > 0)
+            s_idx, a_idx = np.nonzero(n[..., 0] == 0)
+            P[s_idx, a_idx, s_idx] = 1.0
+        return cls(P, r, gamma, budget, d=d, beta=beta, p0=p0, support=support)
+
+    def with_budget(self, budget) -> RCMDP:
+        """The same model with another budget (0 gives the nominal MDP)."""
+        return RCMDP(
+            self.P, self.r, self.gamma, budget, d=self.d, beta=self.beta, p0=self.p0,
+            support=self.support,
+        )  # fmt: skip
+
+    # -- views ------------------------------------------------------------------------------
+    @property
+    def is_sparse(self) -> bool:
+        return self._csr is not None
+
+    @property
+    def P(self):
+        """The nominal kernel: (S, A, S) array or (S*A, S) CSR array (canonical)."""
+        if self._csr is not None:
+            return self._csr
+        return self._p_flat.reshape(self.n_states, self.n_actions, self.n_states)
+
+    def _reward_view(self, flat, kind):
+        if flat is None:
+            return None
+        if kind == "sa":
+            return flat.reshape(self.n_states, self.n_actions)
+        if self._csr is None:
+            return flat.reshape(self.n_states, self.n_actions, self.n_states)
+        return sp.csr_array((flat, self._csr.indices, self._csr.indptr), shape=self._csr.shape)
+
+    @property
+    def r(self):
+        return self._reward_view(self._r, self._r_kind)
+
+    @property
+    def d(self):
+        return self._reward_view(self._d, self._d_kind)
+
+    def budget_array(self) -> np.ndarray:
+        """The budget as an (S, A) array."""
+        if isinstance(self.budget, float):
+            return np.full((self.n_states, self.n_actions), self.budget)
+        return self.budget.reshape(self.n_states, self.n_actions)
+
+    def __repr__(self) -> str:
+        kind = f"sparse, nnz={self._p_flat.size}" if self.is_sparse else "dense"
+        return (
+            f"RCMDP(S={self.n_states}, A={self.n_actions}, gamma={self.gamma}, {kind}, "
+            f"support={self.support!r}, constraint={'yes' if self._d is not None else 'no'})"
+        )
+
+    # -- internals ----------------------------------------------------------------------------
+    def _weights(self, lam, reward="lagrangian") -> tuple[float, float]:
+        choice(reward, "reward", REWARDS)
+        lam = real_scalar(lam, "lam")
+        if not np.isfinite(lam):
+            raise ValueError(f"lam: expected a finite number, got {lam}")
+        if reward == "r":
+            return 1.0, 0.0
+        if reward == "d":
+            if self._d is None:
+                raise ValueError("reward: 'd' needs a model with a constraint reward d")
+            return 0.0, 1.0
+        if lam != 0.0 and self._d is None:
+            raise ValueError("lam: a nonzero lam needs a model with a constraint reward d")
+        return 1.0, lam
+
+    def _value(self, v) -> np.ndarray:
+        v = float_array(v, "v", shape=(self.n_states,))
+        check_finite(v, "v")
+        return v
+
+    def _policy(self, policy):
+        """uint32 actions (S,) or flat float64 probabilities (S*A,)."""
+        pol = np.asarray(policy)
+        if pol.ndim == 1:
+            if not np.issubdtype(pol.dtype, np.integer):
+                raise TypeError(
+                    f"policy: a 1-D policy must hold integer actions, got dtype {pol.dtype}"
+                )
+            if pol.shape != (self.n_states,):
+                raise ValueError(f"policy: expected shape ({self.n_states},), got {pol.shape}")
+            bad = np.flatnonzero((pol < 0) | (pol >= self.n_actions))
+            if bad.size:
+                raise ValueError(
+                    f"policy: state {bad[0]} has action {pol[bad[0]]}, expected 0..{self.n_actions - 1}"
+                )
+            return np.ascontiguousarray(pol, dtype=np.uint32)
+        if pol.ndim == 2:
+            pi = float_array(pol, "policy", shape=(self.n_states, self.n_actions))
+            check_finite(pi, "policy")
+            if np.any(pi < 0):
+                raise ValueError("policy: probabilities must be >= 0")
+            sums = pi.sum(axis=1)
+            bad = np.flatnonzero(np.abs(sums - 1.0) > 1e-9)
+            if bad.size:
+                raise ValueError(
+                    f"policy: row {bad[0]} sums to {sums[bad[0]]}, expected a distribution"
+                )
+            return pi.reshape(-1)
+        raise ValueError(
+            f"policy: expected actions of shape ({self.n_states},) or probabilities of shape "
+            f"({self.n_states}, {self.n_actions}), got shape {pol.shape}"
+        )
+
+    # -- the operators -------------------------------------------------------------------------
+    def q(self, v, lam=0.0, reward="lagrangian", threads=None) -> np.ndarray:
+        """Robust q-values of ``v``, (S, A): ``r'(s,a) + min_{p in P_sa} p . (r'_sa + gamma v)``.
+
+        ``r' = r + lam * d`` (paper, eq. "rcmdp_bellman_optimality"), or ``r`` / ``d`` alone.
+        """
+        w_r, w_d = self._weights(lam, reward)
+        q = self._model.q(self._value(v), w_r, w_d, threads_value(threads))
+        return q.reshape(self.n_states, self.n_actions)
+
+    def worst_case(self, v, lam=0.0, reward="lagrangian", threads=None):
+        """The worst-case kernel against ``v`` for ``r + lam * d``, in P's layout.
+
+        Dense models give an (S, A, S) array; sparse ones an (S*A, S) CSR array whose pattern is
+        P's plus, in simplex support, the state that receives mass.
+        """
+        w_r, w_d = self._weights(lam, reward)
+        indptr, indices, data = self._model.worst_case(
+            self._value(v), w_r, w_d, threads_value(threads)
+        )
+        shape = (self.n_states * self.n_actions, self.n_states)
+        csr = sp.csr_array((data, indices.astype(np.int64), indptr.astype(np.int64)), shape=shape)
+        if self._csr is None:
+            return csr.toarray().reshape(self.n_states, self.n_actions, self.n_states)
+        return csr
+
+    def solve(self, lam=0.0, tol=1e-8, method="vi", max_iter=None, threads=None) -> Solution:
+        """Robust optimal value and policy for ``r' = r + lam * d``.
+
+        ``method="vi"``: synchronous (Jacobi) value iteration, stopped by the MacQueen bounds
+        (valid for the robust operator, which is monotone and shift-equivariant), so that
+        ``||v - v*||_inf <= tol``. ``method="pi"``: partial policy iteration (Ho, Petrik &
+        Wiesemann 2021) with exact robust evaluation by policy iteration for nature and linear
+        solves (faer LU for S <= 2048, GMRES above), under the same certificate.
+        ``max_iter`` caps sweeps (VI) or improvements (PI); when it is hit, ``converged`` is
+        False and ``residual`` says how far the certificate got. Ctrl-C stops between sweeps.
+        """
+        choice(method, "method", METHODS)
+        w_r, w_d = self._weights(lam)
+        v, policy, q, iterations, residual, converged = self._model.solve(
+            w_r, w_d, tol_value(tol), method, max_iter_value(max_iter), threads_value(threads)
+        )
+        return Solution(
+            v=v,
+            policy=policy.astype(np.int64),
+            q=q.reshape(self.n_states, self.n_actions),
+            iterations=int(iterations),
+            residual=float(residual),
+            converged=bool(converged),
+        )
+
+    def evaluate(
+        self, policy, lam=0.0, reward="lagrangian", tol=1e-10, max_iter=None, threads=None
+    ) -> np.ndarray:
+        """Robust value (S,) of a policy: deterministic (S,) actions or randomized (S, A).
+
+        Nature picks its worst case for the chosen reward alone: ``"lagrangian"`` is
+        ``r + lam * d`` (paper, Proposition 2), ``"r"`` and ``"d"`` the reward and constraint
+        values. Certified to ``tol`` in the sup norm.
+        """
+        pol = self._policy(policy)
+        w_r, w_d = self._weights(lam, reward)
+        v, _iterations, residual, converged = self._model.evaluate(
+            pol, w_r, w_d, tol_value(tol), max_iter_value(max_iter), threads_value(threads)
+        )
+        if not converged:
+            raise RuntimeError(
+                f"evaluate: did not reach tol={tol} within max_iter (residual {residual:.3g})"
+            )
+        return v
+
+    def robust_return(self, policy, lam=0.0, reward="lagrangian", **kwargs) -> float:
+        """``p0 @ evaluate(policy, ...)``: the robust return ``rho_hat(pi, P, reward)``."""
+        return float(self.p0 @ self.evaluate(policy, lam=lam, reward=reward, **kwargs))

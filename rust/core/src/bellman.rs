@@ -1,0 +1,513 @@
+//! Robust and RCMDP Bellman operators (paper, eq. "rcmdp_bellman" and
+//! "rcmdp_bellman_optimality"): for the reward `r' = w_r * r + w_d * d` (the Lagrangian
+//! `r + lam * d`),
+//!
+//! `q(s, a) = min_{p in P_sa} sum_s' p(s') (r'(s, a, s') + gamma v(s'))`.
+//!
+//! When `r'` does not depend on `s'`, the order of `z = r' + gamma v` over next states is the
+//! order of `v` for every row, so a sweep sorts once ([`Sweep::new`]) and each row pays its
+//! nonzeros plus the greedy walk. Rows whose reward depends on `s'` sort on their own.
+use crate::error::{Error, Result};
+use crate::exec::Exec;
+use crate::model::{Kernel, Model, Support, Weights};
+use crate::oracle::{moved_mass, take_from_top};
+use rayon::prelude::*;
+
+/// A policy: one action per state, or a distribution over actions per state.
+#[derive(Clone, Copy, Debug)]
+pub enum Policy<'a> {
+    Deterministic(&'a [u32]),
+    /// `(S, A)`, row-major; every row a distribution.
+    Randomized(&'a [f64]),
+}
+
+impl Policy<'_> {
+    pub fn validate(&self, n_states: usize, n_actions: usize) -> Result<()> {
+        match *self {
+            Policy::Deterministic(a) => {
+                if a.len() != n_states {
+                    return Err(Error::invalid(
+                        "policy",
+                        format!("expected {n_states} actions (one per state), got {}", a.len()),
+                    ));
+                }
+                if let Some(s) = a.iter().position(|&x| x as usize >= n_actions) {
+                    return Err(Error::invalid(
+                        "policy",
+                        format!("state {s}: action {} is not in 0..{n_actions}", a[s]),
+                    ));
+                }
+            }
+            Policy::Randomized(pi) => {
+                if pi.len() != n_states * n_actions {
+                    return Err(Error::invalid(
+                        "policy",
+                        format!("expected shape ({n_states}, {n_actions})"),
+                    ));
+                }
+                for (s, row) in pi.chunks_exact(n_actions).enumerate() {
+                    crate::model::check_distribution("policy", row).map_err(|e| match e {
+                        Error::InvalidArgument { msg, .. } => {
+                            Error::invalid("policy", format!("state {s}: {msg}"))
+                        }
+                        other => other,
+                    })?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Calls `f(a, weight)` for the actions the policy plays in `s`.
+    #[inline]
+    pub fn for_actions(&self, s: usize, n_actions: usize, mut f: impl FnMut(usize, f64)) {
+        match *self {
+            Policy::Deterministic(a) => f(a[s] as usize, 1.0),
+            Policy::Randomized(pi) => {
+                for (a, &w) in pi[s * n_actions..(s + 1) * n_actions].iter().enumerate() {
+                    if w > 0.0 {
+                        f(a, w);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A sparse matrix in CSR form, owned.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Csr {
+    pub n_rows: usize,
+    pub n_cols: usize,
+    pub indptr: Vec<u64>,
+    pub indices: Vec<u32>,
+    pub data: Vec<f64>,
+}
+
+impl Csr {
+    fn from_rows(n_cols: usize, rows: Vec<Vec<(u32, f64)>>) -> Self {
+        let nnz = rows.iter().map(Vec::len).sum();
+        let mut out = Csr {
+            n_rows: rows.len(),
+            n_cols,
+            indptr: Vec::with_capacity(rows.len() + 1),
+            indices: Vec::with_capacity(nnz),
+            data: Vec::with_capacity(nnz),
+        };
+        out.indptr.push(0);
+        for row in rows {
+            for (c, x) in row {
+                out.indices.push(c);
+                out.data.push(x);
+            }
+            out.indptr.push(out.indices.len() as u64);
+        }
+        out
+    }
+
+    /// `y = self * x`, rows in parallel (each row summed in order: thread-count independent).
+    pub fn matvec(&self, x: &[f64], y: &mut [f64]) {
+        y.par_iter_mut().enumerate().for_each(|(i, yi)| {
+            let (lo, hi) = (self.indptr[i] as usize, self.indptr[i + 1] as usize);
+            *yi = self.indices[lo..hi]
+                .iter()
+                .zip(&self.data[lo..hi])
+                .map(|(&c, &p)| p * x[c as usize])
+                .sum();
+        });
+    }
+}
+
+/// Per-thread scratch of a sweep.
+#[derive(Default)]
+pub struct Scratch {
+    order: Vec<u32>,
+    pos: Vec<u32>,
+    /// Filled by [`Sweep::row`] when asked to record: mass taken, as (state, amount).
+    removed: Vec<(u32, f64)>,
+    /// The state that received mass, and how much.
+    dest: (u32, f64),
+}
+
+/// One sweep's shared state: the value it is applied to and the shared order of `v`.
+pub struct Sweep<'m, 'v> {
+    pub model: Model<'m>,
+    pub w: Weights,
+    pub v: &'v [f64],
+    robust: bool,
+    per_row_sort: bool,
+    /// States sorted by `(v, index)` ascending (empty for a nominal model).
+    order: Vec<u32>,
+    /// `rank[s]` = position of `s` in `order` (sparse kernels only).
+    rank: Vec<u32>,
+}
+
+/// Dot product with eight accumulators so that it vectorises; fixed order, so deterministic.
+#[inline]
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 8];
+    let ca = a.chunks_exact(8);
+    let cb = b.chunks_exact(8);
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
+impl<'m, 'v> Sweep<'m, 'v> {
+    /// Prepares a sweep against `v` (sorting it once when the model is robust).
+    pub fn new(model: Model<'m>, w: Weights, v: &'v [f64], exec: &Exec<'_>) -> Result<Self> {
+        if v.len() != model.n_states {
+            return Err(Error::invalid(
+                "v",
+                format!("expected {} values (one per state), got {}", model.n_states, v.len()),
+            ));
+        }
+        if let Some(s) = v.iter().position(|x| !x.is_finite()) {
+            return Err(Error::invalid("v", format!("entry {s} is not finite")));
+        }
+        model.check_weights(w)?;
+        let robust = !model.is_nominal();
+        let per_row_sort = robust && model.depends_on_next_state(w);
+        let mut order = Vec::new();
+        let mut rank = Vec::new();
+        if robust {
+            order = (0..model.n_states as u32).collect();
+            exec.run(|| {
+                order.par_sort_unstable_by(|&i, &j| {
+                    v[i as usize]
+                        .total_cmp(&v[j as usize])
+                        .then(i.cmp(&j))
+                })
+            });
+            if matches!(model.kernel, Kernel::Sparse { .. }) {
+                rank = vec![0; model.n_states];
+                for (k, &s) in order.iter().enumerate() {
+                    rank[s as usize] = k as u32;
+                }
+            }
+        }
+        Ok(Sweep {
+            model,
+            w,
+            v,
+            robust,
+            per_row_sort,
+            order,
+            rank,
+        })
+    }
+
+    /// The robust q-value of row `row = s*A + a`: `r'_sa + min_p p . (r'_sas' + gamma v)`.
+    /// With `record`, `scr.dest` and `scr.removed` describe the minimiser's change to `pbar`.
+    pub fn row(&self, row: usize, scr: &mut Scratch, record: bool) -> f64 {
+        scr.removed.clear();
+        scr.dest = (0, 0.0);
+        let c = self.model.reward_sa(self.w, row);
+        let psi = if self.robust { self.model.psi(row) } else { 0.0 };
+        c + match self.model.kernel {
+            Kernel::Dense(p) => self.dense_row(p, row, psi, scr, record),
+            Kernel::Sparse {
+                indptr,
+                indices,
+                data,
+            } => {
+                let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
+                self.sparse_row(&indices[lo..hi], &data[lo..hi], lo, psi, scr, record)
+            }
+        }
+    }
+
+    fn dense_row(&self, p: &[f64], row: usize, psi: f64, scr: &mut Scratch, record: bool) -> f64 {
+        let n = self.model.n_states;
+        let base = row * n;
+        let p = &p[base..base + n];
+        let g = self.model.gamma;
+        let trans = self.model.depends_on_next_state(self.w);
+        let t = |j: usize| {
+            if trans {
+                self.model.reward_trans(self.w, base + j)
+            } else {
+                0.0
+            }
+        };
+        let z = |j: usize| t(j) + g * self.v[j];
+        let mut value = g * dot(p, self.v);
+        if trans {
+            value += (0..n).map(|j| p[j] * t(j)).sum::<f64>();
+        }
+        if psi == 0.0 {
+            return value;
+        }
+        let order: &[u32] = if self.per_row_sort {
+            scr.order.clear();
+            scr.order.extend(0..n as u32);
+            let zs: Vec<f64> = (0..n).map(z).collect();
+            scr.order.sort_unstable_by(|&i, &j| {
+                zs[i as usize].total_cmp(&zs[j as usize]).then(i.cmp(&j))
+            });
+            &scr.order
+        } else {
+            &self.order
+        };
+        let dest = match self.model.support {
+            Support::Simplex => order[0] as usize,
+            Support::Nominal => *order
+                .iter()
+                .find(|&&j| p[j as usize] > 0.0)
+                .expect("a distribution has a positive entry") as usize,
+        };
+        let eps = moved_mass(psi, p[dest]);
+        value += eps * z(dest);
+        let removed = &mut scr.removed;
+        take_from_top(
+            eps,
+            dest,
+            order.iter().rev().map(|&j| (j as usize, p[j as usize])),
+            |j, amount| {
+                value -= amount * z(j);
+                if record {
+                    removed.push((j as u32, amount));
+                }
+            },
+        );
+        if record {
+            scr.dest = (dest as u32, eps);
+        }
+        value
+    }
+
+    fn sparse_row(
+        &self,
+        cols: &[u32],
+        vals: &[f64],
+        lo: usize,
+        psi: f64,
+        scr: &mut Scratch,
+        record: bool,
+    ) -> f64 {
+        let g = self.model.gamma;
+        let trans = self.model.depends_on_next_state(self.w);
+        let z = |k: usize| {
+            let t = if trans {
+                self.model.reward_trans(self.w, lo + k)
+            } else {
+                0.0
+            };
+            t + g * self.v[cols[k] as usize]
+        };
+        let mut value: f64 = (0..cols.len()).map(|k| vals[k] * z(k)).sum();
+        if psi == 0.0 {
+            return value;
+        }
+        // Positions of the row sorted by z ascending (ties by state index).
+        scr.pos.clear();
+        scr.pos.extend(0..cols.len() as u32);
+        if self.per_row_sort {
+            scr.pos.sort_unstable_by(|&i, &j| {
+                z(i as usize)
+                    .total_cmp(&z(j as usize))
+                    .then(cols[i as usize].cmp(&cols[j as usize]))
+            });
+        } else {
+            scr.pos
+                .sort_unstable_by_key(|&k| self.rank[cols[k as usize] as usize]);
+        }
+        let first = scr.pos[0] as usize;
+        // The destination: a stored position, or (simplex support) a state off the pattern.
+        let (dest_pos, dest_state, dest_mass, dest_z) = match self.model.support {
+            Support::Nominal => (first, cols[first], vals[first], z(first)),
+            Support::Simplex => {
+                // The smallest z off the pattern is that of the first unstored state in the
+                // order of v (its reward part is 0): at most `cols.len() + 1` probes.
+                let off = if self.per_row_sort {
+                    self.order
+                        .iter()
+                        .find(|&&s| cols.binary_search(&s).is_err())
+                        .filter(|&&s| g * self.v[s as usize] < z(first))
+                } else {
+                    Some(&self.order[0]).filter(|&&s| cols.binary_search(&s).is_err())
+                };
+                match off {
+                    Some(&s) => (usize::MAX, s, 0.0, g * self.v[s as usize]),
+                    None => (first, cols[first], vals[first], z(first)),
+                }
+            }
+        };
+        let eps = moved_mass(psi, dest_mass);
+        value += eps * dest_z;
+        let removed = &mut scr.removed;
+        take_from_top(
+            eps,
+            dest_pos,
+            scr.pos.iter().rev().map(|&k| (k as usize, vals[k as usize])),
+            |k, amount| {
+                value -= amount * z(k);
+                if record {
+                    removed.push((cols[k], amount));
+                }
+            },
+        );
+        if record {
+            scr.dest = (dest_state, eps);
+        }
+        value
+    }
+
+    /// The worst-case distribution of `row` (sorted by state), scaled by `weight`, appended
+    /// to `out`; returns the row's q-value.
+    fn push_row_kernel(
+        &self,
+        row: usize,
+        weight: f64,
+        scr: &mut Scratch,
+        out: &mut Vec<(u32, f64)>,
+    ) -> f64 {
+        let q = self.row(row, scr, true);
+        let start = out.len();
+        match self.model.kernel {
+            Kernel::Dense(p) => {
+                let n = self.model.n_states;
+                out.extend(
+                    p[row * n..(row + 1) * n]
+                        .iter()
+                        .enumerate()
+                        .map(|(j, &x)| (j as u32, weight * x)),
+                );
+                let seg = &mut out[start..];
+                seg[scr.dest.0 as usize].1 += weight * scr.dest.1;
+                for &(j, amount) in &scr.removed {
+                    seg[j as usize].1 -= weight * amount;
+                }
+            }
+            Kernel::Sparse {
+                indptr,
+                indices,
+                data,
+            } => {
+                let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
+                let cols = &indices[lo..hi];
+                out.extend(cols.iter().zip(&data[lo..hi]).map(|(&c, &x)| (c, weight * x)));
+                for &(j, amount) in &scr.removed {
+                    let k = cols.binary_search(&j).expect("removed from a stored entry");
+                    out[start + k].1 -= weight * amount;
+                }
+                let (dest, eps) = scr.dest;
+                if eps > 0.0 {
+                    match cols.binary_search(&dest) {
+                        Ok(k) => out[start + k].1 += weight * eps,
+                        Err(k) => out.insert(start + k, (dest, weight * eps)),
+                    }
+                }
+            }
+        }
+        q
+    }
+
+    /// `(T v)(s) = max_a q(s, a)` and the greedy action (the first maximiser).
+    pub fn optimality(&self, exec: &Exec<'_>) -> (Vec<f64>, Vec<u32>) {
+        let a_n = self.model.n_actions;
+        exec.run(|| {
+            (0..self.model.n_states)
+                .into_par_iter()
+                .map_init(Scratch::default, |scr, s| {
+                    let mut best = (f64::NEG_INFINITY, 0u32);
+                    for a in 0..a_n {
+                        let q = self.row(s * a_n + a, scr, false);
+                        if q > best.0 {
+                            best = (q, a as u32);
+                        }
+                    }
+                    best
+                })
+                .unzip()
+        })
+    }
+
+    /// All robust q-values, `(S, A)` row-major.
+    pub fn q_values(&self, exec: &Exec<'_>) -> Vec<f64> {
+        exec.run(|| {
+            (0..self.model.n_rows())
+                .into_par_iter()
+                .map_init(Scratch::default, |scr, row| self.row(row, scr, false))
+                .collect()
+        })
+    }
+
+    /// `(T_pi v)(s) = sum_a pi(a|s) q(s, a)`: the robust policy-evaluation operator.
+    pub fn evaluation(&self, policy: &Policy<'_>, exec: &Exec<'_>) -> Vec<f64> {
+        let a_n = self.model.n_actions;
+        exec.run(|| {
+            (0..self.model.n_states)
+                .into_par_iter()
+                .map_init(Scratch::default, |scr, s| {
+                    let mut total = 0.0;
+                    policy.for_actions(s, a_n, |a, w| total += w * self.row(s * a_n + a, scr, false));
+                    total
+                })
+                .collect()
+        })
+    }
+
+    /// The worst-case kernel of every row `(s, a)`: an `(S*A) x S` CSR (sorted indices).
+    pub fn worst_case_kernel(&self, exec: &Exec<'_>) -> Csr {
+        let rows = exec.run(|| {
+            (0..self.model.n_rows())
+                .into_par_iter()
+                .map_init(Scratch::default, |scr, row| {
+                    let mut out = Vec::new();
+                    self.push_row_kernel(row, 1.0, scr, &mut out);
+                    out
+                })
+                .collect()
+        });
+        Csr::from_rows(self.model.n_states, rows)
+    }
+
+    /// The worst-case kernel of `policy` (`S x S`, rows mixed over the policy's actions) and
+    /// `T_pi v`.
+    pub fn policy_kernel(&self, policy: &Policy<'_>, exec: &Exec<'_>) -> (Csr, Vec<f64>) {
+        let a_n = self.model.n_actions;
+        let (rows, tv): (Vec<Vec<(u32, f64)>>, Vec<f64>) = exec.run(|| {
+            (0..self.model.n_states)
+                .into_par_iter()
+                .map_init(Scratch::default, |scr, s| {
+                    let mut out = Vec::new();
+                    let mut total = 0.0;
+                    let mut n_played = 0;
+                    policy.for_actions(s, a_n, |a, w| {
+                        total += w * self.push_row_kernel(s * a_n + a, w, scr, &mut out);
+                        n_played += 1;
+                    });
+                    if n_played > 1 {
+                        merge_duplicates(&mut out);
+                    }
+                    (out, total)
+                })
+                .unzip()
+        });
+        (Csr::from_rows(self.model.n_states, rows), tv)
+    }
+}
+
+fn merge_duplicates(row: &mut Vec<(u32, f64)>) {
+    row.sort_by_key(|e| e.0);
+    let mut merged: Vec<(u32, f64)> = Vec::with_capacity(row.len());
+    for &(c, x) in row.iter() {
+        match merged.last_mut() {
+            Some(last) if last.0 == c => last.1 += x,
+            _ => merged.push((c, x)),
+        }
+    }
+    *row = merged;
+}

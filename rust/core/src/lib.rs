@@ -1,0 +1,22 @@
+//! # rcmdp-core
+//!
+//! Robust and robust-constrained dynamic programming on tabular MDPs with s,a-rectangular L1
+//! ambiguity sets, after Russel, Benosman, Van Baar, Corcodel, "Lyapunov Robust
+//! Constrained-MDPs". Pure Rust: the Python package `rcmdp` is a thin binding over it.
+//!
+//! - [`oracle`]: the exact L1 worst case `min { p . z : p in simplex, ||p - pbar||_1 <= psi }`.
+//! - [`model`]: borrowed, validated views of a model (dense or CSR kernels).
+//! - [`bellman`]: robust / RCMDP Bellman operators, sharing one sort per sweep.
+//! - [`solve`]: certified value iteration, partial policy iteration, robust policy evaluation.
+pub mod bellman;
+pub mod error;
+pub mod exec;
+pub mod model;
+pub mod oracle;
+pub mod solve;
+
+pub use bellman::{Csr, Policy, Sweep};
+pub use error::{Error, Result};
+pub use exec::Exec;
+pub use model::{Budget, Kernel, Model, Reward, Support, Weights};
+pub use solve::{evaluate, solve, Method, Options, Solution};

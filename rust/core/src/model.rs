@@ -1,0 +1,341 @@
+//! Borrowed, validated views of a robust constrained MDP.
+//!
+//! Nothing here copies the caller's arrays: a [`Model`] borrows them, checks them once in
+//! [`Model::new`], and every kernel reads them in place.
+//!
+//! Layout: the nominal kernel `pbar` is an `(S*A) x S` matrix whose row `s*A + a` is
+//! `pbar[s, a, :]`, stored dense (row-major) or as CSR with sorted, unique column indices.
+//! A reward is either per state-action (`S*A` entries) or per transition, in the kernel's own
+//! layout (`S*A*S` dense entries, or one entry per stored CSR entry; transitions outside the
+//! pattern then earn 0).
+use crate::error::{Error, Result};
+
+/// Rows of `pbar` must sum to one within this tolerance.
+pub const ROW_SUM_TOL: f64 = 1e-9;
+
+/// The nominal transition kernel.
+#[derive(Clone, Copy, Debug)]
+pub enum Kernel<'a> {
+    /// Row-major `(S*A) x S`.
+    Dense(&'a [f64]),
+    /// CSR `(S*A) x S`, column indices sorted and unique within each row.
+    Sparse {
+        indptr: &'a [u64],
+        indices: &'a [u32],
+        data: &'a [f64],
+    },
+}
+
+/// A reward (or constraint reward) array.
+#[derive(Clone, Copy, Debug)]
+pub enum Reward<'a> {
+    /// `(S, A)`, row-major.
+    StateAction(&'a [f64]),
+    /// Per transition, in the kernel's layout.
+    Transition(&'a [f64]),
+}
+
+/// The L1 budget `psi`.
+#[derive(Clone, Copy, Debug)]
+pub enum Budget<'a> {
+    Uniform(f64),
+    /// `(S, A)`, row-major.
+    PerStateAction(&'a [f64]),
+}
+
+/// Where nature may move probability mass.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Support {
+    /// Anywhere in the simplex: the paper's set.
+    Simplex,
+    /// Only to states in the nominal support: nonzero entries (dense) or stored entries (sparse).
+    Nominal,
+}
+
+/// A validated robust constrained MDP.
+#[derive(Clone, Copy, Debug)]
+pub struct Model<'a> {
+    pub n_states: usize,
+    pub n_actions: usize,
+    pub kernel: Kernel<'a>,
+    pub r: Reward<'a>,
+    pub d: Option<Reward<'a>>,
+    pub budget: Budget<'a>,
+    pub gamma: f64,
+    pub support: Support,
+}
+
+/// Which reward a computation uses: `w_r * r + w_d * d` (the Lagrangian `r + lam * d`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Weights {
+    pub w_r: f64,
+    pub w_d: f64,
+}
+
+impl Weights {
+    pub fn lagrangian(lam: f64) -> Self {
+        Weights { w_r: 1.0, w_d: lam }
+    }
+    pub fn reward() -> Self {
+        Weights { w_r: 1.0, w_d: 0.0 }
+    }
+    pub fn constraint() -> Self {
+        Weights { w_r: 0.0, w_d: 1.0 }
+    }
+}
+
+pub(crate) fn check_distribution(arg: &'static str, p: &[f64]) -> Result<()> {
+    if let Some(j) = p.iter().position(|x| !x.is_finite()) {
+        return Err(Error::invalid(arg, format!("entry {j} is not finite")));
+    }
+    if let Some(j) = p.iter().position(|&x| x < 0.0) {
+        return Err(Error::invalid(
+            arg,
+            format!("entry {j} is negative ({})", p[j]),
+        ));
+    }
+    let sum: f64 = p.iter().sum();
+    if (sum - 1.0).abs() > ROW_SUM_TOL {
+        return Err(Error::invalid(
+            arg,
+            format!("expected a distribution summing to 1, got sum {sum}"),
+        ));
+    }
+    Ok(())
+}
+
+fn check_finite(arg: &'static str, x: &[f64]) -> Result<()> {
+    match x.iter().position(|v| !v.is_finite()) {
+        Some(j) => Err(Error::invalid(arg, format!("entry {j} is not finite ({})", x[j]))),
+        None => Ok(()),
+    }
+}
+
+fn check_len(arg: &'static str, got: usize, want: usize, what: &str) -> Result<()> {
+    if got != want {
+        return Err(Error::invalid(
+            arg,
+            format!("expected {want} entries ({what}), got {got}"),
+        ));
+    }
+    Ok(())
+}
+
+impl<'a> Model<'a> {
+    /// Validates and builds a model. Errors name the offending argument (and row).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        n_states: usize,
+        n_actions: usize,
+        kernel: Kernel<'a>,
+        r: Reward<'a>,
+        d: Option<Reward<'a>>,
+        budget: Budget<'a>,
+        gamma: f64,
+        support: Support,
+    ) -> Result<Self> {
+        if n_states == 0 {
+            return Err(Error::invalid("P", "expected at least one state"));
+        }
+        if n_actions == 0 {
+            return Err(Error::invalid("P", "expected at least one action"));
+        }
+        if n_states > u32::MAX as usize {
+            return Err(Error::invalid("P", "at most 2^32 - 1 states are supported"));
+        }
+        let rows = n_states
+            .checked_mul(n_actions)
+            .ok_or_else(|| Error::invalid("P", "S * A overflows"))?;
+        if !(0.0..1.0).contains(&gamma) {
+            return Err(Error::invalid(
+                "gamma",
+                format!("expected 0 <= gamma < 1, got {gamma}"),
+            ));
+        }
+        let model = Model {
+            n_states,
+            n_actions,
+            kernel,
+            r,
+            d,
+            budget,
+            gamma,
+            support,
+        };
+        model.check_kernel(rows)?;
+        model.check_reward("r", &r)?;
+        if let Some(d) = &d {
+            model.check_reward("d", d)?;
+        }
+        match budget {
+            Budget::Uniform(psi) => {
+                if !(psi >= 0.0) || !psi.is_finite() {
+                    return Err(Error::invalid(
+                        "budget",
+                        format!("expected a finite number >= 0, got {psi}"),
+                    ));
+                }
+            }
+            Budget::PerStateAction(psi) => {
+                check_len("budget", psi.len(), rows, "one per state-action pair")?;
+                check_finite("budget", psi)?;
+                if let Some(j) = psi.iter().position(|&x| x < 0.0) {
+                    return Err(Error::invalid(
+                        "budget",
+                        format!("entry (s={}, a={}) is negative", j / n_actions, j % n_actions),
+                    ));
+                }
+            }
+        }
+        Ok(model)
+    }
+
+    fn check_kernel(&self, rows: usize) -> Result<()> {
+        let s = self.n_states;
+        let row_err = |row: usize, msg: String| {
+            Error::invalid(
+                "P",
+                format!("row (s={}, a={}): {msg}", row / self.n_actions, row % self.n_actions),
+            )
+        };
+        match self.kernel {
+            Kernel::Dense(p) => {
+                let cells = rows
+                    .checked_mul(s)
+                    .ok_or_else(|| Error::invalid("P", "S * A * S overflows"))?;
+                check_len("P", p.len(), cells, "S * A * S")?;
+                for (row, pr) in p.chunks_exact(s).enumerate() {
+                    check_row(pr).map_err(|m| row_err(row, m))?;
+                }
+            }
+            Kernel::Sparse {
+                indptr,
+                indices,
+                data,
+            } => {
+                check_len("P", indptr.len(), rows + 1, "CSR indptr, S * A + 1")?;
+                if indptr[0] != 0 {
+                    return Err(Error::invalid("P", "CSR indptr must start at 0"));
+                }
+                if indptr.windows(2).any(|w| w[1] < w[0]) {
+                    return Err(Error::invalid("P", "CSR indptr must be non-decreasing"));
+                }
+                let nnz = indptr[rows] as usize;
+                check_len("P", indices.len(), nnz, "CSR indices, indptr[-1]")?;
+                check_len("P", data.len(), nnz, "CSR data, indptr[-1]")?;
+                for row in 0..rows {
+                    let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
+                    let cols = &indices[lo..hi];
+                    if let Some(&c) = cols.iter().find(|&&c| c as usize >= s) {
+                        return Err(row_err(row, format!("column index {c} >= S = {s}")));
+                    }
+                    if cols.windows(2).any(|w| w[1] <= w[0]) {
+                        return Err(row_err(
+                            row,
+                            "column indices must be sorted and unique (canonical CSR)".into(),
+                        ));
+                    }
+                    check_row(&data[lo..hi]).map_err(|m| row_err(row, m))?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn check_reward(&self, arg: &'static str, rw: &Reward<'_>) -> Result<()> {
+        match *rw {
+            Reward::StateAction(x) => {
+                check_len(arg, x.len(), self.n_rows(), "S * A")?;
+                check_finite(arg, x)
+            }
+            Reward::Transition(x) => {
+                let want = match self.kernel {
+                    Kernel::Dense(p) => p.len(),
+                    Kernel::Sparse { data, .. } => data.len(),
+                };
+                check_len(arg, x.len(), want, "one per transition, in P's layout")?;
+                check_finite(arg, x)
+            }
+        }
+    }
+
+    pub fn n_rows(&self) -> usize {
+        self.n_states * self.n_actions
+    }
+
+    /// The budget of row `s*A + a`.
+    #[inline]
+    pub fn psi(&self, row: usize) -> f64 {
+        match self.budget {
+            Budget::Uniform(psi) => psi,
+            Budget::PerStateAction(psi) => psi[row],
+        }
+    }
+
+    /// True when every budget is zero: the model is a nominal MDP and no sort is needed.
+    pub fn is_nominal(&self) -> bool {
+        match self.budget {
+            Budget::Uniform(psi) => psi == 0.0,
+            Budget::PerStateAction(psi) => psi.iter().all(|&x| x == 0.0),
+        }
+    }
+
+    /// Does the weighted reward depend on the next state (then each row sorts on its own)?
+    pub fn depends_on_next_state(&self, w: Weights) -> bool {
+        let trans = |rw: &Reward<'_>| matches!(rw, Reward::Transition(_));
+        (w.w_r != 0.0 && trans(&self.r)) || (w.w_d != 0.0 && self.d.as_ref().is_some_and(trans))
+    }
+
+    /// The state-action part of the weighted reward of `row`.
+    #[inline]
+    pub fn reward_sa(&self, w: Weights, row: usize) -> f64 {
+        let part = |rw: &Reward<'_>, wt: f64| match rw {
+            Reward::StateAction(x) if wt != 0.0 => wt * x[row],
+            _ => 0.0,
+        };
+        part(&self.r, w.w_r) + self.d.as_ref().map_or(0.0, |d| part(d, w.w_d))
+    }
+
+    /// The per-transition part of the weighted reward at storage position `pos` of the kernel.
+    #[inline]
+    pub fn reward_trans(&self, w: Weights, pos: usize) -> f64 {
+        let part = |rw: &Reward<'_>, wt: f64| match rw {
+            Reward::Transition(x) if wt != 0.0 => wt * x[pos],
+            _ => 0.0,
+        };
+        part(&self.r, w.w_r) + self.d.as_ref().map_or(0.0, |d| part(d, w.w_d))
+    }
+
+    /// Checks that `w` only uses rewards the model has.
+    pub fn check_weights(&self, w: Weights) -> Result<()> {
+        if !w.w_r.is_finite() || !w.w_d.is_finite() {
+            return Err(Error::invalid("lam", "expected a finite number"));
+        }
+        if w.w_d != 0.0 && self.d.is_none() {
+            return Err(Error::invalid(
+                "d",
+                "the model has no constraint reward d, so lam must be 0 and reward 'd' is unavailable",
+            ));
+        }
+        Ok(())
+    }
+}
+
+fn check_row(p: &[f64]) -> std::result::Result<(), String> {
+    let mut sum = 0.0;
+    for (j, &x) in p.iter().enumerate() {
+        if !x.is_finite() {
+            return Err(format!("entry {j} is not finite ({x})"));
+        }
+        if x < 0.0 {
+            return Err(format!("entry {j} is negative ({x})"));
+        }
+        sum += x;
+    }
+    if (sum - 1.0).abs() > ROW_SUM_TOL {
+        return Err(format!(
+            "probabilities sum to {sum}, expected 1 (within {ROW_SUM_TOL})"
+        ));
+    }
+    Ok(())
+}

@@ -1,0 +1,155 @@
+//! Solvers: certified value iteration, partial policy iteration, robust policy evaluation.
+//!
+//! Every solver stops on the same certificate. The robust operators are monotone and
+//! shift-equivariant (`T(v + c) = T v + gamma c`), so with `m <= T v - v <= M` elementwise,
+//! `T v + gamma m / (1 - gamma) <= v* <= T v + gamma M / (1 - gamma)` (MacQueen's bounds). The
+//! solvers return the midpoint of that bracket, which is within
+//! `gamma (M - m) / (2 (1 - gamma))` of the fixed point in the sup norm; that number is
+//! [`Solution::residual`].
+mod linear;
+mod pi;
+mod vi;
+
+use crate::bellman::{Policy, Sweep};
+use crate::error::{Error, Result};
+use crate::exec::Exec;
+use crate::model::{Model, Weights};
+
+pub use pi::evaluate_policy;
+
+/// Which algorithm [`solve`] runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// Synchronous (Jacobi) value iteration, parallel over states.
+    ValueIteration,
+    /// Partial policy iteration (Ho, Petrik & Wiesemann 2021): greedy improvement, then robust
+    /// evaluation of the fixed policy by policy iteration for nature, with linear solves.
+    PolicyIteration,
+}
+
+/// Options of [`solve`] and [`evaluate`].
+#[derive(Clone, Copy, Debug)]
+pub struct Options {
+    /// Certified sup-norm accuracy of the returned value.
+    pub tol: f64,
+    /// Iteration cap (sweeps for VI, improvements for PI); `None` picks a default.
+    pub max_iter: Option<usize>,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            tol: 1e-8,
+            max_iter: None,
+        }
+    }
+}
+
+impl Options {
+    fn validate(&self) -> Result<()> {
+        if !(self.tol > 0.0) || !self.tol.is_finite() {
+            return Err(Error::invalid(
+                "tol",
+                format!("expected a finite number > 0, got {}", self.tol),
+            ));
+        }
+        if self.max_iter == Some(0) {
+            return Err(Error::invalid("max_iter", "expected at least 1"));
+        }
+        Ok(())
+    }
+}
+
+/// The result of [`solve`].
+#[derive(Clone, Debug)]
+pub struct Solution {
+    /// Robust value, within `residual` of the fixed point (sup norm) when `converged`.
+    pub v: Vec<f64>,
+    /// Greedy action of the returned `v` in every state.
+    pub policy: Vec<u32>,
+    /// Robust q-values at the returned `v`, `(S, A)` row-major.
+    pub q: Vec<f64>,
+    pub iterations: usize,
+    /// Certified bound on `||v - v*||_inf`.
+    pub residual: f64,
+    pub converged: bool,
+}
+
+/// The result of [`evaluate`].
+#[derive(Clone, Debug)]
+pub struct Evaluation {
+    pub v: Vec<f64>,
+    pub iterations: usize,
+    pub residual: f64,
+    pub converged: bool,
+}
+
+/// MacQueen bracket from `tv - v`: (certified bound, shift to the bracket's midpoint).
+pub(crate) fn certificate(gamma: f64, v: &[f64], tv: &[f64]) -> (f64, f64) {
+    let (lo, hi) = v
+        .iter()
+        .zip(tv)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (a, b)| {
+            let d = b - a;
+            (lo.min(d), hi.max(d))
+        });
+    let k = gamma / (1.0 - gamma);
+    (k * 0.5 * (hi - lo), k * 0.5 * (hi + lo))
+}
+
+/// Robust optimal value and policy for the reward `w_r * r + w_d * d`.
+pub fn solve(
+    model: &Model<'_>,
+    w: Weights,
+    method: Method,
+    opts: Options,
+    exec: &Exec<'_>,
+) -> Result<Solution> {
+    opts.validate()?;
+    model.check_weights(w)?;
+    let (v, iterations, residual, converged) = match method {
+        Method::ValueIteration => vi::value_iteration(model, w, opts, exec)?,
+        Method::PolicyIteration => pi::policy_iteration(model, w, opts, exec)?,
+    };
+    let q = Sweep::new(*model, w, &v, exec)?.q_values(exec);
+    let policy = greedy(&q, model.n_actions);
+    Ok(Solution {
+        v,
+        policy,
+        q,
+        iterations,
+        residual,
+        converged,
+    })
+}
+
+/// The robust value of `policy`: nature picks its worst case for the reward `w` alone.
+pub fn evaluate(
+    model: &Model<'_>,
+    w: Weights,
+    policy: &Policy<'_>,
+    opts: Options,
+    exec: &Exec<'_>,
+) -> Result<Evaluation> {
+    opts.validate()?;
+    model.check_weights(w)?;
+    policy.validate(model.n_states, model.n_actions)?;
+    let max_iter = opts.max_iter.unwrap_or(pi::DEFAULT_MAX_ITER);
+    let zeros = vec![0.0; model.n_states];
+    pi::evaluate_policy(model, w, policy, &zeros, opts.tol, max_iter, exec)
+}
+
+/// First maximiser of each row of `q`.
+pub fn greedy(q: &[f64], n_actions: usize) -> Vec<u32> {
+    q.chunks_exact(n_actions)
+        .map(|row| {
+            let mut best = 0;
+            for (a, &x) in row.iter().enumerate() {
+                if x > row[best] {
+                    best = a;
+                }
+            }
+            best as u32
+        })
+        .collect()
+}

@@ -1,0 +1,105 @@
+//! Partial policy iteration (Ho, Petrik & Wiesemann, JMLR 2021) and robust policy evaluation.
+//!
+//! For a fixed policy, robust evaluation is itself an MDP in which nature minimises; we solve it
+//! by policy iteration for nature: take the worst-case kernel `K` against the current value,
+//! solve `(I - gamma K) u = r_K` exactly (faer LU) or to a tight tolerance (GMRES), repeat.
+//! Nature's values decrease monotonically and the MacQueen certificate of `T_pi` decides the
+//! stop. The outer loop improves the policy greedily and evaluates it to an accuracy that
+//! tightens with the optimality certificate, as partial policy iteration prescribes.
+use super::linear::solve_evaluation;
+use super::{certificate, Evaluation, Options};
+use crate::bellman::{Policy, Sweep};
+use crate::error::Result;
+use crate::exec::Exec;
+use crate::model::{Model, Weights};
+use rayon::prelude::*;
+
+pub(crate) const DEFAULT_MAX_ITER: usize = 10_000;
+
+/// Robust value of `policy`, starting from `u0`, to certified sup-norm accuracy `tol`.
+pub fn evaluate_policy(
+    model: &Model<'_>,
+    w: Weights,
+    policy: &Policy<'_>,
+    u0: &[f64],
+    tol: f64,
+    max_iter: usize,
+    exec: &Exec<'_>,
+) -> Result<Evaluation> {
+    let gamma = model.gamma;
+    let mut u = u0.to_vec();
+    for it in 1..=max_iter {
+        exec.check()?;
+        let (k, tu) = Sweep::new(*model, w, &u, exec)?.policy_kernel(policy, exec);
+        let (bound, shift) = certificate(gamma, &u, &tu);
+        if bound <= tol || it == max_iter {
+            let v = tu.iter().map(|x| x + shift).collect();
+            return Ok(Evaluation {
+                v,
+                iterations: it,
+                residual: bound,
+                converged: bound <= tol,
+            });
+        }
+        // r_K = T_pi u - gamma K u: the expected reward under the worst-case kernel.
+        let mut ku = vec![0.0; u.len()];
+        exec.run(|| k.matvec(&u, &mut ku));
+        let r_k: Vec<f64> = tu.iter().zip(&ku).map(|(t, x)| t - gamma * x).collect();
+        u = solve_evaluation(&k, gamma, &r_k, tu, 0.01 * tol.min(bound), exec);
+    }
+    unreachable!("max_iter >= 1 was validated")
+}
+
+/// Returns `(v, iterations, residual, converged)`.
+pub(crate) fn policy_iteration(
+    model: &Model<'_>,
+    w: Weights,
+    opts: Options,
+    exec: &Exec<'_>,
+) -> Result<(Vec<f64>, usize, f64, bool)> {
+    let max_iter = opts.max_iter.unwrap_or(DEFAULT_MAX_ITER);
+    let a_n = model.n_actions;
+    let mut v = vec![0.0; model.n_states];
+    let mut policy: Option<Vec<u32>> = None;
+    for it in 1..=max_iter {
+        exec.check()?;
+        let sweep = Sweep::new(*model, w, &v, exec)?;
+        let q = sweep.q_values(exec);
+        let tv: Vec<f64> = q
+            .chunks_exact(a_n)
+            .map(|row| row.iter().cloned().fold(f64::NEG_INFINITY, f64::max))
+            .collect();
+        let (bound, shift) = certificate(model.gamma, &v, &tv);
+        if bound <= opts.tol || it == max_iter {
+            let v = tv.iter().map(|x| x + shift).collect();
+            return Ok((v, it, bound, bound <= opts.tol));
+        }
+        // Greedy improvement that keeps the current action on ties (no cycling between
+        // equally good actions).
+        let improved: Vec<u32> = exec.run(|| {
+            q.par_chunks_exact(a_n)
+                .enumerate()
+                .map(|(s, row)| {
+                    let best = super::greedy(row, a_n)[0];
+                    match &policy {
+                        Some(p) if row[p[s] as usize] >= row[best as usize] => p[s],
+                        _ => best,
+                    }
+                })
+                .collect()
+        });
+        let eval_tol = (0.1 * bound).max(0.5 * opts.tol);
+        let eval = evaluate_policy(
+            model,
+            w,
+            &Policy::Deterministic(&improved),
+            &tv,
+            eval_tol,
+            DEFAULT_MAX_ITER,
+            exec,
+        )?;
+        v = eval.v;
+        policy = Some(improved);
+    }
+    unreachable!("max_iter >= 1 was validated")
+}

@@ -28,7 +28,10 @@ impl Policy<'_> {
                 if a.len() != n_states {
                     return Err(Error::invalid(
                         "policy",
-                        format!("expected {n_states} actions (one per state), got {}", a.len()),
+                        format!(
+                            "expected {n_states} actions (one per state), got {}",
+                            a.len()
+                        ),
                     ));
                 }
                 if let Some(s) = a.iter().position(|&x| x as usize >= n_actions) {
@@ -170,7 +173,11 @@ impl<'m, 'v> Sweep<'m, 'v> {
         if v.len() != model.n_states {
             return Err(Error::invalid(
                 "v",
-                format!("expected {} values (one per state), got {}", model.n_states, v.len()),
+                format!(
+                    "expected {} values (one per state), got {}",
+                    model.n_states,
+                    v.len()
+                ),
             ));
         }
         if let Some(s) = v.iter().position(|x| !x.is_finite()) {
@@ -185,9 +192,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             order = (0..model.n_states as u32).collect();
             exec.run(|| {
                 order.par_sort_unstable_by(|&i, &j| {
-                    v[i as usize]
-                        .total_cmp(&v[j as usize])
-                        .then(i.cmp(&j))
+                    v[i as usize].total_cmp(&v[j as usize]).then(i.cmp(&j))
                 })
             });
             if matches!(model.kernel, Kernel::Sparse { .. }) {
@@ -214,7 +219,11 @@ impl<'m, 'v> Sweep<'m, 'v> {
         scr.removed.clear();
         scr.dest = (0, 0.0);
         let c = self.model.reward_sa(self.w, row);
-        let psi = if self.robust { self.model.psi(row) } else { 0.0 };
+        let psi = if self.robust {
+            self.model.psi(row)
+        } else {
+            0.0
+        };
         c + match self.model.kernel {
             Kernel::Dense(p) => self.dense_row(p, row, psi, scr, record),
             Kernel::Sparse {
@@ -265,7 +274,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
             Support::Nominal => *order
                 .iter()
                 .find(|&&j| p[j as usize] > 0.0)
-                .expect("a distribution has a positive entry") as usize,
+                .expect("a distribution has a positive entry")
+                as usize,
         };
         let eps = moved_mass(psi, p[dest]);
         value += eps * z(dest);
@@ -350,7 +360,10 @@ impl<'m, 'v> Sweep<'m, 'v> {
         take_from_top(
             eps,
             dest_pos,
-            scr.pos.iter().rev().map(|&k| (k as usize, vals[k as usize])),
+            scr.pos
+                .iter()
+                .rev()
+                .map(|&k| (k as usize, vals[k as usize])),
             |k, amount| {
                 value -= amount * z(k);
                 if record {
@@ -397,7 +410,11 @@ impl<'m, 'v> Sweep<'m, 'v> {
             } => {
                 let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
                 let cols = &indices[lo..hi];
-                out.extend(cols.iter().zip(&data[lo..hi]).map(|(&c, &x)| (c, weight * x)));
+                out.extend(
+                    cols.iter()
+                        .zip(&data[lo..hi])
+                        .map(|(&c, &x)| (c, weight * x)),
+                );
                 for &(j, amount) in &scr.removed {
                     let k = cols.binary_search(&j).expect("removed from a stored entry");
                     out[start + k].1 -= weight * amount;
@@ -452,7 +469,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 .into_par_iter()
                 .map_init(Scratch::default, |scr, s| {
                     let mut total = 0.0;
-                    policy.for_actions(s, a_n, |a, w| total += w * self.row(s * a_n + a, scr, false));
+                    policy.for_actions(s, a_n, |a, w| {
+                        total += w * self.row(s * a_n + a, scr, false)
+                    });
                     total
                 })
                 .collect()

@@ -8,18 +8,10 @@ use rayon::ThreadPool;
 
 /// Execution context: an optional thread pool (rayon's global pool when `None`) and an
 /// interrupt check called between sweeps.
+#[derive(Default)]
 pub struct Exec<'p> {
     pool: Option<&'p ThreadPool>,
     interrupted: Option<&'p (dyn Fn() -> bool + Sync)>,
-}
-
-impl Default for Exec<'_> {
-    fn default() -> Self {
-        Exec {
-            pool: None,
-            interrupted: None,
-        }
-    }
 }
 
 impl<'p> Exec<'p> {

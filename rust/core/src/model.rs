@@ -106,7 +106,10 @@ pub(crate) fn check_distribution(arg: &'static str, p: &[f64]) -> Result<()> {
 
 fn check_finite(arg: &'static str, x: &[f64]) -> Result<()> {
     match x.iter().position(|v| !v.is_finite()) {
-        Some(j) => Err(Error::invalid(arg, format!("entry {j} is not finite ({})", x[j]))),
+        Some(j) => Err(Error::invalid(
+            arg,
+            format!("entry {j} is not finite ({})", x[j]),
+        )),
         None => Ok(()),
     }
 }
@@ -169,7 +172,7 @@ impl<'a> Model<'a> {
         }
         match budget {
             Budget::Uniform(psi) => {
-                if !(psi >= 0.0) || !psi.is_finite() {
+                if !(psi.is_finite() && psi >= 0.0) {
                     return Err(Error::invalid(
                         "budget",
                         format!("expected a finite number >= 0, got {psi}"),
@@ -182,7 +185,11 @@ impl<'a> Model<'a> {
                 if let Some(j) = psi.iter().position(|&x| x < 0.0) {
                     return Err(Error::invalid(
                         "budget",
-                        format!("entry (s={}, a={}) is negative", j / n_actions, j % n_actions),
+                        format!(
+                            "entry (s={}, a={}) is negative",
+                            j / n_actions,
+                            j % n_actions
+                        ),
                     ));
                 }
             }
@@ -195,7 +202,11 @@ impl<'a> Model<'a> {
         let row_err = |row: usize, msg: String| {
             Error::invalid(
                 "P",
-                format!("row (s={}, a={}): {msg}", row / self.n_actions, row % self.n_actions),
+                format!(
+                    "row (s={}, a={}): {msg}",
+                    row / self.n_actions,
+                    row % self.n_actions
+                ),
             )
         };
         match self.kernel {

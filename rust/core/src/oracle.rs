@@ -77,14 +77,18 @@ fn validate_row(pbar: &[f64], z: &[f64], psi: f64, mask: Option<&[bool]>) -> Res
     if z.len() != pbar.len() {
         return Err(Error::invalid(
             "z",
-            format!("expected length {} (that of pbar), got {}", pbar.len(), z.len()),
+            format!(
+                "expected length {} (that of pbar), got {}",
+                pbar.len(),
+                z.len()
+            ),
         ));
     }
     crate::model::check_distribution("pbar", pbar)?;
     if let Some(j) = z.iter().position(|x| !x.is_finite()) {
         return Err(Error::invalid("z", format!("entry {j} is not finite")));
     }
-    if !(psi >= 0.0) || !psi.is_finite() {
+    if !(psi.is_finite() && psi >= 0.0) {
         return Err(Error::invalid(
             "budget",
             format!("expected a finite number >= 0, got {psi}"),

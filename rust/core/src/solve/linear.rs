@@ -84,7 +84,9 @@ fn gmres(k: &Csr, gamma: f64, b: &[f64], mut x: Vec<f64>, atol: f64) -> Vec<f64>
             for (i, vi) in basis.iter().enumerate() {
                 let hij = det_dot(&w, vi);
                 h[i][j] = hij;
-                w.par_iter_mut().zip(vi).for_each(|(wk, &vk)| *wk -= hij * vk);
+                w.par_iter_mut()
+                    .zip(vi)
+                    .for_each(|(wk, &vk)| *wk -= hij * vk);
             }
             let hnext = norm(&w);
             h[j + 1][j] = hnext;

@@ -47,7 +47,7 @@ impl Default for Options {
 
 impl Options {
     fn validate(&self) -> Result<()> {
-        if !(self.tol > 0.0) || !self.tol.is_finite() {
+        if !(self.tol.is_finite() && self.tol > 0.0) {
             return Err(Error::invalid(
                 "tol",
                 format!("expected a finite number > 0, got {}", self.tol),

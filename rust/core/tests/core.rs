@@ -1,0 +1,423 @@
+//! Core tests against independent references: brute force over a grid of the simplex, closed
+//! forms at the budget's edges, and a hand-written Gauss-Jordan solve for policy values.
+#![allow(clippy::needless_range_loop)]
+use rcmdp_core::oracle::worst_case_l1;
+use rcmdp_core::{
+    evaluate, solve, Budget, Error, Exec, Kernel, Method, Model, Options, Policy, Reward, Support,
+    Sweep, Weights,
+};
+
+/// splitmix64: a tiny deterministic generator for test data.
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn distribution(&mut self, n: usize, zero_prob: f64) -> Vec<f64> {
+        let mut p: Vec<f64> = (0..n)
+            .map(|_| {
+                if self.next() < zero_prob {
+                    0.0
+                } else {
+                    self.next()
+                }
+            })
+            .collect();
+        if p.iter().all(|&x| x == 0.0) {
+            p[0] = 1.0;
+        }
+        let s: f64 = p.iter().sum();
+        p.iter_mut().for_each(|x| *x /= s);
+        p
+    }
+}
+
+/// Minimum of p . z over a grid of the 3-simplex intersected with the ball.
+fn grid_min(pbar: &[f64], z: &[f64], psi: f64, steps: usize) -> f64 {
+    let mut best = f64::INFINITY;
+    for i in 0..=steps {
+        for j in 0..=steps - i {
+            let p = [
+                i as f64 / steps as f64,
+                j as f64 / steps as f64,
+                (steps - i - j) as f64 / steps as f64,
+            ];
+            let l1: f64 = p.iter().zip(pbar).map(|(a, b)| (a - b).abs()).sum();
+            if l1 <= psi + 1e-12 {
+                best = best.min(p.iter().zip(z).map(|(a, b)| a * b).sum());
+            }
+        }
+    }
+    best
+}
+
+#[test]
+fn oracle_matches_brute_force_on_three_states() {
+    let mut rng = Rng(1);
+    for _ in 0..300 {
+        // pbar on the grid too, so that the grid contains the exact optimum's neighbourhood.
+        let steps = 60;
+        let a = (rng.next() * steps as f64) as usize;
+        let b = (rng.next() * (steps - a) as f64) as usize;
+        let pbar = [
+            a as f64 / steps as f64,
+            b as f64 / steps as f64,
+            (steps - a - b) as f64 / steps as f64,
+        ];
+        let z: Vec<f64> = (0..3).map(|_| (rng.next() * 4.0).floor()).collect();
+        let psi = (rng.next() * 2.5 * steps as f64).floor() / steps as f64;
+        let (p, value) = worst_case_l1(&pbar, &z, psi, None).unwrap();
+        let l1: f64 = p.iter().zip(&pbar).map(|(x, y)| (x - y).abs()).sum();
+        assert!(l1 <= psi + 1e-12, "outside the ball: {l1} > {psi}");
+        assert!(p.iter().all(|&x| x >= -1e-15));
+        assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        // With pbar, psi on a 1/60 grid the optimum (a vertex) lies on the 1/120 grid.
+        let brute = grid_min(&pbar, &z, psi, 2 * steps);
+        assert!(
+            (value - brute).abs() < 1e-9,
+            "{value} vs brute force {brute}"
+        );
+    }
+}
+
+#[test]
+fn oracle_edges_of_the_budget() {
+    let mut rng = Rng(2);
+    for n in 1..8 {
+        let pbar = rng.distribution(n, 0.4);
+        let z: Vec<f64> = (0..n).map(|_| rng.next()).collect();
+        let nominal: f64 = pbar.iter().zip(&z).map(|(a, b)| a * b).sum();
+        assert!((worst_case_l1(&pbar, &z, 0.0, None).unwrap().1 - nominal).abs() < 1e-14);
+        let zmin = z.iter().cloned().fold(f64::INFINITY, f64::min);
+        for psi in [2.0, 3.5] {
+            assert!((worst_case_l1(&pbar, &z, psi, None).unwrap().1 - zmin).abs() < 1e-14);
+        }
+        // Mask = nominal support: at budget 2 the minimum over the support.
+        let mask: Vec<bool> = pbar.iter().map(|&x| x > 0.0).collect();
+        let smin = (0..n)
+            .filter(|&j| mask[j])
+            .map(|j| z[j])
+            .fold(f64::INFINITY, f64::min);
+        let (p, v) = worst_case_l1(&pbar, &z, 2.0, Some(&mask)).unwrap();
+        assert!((v - smin).abs() < 1e-14);
+        assert!(p.iter().zip(&mask).all(|(&x, &m)| m || x == 0.0));
+    }
+}
+
+#[test]
+fn oracle_rejects_bad_rows() {
+    let e = worst_case_l1(&[0.5, 0.6], &[0.0, 1.0], 0.1, None).unwrap_err();
+    assert!(matches!(e, Error::InvalidArgument { arg: "pbar", .. }));
+    let e = worst_case_l1(&[0.5, 0.5], &[0.0, f64::NAN], 0.1, None).unwrap_err();
+    assert!(matches!(e, Error::InvalidArgument { arg: "z", .. }));
+    let e = worst_case_l1(&[0.5, 0.5], &[0.0, 1.0], -0.1, None).unwrap_err();
+    assert!(matches!(e, Error::InvalidArgument { arg: "budget", .. }));
+    let e = worst_case_l1(&[0.5, 0.5], &[0.0, 1.0], 0.1, Some(&[true, false])).unwrap_err();
+    assert!(matches!(e, Error::InvalidArgument { arg: "support", .. }));
+}
+
+struct Data {
+    s: usize,
+    a: usize,
+    p: Vec<f64>,
+    r: Vec<f64>,
+}
+
+fn random_model(seed: u64, s: usize, a: usize, zero_prob: f64) -> Data {
+    let mut rng = Rng(seed);
+    let p = (0..s * a)
+        .flat_map(|_| rng.distribution(s, zero_prob))
+        .collect();
+    let r = (0..s * a).map(|_| rng.next()).collect();
+    Data { s, a, p, r }
+}
+
+fn dense<'a>(d: &'a Data, psi: f64, gamma: f64, support: Support) -> Model<'a> {
+    Model::new(
+        d.s,
+        d.a,
+        Kernel::Dense(&d.p),
+        Reward::StateAction(&d.r),
+        None,
+        Budget::Uniform(psi),
+        gamma,
+        support,
+    )
+    .unwrap()
+}
+
+/// Solves `(I - gamma P_pi) v = r_pi` by Gauss-Jordan with partial pivoting.
+fn policy_value(d: &Data, policy: &[u32], gamma: f64) -> Vec<f64> {
+    let n = d.s;
+    let mut m = vec![vec![0.0; n + 1]; n];
+    for s in 0..n {
+        let row = s * d.a + policy[s] as usize;
+        for t in 0..n {
+            m[s][t] = if s == t { 1.0 } else { 0.0 } - gamma * d.p[row * n + t];
+        }
+        m[s][n] = d.r[row];
+    }
+    for c in 0..n {
+        let piv = (c..n)
+            .max_by(|&i, &j| m[i][c].abs().total_cmp(&m[j][c].abs()))
+            .unwrap();
+        m.swap(c, piv);
+        for i in 0..n {
+            if i != c {
+                let f = m[i][c] / m[c][c];
+                for k in c..=n {
+                    m[i][k] -= f * m[c][k];
+                }
+            }
+        }
+    }
+    (0..n).map(|i| m[i][n] / m[i][i]).collect()
+}
+
+#[test]
+fn nominal_solutions_match_a_direct_solve() {
+    let d = random_model(3, 25, 3, 0.5);
+    let model = dense(&d, 0.0, 0.9, Support::Simplex);
+    let exec = Exec::default();
+    for method in [Method::ValueIteration, Method::PolicyIteration] {
+        let sol = solve(
+            &model,
+            Weights::reward(),
+            method,
+            Options {
+                tol: 1e-10,
+                max_iter: None,
+            },
+            &exec,
+        )
+        .unwrap();
+        assert!(sol.converged);
+        let exact = policy_value(&d, &sol.policy, 0.9);
+        let err = sol
+            .v
+            .iter()
+            .zip(&exact)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-9, "{method:?}: {err}");
+        // Optimality: no action improves on the direct solve's q by more than the tolerance.
+        let q = Sweep::new(model, Weights::reward(), &exact, &exec)
+            .unwrap()
+            .q_values(&exec);
+        for s in 0..d.s {
+            let best = q[s * d.a..(s + 1) * d.a]
+                .iter()
+                .cloned()
+                .fold(f64::MIN, f64::max);
+            assert!(best <= exact[s] + 1e-9);
+        }
+    }
+}
+
+#[test]
+fn robust_vi_and_pi_agree_and_evaluation_is_consistent() {
+    for (seed, support) in [(4, Support::Simplex), (5, Support::Nominal)] {
+        let d = random_model(seed, 40, 4, 0.6);
+        let model = dense(&d, 0.4, 0.95, support);
+        let exec = Exec::default();
+        let opts = Options {
+            tol: 1e-9,
+            max_iter: None,
+        };
+        let vi = solve(
+            &model,
+            Weights::reward(),
+            Method::ValueIteration,
+            opts,
+            &exec,
+        )
+        .unwrap();
+        let pi = solve(
+            &model,
+            Weights::reward(),
+            Method::PolicyIteration,
+            opts,
+            &exec,
+        )
+        .unwrap();
+        let gap =
+            vi.v.iter()
+                .zip(&pi.v)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+        assert!(gap < 2e-9, "vi vs pi: {gap}");
+        let ev = evaluate(
+            &model,
+            Weights::reward(),
+            &Policy::Deterministic(&pi.policy),
+            opts,
+            &exec,
+        )
+        .unwrap();
+        let gap =
+            ev.v.iter()
+                .zip(&pi.v)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+        assert!(gap < 2e-9, "evaluate(optimal) vs v*: {gap}");
+        // Robust never exceeds nominal.
+        let nominal = policy_value(&d, &pi.policy, 0.95);
+        assert!(ev.v.iter().zip(&nominal).all(|(a, b)| *a <= b + 1e-9));
+    }
+}
+
+#[test]
+fn sparse_equals_dense() {
+    let d = random_model(6, 30, 3, 0.7);
+    let (mut indptr, mut indices, mut data) = (vec![0u64], vec![], vec![]);
+    for row in d.p.chunks_exact(d.s) {
+        for (j, &x) in row.iter().enumerate() {
+            if x > 0.0 {
+                indices.push(j as u32);
+                data.push(x);
+            }
+        }
+        indptr.push(indices.len() as u64);
+    }
+    let exec = Exec::default();
+    let opts = Options {
+        tol: 1e-10,
+        max_iter: None,
+    };
+    for support in [Support::Simplex, Support::Nominal] {
+        let m_dense = dense(&d, 0.3, 0.9, support);
+        let m_sparse = Model::new(
+            d.s,
+            d.a,
+            Kernel::Sparse {
+                indptr: &indptr,
+                indices: &indices,
+                data: &data,
+            },
+            Reward::StateAction(&d.r),
+            None,
+            Budget::Uniform(0.3),
+            0.9,
+            support,
+        )
+        .unwrap();
+        let a = solve(
+            &m_dense,
+            Weights::reward(),
+            Method::ValueIteration,
+            opts,
+            &exec,
+        )
+        .unwrap();
+        let b = solve(
+            &m_sparse,
+            Weights::reward(),
+            Method::ValueIteration,
+            opts,
+            &exec,
+        )
+        .unwrap();
+        let gap =
+            a.v.iter()
+                .zip(&b.v)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max);
+        assert!(gap < 1e-12, "{support:?}: {gap}");
+    }
+}
+
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    let d = random_model(7, 300, 4, 0.9);
+    let model = dense(&d, 0.2, 0.95, Support::Simplex);
+    let opts = Options {
+        tol: 1e-8,
+        max_iter: None,
+    };
+    let run = |threads: usize, method: Method| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let exec = Exec::new(Some(&pool), None);
+        solve(&model, Weights::reward(), method, opts, &exec)
+            .unwrap()
+            .v
+    };
+    for method in [Method::ValueIteration, Method::PolicyIteration] {
+        assert_eq!(run(1, method), run(2, method));
+        assert_eq!(run(1, method), run(3, method));
+    }
+}
+
+#[test]
+fn model_validation_names_the_argument() {
+    let d = random_model(8, 3, 2, 0.0);
+    let arg = |res: Result<Model<'_>, Error>| match res.unwrap_err() {
+        Error::InvalidArgument { arg, .. } => arg,
+        e => panic!("{e:?}"),
+    };
+    let mut bad_p = d.p.clone();
+    bad_p[0] += 0.01;
+    let make = |p: &[f64], r: &[f64], psi: f64, gamma: f64| {
+        arg(Model::new(
+            3,
+            2,
+            Kernel::Dense(p),
+            Reward::StateAction(r),
+            None,
+            Budget::Uniform(psi),
+            gamma,
+            Support::Simplex,
+        ))
+    };
+    assert_eq!(make(&bad_p, &d.r, 0.1, 0.9), "P");
+    assert_eq!(make(&d.p[1..], &d.r, 0.1, 0.9), "P");
+    assert_eq!(make(&d.p, &d.r[1..], 0.1, 0.9), "r");
+    assert_eq!(make(&d.p, &d.r, -0.1, 0.9), "budget");
+    assert_eq!(make(&d.p, &d.r, f64::NAN, 0.9), "budget");
+    assert_eq!(make(&d.p, &d.r, 0.1, 1.0), "gamma");
+    let mut nan_r = d.r.clone();
+    nan_r[2] = f64::INFINITY;
+    assert_eq!(make(&d.p, &nan_r, 0.1, 0.9), "r");
+}
+
+#[test]
+fn max_iter_reports_non_convergence() {
+    let d = random_model(9, 20, 2, 0.3);
+    let model = dense(&d, 0.2, 0.99, Support::Simplex);
+    let sol = solve(
+        &model,
+        Weights::reward(),
+        Method::ValueIteration,
+        Options {
+            tol: 1e-12,
+            max_iter: Some(3),
+        },
+        &Exec::default(),
+    )
+    .unwrap();
+    assert!(!sol.converged);
+    assert_eq!(sol.iterations, 3);
+    assert!(sol.residual > 1e-12);
+}
+
+#[test]
+fn interrupt_stops_a_solve() {
+    let d = random_model(10, 20, 2, 0.3);
+    let model = dense(&d, 0.2, 0.999, Support::Simplex);
+    let stop = || true;
+    let exec = Exec::new(None, Some(&stop));
+    let res = solve(
+        &model,
+        Weights::reward(),
+        Method::ValueIteration,
+        Options::default(),
+        &exec,
+    );
+    assert_eq!(res.unwrap_err(), Error::Interrupted);
+}

@@ -219,9 +219,14 @@ impl Model {
     ) -> PyResult<Self> {
         let (budget_scalar, budget) = match budget.extract::<f64>() {
             Ok(x) => (x, None),
-            Err(_) => (0.0, Some(budget.extract::<Py<PyArray1<f64>>>().map_err(|_| {
-                PyTypeError::new_err("budget: expected a float or a float64 array of shape (S, A)")
-            })?)),
+            Err(_) => (
+                0.0,
+                Some(budget.extract::<Py<PyArray1<f64>>>().map_err(|_| {
+                    PyTypeError::new_err(
+                        "budget: expected a float or a float64 array of shape (S, A)",
+                    )
+                })?),
+            ),
         };
         let model = Model {
             n_states,
@@ -244,7 +249,14 @@ impl Model {
         // Full validation, without the GIL: O(nnz) over the arrays.
         py.detach(|| {
             core::Model::new(
-                m.n_states, m.n_actions, m.kernel, m.r, m.d, m.budget, m.gamma, m.support,
+                m.n_states,
+                m.n_actions,
+                m.kernel,
+                m.r,
+                m.d,
+                m.budget,
+                m.gamma,
+                m.support,
             )
         })
         .map_err(to_py_err)?;
@@ -371,7 +383,12 @@ impl Model {
                 "policy: expected uint32 actions (S,) or float64 probabilities (S*A,)",
             ));
         };
-        Ok((eval.v.into_pyarray(py), eval.iterations, eval.residual, eval.converged))
+        Ok((
+            eval.v.into_pyarray(py),
+            eval.iterations,
+            eval.residual,
+            eval.converged,
+        ))
     }
 }
 

@@ -1,0 +1,101 @@
+"""Shared random-model generators for the rcmdp test-suite (fixed seeds everywhere)."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+sys.path.insert(0, os.path.dirname(__file__))
+
+
+def random_kernel(rng, S, A, density=1.0):
+    """Random (S, A, S) stochastic kernel; each entry kept with prob `density` (at least one
+    nonzero per row), rows renormalised."""
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    if density < 1.0:
+        keep = rng.random((S, A, S)) < density
+        forced = rng.integers(0, S, size=(S, A))
+        keep[np.arange(S)[:, None], np.arange(A)[None, :], forced] = True
+        P = np.where(keep, P, 0.0)
+        # make sure a kept entry is not (numerically) zero
+        P = np.where(keep, np.maximum(P, 1e-3), 0.0)
+        P /= P.sum(axis=2, keepdims=True)
+    return P
+
+
+def random_budget(rng, S, A, kind="mixed"):
+    """Scalar or (S, A) budgets including the edge values 0, 2 and > 2."""
+    if kind == "scalar":
+        return float(rng.uniform(0.0, 2.0))
+    choices = np.array([0.0, 1e-12, 0.05, 2.0, 3.0])
+    psi = rng.uniform(0.0, 2.0, size=(S, A))
+    pick = rng.random((S, A)) < 0.4
+    psi[pick] = rng.choice(choices, size=int(pick.sum()))
+    return psi
+
+
+def random_model(rng, S, A, *, density=1.0, reward="sa", with_d=True, budget="mixed"):
+    P = random_kernel(rng, S, A, density)
+    shape = (S, A) if reward == "sa" else (S, A, S)
+    r = rng.uniform(-1.0, 1.0, size=shape)
+    d = rng.uniform(-1.0, 1.0, size=shape) if with_d else None
+    psi = random_budget(rng, S, A, budget)
+    p0 = rng.dirichlet(np.ones(S))
+    return {"P": P, "r": r, "d": d, "budget": psi, "p0": p0}
+
+
+def flat(P):
+    S, A, _ = P.shape
+    return P.reshape(S * A, S)
+
+
+def to_sparse(P, fmt="csr_array"):
+    """Dense (S, A, S) -> scipy sparse (S*A, S) in the requested container/format. The
+    pattern is exactly the nonzeros of P."""
+    M = flat(P)
+    return {
+        "csr_array": sp.csr_array,
+        "csr_matrix": sp.csr_matrix,
+        "coo_array": sp.coo_array,
+        "coo_matrix": sp.coo_matrix,
+        "csc_array": sp.csc_array,
+        "csc_matrix": sp.csc_matrix,
+    }[fmt](M)
+
+
+def sparse_like(Psp, R):
+    """A csr matrix with exactly the pattern of csr `Psp` holding R (S, A, S) on it."""
+    Psp = sp.csr_array(Psp)
+    S = Psp.shape[1]
+    Rf = np.asarray(R).reshape(-1, S)
+    rows = np.repeat(np.arange(Psp.shape[0]), np.diff(Psp.indptr))
+    data = Rf[rows, Psp.indices]
+    return sp.csr_array((data, Psp.indices.copy(), Psp.indptr.copy()), shape=Psp.shape)
+
+
+def pattern_dense(Psp, S, A):
+    """Boolean (S, A, S) array of the STORED entries of a sparse matrix."""
+    Psp = sp.csr_array(Psp)
+    M = np.zeros((S * A, S), dtype=bool)
+    rows = np.repeat(np.arange(Psp.shape[0]), np.diff(Psp.indptr))
+    M[rows, Psp.indices] = True
+    return M.reshape(S, A, S)
+
+
+def dense_reward(r, lam=0.0, d=None):
+    if d is None:
+        return np.asarray(r, float)
+    return np.asarray(r, float) + lam * np.asarray(d, float)
+
+
+def ref_mask(P, support):
+    return None if support == "simplex" else (P > 0)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)

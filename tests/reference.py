@@ -1,0 +1,437 @@
+"""Independent reference implementations used ONLY by the test-suite.
+
+Nothing here re-implements the library's greedy worst-case rule.  Everything is
+computed either with linear programmes solved by HiGHS (scipy.optimize.linprog),
+with plain numpy linear algebra, or by brute-force enumeration:
+
+* ``lp_worst_case``          one inner problem  min{p.z : p in simplex, |p - pbar|_1 <= psi}
+                             (split-variable L1 formulation, optional support mask).
+* ``lp_worst_case_batch``    many independent inner problems solved as ONE block-diagonal
+                             LP (the blocks do not interact, so the joint optimum is the
+                             optimum of every block).
+* ``vertex_worst_case``      brute-force vertex enumeration of the same polytope, written
+                             with the exponential description |p - pbar|_1 <= psi  <=>
+                             s.(p - pbar) <= psi for all sign vectors s (tiny n only); used
+                             to cross-check the LP reference itself.
+* ``lp_robust_q``            robust q-values of a whole model, every (s, a) row by LP.
+* ``lp_robust_vi``           robust value iteration with the LP-based Bellman operator.
+* ``lp_robust_pi``           robust policy iteration with exact one-LP policy evaluation
+                             (fast exact v*, returned with its LP Bellman residual).
+* ``lp_robust_policy_value`` exact robust value of a (deterministic or randomised) policy
+                             as ONE LP: max 1.v s.t. v <= T_pi v, where the inner minimum of
+                             T_pi is replaced by its LP dual (so T_pi v >= v is linear).
+* ``brute_force_robust_optimum``  componentwise max over all deterministic policies of
+                             ``lp_robust_policy_value`` (s,a-rectangular => this is v*).
+* ``numpy_nominal_vi`` / ``numpy_policy_value``  plain nominal MDP references.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linprog
+
+HIGHS_OPTIONS = {
+    "primal_feasibility_tolerance": 1e-10,
+    "dual_feasibility_tolerance": 1e-10,
+}
+
+
+def _linprog(c, **kw):
+    res = linprog(c, method="highs", options=HIGHS_OPTIONS, **kw)
+    if res.status != 0:
+        raise RuntimeError(f"reference LP failed: {res.message}")
+    return res
+
+
+# ---------------------------------------------------------------------------
+# The inner problem
+# ---------------------------------------------------------------------------
+
+
+class BlockLP:
+    """K independent problems min{p_k.z_k : p_k in simplex, |p_k-pbar_k|_1 <= psi_k,
+    p_k = 0 off mask_k} assembled as ONE block-diagonal LP (the blocks share no variable,
+    so the joint optimum restricted to a block is that block's optimum).  The constraint
+    matrices depend only on (pbar, psi, mask) and are built once; ``solve(z)`` may be called
+    with many objectives.
+
+    Split-variable formulation, x = [p (K n), t (K n)]:
+        p - t <= pbar,  -p - t <= -pbar,  sum_i t_ki <= psi_k,  sum_i p_ki = 1,
+        0 <= p <= (1 on mask, 0 off mask),  t >= 0.
+    """
+
+    def __init__(self, pbar, psi, mask=None):
+        pbar = np.asarray(pbar, dtype=np.float64)
+        K, n = pbar.shape
+        psi = np.broadcast_to(np.asarray(psi, dtype=np.float64), (K,))
+        if mask is None:
+            mask = np.ones((K, n), dtype=bool)
+        mask = np.asarray(mask, dtype=bool)
+        N = K * n
+        eye = sp.identity(N, format="csr")
+        blocks = sp.kron(sp.identity(K), np.ones((1, n)), format="csr")
+        self.A_ub = sp.vstack(
+            [
+                sp.hstack([eye, -eye]),
+                sp.hstack([-eye, -eye]),
+                sp.hstack([sp.csr_matrix((K, N)), blocks]),
+            ],
+            format="csr",
+        )
+        self.b_ub = np.concatenate([pbar.ravel(), -pbar.ravel(), psi])
+        self.A_eq = sp.hstack([blocks, sp.csr_matrix((K, N))], format="csr")
+        self.b_eq = np.ones(K)
+        ub_p = np.where(mask.ravel(), 1.0, 0.0)
+        self.bounds = np.column_stack([np.zeros(2 * N), np.concatenate([ub_p, np.full(N, np.inf)])])
+        self.K, self.n, self.N = K, n, N
+
+    def solve(self, z):
+        z = np.asarray(z, dtype=np.float64).reshape(self.K, self.n)
+        c = np.concatenate([z.ravel(), np.zeros(self.N)])
+        res = _linprog(
+            c, A_ub=self.A_ub, b_ub=self.b_ub, A_eq=self.A_eq, b_eq=self.b_eq, bounds=self.bounds
+        )
+        p = res.x[: self.N].reshape(self.K, self.n)
+        return p, np.einsum("kn,kn->k", p, z)
+
+
+def lp_worst_case_batch(pbar, z, psi, mask=None):
+    """Solve K independent inner problems (see ``BlockLP``).
+
+    pbar, z: (K, n); psi: (K,) or scalar; mask: (K, n) bool or None.
+    Returns (p (K, n), values (K,)) with values = sum(p * z) from the LP primal.
+    """
+    pbar = np.asarray(pbar, dtype=np.float64)
+    z = np.asarray(z, dtype=np.float64)
+    if pbar.ndim == 1:
+        p, val = lp_worst_case_batch(
+            pbar[None],
+            z[None],
+            np.atleast_1d(psi),
+            None if mask is None else np.asarray(mask)[None],
+        )
+        return p[0], val[0]
+    return BlockLP(pbar, psi, mask).solve(z)
+
+
+def lp_worst_case(pbar, z, psi, mask=None):
+    """One inner problem; returns (p, value)."""
+    return lp_worst_case_batch(np.asarray(pbar, float), np.asarray(z, float), psi, mask)
+
+
+def vertex_worst_case(pbar, z, psi, mask=None):
+    """Brute force: enumerate every vertex of
+    {p : p_i >= 0, p_i = 0 off mask, sum p = 1, s.(p - pbar) <= psi for all s in {-1,1}^n}
+    and return the smallest p.z.  Exponential; use n <= 4."""
+    pbar = np.asarray(pbar, float)
+    z = np.asarray(z, float)
+    n = len(pbar)
+    mask = np.ones(n, bool) if mask is None else np.asarray(mask, bool)
+    rows, rhs = [], []
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = -1.0
+        rows.append(e)
+        rhs.append(0.0)
+        if not mask[i]:
+            rows.append(-e)
+            rhs.append(0.0)
+    for s in itertools.product((-1.0, 1.0), repeat=n):
+        s = np.array(s)
+        rows.append(s)
+        rhs.append(psi + s @ pbar)
+    G = np.array(rows)
+    h = np.array(rhs)
+    best = np.inf
+    best_p = None
+    ones = np.ones((1, n))
+    for act in itertools.combinations(range(len(G)), n - 1):
+        M = np.vstack([ones, G[list(act)]])
+        if abs(np.linalg.det(M)) < 1e-12:
+            continue
+        p = np.linalg.solve(M, np.concatenate([[1.0], h[list(act)]]))
+        if np.all(G @ p <= h + 1e-10):
+            val = p @ z
+            if val < best:
+                best, best_p = val, p
+    return best_p, best
+
+
+# ---------------------------------------------------------------------------
+# Whole-model references (dense arrays)
+# ---------------------------------------------------------------------------
+
+
+def _expand(P, R, psi, mask):
+    S, A, _ = P.shape
+    R = np.asarray(R, float)
+    psi = np.broadcast_to(np.asarray(psi, float), (S, A))
+    if mask is None:
+        mask = np.ones((S, A, S), bool)
+    return R, psi, np.asarray(mask, bool)
+
+
+class LPBellman:
+    """The robust Bellman machinery of one model, every (s, a) row solved by LP.
+
+    P: (S, A, S) dense nominal; R: (S, A) or (S, A, S) reward; psi scalar or (S, A);
+    mask: (S, A, S) bool (None = simplex: nature may use any state).
+    """
+
+    def __init__(self, P, R, gamma, psi, mask=None):
+        P = np.asarray(P, float)
+        self.S, self.A, _ = P.shape
+        self.P = P
+        self.R, self.psi, self.mask = _expand(P, R, psi, mask)
+        self.gamma = float(gamma)
+        S, A = self.S, self.A
+        self.lp = BlockLP(P.reshape(S * A, S), self.psi.ravel(), self.mask.reshape(S * A, S))
+
+    def q(self, v, return_kernel=False):
+        S, A = self.S, self.A
+        v = np.asarray(v, float)
+        if self.R.ndim == 2:
+            z = np.broadcast_to(self.gamma * v, (S, A, S))
+            offset = self.R
+        else:
+            z = self.R + self.gamma * v[None, None, :]
+            offset = np.zeros((S, A))
+        p, vals = self.lp.solve(z)
+        q = offset + vals.reshape(S, A)
+        if return_kernel:
+            return q, p.reshape(S, A, S)
+        return q
+
+    def vi(self, tol=1e-11, max_iter=100000, v0=None):
+        v = np.zeros(self.S) if v0 is None else np.asarray(v0, float)
+        g = self.gamma
+        for _ in range(max_iter):
+            q = self.q(v)
+            v_new = q.max(axis=1)
+            delta = np.max(np.abs(v_new - v))
+            v = v_new
+            if g == 0 or delta * g / (1 - g) <= tol:
+                return v, q
+        raise RuntimeError("lp robust VI did not converge")
+
+    def evaluate_iter(self, policy, tol=1e-12):
+        pi = policy_matrix(policy, self.S, self.A)
+        v = np.zeros(self.S)
+        g = self.gamma
+        while True:
+            v_new = np.einsum("sa,sa->s", pi, self.q(v))
+            delta = np.max(np.abs(v_new - v))
+            v = v_new
+            if g == 0 or delta * g / (1 - g) <= tol:
+                return v
+
+    def evaluate(self, policy):
+        return lp_robust_policy_value(self.P, self.R, self.gamma, self.psi, policy, self.mask)
+
+    def pi(self, max_iter=200):
+        """Robust policy iteration with EXACT (one-LP) robust evaluation.  Stops when the
+        policy is greedy w.r.t. its own value; returns (v, policy, bellman_residual) where
+        bellman_residual = |max_a q(v) - v|_inf (so |v - v*| <= residual / (1 - gamma))."""
+        pol = self.q(np.zeros(self.S)).argmax(axis=1)
+        for _ in range(max_iter):
+            v = self.evaluate(pol)
+            q = self.q(v)
+            best = q.max(axis=1)
+            # keep the current action unless another one is clearly better (avoids cycling
+            # between tied actions because of LP round-off)
+            cur = q[np.arange(self.S), pol]
+            new = np.where(best > cur + 1e-10, q.argmax(axis=1), pol)
+            if np.array_equal(new, pol):
+                return v, pol, float(np.max(np.abs(best - v)))
+            pol = new
+        raise RuntimeError("lp robust PI did not converge")
+
+
+def lp_robust_q(P, R, gamma, psi, v, mask=None, return_kernel=False):
+    """Robust q-values q[s,a] = min_{p in ball(s,a)} sum_s' p(s') (R(s,a,s') + gamma v(s'))
+    (for (S, A) rewards: R(s,a) + gamma min_p p.v), every row by LP."""
+    return LPBellman(P, R, gamma, psi, mask).q(v, return_kernel)
+
+
+def lp_robust_vi(P, R, gamma, psi, mask=None, tol=1e-11, max_iter=100000):
+    """Robust VI with the LP Bellman operator; small models only.  Returns (v, q)."""
+    return LPBellman(P, R, gamma, psi, mask).vi(tol, max_iter)
+
+
+def lp_robust_pi(P, R, gamma, psi, mask=None):
+    """Robust PI with exact LP evaluation.  Returns (v*, policy, bellman_residual)."""
+    return LPBellman(P, R, gamma, psi, mask).pi()
+
+
+def policy_matrix(policy, S, A):
+    policy = np.asarray(policy)
+    if policy.ndim == 1:
+        pi = np.zeros((S, A))
+        pi[np.arange(S), policy] = 1.0
+        return pi
+    return np.asarray(policy, float)
+
+
+def lp_robust_policy_value(P, R, gamma, psi, policy, mask=None):
+    """Exact robust value of a policy (deterministic (S,) or randomised (S, A)) by ONE LP.
+
+    v_pi is the largest v with v <= T_pi v, where
+      (T_pi v)(s) = sum_a pi(a|s) g_sa(v),
+      g_sa(v) = min_{p in ball(s,a)} p.(R_sa + gamma v)   [+ R(s,a) for (S,A) rewards].
+    By LP duality of the inner problem (split formulation, multipliers alpha, beta >= 0 for
+    +-(p - pbar) <= t, kappa >= 0 for sum t <= psi, mu free for sum p = 1):
+      g(c) = max { mu + (beta - alpha).pbar - kappa psi :
+                   c_i + alpha_i - beta_i - mu >= 0 (i in mask),  kappa - alpha_i - beta_i >= 0 }.
+    So "w_sa <= g_sa(v)" is linear in (v, w, alpha, beta, kappa, mu) and
+    max 1.v s.t. v(s) <= sum_a pi(a|s) (w_sa + R(s,a)) is a single LP whose optimum is v_pi.
+    """
+    P = np.asarray(P, float)
+    S, A, _ = P.shape
+    R, psi, mask = _expand(P, R, psi, mask)
+    pi = policy_matrix(policy, S, A)
+    if R.ndim == 2:
+        Rsas = np.zeros((S, A, S))
+        Rsa = R
+    else:
+        Rsas = R
+        Rsa = np.zeros((S, A))
+    # variable layout: v (S) | for each row k=(s,a): alpha (S), beta (S), kappa, mu, w
+    blk = 2 * S + 3
+    nvar = S + S * A * blk
+    rows, cols, vals, b = [], [], [], []
+    r_i = 0
+
+    def add(entries, rhs):
+        nonlocal r_i
+        for j, x in entries:
+            rows.append(r_i)
+            cols.append(j)
+            vals.append(x)
+        b.append(rhs)
+        r_i += 1
+
+    for s in range(S):
+        for a in range(A):
+            k = s * A + a
+            o = S + k * blk
+            al, be, ka, mu, w = o, o + S, o + 2 * S, o + 2 * S + 1, o + 2 * S + 2
+            # w - mu - (beta - alpha).pbar + kappa psi <= 0
+            ent = [(w, 1.0), (mu, -1.0), (ka, psi[s, a])]
+            for i in range(S):
+                if P[s, a, i] != 0.0:
+                    ent += [(be + i, -P[s, a, i]), (al + i, P[s, a, i])]
+            add(ent, 0.0)
+            for i in range(S):
+                # -(gamma v_i + alpha_i - beta_i - mu) <= Rsas_i  (i in mask)
+                if mask[s, a, i]:
+                    add([(i, -gamma), (al + i, -1.0), (be + i, 1.0), (mu, 1.0)], Rsas[s, a, i])
+                # alpha_i + beta_i - kappa <= 0
+                add([(al + i, 1.0), (be + i, 1.0), (ka, -1.0)], 0.0)
+    for s in range(S):
+        # v_s - sum_a pi(a|s) w_sa <= sum_a pi(a|s) Rsa
+        ent = [(s, 1.0)]
+        for a in range(A):
+            if pi[s, a] != 0.0:
+                ent.append((S + (s * A + a) * blk + 2 * S + 2, -pi[s, a]))
+        add(ent, float(pi[s] @ Rsa[s]))
+    A_ub = sp.csr_matrix((vals, (rows, cols)), shape=(r_i, nvar))
+    bounds = [(None, None)] * S
+    for _ in range(S * A):
+        bounds += [(0, None)] * (2 * S + 1) + [(None, None), (None, None)]
+    c = np.zeros(nvar)
+    c[:S] = -1.0
+    res = _linprog(c, A_ub=A_ub, b_ub=np.array(b), bounds=bounds)
+    return res.x[:S]
+
+
+def lp_robust_policy_value_iter(P, R, gamma, psi, policy, mask=None, tol=1e-12):
+    """Robust policy evaluation by iterating T_pi with the LP inner problem (cross-check)."""
+    return LPBellman(P, R, gamma, psi, mask).evaluate_iter(policy, tol)
+
+
+def brute_force_robust_optimum(P, R, gamma, psi, mask=None):
+    """v* = componentwise max over all A**S deterministic policies of their exact robust
+    values (valid for s,a-rectangular sets).  Returns (v*, list of optimal policies)."""
+    S, A, _ = P.shape
+    best = None
+    values = {}
+    for pol in itertools.product(range(A), repeat=S):
+        val = lp_robust_policy_value(P, R, gamma, psi, np.array(pol), mask)
+        values[pol] = val
+        best = val if best is None else np.maximum(best, val)
+    return best, values
+
+
+# ---------------------------------------------------------------------------
+# Nominal references
+# ---------------------------------------------------------------------------
+
+
+def _expected_reward(P, R):
+    R = np.asarray(R, float)
+    if R.ndim == 3:
+        return np.einsum("sat,sat->sa", P, R)
+    return R
+
+
+def numpy_policy_value(P, R, gamma, policy):
+    """Nominal value of a deterministic or randomised policy by a linear solve."""
+    P = np.asarray(P, float)
+    S, A, _ = P.shape
+    pi = policy_matrix(policy, S, A)
+    r_pi = np.einsum("sa,sa->s", pi, _expected_reward(P, R))
+    P_pi = np.einsum("sa,sat->st", pi, P)
+    return np.linalg.solve(np.eye(S) - gamma * P_pi, r_pi)
+
+
+def numpy_nominal_vi(P, R, gamma, tol=1e-13, max_iter=1_000_000):
+    """Plain nominal value iteration (finished by an exact evaluation of the greedy policy
+    once the greedy policy is stable).  Returns (v, policy)."""
+    P = np.asarray(P, float)
+    Rsa = _expected_reward(P, R)
+    S = P.shape[0]
+    v = np.zeros(S)
+    for _ in range(max_iter):
+        q = Rsa + gamma * P @ v
+        v_new = q.max(axis=1)
+        delta = np.max(np.abs(v_new - v))
+        v = v_new
+        if gamma == 0 or delta * gamma / (1 - gamma) <= tol:
+            break
+    q = Rsa + gamma * P @ v
+    return v, q.argmax(axis=1)
+
+
+def simplex_budget_policy_value(R, gamma, policy):
+    """Closed form for budget >= 2 in simplex mode with (S, A) rewards: nature sends every
+    transition to argmin v, so v = r_pi + gamma * m with m = min(v) = min(r_pi) / (1 - gamma)."""
+    R = np.asarray(R, float)
+    S, A = R.shape
+    pi = policy_matrix(policy, S, A)
+    r_pi = np.einsum("sa,sa->s", pi, R)
+    return r_pi + gamma * r_pi.min() / (1.0 - gamma)
+
+
+def simplex_budget_optimum(R, gamma):
+    """v* for budget >= 2 in simplex mode with (S, A) rewards."""
+    best = np.asarray(R, float).max(axis=1)
+    return best + gamma * best.min() / (1.0 - gamma)
+
+
+def hoeffding_reference(counts, delta):
+    """psi[s,a] = min(2, sqrt(2/n log(S A 2^S / delta))), 2 where n = 0, with the log
+    expanded as log(S) + log(A) + S log 2 - log(delta) (plain math.log per entry)."""
+    import math
+
+    counts = np.asarray(counts)
+    S, A, _ = counts.shape
+    L = math.log(S) + math.log(A) + S * math.log(2.0) - math.log(delta)
+    out = np.empty((S, A))
+    for s in range(S):
+        for a in range(A):
+            n = int(counts[s, a].sum())
+            out[s, a] = 2.0 if n == 0 else min(2.0, math.sqrt(2.0 / n * L))
+    return out

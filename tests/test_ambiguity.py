@@ -4,8 +4,9 @@ import math
 
 import numpy as np
 import pytest
-import rcmdp
 from reference import hoeffding_reference
+
+import rcmdp
 
 # the library warns when pairs are left with the uninformative budget 2; expected here
 pytestmark = pytest.mark.filterwarnings("ignore:hoeffding_budget:UserWarning")

@@ -4,9 +4,10 @@ import re
 
 import numpy as np
 import pytest
-import rcmdp
 import scipy.sparse as sp
 from conftest import random_model, sparse_like, to_sparse
+
+import rcmdp
 
 S, A, GAMMA = 3, 2, 0.9
 

@@ -4,7 +4,6 @@ import itertools
 
 import numpy as np
 import pytest
-import rcmdp
 import scipy.sparse as sp
 from conftest import (
     pattern_dense,
@@ -14,6 +13,8 @@ from conftest import (
     to_sparse,
 )
 from reference import lp_robust_q
+
+import rcmdp
 
 GAMMA = 0.9
 
@@ -270,3 +271,20 @@ def test_single_state_models():
         sol = model.solve(tol=1e-12)
         assert abs(sol.v[0] - 4.0) <= 1e-12 and sol.policy[0] == 2
         assert np.max(np.abs(model.q(np.array([1.0])) - (r + 0.5))) <= 1e-15
+
+
+@pytest.mark.parametrize("support", ["simplex", "nominal"])
+@pytest.mark.parametrize("sparse", [False, True])
+def test_bellman_sweep_is_max_of_lp_q(support, sparse):
+    rng = np.random.default_rng(77)
+    S, A = 6, 3
+    m = random_model(rng, S, A, density=0.6)
+    P = to_sparse(m["P"]) if sparse else m["P"]
+    model = rcmdp.RCMDP(P, m["r"], GAMMA, m["budget"], d=m["d"], support=support)
+    lam = 0.4
+    v = rng.normal(scale=2.0, size=S)
+    q_ref = lp_robust_q(m["P"], _lagr(m, lam), GAMMA, m["budget"], v, ref_mask(m["P"], support))
+    tv, policy = model.bellman(v, lam)
+    assert np.max(np.abs(tv - q_ref.max(axis=1))) <= 1e-9 * _scale(m["r"], v)
+    assert policy.shape == (S,)
+    assert np.all(q_ref[np.arange(S), policy] >= q_ref.max(axis=1) - 1e-9)

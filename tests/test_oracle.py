@@ -2,10 +2,11 @@
 
 import numpy as np
 import pytest
-import rcmdp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from reference import lp_worst_case, lp_worst_case_batch, vertex_worst_case
+
+import rcmdp
 
 N_PER_SIZE = 300  # x 8 sizes = 2400 random instances per mask mode
 

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-import rcmdp
 import scipy.sparse as sp
 from conftest import random_kernel, random_model, ref_mask, sparse_like, to_sparse
 from reference import (
@@ -17,6 +16,8 @@ from reference import (
     simplex_budget_optimum,
     simplex_budget_policy_value,
 )
+
+import rcmdp
 
 REF_ERR = 1e-9  # accuracy allowance for the LP references
 

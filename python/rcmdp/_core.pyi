@@ -33,6 +33,9 @@ class Model:
     def q(
         self, v: npt.NDArray[np.float64], w_r: float, w_d: float, threads: int | None = None
     ) -> npt.NDArray[np.float64]: ...
+    def bellman(
+        self, v: npt.NDArray[np.float64], w_r: float, w_d: float, threads: int | None = None
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.uint32]]: ...
     def worst_case(
         self, v: npt.NDArray[np.float64], w_r: float, w_d: float, threads: int | None = None
     ) -> tuple[npt.NDArray[np.uint64], npt.NDArray[np.uint32], npt.NDArray[np.float64]]: ...

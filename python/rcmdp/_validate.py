@@ -25,7 +25,9 @@ def float_array(x, name: str, shape: tuple | None = None, ndim: tuple | None = N
         except (TypeError, ValueError) as exc:
             raise TypeError(f"{name}: expected an array of float64 numbers ({exc})") from None
     if ndim is not None and x.ndim not in ndim:
-        raise ValueError(f"{name}: expected {' or '.join(f'{d}-D' for d in ndim)}, got shape {x.shape}")
+        raise ValueError(
+            f"{name}: expected {' or '.join(f'{d}-D' for d in ndim)}, got shape {x.shape}"
+        )
     if shape is not None and x.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {x.shape}")
     return np.ascontiguousarray(x)

@@ -54,9 +54,7 @@ def hoeffding_budget(counts, delta: float) -> np.ndarray:
     if not (0.0 < float(delta) < 1.0):
         raise ValueError(f"delta: expected 0 < delta < 1, got {delta}")
     n, n_states, n_actions = _visit_counts(counts)
-    log_term = (
-        math.log(n_states) + math.log(n_actions) + n_states * math.log(2.0) - math.log(delta)
-    )
+    log_term = math.log(n_states) + math.log(n_actions) + n_states * math.log(2.0) - math.log(delta)
     with np.errstate(divide="ignore"):
         psi = np.sqrt(2.0 * log_term / n)
     psi = np.minimum(np.where(n > 0, psi, MAX_BUDGET), MAX_BUDGET)

@@ -38,7 +38,7 @@ def demo(args) -> int:
         ]
         print(f"{name:<10}" + "".join(f"{x:>{w}.2f}" for x, w in zip(row, (18, 14, 14))))
     print(f"(two solves in {elapsed:.3f} s; the robust return is a lower bound on the true one")
-    print(f" with probability >= 1 - delta)")
+    print(" with probability >= 1 - delta)")
     return 0
 
 

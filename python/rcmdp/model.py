@@ -86,7 +86,9 @@ def _kernel(P):
         data = np.ascontiguousarray(csr.data)
         return n_states, n_rows // n_states, data, indptr, indices, csr
     if hasattr(P, "dtype") and not isinstance(P, np.ndarray):
-        raise TypeError(f"P: expected a numpy array or a scipy.sparse matrix, got {type(P).__name__}")
+        raise TypeError(
+            f"P: expected a numpy array or a scipy.sparse matrix, got {type(P).__name__}"
+        )
     dense = float_array(P, "P", ndim=(3,))
     n_states, n_actions, n_next = dense.shape
     if n_states == 0 or n_actions == 0 or n_next != n_states:
@@ -136,7 +138,9 @@ def _budget(budget, n_states: int, n_actions: int):
     if arr.ndim == 0:
         return _budget(float(arr), n_states, n_actions)
     if arr.shape != (n_states, n_actions):
-        raise ValueError(f"budget: expected a float or shape ({n_states}, {n_actions}), got {arr.shape}")
+        raise ValueError(
+            f"budget: expected a float or shape ({n_states}, {n_actions}), got {arr.shape}"
+        )
     check_finite(arr, "budget")
     if np.any(arr < 0):
         s, a = np.argwhere(arr < 0)[0]
@@ -180,9 +184,7 @@ class RCMDP:
         self.budget = _budget(budget, n_states, n_actions)
         self.beta = real_scalar(beta, "beta")
         self.p0 = (
-            np.full(n_states, 1.0 / n_states)
-            if p0 is None
-            else distribution(p0, "p0", n_states)
+            np.full(n_states, 1.0 / n_states) if p0 is None else distribution(p0, "p0", n_states)
         )
         self._model = _core.Model(
             n_states, n_actions, data, indptr, indices, r_flat, r_kind, d_flat, d_kind,
@@ -328,6 +330,16 @@ class RCMDP:
         w_r, w_d = self._weights(lam, reward)
         q = self._model.q(self._value(v), w_r, w_d, threads_value(threads))
         return q.reshape(self.n_states, self.n_actions)
+
+    def bellman(self, v, lam=0.0, reward="lagrangian", threads=None):
+        """One robust Bellman optimality sweep: ``(T v, greedy policy)``, both (S,).
+
+        ``(T v)(s) = max_a q(s, a)`` with :meth:`q`'s robust q-values (paper, eq.
+        "rcmdp_bellman_optimality"); the policy is the first maximiser.
+        """
+        w_r, w_d = self._weights(lam, reward)
+        tv, policy = self._model.bellman(self._value(v), w_r, w_d, threads_value(threads))
+        return tv, policy.astype(np.int64)
 
     def worst_case(self, v, lam=0.0, reward="lagrangian", threads=None):
         """The worst-case kernel against ``v`` for ``r + lam * d``, in P's layout.

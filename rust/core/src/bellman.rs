@@ -126,6 +126,7 @@ impl Csr {
 pub struct Scratch {
     order: Vec<u32>,
     pos: Vec<u32>,
+    keys: Vec<u64>,
     /// Filled by [`Sweep::row`] when asked to record: mass taken, as (state, amount).
     removed: Vec<(u32, f64)>,
     /// The state that received mass, and how much.
@@ -320,20 +321,44 @@ impl<'m, 'v> Sweep<'m, 'v> {
         if psi == 0.0 {
             return value;
         }
-        // Positions of the row sorted by z ascending (ties by state index).
-        scr.pos.clear();
-        scr.pos.extend(0..cols.len() as u32);
-        if self.per_row_sort {
+        // Keys whose order is that of z (ties by state index), the position in the low bits.
+        scr.keys.clear();
+        let sorted = if self.per_row_sort {
+            scr.pos.clear();
+            scr.pos.extend(0..cols.len() as u32);
             scr.pos.sort_unstable_by(|&i, &j| {
                 z(i as usize)
                     .total_cmp(&z(j as usize))
                     .then(cols[i as usize].cmp(&cols[j as usize]))
             });
+            let pos = &scr.pos;
+            scr.keys.extend(
+                pos.iter()
+                    .enumerate()
+                    .map(|(i, &k)| ((i as u64) << 32) | k as u64),
+            );
+            true
         } else {
-            scr.pos
-                .sort_unstable_by_key(|&k| self.rank[cols[k as usize] as usize]);
+            // (rank in the shared order, position) packed in one integer.
+            scr.keys.extend(
+                cols.iter()
+                    .enumerate()
+                    .map(|(k, &c)| ((self.rank[c as usize] as u64) << 32) | k as u64),
+            );
+            false
+        };
+        // Short rows (the common sparse case) pick maxima by linear scans: the greedy walk
+        // usually stops after one or two states, which beats sorting the row.
+        let scan = !sorted && scr.keys.len() <= 16;
+        if !sorted && !scan {
+            scr.keys.sort_unstable();
         }
-        let first = scr.pos[0] as usize;
+        let min_key = if scan {
+            *scr.keys.iter().min().expect("rows are not empty")
+        } else {
+            scr.keys[0]
+        };
+        let first = min_key as u32 as usize;
         // The destination: a stored position, or (simplex support) a state off the pattern.
         let (dest_pos, dest_state, dest_mass, dest_z) = match self.model.support {
             Support::Nominal => (first, cols[first], vals[first], z(first)),
@@ -357,20 +382,23 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let eps = moved_mass(psi, dest_mass);
         value += eps * dest_z;
         let removed = &mut scr.removed;
-        take_from_top(
-            eps,
-            dest_pos,
-            scr.pos
-                .iter()
-                .rev()
-                .map(|&k| (k as usize, vals[k as usize])),
-            |k, amount| {
-                value -= amount * z(k);
-                if record {
-                    removed.push((cols[k], amount));
-                }
-            },
-        );
+        let keys = &mut scr.keys;
+        let top_down = std::iter::from_fn(move || {
+            let key = if scan {
+                let (i, _) = keys.iter().enumerate().max_by_key(|e| *e.1)?;
+                keys.swap_remove(i)
+            } else {
+                keys.pop()?
+            };
+            let k = key as u32 as usize;
+            Some((k, vals[k]))
+        });
+        take_from_top(eps, dest_pos, top_down, |k, amount| {
+            value -= amount * z(k);
+            if record {
+                removed.push((cols[k], amount));
+            }
+        });
         if record {
             scr.dest = (dest_state, eps);
         }

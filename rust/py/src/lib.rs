@@ -284,6 +284,26 @@ impl Model {
         Ok(q.into_pyarray(py))
     }
 
+    /// One robust Bellman optimality sweep: `(T v, greedy policy)`.
+    #[pyo3(signature = (v, w_r, w_d, threads=None))]
+    fn bellman<'py>(
+        &self,
+        py: Python<'py>,
+        v: PyReadonlyArray1<'py, f64>,
+        w_r: f64,
+        w_d: f64,
+        threads: Option<usize>,
+    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<u32>>)> {
+        let views = self.views(py);
+        let m = self.core(&views)?;
+        let v = slice(&v, "v")?;
+        check_v(v, self.n_states)?;
+        let (tv, policy) = run_detached(py, threads, |exec| {
+            Ok(core::Sweep::new(m, Weights { w_r, w_d }, v, exec)?.optimality(exec))
+        })?;
+        Ok((tv.into_pyarray(py), policy.into_pyarray(py)))
+    }
+
     /// Worst-case kernel against `v`: CSR `(indptr, indices, data)` of shape `(S*A, S)`.
     #[pyo3(signature = (v, w_r, w_d, threads=None))]
     #[allow(clippy::type_complexity)]

@@ -1,0 +1,254 @@
+"""End-to-end benchmarks of rcmdp against numpy, pymdptoolbox and mdpsolver, side by side.
+
+    pip install ".[bench]"          # pymdptoolbox 4.0b3, mdpsolver 0.10.2
+    python benches/bench_python.py  # all sections; --only sweep,grid,sparse,threads
+
+Every comparison runs in this one process, back to back, so that ratios are meaningful on a
+noisy shared machine; each timing is the median of several repeats (one for long solves).
+Accuracy is checked, not assumed: every solver's value is compared with a certified reference
+(``||v - v*||_inf``), and a peer that misses 1e-6 is reported as such.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+import rcmdp
+from rcmdp.domains import navigation
+
+ACCURACY = 1e-6
+
+
+def timed(f, repeat=1):
+    times, out = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = f()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def random_sparse(S, A, nnz, seed):
+    """Rows of `nnz` distinct random next states with random probabilities."""
+    rng = np.random.default_rng(seed)
+    rows = S * A
+    cols = np.empty((rows, nnz), dtype=np.int32)
+    for lo in range(0, rows, 65536):
+        hi = min(rows, lo + 65536)
+        # distinct columns per row: sample with a sort-based trick
+        c = rng.integers(0, S, size=(hi - lo, nnz * 2))
+        c.sort(axis=1)
+        for k in range(hi - lo):
+            u = np.unique(c[k])
+            while u.size < nnz:
+                u = np.unique(np.r_[u, rng.integers(0, S, nnz)])
+            cols[lo + k] = np.sort(rng.permutation(u)[:nnz])
+    data = rng.random((rows, nnz))
+    data /= data.sum(axis=1, keepdims=True)
+    P = sp.csr_array(
+        (data.ravel(), cols.ravel(), np.arange(0, rows * nnz + 1, nnz)), shape=(rows, S)
+    )
+    r = rng.random((S, A))
+    return P, r
+
+
+# -- 1. one sweep: robust (budget 0.1) vs numpy's nominal sweep ------------------------------
+def bench_sweep(results):
+    S, A, gamma = 2000, 8, 0.95
+    rng = np.random.default_rng(1)
+    P = rng.random((S, A, S))
+    P /= P.sum(axis=2, keepdims=True)
+    R = rng.random((S, A))
+    v = rng.random(S)
+    model = rcmdp.RCMDP(P, R, gamma, 0.1)
+    nominal = model.with_budget(0.0)
+    P2, Rf = P.reshape(S * A, S), R.reshape(-1)
+
+    def numpy_sweep():
+        return (Rf + gamma * (P2 @ v)).reshape(S, A).max(axis=1)
+
+    numpy_sweep(), model.bellman(v)  # warm up
+    t_np, _ = timed(numpy_sweep, 30)
+    t_ours, _ = timed(lambda: model.bellman(v), 30)
+    t_nom, _ = timed(lambda: nominal.bellman(v), 30)
+    results["sweep"] = dict(S=S, A=A, numpy_nominal_s=t_np, rcmdp_robust_s=t_ours,
+                            rcmdp_nominal_s=t_nom, ratio_robust_to_numpy=t_ours / t_np)  # fmt: skip
+    print(f"[sweep] dense S={S} A={A}: numpy nominal {t_np * 1e3:.2f} ms, rcmdp robust(0.1) "
+          f"{t_ours * 1e3:.2f} ms (ratio {t_ours / t_np:.2f}), rcmdp nominal {t_nom * 1e3:.2f} ms")  # fmt: skip
+
+
+# -- 2. end to end on a slow-mixing grid ------------------------------------------------------
+def _mdptoolbox_inputs(model):
+    S, A = model.n_states, model.n_actions
+    P = model.P
+    return [sp.csr_matrix(P[np.arange(S) * A + a]) for a in range(A)], np.asarray(model.r)
+
+
+def _mdpsolver_inputs(model):
+    S, A = model.n_states, model.n_actions
+    ip, ix, dt = model.P.indptr, model.P.indices, model.P.data
+    probs = [[dt[ip[s * A + a] : ip[s * A + a + 1]].tolist() for a in range(A)] for s in range(S)]
+    cols = [[ix[ip[s * A + a] : ip[s * A + a + 1]].tolist() for a in range(A)] for s in range(S)]
+    return probs, cols, np.asarray(model.r).tolist()
+
+
+def bench_grid(results, n):
+    import mdpsolver
+    import mdptoolbox.mdp as mdp
+
+    # pymdptoolbox's input check turns each sparse matrix into a dense S x S temporary (75 GiB
+    # here); we skip that check, which does not change its solvers.
+    mdp._util.check = lambda P, R: None
+    robust = navigation(n=n, gamma=0.99, budget=0.1)
+    nominal = robust.with_budget(0.0)
+    S = nominal.n_states
+    out = dict(states=S, actions=4, gamma=0.99, nnz=int(nominal.P.nnz))
+    ref_nom = nominal.solve(method="pi", tol=1e-10)
+    ref_rob = robust.solve(method="pi", tol=1e-10)
+    assert ref_nom.converged and ref_rob.converged
+
+    def err(v, ref):
+        return float(np.max(np.abs(np.asarray(v) - ref.v)))
+
+    rows = []
+
+    def record(name, seconds, v, ref, note=""):
+        e = err(v, ref)
+        rows.append(dict(solver=name, seconds=seconds, error=e, ok=e <= ACCURACY, note=note))
+        print(f"[grid] {name:<40} {seconds:8.2f} s   err {e:.1e} {note}", flush=True)
+
+    for method in ("vi", "pi"):
+        t, sol = timed(lambda m=method: nominal.solve(method=m, tol=ACCURACY))
+        record(f"rcmdp nominal {method}", t, sol.v, ref_nom)
+    for method in ("vi", "pi"):
+        t, sol = timed(lambda m=method: robust.solve(method=m, tol=ACCURACY))
+        record(f"rcmdp robust(0.1) {method}", t, sol.v, ref_rob)
+
+    P_tb, R_tb = _mdptoolbox_inputs(nominal)
+    # pymdptoolbox VI stops on the span of successive differences; epsilon is chosen small
+    # enough that its value reaches 1e-6 of v* on this problem (checked below).
+    for eps in (1e-4, 1e-6):
+
+        def run_vi(eps=eps):
+            vi = mdp.ValueIteration(P_tb, R_tb, 0.99, epsilon=eps, max_iter=100_000)
+            vi.run()
+            return vi
+
+        t, vi = timed(run_vi)
+        record(f"pymdptoolbox ValueIteration eps={eps:g}", t, vi.V, ref_nom, f"({vi.iter} it)")
+        if err(vi.V, ref_nom) <= ACCURACY:
+            break
+
+    def run_pim():
+        pim = mdp.PolicyIterationModified(P_tb, R_tb, 0.99, epsilon=1e-6, max_iter=100_000)
+        pim.run()
+        return pim
+
+    t, pim = timed(run_pim)
+    record("pymdptoolbox PolicyIterationModified", t, pim.V, ref_nom, f"({pim.iter} it)")
+
+    t_conv, (probs, cols, rew) = timed(lambda: _mdpsolver_inputs(nominal))
+    for tol in (1e-4, 1e-6, 1e-8):
+
+        def run_mdpsolver(tol=tol):
+            m = mdpsolver.model()
+            m.mdp(discount=0.99, rewards=rew, tranMatProbs=probs, tranMatColumns=cols)
+            m.solve(algorithm="mpi", tolerance=tol, parallel=True)
+            return m
+
+        t, m = timed(run_mdpsolver)
+        record(f"mdpsolver mpi tol={tol:g} (+ list conversion)", t + t_conv,
+               m.getValueVector(), ref_nom, f"(conversion {t_conv:.2f} s)")  # fmt: skip
+        if err(m.getValueVector(), ref_nom) <= ACCURACY:
+            break
+    out["rows"] = rows
+    results["grid"] = out
+
+
+# -- 3. large random sparse: time and peak memory, in a fresh process ------------------------
+def bench_sparse_child(S, A, nnz, threads):
+    P, r = random_sparse(S, A, nnz, seed=3)
+    model = rcmdp.RCMDP(P, r, 0.99, 0.1)
+    model_bytes = P.data.nbytes + P.indices.nbytes + P.indptr.nbytes + r.nbytes
+    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    t, sol = timed(lambda: model.solve(method="pi", tol=1e-6, threads=threads))
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    t_vi, sol_vi = timed(lambda: model.solve(method="vi", tol=1e-6, threads=threads))
+    print(json.dumps(dict(S=S, A=A, nnz_per_row=nnz, pi_s=t, pi_iterations=sol.iterations,
+                          pi_residual=sol.residual, vi_s=t_vi, vi_iterations=sol_vi.iterations,
+                          vi_pi_gap=float(np.abs(sol.v - sol_vi.v).max()),
+                          model_bytes=model_bytes, rss_before_solve=base, rss_peak=peak)))  # fmt: skip
+
+
+def bench_sparse(results, S=100_000, A=4, nnz=10):
+    cmd = [sys.executable, __file__, "--child-sparse", f"{S},{A},{nnz}"]
+    out = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+    extra = out["rss_peak"] - out["rss_before_solve"]
+    out["solve_extra_over_model"] = extra / out["model_bytes"]
+    results["sparse"] = out
+    print(f"[sparse] S={S} A={A} nnz/row={nnz}: pi {out['pi_s']:.2f} s ({out['pi_iterations']} it), "
+          f"vi {out['vi_s']:.2f} s; model arrays {out['model_bytes'] / 2**20:.0f} MiB, solve's "
+          f"extra peak RSS {extra / 2**20:.0f} MiB ({out['solve_extra_over_model']:.2f}x)")  # fmt: skip
+
+
+# -- 4. threads: 1 vs 2 -------------------------------------------------------------------------
+def bench_threads(results):
+    P, r = random_sparse(100_000, 4, 10, seed=4)
+    model = rcmdp.RCMDP(P, r, 0.99, 0.1)
+    v = np.random.default_rng(0).random(model.n_states)
+    out = {}
+    for name, f in (
+        ("robust sweep", lambda th: model.bellman(v, threads=th)),
+        ("robust vi solve", lambda th: model.solve(method="vi", tol=1e-6, threads=th)),
+        ("robust pi solve", lambda th: model.solve(method="pi", tol=1e-6, threads=th)),
+    ):
+        repeat = 15 if name == "robust sweep" else 3
+        f(1), f(2)
+        t1, a = timed(lambda f=f: f(1), repeat)
+        t2, b = timed(lambda f=f: f(2), repeat)
+        same = np.array_equal(a[0], b[0]) if isinstance(a, tuple) else np.array_equal(a.v, b.v)
+        out[name] = dict(t1=t1, t2=t2, speedup=t1 / t2, identical=bool(same))
+        print(f"[threads] {name:<16} 1 thread {t1:.3f} s, 2 threads {t2:.3f} s: "
+              f"speed-up {t1 / t2:.2f}, identical results: {same}")  # fmt: skip
+    results["threads"] = out
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--only", default="sweep,grid,sparse,threads")
+    parser.add_argument("--grid-n", type=int, default=316, help="grid side (316: ~1e5 states)")
+    parser.add_argument("--json", default="benches/out/bench_python.json")
+    parser.add_argument("--child-sparse", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child_sparse:
+        S, A, nnz = map(int, args.child_sparse.split(","))
+        return bench_sparse_child(S, A, nnz, None)
+    print(f"rcmdp {rcmdp.__version__}, numpy {np.__version__}, {os.cpu_count()} cores, "
+          f"rcmdp threads {rcmdp.get_num_threads()}")  # fmt: skip
+    results = {}
+    sections = args.only.split(",")
+    if "sweep" in sections:
+        bench_sweep(results)
+    if "grid" in sections:
+        bench_grid(results, args.grid_n)
+    if "sparse" in sections:
+        bench_sparse(results)
+    if "threads" in sections:
+        bench_threads(results)
+    os.makedirs(os.path.dirname(args.json), exist_ok=True)
+    with open(args.json, "w") as f:
+        json.dump(results, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -139,11 +139,24 @@ pub struct Sweep<'m, 'v> {
     pub w: Weights,
     pub v: &'v [f64],
     robust: bool,
+    /// The weighted reward has a per-transition part.
+    trans: bool,
     per_row_sort: bool,
     /// States sorted by `(v, index)` ascending (empty for a nominal model).
     order: Vec<u32>,
     /// `rank[s]` = position of `s` in `order` (sparse kernels only).
     rank: Vec<u32>,
+}
+
+/// Maps `x` to an integer with the order of `f64::total_cmp`.
+#[inline]
+fn ordered_bits(x: f64) -> u64 {
+    let b = x.to_bits();
+    if b >> 63 == 1 {
+        !b
+    } else {
+        b | (1 << 63)
+    }
 }
 
 /// Dot product with eight accumulators so that it vectorises; fixed order, so deterministic.
@@ -186,15 +199,21 @@ impl<'m, 'v> Sweep<'m, 'v> {
         }
         model.check_weights(w)?;
         let robust = !model.is_nominal();
-        let per_row_sort = robust && model.depends_on_next_state(w);
+        let trans = model.depends_on_next_state(w);
+        let per_row_sort = robust && trans;
         let mut order = Vec::new();
         let mut rank = Vec::new();
         if robust {
-            order = (0..model.n_states as u32).collect();
-            exec.run(|| {
-                order.par_sort_unstable_by(|&i, &j| {
-                    v[i as usize].total_cmp(&v[j as usize]).then(i.cmp(&j))
-                })
+            // Sorting (key, index) pairs in place beats an indirect comparator on v; the keys
+            // order like `f64::total_cmp` and the index breaks ties, so the order is unique.
+            order = exec.run(|| {
+                let mut keyed: Vec<(u64, u32)> = v
+                    .par_iter()
+                    .enumerate()
+                    .map(|(i, &x)| (ordered_bits(x), i as u32))
+                    .collect();
+                keyed.par_sort_unstable();
+                keyed.into_par_iter().map(|(_, i)| i).collect()
             });
             if matches!(model.kernel, Kernel::Sparse { .. }) {
                 rank = vec![0; model.n_states];
@@ -208,6 +227,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             w,
             v,
             robust,
+            trans,
             per_row_sort,
             order,
             rank,
@@ -217,9 +237,32 @@ impl<'m, 'v> Sweep<'m, 'v> {
     /// The robust q-value of row `row = s*A + a`: `r'_sa + min_p p . (r'_sas' + gamma v)`.
     /// With `record`, `scr.dest` and `scr.removed` describe the minimiser's change to `pbar`.
     pub fn row(&self, row: usize, scr: &mut Scratch, record: bool) -> f64 {
+        // Cleared first: callers that record read these even on the nominal fast path.
         scr.removed.clear();
         scr.dest = (0, 0.0);
         let c = self.model.reward_sa(self.w, row);
+        if !self.robust && !self.trans {
+            // Nominal fast path: the expectation of gamma v under pbar, nothing to record.
+            let g = self.model.gamma;
+            return c + g * match self.model.kernel {
+                Kernel::Dense(p) => {
+                    let n = self.model.n_states;
+                    dot(&p[row * n..(row + 1) * n], self.v)
+                }
+                Kernel::Sparse {
+                    indptr,
+                    indices,
+                    data,
+                } => {
+                    let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
+                    indices[lo..hi]
+                        .iter()
+                        .zip(&data[lo..hi])
+                        .map(|(&c, &p)| p * self.v[c as usize])
+                        .sum::<f64>()
+                }
+            };
+        }
         let psi = if self.robust {
             self.model.psi(row)
         } else {
@@ -243,7 +286,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let base = row * n;
         let p = &p[base..base + n];
         let g = self.model.gamma;
-        let trans = self.model.depends_on_next_state(self.w);
+        let trans = self.trans;
         let t = |j: usize| {
             if trans {
                 self.model.reward_trans(self.w, base + j)
@@ -308,7 +351,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         record: bool,
     ) -> f64 {
         let g = self.model.gamma;
-        let trans = self.model.depends_on_next_state(self.w);
+        let trans = self.trans;
         let z = |k: usize| {
             let t = if trans {
                 self.model.reward_trans(self.w, lo + k)

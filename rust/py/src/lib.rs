@@ -1,5 +1,7 @@
 //! Thin PyO3 binding of `rcmdp-core`: array conversion, error mapping, the GIL released
 //! around every kernel, a thread pool we own, Ctrl-C between sweeps. No algorithm lives here.
+// Python functions return tuples of arrays; naming each tuple type would only obscure them.
+#![allow(clippy::type_complexity)]
 use numpy::{IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1};
 use pyo3::exceptions::{PyKeyboardInterrupt, PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -306,7 +308,6 @@ impl Model {
 
     /// Worst-case kernel against `v`: CSR `(indptr, indices, data)` of shape `(S*A, S)`.
     #[pyo3(signature = (v, w_r, w_d, threads=None))]
-    #[allow(clippy::type_complexity)]
     fn worst_case<'py>(
         &self,
         py: Python<'py>,
@@ -335,7 +336,7 @@ impl Model {
 
     /// Robust optimal solution: `(v, policy, q, iterations, residual, converged)`.
     #[pyo3(signature = (w_r, w_d, tol, method, max_iter=None, threads=None))]
-    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    #[allow(clippy::too_many_arguments)]
     fn solve<'py>(
         &self,
         py: Python<'py>,
@@ -373,7 +374,7 @@ impl Model {
     /// Robust value of a policy: `(v, iterations, residual, converged)`. `policy` is a uint32
     /// array of actions `(S,)` or a flat float64 `(S*A,)` array of probabilities.
     #[pyo3(signature = (policy, w_r, w_d, tol, max_iter=None, threads=None))]
-    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    #[allow(clippy::too_many_arguments)]
     fn evaluate<'py>(
         &self,
         py: Python<'py>,

@@ -6,6 +6,7 @@
 //! stopped when `||b - A x||_2 <= (1 - gamma) * tol`, which bounds `||x - x*||_inf <= tol`
 //! because `||A^{-1}||_inf <= 1 / (1 - gamma)`.
 use crate::bellman::Csr;
+use crate::error::Result;
 use crate::exec::{det_dot, Exec};
 use faer::linalg::solvers::Solve;
 use faer::Mat;
@@ -23,12 +24,24 @@ pub(crate) fn solve_evaluation(
     x0: Vec<f64>,
     tol: f64,
     exec: &Exec<'_>,
-) -> Vec<f64> {
+) -> Result<Vec<f64>> {
     if k.n_rows <= DENSE_LU_MAX {
-        dense_lu(k, gamma, b)
-    } else {
-        exec.run(|| gmres(k, gamma, b, x0, (1.0 - gamma) * tol))
+        return Ok(dense_lu(k, gamma, b));
     }
+    // Each restart cycle runs in the pool; between cycles the caller's thread polls for an
+    // interrupt.
+    let atol = (1.0 - gamma) * tol;
+    let mut x = x0;
+    let mut matvecs = 0;
+    while matvecs < MAX_MATVECS {
+        exec.check()?;
+        let (done, used) = exec.run(|| gmres_cycle(k, gamma, b, &mut x, atol));
+        matvecs += used;
+        if done {
+            break;
+        }
+    }
+    Ok(x)
 }
 
 fn dense_lu(k: &Csr, gamma: f64, b: &[f64]) -> Vec<f64> {
@@ -58,67 +71,65 @@ fn norm(x: &[f64]) -> f64 {
     det_dot(x, x).sqrt()
 }
 
-/// Restarted GMRES(m) with modified Gram-Schmidt and Givens rotations.
-fn gmres(k: &Csr, gamma: f64, b: &[f64], mut x: Vec<f64>, atol: f64) -> Vec<f64> {
+/// One GMRES(m) cycle (modified Gram-Schmidt, Givens rotations) from `x`, updated in place.
+/// Returns (converged, matrix-vector products used).
+fn gmres_cycle(k: &Csr, gamma: f64, b: &[f64], x: &mut [f64], atol: f64) -> (bool, usize) {
     let n = b.len();
     let mut r = vec![0.0; n];
+    apply(k, gamma, x, &mut r);
+    r.par_iter_mut().zip(b).for_each(|(ri, &bi)| *ri = bi - *ri);
+    let beta = norm(&r);
+    if beta <= atol || !beta.is_finite() {
+        return (true, 1);
+    }
     let mut w = vec![0.0; n];
-    let mut matvecs = 0;
-    while matvecs < MAX_MATVECS {
-        apply(k, gamma, &x, &mut r);
-        matvecs += 1;
-        r.par_iter_mut().zip(b).for_each(|(ri, &bi)| *ri = bi - *ri);
-        let beta = norm(&r);
-        if beta <= atol || !beta.is_finite() {
+    let mut basis: Vec<Vec<f64>> = vec![r.iter().map(|x| x / beta).collect()];
+    let mut h = vec![vec![0.0; RESTART]; RESTART + 1];
+    let (mut cs, mut sn) = (vec![0.0; RESTART], vec![0.0; RESTART]);
+    let mut g = vec![0.0; RESTART + 1];
+    g[0] = beta;
+    let mut used = 0;
+    let mut converged = false;
+    for j in 0..RESTART {
+        apply(k, gamma, &basis[j], &mut w);
+        for (i, vi) in basis.iter().enumerate() {
+            let hij = det_dot(&w, vi);
+            h[i][j] = hij;
+            w.par_iter_mut()
+                .zip(vi)
+                .for_each(|(wk, &vk)| *wk -= hij * vk);
+        }
+        let hnext = norm(&w);
+        h[j + 1][j] = hnext;
+        for i in 0..j {
+            let t = cs[i] * h[i][j] + sn[i] * h[i + 1][j];
+            h[i + 1][j] = -sn[i] * h[i][j] + cs[i] * h[i + 1][j];
+            h[i][j] = t;
+        }
+        let rho = h[j][j].hypot(h[j + 1][j]);
+        cs[j] = h[j][j] / rho;
+        sn[j] = h[j + 1][j] / rho;
+        h[j][j] = rho;
+        h[j + 1][j] = 0.0;
+        g[j + 1] = -sn[j] * g[j];
+        g[j] *= cs[j];
+        used = j + 1;
+        if g[j + 1].abs() <= atol || hnext == 0.0 {
+            converged = true;
             break;
         }
-        let mut basis: Vec<Vec<f64>> = vec![r.iter().map(|x| x / beta).collect()];
-        let mut h = vec![vec![0.0; RESTART]; RESTART + 1];
-        let (mut cs, mut sn) = (vec![0.0; RESTART], vec![0.0; RESTART]);
-        let mut g = vec![0.0; RESTART + 1];
-        g[0] = beta;
-        let mut used = 0;
-        for j in 0..RESTART {
-            apply(k, gamma, &basis[j], &mut w);
-            matvecs += 1;
-            for (i, vi) in basis.iter().enumerate() {
-                let hij = det_dot(&w, vi);
-                h[i][j] = hij;
-                w.par_iter_mut()
-                    .zip(vi)
-                    .for_each(|(wk, &vk)| *wk -= hij * vk);
-            }
-            let hnext = norm(&w);
-            h[j + 1][j] = hnext;
-            for i in 0..j {
-                let t = cs[i] * h[i][j] + sn[i] * h[i + 1][j];
-                h[i + 1][j] = -sn[i] * h[i][j] + cs[i] * h[i + 1][j];
-                h[i][j] = t;
-            }
-            let rho = h[j][j].hypot(h[j + 1][j]);
-            cs[j] = h[j][j] / rho;
-            sn[j] = h[j + 1][j] / rho;
-            h[j][j] = rho;
-            h[j + 1][j] = 0.0;
-            g[j + 1] = -sn[j] * g[j];
-            g[j] *= cs[j];
-            used = j + 1;
-            if g[j + 1].abs() <= atol || hnext == 0.0 || matvecs >= MAX_MATVECS {
-                break;
-            }
-            basis.push(w.iter().map(|x| x / hnext).collect());
-        }
-        // Back-substitution for the least-squares coefficients, then x += V y.
-        let mut y = vec![0.0; used];
-        for i in (0..used).rev() {
-            let s: f64 = (i + 1..used).map(|l| h[i][l] * y[l]).sum();
-            y[i] = (g[i] - s) / h[i][i];
-        }
-        x.par_iter_mut().enumerate().for_each(|(idx, xi)| {
-            for (l, yl) in y.iter().enumerate() {
-                *xi += yl * basis[l][idx];
-            }
-        });
+        basis.push(w.iter().map(|x| x / hnext).collect());
     }
-    x
+    // Back-substitution for the least-squares coefficients, then x += V y.
+    let mut y = vec![0.0; used];
+    for i in (0..used).rev() {
+        let s: f64 = (i + 1..used).map(|l| h[i][l] * y[l]).sum();
+        y[i] = (g[i] - s) / h[i][i];
+    }
+    x.par_iter_mut().enumerate().for_each(|(idx, xi)| {
+        for (l, yl) in y.iter().enumerate() {
+            *xi += yl * basis[l][idx];
+        }
+    });
+    (converged, used + 1)
 }

@@ -45,7 +45,7 @@ pub fn evaluate_policy(
         let mut ku = vec![0.0; u.len()];
         exec.run(|| k.matvec(&u, &mut ku));
         let r_k: Vec<f64> = tu.iter().zip(&ku).map(|(t, x)| t - gamma * x).collect();
-        u = solve_evaluation(&k, gamma, &r_k, tu, 0.01 * tol.min(bound), exec);
+        u = solve_evaluation(&k, gamma, &r_k, tu, 0.01 * tol.min(bound), exec)?;
     }
     unreachable!("max_iter >= 1 was validated")
 }

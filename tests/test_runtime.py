@@ -1,0 +1,109 @@
+"""Process-level behaviour: Ctrl-C during a long solve, thread pools across fork(), threads."""
+
+import multiprocessing as mp
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import rcmdp
+
+LONG_SOLVE = textwrap.dedent(
+    """
+    import sys, time
+    import numpy as np
+    import rcmdp
+    rng = np.random.default_rng(0)
+    S, A = 400, 4
+    P = rng.random((S, A, S)); P /= P.sum(axis=2, keepdims=True)
+    model = rcmdp.RCMDP(P, rng.random((S, A)), 0.999999, 0.1)
+    print("ready", flush=True)
+    t0 = time.perf_counter()
+    try:
+        model.solve(method="{method}", tol=1e-300, max_iter=10**9)
+    except KeyboardInterrupt:
+        print("interrupted", flush=True)
+        # The process is still usable afterwards.
+        sol = model.solve(tol=1e-6)
+        print("usable", sol.converged, flush=True)
+        sys.exit(0)
+    sys.exit(3)
+    """
+)
+
+
+@pytest.mark.parametrize("method", ["vi", "pi"])
+def test_sigint_stops_a_long_solve_quickly(method):
+    proc = subprocess.Popen(
+        [sys.executable, "-c", LONG_SOLVE.format(method=method)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout.readline().strip() == "ready"
+    time.sleep(1.0)  # well inside the solve, which would run for hours
+    sent = time.perf_counter()
+    proc.send_signal(signal.SIGINT)
+    line = proc.stdout.readline().strip()
+    latency = time.perf_counter() - sent
+    rest = proc.communicate(timeout=60)[0]
+    assert line == "interrupted"
+    assert latency < 1.0, f"took {latency:.2f} s to stop"
+    assert "usable True" in rest
+    assert proc.returncode == 0
+
+
+def _small_model(seed=0, S=60, A=3):
+    rng = np.random.default_rng(seed)
+    P = rng.random((S, A, S)) ** 3
+    P /= P.sum(axis=2, keepdims=True)
+    return rcmdp.RCMDP(P, rng.random((S, A)), 0.95, 0.2)
+
+
+def _solve_in_child(queue):
+    queue.put(_small_model().solve(tol=1e-10).v)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork()")
+def test_forked_child_can_solve_after_the_parent_used_the_pool():
+    expected = _small_model().solve(tol=1e-10).v  # parent starts its thread pool first
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_solve_in_child, args=(queue,))
+    child.start()
+    got = queue.get(timeout=60)
+    child.join(timeout=60)
+    assert child.exitcode == 0
+    np.testing.assert_array_equal(got, expected)
+
+
+def test_python_threads_calling_concurrently_get_the_serial_results():
+    model = _small_model(seed=1, S=120)
+    policy = np.zeros(model.n_states, dtype=np.int64)
+    serial = (model.solve(tol=1e-10).v, model.evaluate(policy), model.solve(method="pi").v)
+    results, errors = [], []
+
+    def work():
+        try:
+            for _ in range(5):
+                results.append(
+                    (model.solve(tol=1e-10).v, model.evaluate(policy), model.solve(method="pi").v)
+                )
+        except Exception as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=120)
+    assert not errors
+    assert len(results) == 20
+    for got in results:
+        for a, b in zip(got, serial):
+            np.testing.assert_array_equal(a, b)

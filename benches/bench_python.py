@@ -109,6 +109,9 @@ def bench_grid(results, n):
     # pymdptoolbox's input check turns each sparse matrix into a dense S x S temporary (75 GiB
     # here); we skip that check, which does not change its solvers.
     mdp._util.check = lambda P, R: None
+    # Its ValueIteration also precomputes an iteration bound with a loop over states that costs
+    # O(S^2) (over 10 minutes here before the first iteration); we skip it and pass max_iter.
+    mdp.ValueIteration._boundIter = lambda self, epsilon: None
     robust = navigation(n=n, gamma=0.99, budget=0.1)
     nominal = robust.with_budget(0.0)
     S = nominal.n_states
@@ -154,8 +157,13 @@ def bench_grid(results, n):
         pim.run()
         return pim
 
-    t, pim = timed(run_pim)
-    record("pymdptoolbox PolicyIterationModified", t, pim.V, ref_nom, f"({pim.iter} it)")
+    try:
+        t, pim = timed(run_pim)
+        record("pymdptoolbox PolicyIterationModified", t, pim.V, ref_nom, f"({pim.iter} it)")
+    except MemoryError as exc:  # it builds a dense S x S policy matrix
+        rows.append(dict(solver="pymdptoolbox PolicyIterationModified", seconds=None,
+                         error=None, ok=False, note=f"fails: {exc}"))  # fmt: skip
+        print(f"[grid] pymdptoolbox PolicyIterationModified fails: {exc}", flush=True)
 
     t_conv, (probs, cols, rew) = timed(lambda: _mdpsolver_inputs(nominal))
     for tol in (1e-4, 1e-6, 1e-8):

@@ -59,3 +59,34 @@ class Model:
         max_iter: int | None = None,
         threads: int | None = None,
     ) -> tuple[npt.NDArray[np.float64], int, float, bool]: ...
+
+class Sampler:
+    def __new__(
+        cls,
+        model: Model,
+        kernel: tuple[npt.NDArray[np.uint64], npt.NDArray[np.uint32], npt.NDArray[np.float64]]
+        | None = None,
+    ) -> Sampler: ...
+    def episodes(
+        self,
+        policy: npt.NDArray[np.float64],
+        p0: npt.NDArray[np.float64],
+        horizon: int,
+        n_episodes: int,
+        terminal: npt.NDArray[np.bool_] | None,
+        seed: int,
+        threads: int | None = None,
+    ) -> tuple[
+        npt.NDArray[np.uint32],
+        npt.NDArray[np.uint32],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.uint32],
+    ]: ...
+    def steps(
+        self,
+        states: npt.NDArray[np.uint32],
+        actions: npt.NDArray[np.uint32],
+        seed: int,
+        threads: int | None = None,
+    ) -> npt.NDArray[np.uint32]: ...

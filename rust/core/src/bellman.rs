@@ -160,8 +160,27 @@ fn ordered_bits(x: f64) -> u64 {
 }
 
 /// Dot product with eight accumulators so that it vectorises; fixed order, so deterministic.
+///
+/// On x86-64 CPUs with AVX2 the same code is compiled with 256-bit vectors (no FMA, so every
+/// lane does the same multiply and add as the portable build: bit-identical results).
 #[inline]
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        return unsafe { dot_avx2(a, b) };
+    }
+    dot_portable(a, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn dot_avx2(a: &[f64], b: &[f64]) -> f64 {
+    dot_portable(a, b)
+}
+
+#[inline(always)]
+fn dot_portable(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [0.0f64; 8];

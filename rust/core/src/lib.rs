@@ -13,6 +13,7 @@ pub mod error;
 pub mod exec;
 pub mod model;
 pub mod oracle;
+pub mod sample;
 pub mod solve;
 
 pub use bellman::{Csr, Policy, Sweep};

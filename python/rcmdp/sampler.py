@@ -1,0 +1,120 @@
+"""Batched, seeded trajectory sampling from a model's kernel (Rust core).
+
+Used by the policy-gradient algorithms (paper, Algorithm 1: episodes from the worst-case
+kernel ``argmin_{p in P} p^T v``). Rows are sampled by binary search in cumulative sums built
+once per kernel, so a step costs O(log nnz(row)), never O(S). Episode ``i`` draws from its own
+generator seeded by ``(seed, i)``: the same seed gives the same episodes for every thread count.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import _core
+from ._validate import distribution, threads_value
+
+
+@dataclass(frozen=True)
+class Episodes:
+    """A batch of episodes: ``states`` (n, T+1), ``actions``, ``rewards`` (r) and ``constraint``
+    (d, zeros without one) (n, T), ``lengths`` (n,) steps taken before the horizon or a terminal
+    state (the rest of a row is padded with the last state, action 0 and zero rewards)."""
+
+    states: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    constraint: np.ndarray
+    lengths: np.ndarray
+
+
+def _seed(seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed: expected an integer, got {seed!r}")
+    if not 0 <= seed < 2**64:
+        raise ValueError(f"seed: expected 0 <= seed < 2**64, got {seed}")
+    return int(seed)
+
+
+def _csr_arrays(model, kernel):
+    shape = (model.n_states * model.n_actions, model.n_states)
+    if sp.issparse(kernel):
+        csr = sp.csr_array(kernel, dtype=np.float64)
+    else:
+        k = np.asarray(kernel, dtype=np.float64)
+        if k.shape != (model.n_states, model.n_actions, model.n_states):
+            raise ValueError(
+                f"kernel: expected shape {(model.n_states, model.n_actions, model.n_states)}"
+            )
+        csr = sp.csr_array(k.reshape(shape))
+    if csr.shape != shape:
+        raise ValueError(f"kernel: expected shape {shape}, got {csr.shape}")
+    csr = csr.copy()
+    csr.sum_duplicates()
+    csr.sort_indices()
+    return (
+        csr.indptr.astype(np.uint64),
+        csr.indices.astype(np.uint32),
+        np.ascontiguousarray(csr.data),
+    )
+
+
+class Sampler:
+    """Samples from ``kernel``: ``None`` for the model's nominal kernel, or a kernel in P's
+    layout such as ``model.worst_case(v)``. Build one per kernel and reuse it."""
+
+    def __init__(self, model, kernel=None):
+        self.model = model
+        arrays = None if kernel is None else _csr_arrays(model, kernel)
+        self._sampler = _core.Sampler(model._model, arrays)
+
+    def episodes(self, policy, horizon, n_episodes, seed, p0=None, terminal=None, threads=None):
+        """``n_episodes`` episodes of at most ``horizon`` steps under ``policy`` (deterministic
+        ``(S,)`` actions or ``(S, A)`` probabilities), starting from ``p0`` (default: the
+        model's), stopping early in states where the boolean ``terminal`` mask is True."""
+        m = self.model
+        pol = m._policy(policy)
+        if pol.dtype == np.uint32:
+            pi = np.zeros((m.n_states, m.n_actions))
+            pi[np.arange(m.n_states), pol] = 1.0
+            pol = pi.reshape(-1)
+        p0 = m.p0 if p0 is None else distribution(p0, "p0", m.n_states)
+        for name, x in (("horizon", horizon), ("n_episodes", n_episodes)):
+            if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or x < 0:
+                raise ValueError(f"{name}: expected an integer >= 0, got {x!r}")
+        mask = None
+        if terminal is not None:
+            mask = np.ascontiguousarray(terminal)
+            if mask.dtype != np.bool_ or mask.shape != (m.n_states,):
+                raise ValueError(f"terminal: expected a boolean mask of shape ({m.n_states},)")
+        states, actions, rewards, constraint, lengths = self._sampler.episodes(
+            pol, p0, int(horizon), int(n_episodes), mask, _seed(seed), threads_value(threads)
+        )
+        n, t = int(n_episodes), int(horizon)
+        return Episodes(
+            states=states.reshape(n, t + 1).astype(np.int64),
+            actions=actions.reshape(n, t).astype(np.int64),
+            rewards=rewards.reshape(n, t),
+            constraint=constraint.reshape(n, t),
+            lengths=lengths.astype(np.int64),
+        )
+
+    def step(self, states, actions, seed, threads=None) -> np.ndarray:
+        """Next states for arrays of states and actions (one draw each, stream ``i`` of
+        ``seed`` for entry ``i``)."""
+        m = self.model
+        s = np.asarray(states)
+        a = np.asarray(actions)
+        for name, x, hi in (("states", s, m.n_states), ("actions", a, m.n_actions)):
+            if x.ndim != 1 or not np.issubdtype(x.dtype, np.integer):
+                raise TypeError(f"{name}: expected a 1-D integer array")
+            if x.size and (x.min() < 0 or x.max() >= hi):
+                raise ValueError(f"{name}: entries must be in 0..{hi - 1}")
+        if s.shape != a.shape:
+            raise ValueError(f"actions: expected shape {s.shape} (that of states), got {a.shape}")
+        nxt = self._sampler.steps(
+            s.astype(np.uint32), a.astype(np.uint32), _seed(seed), threads_value(threads)
+        )
+        return nxt.astype(np.int64)

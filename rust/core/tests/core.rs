@@ -421,3 +421,38 @@ fn interrupt_stops_a_solve() {
     );
     assert_eq!(res.unwrap_err(), Error::Interrupted);
 }
+
+#[test]
+fn sampler_is_reproducible_and_follows_the_kernel() {
+    use rcmdp_core::sample::{sample_episodes, sample_steps, RowSampler};
+    let d = random_model(11, 6, 2, 0.4);
+    let model = dense(&d, 0.0, 0.9, Support::Simplex);
+    let rows = RowSampler::from_model(&model);
+    let policy = vec![0.5; 12];
+    let p0 = vec![1.0 / 6.0; 6];
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let exec = Exec::new(Some(&pool), None);
+        sample_episodes(&model, &rows, &policy, &p0, 20, 500, None, 42, &exec).unwrap()
+    };
+    let (a, b) = (run(1), run(2));
+    assert_eq!(a.states, b.states);
+    assert_eq!(a.actions, b.actions);
+    assert_eq!(a.rewards, b.rewards);
+    // Frequencies of one row against pbar: every count within 5 standard deviations.
+    let n = 60_000;
+    let next = sample_steps(&model, &rows, &vec![2; n], &vec![1; n], 7, &Exec::default()).unwrap();
+    let row = &d.p[(2 * 2 + 1) * 6..(2 * 2 + 2) * 6];
+    for (j, &p) in row.iter().enumerate() {
+        let count = next.iter().filter(|&&s| s as usize == j).count() as f64;
+        let sd = (n as f64 * p * (1.0 - p)).sqrt();
+        assert!(
+            (count - n as f64 * p).abs() <= 5.0 * sd + 1e-9,
+            "state {j}: {count} vs {}",
+            n as f64 * p
+        );
+    }
+}

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import statistics
 import subprocess
 import sys
@@ -184,29 +183,59 @@ def bench_grid(results, n):
 
 
 # -- 3. large random sparse: time and peak memory, in a fresh process ------------------------
-def bench_sparse_child(S, A, nnz, threads):
+class PeakRSS:
+    """Samples this process's resident set every millisecond while active: ru_maxrss alone is a
+    high-water mark that the model's construction already set higher than the solve needs."""
+
+    def __enter__(self):
+        import threading
+
+        self.before = self.peak = self._rss()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+
+    @staticmethod
+    def _rss():
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+    def _poll(self):
+        while not self._stop.wait(0.001):
+            self.peak = max(self.peak, self._rss())
+
+
+def bench_sparse_child(S, A, nnz, method):
     P, r = random_sparse(S, A, nnz, seed=3)
     model = rcmdp.RCMDP(P, r, 0.99, 0.1)
     model_bytes = P.data.nbytes + P.indices.nbytes + P.indptr.nbytes + r.nbytes
-    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    t, sol = timed(lambda: model.solve(method="pi", tol=1e-6, threads=threads))
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    t_vi, sol_vi = timed(lambda: model.solve(method="vi", tol=1e-6, threads=threads))
-    print(json.dumps(dict(S=S, A=A, nnz_per_row=nnz, pi_s=t, pi_iterations=sol.iterations,
-                          pi_residual=sol.residual, vi_s=t_vi, vi_iterations=sol_vi.iterations,
-                          vi_pi_gap=float(np.abs(sol.v - sol_vi.v).max()),
-                          model_bytes=model_bytes, rss_before_solve=base, rss_peak=peak)))  # fmt: skip
+    with PeakRSS() as mem:
+        t, sol = timed(lambda: model.solve(method=method, tol=1e-6))
+    print(json.dumps(dict(seconds=t, iterations=sol.iterations, residual=sol.residual,
+                          v_head=sol.v[:100].tolist(), model_bytes=model_bytes,
+                          rss_before=mem.before, rss_peak=mem.peak)))  # fmt: skip
 
 
 def bench_sparse(results, S=100_000, A=4, nnz=10):
-    cmd = [sys.executable, __file__, "--child-sparse", f"{S},{A},{nnz}"]
-    out = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
-    extra = out["rss_peak"] - out["rss_before_solve"]
-    out["solve_extra_over_model"] = extra / out["model_bytes"]
+    """Each solve in a fresh process, so that one's freed memory cannot hide the other's."""
+    out = dict(S=S, A=A, nnz_per_row=nnz)
+    for method in ("pi", "vi"):
+        cmd = [sys.executable, __file__, "--child-sparse", f"{S},{A},{nnz},{method}"]
+        res = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+        res["extra_over_model"] = (res["rss_peak"] - res["rss_before"]) / res["model_bytes"]
+        out[method] = res
+        print(f"[sparse] S={S} A={A} nnz/row={nnz} robust(0.1) {method}: {res['seconds']:.2f} s "
+              f"({res['iterations']} it); model arrays {res['model_bytes'] / 2**20:.0f} MiB, extra "
+              f"peak RSS during the solve {(res['rss_peak'] - res['rss_before']) / 2**20:.0f} MiB "
+              f"({res['extra_over_model']:.2f}x)")  # fmt: skip
+    gap = np.abs(np.array(out["pi"]["v_head"]) - np.array(out["vi"]["v_head"])).max()
+    print(f"[sparse] |v_pi - v_vi| on the first 100 states: {gap:.1e}")
     results["sparse"] = out
-    print(f"[sparse] S={S} A={A} nnz/row={nnz}: pi {out['pi_s']:.2f} s ({out['pi_iterations']} it), "
-          f"vi {out['vi_s']:.2f} s; model arrays {out['model_bytes'] / 2**20:.0f} MiB, solve's "
-          f"extra peak RSS {extra / 2**20:.0f} MiB ({out['solve_extra_over_model']:.2f}x)")  # fmt: skip
 
 
 # -- 4. threads: 1 vs 2 -------------------------------------------------------------------------
@@ -239,8 +268,8 @@ def main():
     parser.add_argument("--child-sparse", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child_sparse:
-        S, A, nnz = map(int, args.child_sparse.split(","))
-        return bench_sparse_child(S, A, nnz, None)
+        S, A, nnz, method = args.child_sparse.split(",")
+        return bench_sparse_child(int(S), int(A), int(nnz), method)
     print(f"rcmdp {rcmdp.__version__}, numpy {np.__version__}, {os.cpu_count()} cores, "
           f"rcmdp threads {rcmdp.get_num_threads()}")  # fmt: skip
     results = {}

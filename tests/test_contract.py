@@ -643,11 +643,6 @@ HUGE_THREADS = textwrap.dedent(
 )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="library defect: solve(threads=10**6) is not rejected; rayon caps it at 65535 and the "
-    "binding spends minutes spawning OS threads (about 2300 after 15 s), then caches the pool",
-)
 def test_huge_thread_count_is_rejected_promptly():
     try:
         out = subprocess.run(
@@ -688,22 +683,11 @@ CONTRACT_DEFECTS = [
 ]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="library defect: the error does not name the argument / has the wrong type, or the "
-    "input is not checked at all (see docs/RELIABILITY.md, 'Known contract violations')",
-)
 @pytest.mark.parametrize("case", CONTRACT_DEFECTS, ids=_ids(CONTRACT_DEFECTS))
 def test_contract_violations(case):
     _expect(case)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="library defect: a 0-d array budget, np.array(0.3), is rejected with 'expected a float or "
-    "shape (3, 2), got (1,)': float_array's np.ascontiguousarray makes it 1-D, so the 0-d branch of "
-    "model._budget is dead code",
-)
 def test_zero_dimensional_budget_is_a_float():
     assert np.array_equal(_model(budget=np.array(0.3)).solve().v, _model(budget=0.3).solve().v)
     with pytest.raises(ValueError, match="negative|>= 0"):

@@ -260,9 +260,13 @@ def test_gamma_near_one_exact_reference(method, tol):
     model, v_star = _two_state(GAMMA_HI)
     assert 3.7e5 < v_star.min()  # the values are large: 1 / (1 - gamma) = 1e6
     sol = model.solve(tol=tol, method=method)
-    assert sol.converged
+    err = np.abs(sol.v - v_star).max()
+    # Below the rounding floor nothing can be certified: the solver says so instead of
+    # claiming tol, and its reported bound is honest either way.
+    assert sol.converged == (sol.residual <= tol)
+    assert err <= sol.residual
     assert np.array_equal(sol.policy, [0, 0])
-    assert np.abs(sol.v - v_star).max() <= tol + floor(v_star, GAMMA_HI)
+    assert err <= tol + floor(v_star, GAMMA_HI)
     # the worst case is the one derived by hand
     K = model.worst_case(sol.v)
     assert np.array_equal(K[:, 0], [[0.6875, 0.3125], [0.1875, 0.8125]])
@@ -273,7 +277,8 @@ def test_gamma_near_one_exact_reference(method, tol):
 
 def test_gamma_near_one_evaluate_and_linear_solve():
     model, v_star = _two_state(GAMMA_HI)
-    v = model.evaluate(np.array([0, 0]))
+    with pytest.warns(RuntimeWarning, match="below float64 resolution"):
+        v = model.evaluate(np.array([0, 0]))
     assert np.abs(v - v_star).max() <= 1e-10 + floor(v_star, GAMMA_HI)
     # numpy's float64 linear solve of the same system is no better than the floor either
     K = np.array([[0.6875, 0.3125], [0.1875, 0.8125]])
@@ -282,12 +287,6 @@ def test_gamma_near_one_evaluate_and_linear_solve():
     assert model.robust_return(np.array([0, 1])) < model.robust_return(np.array([0, 0]))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="library defect: solve() certifies residual=0.0 (converged=True) at gamma=0.999999 while "
-    "||v - v*|| = 4.6e-6 (PI, tol=1e-8) / 1.7e-9 (VI, tol=1e-10): the certificate ignores rounding "
-    "amplified by gamma/(1-gamma)",
-)
 @pytest.mark.parametrize("method,tol", [("pi", 1e-8), ("vi", 1e-10)])
 def test_certificate_is_sound_near_gamma_one(method, tol):
     model, v_star = _two_state(GAMMA_HI)
@@ -346,11 +345,6 @@ def test_power_of_two_rewards_scale_exactly():
         assert np.array_equal(b.v, a.v * c) and a.iterations == b.iterations
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="library defect: with rewards 1e12 and the default tol=1e-8 (below float64 resolution of "
-    "values ~1e13), solve() reports converged=True, residual=0.0 while ||v - v*|| ~ 3e-3",
-)
 @pytest.mark.parametrize("method", ["vi", "pi"])
 def test_certificate_is_sound_for_huge_rewards(method):
     model, v_star = _two_state(0.9, scale=BIG)
@@ -371,11 +365,6 @@ HUGE_PI = textwrap.dedent(
 )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="library defect: solve(method='pi') with rewards 1e12 and the default tol does not return "
-    "(each improvement runs 10,000 inner evaluations that cannot reach tol; ~70 min in total)",
-)
 def test_pi_returns_when_tol_is_below_resolution():
     try:
         out = subprocess.run(

@@ -19,19 +19,22 @@ LONG_SOLVE = textwrap.dedent(
     import sys, time
     import numpy as np
     import rcmdp
-    rng = np.random.default_rng(0)
-    S, A = 400, 4
-    P = rng.random((S, A, S)); P /= P.sum(axis=2, keepdims=True)
-    model = rcmdp.RCMDP(P, rng.random((S, A)), 0.999999, 0.1)
+    # A chain: 'stay' earns 0.1, 'right' moves on, the end pays 1. Value information travels one
+    # state per improvement (PI) and the chain mixes slowly (VI): both run for hours.
+    n = 1500
+    P = np.zeros((n, 2, n)); r = np.zeros((n, 2))
+    for s in range(n):
+        P[s, 0, s] = 1.0; P[s, 1, min(s + 1, n - 1)] = 1.0; r[s, 0] = 0.1
+    r[n - 1] = 1.0
+    model = rcmdp.RCMDP(P, r, 0.999999, 0.01)
     print("ready", flush=True)
-    t0 = time.perf_counter()
     try:
-        model.solve(method="{method}", tol=1e-300, max_iter=10**9)
+        model.solve(method="{method}", tol=1e-9, max_iter=10**9)
     except KeyboardInterrupt:
         print("interrupted", flush=True)
         # The process is still usable afterwards.
-        sol = model.solve(tol=1e-6)
-        print("usable", sol.converged, flush=True)
+        small = rcmdp.RCMDP(np.full((2, 1, 2), 0.5), np.ones((2, 1)), 0.9, 0.1)
+        print("usable", small.solve(tol=1e-6).converged, flush=True)
         sys.exit(0)
     sys.exit(3)
     """

@@ -5,9 +5,10 @@ Constrained-MDPs": s,a-rectangular L1 ambiguity sets, robust and RCMDP Bellman o
 (``r' = r + lam * d``), certified robust value and policy iteration, on a Rust core.
 """
 
-from ._core import __version__, get_num_threads, set_num_threads
+from ._core import __version__, get_num_threads
+from ._core import set_num_threads as _set_num_threads
 from ._core import worst_case_l1 as _worst_case_l1
-from ._validate import float_array
+from ._validate import float_array, threads_value
 from .ambiguity import hoeffding_budget
 from .model import RCMDP, Solution
 
@@ -42,3 +43,10 @@ def worst_case_l1(pbar, z, budget, support=None):
             raise TypeError(f"support: expected a boolean mask, got dtype {mask.dtype}")
         mask = np.ascontiguousarray(mask)
     return _worst_case_l1(pbar, z, psi, mask)
+
+
+def set_num_threads(n: int) -> None:
+    """Default number of threads of every later heavy call (``threads=None``)."""
+    if n is None:
+        raise TypeError("threads: expected a positive integer")
+    _set_num_threads(threads_value(n))

@@ -6,6 +6,9 @@ import numbers
 
 import numpy as np
 
+#: More threads than this is a typo, not a request: each one is an OS thread kept in a pool.
+MAX_THREADS = 1024
+
 
 def float_array(x, name: str, shape: tuple | None = None, ndim: tuple | None = None) -> np.ndarray:
     """A C-contiguous float64 array (copied only when `x` is non-contiguous or not an array).
@@ -40,9 +43,18 @@ def check_finite(x: np.ndarray, name: str) -> None:
 
 
 def real_scalar(x, name: str) -> float:
+    if isinstance(x, np.ndarray) and x.ndim == 0:
+        x = x[()]
     if isinstance(x, (bool, np.bool_)) or not isinstance(x, numbers.Real):
         raise TypeError(f"{name}: expected a real number, got {type(x).__name__}")
     return float(x)
+
+
+def finite_scalar(x, name: str) -> float:
+    value = real_scalar(x, name)
+    if not np.isfinite(value):
+        raise ValueError(f"{name}: expected a finite number, got {value}")
+    return value
 
 
 def gamma_value(gamma) -> float:
@@ -53,7 +65,7 @@ def gamma_value(gamma) -> float:
 
 
 def choice(x, name: str, options: tuple) -> str:
-    if x not in options:
+    if not isinstance(x, str) or x not in options:
         raise ValueError(f"{name}: expected one of {', '.join(map(repr, options))}, got {x!r}")
     return x
 
@@ -73,8 +85,8 @@ def threads_value(threads) -> int | None:
         return None
     if isinstance(threads, (bool, np.bool_)) or not isinstance(threads, numbers.Integral):
         raise TypeError(f"threads: expected a positive integer or None, got {threads!r}")
-    if threads < 1:
-        raise ValueError(f"threads: expected at least 1, got {threads}")
+    if not 1 <= threads <= MAX_THREADS:
+        raise ValueError(f"threads: expected 1 <= threads <= {MAX_THREADS}, got {threads}")
     return int(threads)
 
 
@@ -83,8 +95,8 @@ def max_iter_value(max_iter) -> int | None:
         return None
     if isinstance(max_iter, (bool, np.bool_)) or not isinstance(max_iter, numbers.Integral):
         raise TypeError(f"max_iter: expected a positive integer or None, got {max_iter!r}")
-    if max_iter < 1:
-        raise ValueError(f"max_iter: expected at least 1, got {max_iter}")
+    if not 1 <= max_iter < 2**63:
+        raise ValueError(f"max_iter: expected 1 <= max_iter < 2**63, got {max_iter}")
     return int(max_iter)
 
 

@@ -22,7 +22,7 @@ def _visit_counts(counts) -> tuple[np.ndarray, int, int]:
     """``n[s, a]`` and ``(S, A)`` from ``(S, A, S)`` dense or ``(S*A, S)`` sparse counts."""
     if sp.issparse(counts):
         n_rows, n_states = counts.shape
-        if n_states == 0 or n_rows % n_states:
+        if n_states == 0 or n_rows == 0 or n_rows % n_states:
             raise ValueError(f"counts: expected shape (S*A, S), got {counts.shape}")
         data = np.asarray(counts.data)
         if data.size and (not np.all(np.isfinite(data)) or data.min() < 0):
@@ -54,6 +54,10 @@ def hoeffding_budget(counts, delta: float) -> np.ndarray:
     if not (0.0 < float(delta) < 1.0):
         raise ValueError(f"delta: expected 0 < delta < 1, got {delta}")
     n, n_states, n_actions = _visit_counts(counts)
+    if n_states == 0 or n_actions == 0:
+        raise ValueError(
+            f"counts: expected S >= 1 states and A >= 1 actions, got S={n_states}, A={n_actions}"
+        )
     log_term = math.log(n_states) + math.log(n_actions) + n_states * math.log(2.0) - math.log(delta)
     with np.errstate(divide="ignore"):
         psi = np.sqrt(2.0 * log_term / n)

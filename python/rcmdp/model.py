@@ -20,6 +20,7 @@ contiguous float64): do not modify them afterwards.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +31,7 @@ from ._validate import (
     check_finite,
     choice,
     distribution,
+    finite_scalar,
     float_array,
     gamma_value,
     max_iter_value,
@@ -42,6 +44,8 @@ from .ambiguity import hoeffding_budget
 SUPPORTS = ("simplex", "nominal")
 METHODS = ("vi", "pi")
 REWARDS = ("lagrangian", "r", "d")
+#: The core's default cap on nature's policy-iteration steps in :meth:`RCMDP.evaluate`.
+EVALUATE_MAX_ITER = 10_000
 
 
 @dataclass(frozen=True)
@@ -129,14 +133,12 @@ def _reward(x, name: str, n_states: int, n_actions: int, csr):
 
 
 def _budget(budget, n_states: int, n_actions: int):
-    if np.ndim(budget) == 0 and not isinstance(budget, np.ndarray):
+    if np.ndim(budget) == 0:
         psi = real_scalar(budget, "budget")
         if not (psi >= 0 and np.isfinite(psi)):
             raise ValueError(f"budget: expected a finite number >= 0, got {psi}")
         return psi
     arr = float_array(budget, "budget")
-    if arr.ndim == 0:
-        return _budget(float(arr), n_states, n_actions)
     if arr.shape != (n_states, n_actions):
         raise ValueError(
             f"budget: expected a float or shape ({n_states}, {n_actions}), got {arr.shape}"
@@ -182,7 +184,7 @@ class RCMDP:
         d_flat, d_kind = (None, "sa") if d is None else _reward(d, "d", n_states, n_actions, csr)
         self._r, self._r_kind, self._d, self._d_kind = r_flat, r_kind, d_flat, d_kind
         self.budget = _budget(budget, n_states, n_actions)
-        self.beta = real_scalar(beta, "beta")
+        self.beta = finite_scalar(beta, "beta")
         self.p0 = (
             np.full(n_states, 1.0 / n_states) if p0 is None else distribution(p0, "p0", n_states)
         )
@@ -389,7 +391,9 @@ class RCMDP:
 
         Nature picks its worst case for the chosen reward alone: ``"lagrangian"`` is
         ``r + lam * d`` (paper, Proposition 2), ``"r"`` and ``"d"`` the reward and constraint
-        values. Certified to ``tol`` in the sup norm.
+        values. Certified to ``tol`` in the sup norm; where ``tol`` lies below what float64 can
+        certify (about ``4 eps max|v| / (1 - gamma)``) a RuntimeWarning gives the reached bound,
+        and hitting ``max_iter`` raises RuntimeError.
         """
         pol = self._policy(policy)
         w_r, w_d = self._weights(lam, reward)
@@ -397,8 +401,17 @@ class RCMDP:
             pol, w_r, w_d, tol_value(tol), max_iter_value(max_iter), threads_value(threads)
         )
         if not converged:
-            raise RuntimeError(
-                f"evaluate: did not reach tol={tol} within max_iter (residual {residual:.3g})"
+            cap = max_iter if max_iter is not None else EVALUATE_MAX_ITER
+            if _iterations >= cap:
+                raise RuntimeError(
+                    f"evaluate: did not reach tol={tol} within max_iter={cap} "
+                    f"(certified residual {residual:.3g})"
+                )
+            warnings.warn(
+                f"evaluate: tol={tol} lies below float64 resolution for this model; the value is "
+                f"certified to {residual:.3g} only",
+                RuntimeWarning,
+                stacklevel=2,
             )
         return v
 

@@ -34,6 +34,18 @@ fn with_pools<T>(f: impl FnOnce(&mut Pools) -> T) -> T {
     f(guard.as_mut().expect("initialised above"))
 }
 
+/// More threads than this is a typo, not a request: each is an OS thread kept in a pool.
+pub const MAX_THREADS: usize = 1024;
+
+fn check(threads: Option<usize>) -> Result<(), String> {
+    match threads {
+        Some(n) if n == 0 || n > MAX_THREADS => Err(format!(
+            "threads: expected 1 <= threads <= {MAX_THREADS}, got {n}"
+        )),
+        _ => Ok(()),
+    }
+}
+
 fn hardware_threads() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
@@ -43,18 +55,14 @@ pub fn default_threads() -> usize {
 }
 
 pub fn set_default(n: usize) -> Result<(), String> {
-    if n == 0 {
-        return Err("threads: expected at least 1".into());
-    }
+    check(Some(n))?;
     with_pools(|p| p.default_threads = Some(n));
     Ok(())
 }
 
 /// The pool for `threads` (the default count when `None`).
 pub fn get(threads: Option<usize>) -> Result<Arc<ThreadPool>, String> {
-    if threads == Some(0) {
-        return Err("threads: expected at least 1".into());
-    }
+    check(threads)?;
     with_pools(|p| {
         let n = threads
             .or(p.default_threads)

@@ -4,8 +4,9 @@
 //! shift-equivariant (`T(v + c) = T v + gamma c`), so with `m <= T v - v <= M` elementwise,
 //! `T v + gamma m / (1 - gamma) <= v* <= T v + gamma M / (1 - gamma)` (MacQueen's bounds). The
 //! solvers return the midpoint of that bracket, which is within
-//! `gamma (M - m) / (2 (1 - gamma))` of the fixed point in the sup norm; that number is
-//! [`Solution::residual`].
+//! `gamma (M - m) / (2 (1 - gamma))` of the fixed point in the sup norm; that number, plus a
+//! rounding floor of `4 eps max|v| / (1 - gamma)`, is [`Solution::residual`]. A solver whose
+//! bracket has shrunk to the floor stops (with `converged = false` when `tol` lies below it).
 mod linear;
 mod pi;
 mod vi;
@@ -84,17 +85,36 @@ pub struct Evaluation {
     pub converged: bool,
 }
 
-/// MacQueen bracket from `tv - v`: (certified bound, shift to the bracket's midpoint).
-pub(crate) fn certificate(gamma: f64, v: &[f64], tv: &[f64]) -> (f64, f64) {
-    let (lo, hi) = v
-        .iter()
-        .zip(tv)
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (a, b)| {
+/// The certificate of one application `tv = T v`.
+pub(crate) struct Certificate {
+    /// Bound on `||mid - v*||_inf`, including the rounding floor.
+    pub bound: f64,
+    /// Add to `tv` to get the bracket's midpoint `mid`.
+    pub shift: f64,
+    /// The bracket is no wider than rounding noise: more iterations cannot tighten it.
+    pub at_floor: bool,
+}
+
+/// MacQueen bracket from `tv - v`, widened by the rounding floor
+/// `4 eps max(|v|, |tv|) / (1 - gamma)`: a sweep computes `T v` only to a few ulps of the
+/// values, and the bracket amplifies that by `1 / (1 - gamma)`. Without the floor a tolerance
+/// below float64 resolution would be "certified" (or never reached).
+pub(crate) fn certificate(gamma: f64, v: &[f64], tv: &[f64]) -> Certificate {
+    let (lo, hi, scale) = v.iter().zip(tv).fold(
+        (f64::INFINITY, f64::NEG_INFINITY, 0.0f64),
+        |(lo, hi, sc), (a, b)| {
             let d = b - a;
-            (lo.min(d), hi.max(d))
-        });
+            (lo.min(d), hi.max(d), sc.max(a.abs()).max(b.abs()))
+        },
+    );
     let k = gamma / (1.0 - gamma);
-    (k * 0.5 * (hi - lo), k * 0.5 * (hi + lo))
+    let floor = 4.0 * f64::EPSILON * scale / (1.0 - gamma);
+    let spread = k * 0.5 * (hi - lo);
+    Certificate {
+        bound: spread + floor,
+        shift: k * 0.5 * (hi + lo),
+        at_floor: spread <= floor,
+    }
 }
 
 /// Robust optimal value and policy for the reward `w_r * r + w_d * d`.

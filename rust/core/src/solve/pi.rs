@@ -31,9 +31,10 @@ pub fn evaluate_policy(
     for it in 1..=max_iter {
         exec.check()?;
         let (k, tu) = Sweep::new(*model, w, &u, exec)?.policy_kernel(policy, exec);
-        let (bound, shift) = certificate(gamma, &u, &tu);
-        if bound <= tol || it == max_iter {
-            let v = tu.iter().map(|x| x + shift).collect();
+        let c = certificate(gamma, &u, &tu);
+        let bound = c.bound;
+        if bound <= tol || c.at_floor || it == max_iter {
+            let v = tu.iter().map(|x| x + c.shift).collect();
             return Ok(Evaluation {
                 v,
                 iterations: it,
@@ -69,9 +70,10 @@ pub(crate) fn policy_iteration(
             .chunks_exact(a_n)
             .map(|row| row.iter().cloned().fold(f64::NEG_INFINITY, f64::max))
             .collect();
-        let (bound, shift) = certificate(model.gamma, &v, &tv);
-        if bound <= opts.tol || it == max_iter {
-            let v = tv.iter().map(|x| x + shift).collect();
+        let c = certificate(model.gamma, &v, &tv);
+        let bound = c.bound;
+        if bound <= opts.tol || c.at_floor || it == max_iter {
+            let v = tv.iter().map(|x| x + c.shift).collect();
             return Ok((v, it, bound, bound <= opts.tol));
         }
         // Greedy improvement that keeps the current action on ties (no cycling between

@@ -19,12 +19,12 @@ pub(crate) fn value_iteration(
     for it in 1..=max_iter {
         exec.check()?;
         let (tv, _) = Sweep::new(*model, w, &v, exec)?.optimality(exec);
-        let (bound, shift) = certificate(model.gamma, &v, &tv);
+        let c = certificate(model.gamma, &v, &tv);
         v = tv;
-        if bound <= opts.tol || it == max_iter {
+        if c.bound <= opts.tol || c.at_floor || it == max_iter {
             // The bracket's midpoint is the better estimate whether or not we converged.
-            v.iter_mut().for_each(|x| *x += shift);
-            return Ok((v, it, bound, bound <= opts.tol));
+            v.iter_mut().for_each(|x| *x += c.shift);
+            return Ok((v, it, c.bound, c.bound <= opts.tol));
         }
     }
     unreachable!("max_iter >= 1 was validated")

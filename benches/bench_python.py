@@ -38,25 +38,18 @@ def timed(f, repeat=1):
 
 
 def random_sparse(S, A, nnz, seed):
-    """Rows of `nnz` distinct random next states with random probabilities."""
+    """Rows of up to `nnz` random next states (a repeated draw merges into one entry) with
+    random probabilities; vectorised, so that 10^6 states take seconds."""
     rng = np.random.default_rng(seed)
     rows = S * A
-    cols = np.empty((rows, nnz), dtype=np.int32)
-    for lo in range(0, rows, 65536):
-        hi = min(rows, lo + 65536)
-        # distinct columns per row: sample with a sort-based trick
-        c = rng.integers(0, S, size=(hi - lo, nnz * 2))
-        c.sort(axis=1)
-        for k in range(hi - lo):
-            u = np.unique(c[k])
-            while u.size < nnz:
-                u = np.unique(np.r_[u, rng.integers(0, S, nnz)])
-            cols[lo + k] = np.sort(rng.permutation(u)[:nnz])
+    cols = rng.integers(0, S, size=(rows, nnz), dtype=np.int32)
+    cols.sort(axis=1)
     data = rng.random((rows, nnz))
     data /= data.sum(axis=1, keepdims=True)
     P = sp.csr_array(
         (data.ravel(), cols.ravel(), np.arange(0, rows * nnz + 1, nnz)), shape=(rows, S)
     )
+    P.sum_duplicates()
     r = rng.random((S, A))
     return P, r
 
@@ -215,16 +208,22 @@ def bench_sparse_child(S, A, nnz, method):
     model = rcmdp.RCMDP(P, r, 0.99, 0.1)
     model_bytes = P.data.nbytes + P.indices.nbytes + P.indptr.nbytes + r.nbytes
     with PeakRSS() as mem:
-        t, sol = timed(lambda: model.solve(method=method, tol=1e-6))
-    print(json.dumps(dict(seconds=t, iterations=sol.iterations, residual=sol.residual,
-                          v_head=sol.v[:100].tolist(), model_bytes=model_bytes,
+        if method == "evaluate":
+            policy = np.zeros(S, dtype=np.int64)
+            t, v = timed(lambda: model.evaluate(policy, tol=1e-6))
+            iterations, residual = None, None
+        else:
+            t, sol = timed(lambda: model.solve(method=method, tol=1e-6))
+            v, iterations, residual = sol.v, sol.iterations, sol.residual
+    print(json.dumps(dict(seconds=t, iterations=iterations, residual=residual,
+                          v_head=v[:100].tolist(), model_bytes=model_bytes,
                           rss_before=mem.before, rss_peak=mem.peak)))  # fmt: skip
 
 
-def bench_sparse(results, S=100_000, A=4, nnz=10):
+def bench_sparse(results, S=100_000, A=4, nnz=10, methods=("pi", "vi"), key="sparse"):
     """Each solve in a fresh process, so that one's freed memory cannot hide the other's."""
     out = dict(S=S, A=A, nnz_per_row=nnz)
-    for method in ("pi", "vi"):
+    for method in methods:
         cmd = [sys.executable, __file__, "--child-sparse", f"{S},{A},{nnz},{method}"]
         res = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
         res["extra_over_model"] = (res["rss_peak"] - res["rss_before"]) / res["model_bytes"]
@@ -235,7 +234,7 @@ def bench_sparse(results, S=100_000, A=4, nnz=10):
               f"({res['extra_over_model']:.2f}x)")  # fmt: skip
     gap = np.abs(np.array(out["pi"]["v_head"]) - np.array(out["vi"]["v_head"])).max()
     print(f"[sparse] |v_pi - v_vi| on the first 100 states: {gap:.1e}")
-    results["sparse"] = out
+    results[key] = out
 
 
 # -- 4. threads: 1 vs 2 -------------------------------------------------------------------------
@@ -282,6 +281,8 @@ def main():
         bench_sparse(results)
     if "threads" in sections:
         bench_threads(results)
+    if "scale" in sections:  # not in the default set: 10^6 states, ~1.5 GB at peak
+        bench_sparse(results, S=1_000_000, methods=("pi", "vi", "evaluate"), key="scale")
     os.makedirs(os.path.dirname(args.json), exist_ok=True)
     with open(args.json, "w") as f:
         json.dump(results, f, indent=1)

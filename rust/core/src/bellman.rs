@@ -9,7 +9,7 @@
 //! nonzeros plus the greedy walk. Rows whose reward depends on `s'` sort on their own.
 use crate::error::{Error, Result};
 use crate::exec::Exec;
-use crate::model::{Kernel, Model, Support, Weights};
+use crate::model::{Kernel, Model, RowView, Support, Weights};
 use crate::oracle::{moved_mass, take_from_top};
 use rayon::prelude::*;
 
@@ -260,26 +260,17 @@ impl<'m, 'v> Sweep<'m, 'v> {
         scr.removed.clear();
         scr.dest = (0, 0.0);
         let c = self.model.reward_sa(self.w, row);
+        let view = self.model.row_view(row);
         if !self.robust && !self.trans {
             // Nominal fast path: the expectation of gamma v under pbar, nothing to record.
             let g = self.model.gamma;
-            return c + g * match self.model.kernel {
-                Kernel::Dense(p) => {
-                    let n = self.model.n_states;
-                    dot(&p[row * n..(row + 1) * n], self.v)
-                }
-                Kernel::Sparse {
-                    indptr,
-                    indices,
-                    data,
-                } => {
-                    let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
-                    indices[lo..hi]
-                        .iter()
-                        .zip(&data[lo..hi])
-                        .map(|(&c, &p)| p * self.v[c as usize])
-                        .sum::<f64>()
-                }
+            return c + g * match view {
+                RowView::Dense(p) => dot(p, self.v),
+                RowView::Sparse { cols, vals, .. } => cols
+                    .iter()
+                    .zip(vals)
+                    .map(|(&c, &p)| p * self.v[c as usize])
+                    .sum::<f64>(),
             };
         }
         let psi = if self.robust {
@@ -287,23 +278,16 @@ impl<'m, 'v> Sweep<'m, 'v> {
         } else {
             0.0
         };
-        c + match self.model.kernel {
-            Kernel::Dense(p) => self.dense_row(p, row, psi, scr, record),
-            Kernel::Sparse {
-                indptr,
-                indices,
-                data,
-            } => {
-                let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
-                self.sparse_row(&indices[lo..hi], &data[lo..hi], lo, psi, scr, record)
-            }
+        c + match view {
+            RowView::Dense(p) => self.dense_row(p, row, psi, scr, record),
+            RowView::Sparse { cols, vals, lo } => self.sparse_row(cols, vals, lo, psi, scr, record),
         }
     }
 
+    /// `p` is the row's `S` probabilities.
     fn dense_row(&self, p: &[f64], row: usize, psi: f64, scr: &mut Scratch, record: bool) -> f64 {
         let n = self.model.n_states;
         let base = row * n;
-        let p = &p[base..base + n];
         let g = self.model.gamma;
         let trans = self.trans;
         let t = |j: usize| {
@@ -478,33 +462,17 @@ impl<'m, 'v> Sweep<'m, 'v> {
     ) -> f64 {
         let q = self.row(row, scr, true);
         let start = out.len();
-        match self.model.kernel {
-            Kernel::Dense(p) => {
-                let n = self.model.n_states;
-                out.extend(
-                    p[row * n..(row + 1) * n]
-                        .iter()
-                        .enumerate()
-                        .map(|(j, &x)| (j as u32, weight * x)),
-                );
+        match self.model.row_view(row) {
+            RowView::Dense(p) => {
+                out.extend(p.iter().enumerate().map(|(j, &x)| (j as u32, weight * x)));
                 let seg = &mut out[start..];
                 seg[scr.dest.0 as usize].1 += weight * scr.dest.1;
                 for &(j, amount) in &scr.removed {
                     seg[j as usize].1 -= weight * amount;
                 }
             }
-            Kernel::Sparse {
-                indptr,
-                indices,
-                data,
-            } => {
-                let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
-                let cols = &indices[lo..hi];
-                out.extend(
-                    cols.iter()
-                        .zip(&data[lo..hi])
-                        .map(|(&c, &x)| (c, weight * x)),
-                );
+            RowView::Sparse { cols, vals, .. } => {
+                out.extend(cols.iter().zip(vals).map(|(&c, &x)| (c, weight * x)));
                 for &(j, amount) in &scr.removed {
                     let k = cols.binary_search(&j).expect("removed from a stored entry");
                     out[start + k].1 -= weight * amount;

@@ -52,6 +52,20 @@ pub enum Support {
     Nominal,
 }
 
+/// One row `s*A + a` of the nominal kernel.
+#[derive(Clone, Copy, Debug)]
+pub enum RowView<'a> {
+    /// All `S` probabilities.
+    Dense(&'a [f64]),
+    /// The stored entries; `lo` is the row's offset in the CSR arrays (per-transition rewards
+    /// are indexed by it).
+    Sparse {
+        cols: &'a [u32],
+        vals: &'a [f64],
+        lo: usize,
+    },
+}
+
 /// A validated robust constrained MDP.
 #[derive(Clone, Copy, Debug)]
 pub struct Model<'a> {
@@ -272,6 +286,29 @@ impl<'a> Model<'a> {
 
     pub fn n_rows(&self) -> usize {
         self.n_states * self.n_actions
+    }
+
+    /// Row `row = s*A + a` of the nominal kernel.
+    #[inline]
+    pub fn row_view(&self, row: usize) -> RowView<'a> {
+        match self.kernel {
+            Kernel::Dense(p) => {
+                let n = self.n_states;
+                RowView::Dense(&p[row * n..(row + 1) * n])
+            }
+            Kernel::Sparse {
+                indptr,
+                indices,
+                data,
+            } => {
+                let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
+                RowView::Sparse {
+                    cols: &indices[lo..hi],
+                    vals: &data[lo..hi],
+                    lo,
+                }
+            }
+        }
     }
 
     /// The budget of row `s*A + a`.

@@ -138,6 +138,25 @@ impl Model {
         }
     }
 
+    /// Runs `f` on a sweep against `v` for the reward `w_r r + w_d d`, without the GIL.
+    fn with_sweep<T: Send>(
+        &self,
+        py: Python<'_>,
+        v: &PyReadonlyArray1<'_, f64>,
+        w: Weights,
+        threads: Option<usize>,
+        f: impl FnOnce(&core::Sweep<'_, '_>, &Exec<'_>) -> T + Send,
+    ) -> PyResult<T> {
+        let views = self.views(py);
+        let m = self.core(&views)?;
+        let v = slice(v, "v")?;
+        check_v(v, self.n_states)?;
+        run_detached(py, threads, |exec| {
+            let sweep = core::Sweep::new(m, w, v, exec)?;
+            Ok(f(&sweep, exec))
+        })
+    }
+
     /// The core model over borrowed slices (validated once, in `__new__`).
     fn core<'a>(&self, v: &'a Views<'_>) -> PyResult<core::Model<'a>> {
         let p = slice(&v.p, "P")?;
@@ -276,12 +295,8 @@ impl Model {
         w_d: f64,
         threads: Option<usize>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let views = self.views(py);
-        let m = self.core(&views)?;
-        let v = slice(&v, "v")?;
-        check_v(v, self.n_states)?;
-        let q = run_detached(py, threads, |exec| {
-            Ok(core::Sweep::new(m, Weights { w_r, w_d }, v, exec)?.q_values(exec))
+        let q = self.with_sweep(py, &v, Weights { w_r, w_d }, threads, |sw, ex| {
+            sw.q_values(ex)
         })?;
         Ok(q.into_pyarray(py))
     }
@@ -296,12 +311,8 @@ impl Model {
         w_d: f64,
         threads: Option<usize>,
     ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<u32>>)> {
-        let views = self.views(py);
-        let m = self.core(&views)?;
-        let v = slice(&v, "v")?;
-        check_v(v, self.n_states)?;
-        let (tv, policy) = run_detached(py, threads, |exec| {
-            Ok(core::Sweep::new(m, Weights { w_r, w_d }, v, exec)?.optimality(exec))
+        let (tv, policy) = self.with_sweep(py, &v, Weights { w_r, w_d }, threads, |sw, ex| {
+            sw.optimality(ex)
         })?;
         Ok((tv.into_pyarray(py), policy.into_pyarray(py)))
     }
@@ -320,12 +331,8 @@ impl Model {
         Bound<'py, PyArray1<u32>>,
         Bound<'py, PyArray1<f64>>,
     )> {
-        let views = self.views(py);
-        let m = self.core(&views)?;
-        let v = slice(&v, "v")?;
-        check_v(v, self.n_states)?;
-        let k = run_detached(py, threads, |exec| {
-            Ok(core::Sweep::new(m, Weights { w_r, w_d }, v, exec)?.worst_case_kernel(exec))
+        let k = self.with_sweep(py, &v, Weights { w_r, w_d }, threads, |sw, ex| {
+            sw.worst_case_kernel(ex)
         })?;
         Ok((
             k.indptr.into_pyarray(py),

@@ -21,12 +21,12 @@ contiguous float64): do not modify them afterwards.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
 from . import _core
+from ._convert import _budget, _kernel, _reward, _shaping
 from ._validate import (
     check_finite,
     choice,
@@ -40,6 +40,7 @@ from ._validate import (
     tol_value,
 )
 from .ambiguity import hoeffding_budget
+from .results import FiniteHorizonSolution, PolicyGradient, Solution
 
 SUPPORTS = ("simplex", "nominal")
 METHODS = ("vi", "pi")
@@ -48,153 +49,8 @@ REWARDS = ("lagrangian", "r", "d")
 EVALUATE_MAX_ITER = 10_000
 
 
-@dataclass(frozen=True)
-class Solution:
-    """Result of :meth:`RCMDP.solve`.
-
-    ``v`` is within ``residual`` of the robust optimal value in the sup norm (when
-    ``converged``); ``policy`` is greedy for ``v`` and ``q`` are the robust q-values of ``v``.
-    """
-
-    v: np.ndarray
-    policy: np.ndarray
-    q: np.ndarray
-    iterations: int
-    residual: float
-    converged: bool
-
-
-@dataclass(frozen=True)
-class FiniteHorizonSolution:
-    """Result of :meth:`RCMDP.solve` with ``horizon=T``: robust backward induction.
-
-    ``v[t]`` (shape ``(T + 1, S)``) is the robust optimal value with ``T - t`` stages to go
-    (``v[T]`` the terminal value) and ``policy[t]`` (shape ``(T, S)``) the greedy action at stage
-    ``t``. Exact: no iteration, no certificate.
-    """
-
-    v: np.ndarray
-    policy: np.ndarray
-    horizon: int
-
-
-@dataclass(frozen=True)
-class PolicyGradient:
-    """Result of :meth:`RCMDP.policy_gradient`.
-
-    ``grad`` (S, A) is ``d rho / d theta`` for the softmax policy; ``v`` (S,), ``q`` (S, A) the
-    objective's values on ``kernel`` (P's layout), ``occupancy`` (S,) the discounted state
-    occupancy from ``p0`` (sums to ``1 / (1 - gamma)``), ``value = p0 @ v``.
-    """
-
-    grad: np.ndarray
-    v: np.ndarray
-    q: np.ndarray
-    occupancy: np.ndarray
-    kernel: object
-    value: float
-
-
-def _canonical_csr(P, name: str) -> sp.csr_array:
-    """CSR float64 with sorted, unique indices; copies before any in-place canonicalisation."""
-    if P.dtype != np.float64:
-        raise TypeError(f"{name}: expected float64 entries, got dtype {P.dtype}")
-    csr = sp.csr_array(P)
-    if csr is P or not csr.has_canonical_format:
-        csr = csr.copy()
-        csr.sum_duplicates()
-        csr.sort_indices()
-    return csr
-
-
-def _kernel(P):
-    """(S, A, flat data, indptr, indices, csr or None) from dense or sparse P."""
-    if sp.issparse(P):
-        csr = _canonical_csr(P, "P")
-        n_rows, n_states = csr.shape
-        if n_states == 0 or n_rows == 0 or n_rows % n_states:
-            raise ValueError(f"P: a sparse P must have shape (S*A, S), got {csr.shape}")
-        indptr = csr.indptr.astype(np.uint64)
-        # int32 indices are reinterpreted in place (they are >= 0); int64 ones are narrowed.
-        idx = csr.indices
-        indices = idx.view(np.uint32) if idx.dtype == np.int32 else idx.astype(np.uint32)
-        data = np.ascontiguousarray(csr.data)
-        return n_states, n_rows // n_states, data, indptr, indices, csr
-    if hasattr(P, "dtype") and not isinstance(P, np.ndarray):
-        raise TypeError(
-            f"P: expected a numpy array or a scipy.sparse matrix, got {type(P).__name__}"
-        )
-    dense = float_array(P, "P", ndim=(3,))
-    n_states, n_actions, n_next = dense.shape
-    if n_states == 0 or n_actions == 0 or n_next != n_states:
-        raise ValueError(f"P: expected shape (S, A, S) with S, A >= 1, got {dense.shape}")
-    return n_states, n_actions, dense.reshape(-1), None, None, None
-
-
-def _reward(x, name: str, n_states: int, n_actions: int, csr):
-    """(flat float64 array, 'sa' | 'transition') in the kernel's layout."""
-    if sp.issparse(x):
-        if csr is None:
-            raise TypeError(f"{name}: a sparse {name} needs a sparse P")
-        if x.shape != csr.shape:
-            raise ValueError(f"{name}: expected shape {csr.shape} (P's), got {x.shape}")
-        xc = _canonical_csr(x, name)
-        rows = np.repeat(np.arange(csr.shape[0]), np.diff(csr.indptr))
-        on_pattern = np.asarray(xc[rows, csr.indices]).ravel().astype(np.float64)
-        if np.count_nonzero(xc.data) != np.count_nonzero(on_pattern):
-            raise ValueError(f"{name}: has nonzero entries outside P's sparsity pattern")
-        check_finite(on_pattern, name)
-        return np.ascontiguousarray(on_pattern), "transition"
-    arr = float_array(x, name, ndim=(2, 3))
-    if arr.shape == (n_states, n_actions):
-        check_finite(arr, name)
-        return arr.reshape(-1), "sa"
-    if arr.ndim == 3 and arr.shape == (n_states, n_actions, n_states):
-        check_finite(arr, name)
-        if csr is not None:
-            raise ValueError(
-                f"{name}: with a sparse P, pass per-transition rewards as a sparse matrix "
-                f"with P's pattern, not a dense (S, A, S) array"
-            )
-        return arr.reshape(-1), "transition"
-    raise ValueError(
-        f"{name}: expected shape ({n_states}, {n_actions}) or ({n_states}, {n_actions}, {n_states}), "
-        f"got {arr.shape}"
-    )
-
-
-def _budget(budget, n_states: int, n_actions: int):
-    if np.ndim(budget) == 0:
-        psi = real_scalar(budget, "budget")
-        if not (psi >= 0 and np.isfinite(psi)):
-            raise ValueError(f"budget: expected a finite number >= 0, got {psi}")
-        return psi
-    arr = float_array(budget, "budget")
-    if arr.shape != (n_states, n_actions):
-        raise ValueError(
-            f"budget: expected a float or shape ({n_states}, {n_actions}), got {arr.shape}"
-        )
-    check_finite(arr, "budget")
-    if np.any(arr < 0):
-        s, a = np.argwhere(arr < 0)[0]
-        raise ValueError(f"budget: entry ({s}, {a}) is negative ({arr[s, a]})")
-    return arr.reshape(-1)
-
-
 def _rebuild(args: dict) -> RCMDP:
     return RCMDP(**args)
-
-
-def _shaping(spec, name: str, n_states: int):
-    if spec is None:
-        return None
-    try:
-        phi, nxt = spec
-    except (TypeError, ValueError):
-        raise TypeError(f"{name}: expected a pair (phi, next) or None") from None
-    phi = float_array(phi, f"{name} potential", shape=(n_states,))
-    check_finite(phi, f"{name} potential")
-    return phi, finite_scalar(nxt, f"{name} next")
 
 
 class RCMDP:

@@ -1,0 +1,54 @@
+"""Result types of the solvers and of the gradient (plain frozen dataclasses of numpy arrays)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Result of :meth:`RCMDP.solve`.
+
+    ``v`` is within ``residual`` of the robust optimal value in the sup norm (when
+    ``converged``); ``policy`` is greedy for ``v`` and ``q`` are the robust q-values of ``v``.
+    """
+
+    v: np.ndarray
+    policy: np.ndarray
+    q: np.ndarray
+    iterations: int
+    residual: float
+    converged: bool
+
+
+@dataclass(frozen=True)
+class FiniteHorizonSolution:
+    """Result of :meth:`RCMDP.solve` with ``horizon=T``: robust backward induction.
+
+    ``v[t]`` (shape ``(T + 1, S)``) is the robust optimal value with ``T - t`` stages to go
+    (``v[T]`` the terminal value) and ``policy[t]`` (shape ``(T, S)``) the greedy action at stage
+    ``t``. Exact: no iteration, no certificate.
+    """
+
+    v: np.ndarray
+    policy: np.ndarray
+    horizon: int
+
+
+@dataclass(frozen=True)
+class PolicyGradient:
+    """Result of :meth:`RCMDP.policy_gradient`.
+
+    ``grad`` (S, A) is ``d rho / d theta`` for the softmax policy; ``v`` (S,), ``q`` (S, A) the
+    objective's values on ``kernel`` (P's layout), ``occupancy`` (S,) the discounted state
+    occupancy from ``p0`` (sums to ``1 / (1 - gamma)``), ``value = p0 @ v``.
+    """
+
+    grad: np.ndarray
+    v: np.ndarray
+    q: np.ndarray
+    occupancy: np.ndarray
+    kernel: object
+    value: float

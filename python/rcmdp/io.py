@@ -28,6 +28,10 @@ key                dtype      shape               meaning
                                                   the stored entries of ``P`` in ``P_data``'s
                                                   order (sparse)
 ``d``, ``d_kind``  as ``r``                       constraint rewards; both absent: no ``d``
+``n_constraints``  int64      ()                  optional: K, for a model given several
+                                                  constraints (``d`` a list); then ``d0``,
+                                                  ``d0_kind``, ... ``d{K-1}`` hold them and
+                                                  ``beta`` is (K,)
 ``shaping_r_phi``  float64    (S,)                optional: potential shaping of ``r`` (the
 ``shaping_r_next`` float64    ()                  model's ``shaping_r = (phi, next)``)
 ``shaping_d_phi``, ``shaping_d_next``             the same for ``d``
@@ -93,7 +97,12 @@ def save(model, path) -> None:
         out["P_indices"] = model._csr.indices
         out["P_indptr"] = model._csr.indptr
     out.update(_reward_arrays("r", model._r, model._r_kind, model, nnz))
-    if model._d is not None:
+    if model._d_vector:
+        out["n_constraints"] = np.int64(model.n_constraints)
+        out["beta"] = np.asarray(model.beta, dtype=np.float64)
+        for k, (flat, kind) in enumerate(model._ds):
+            out.update(_reward_arrays(f"d{k}", flat, kind, model, nnz))
+    elif model._d is not None:
         out.update(_reward_arrays("d", model._d, model._d_kind, model, nnz))
     for name in ("shaping_r", "shaping_d"):
         spec = getattr(model, name, None)
@@ -173,8 +182,15 @@ def _kernel(path, data, S, A):
 
 KNOWN_KEYS = frozenset(
     "rcmdp_format layout n_states n_actions gamma beta support p0 budget P P_data P_indices "
-    "P_indptr r r_kind d d_kind shaping_r_phi shaping_r_next shaping_d_phi shaping_d_next".split()
+    "P_indptr r r_kind d d_kind shaping_r_phi shaping_r_next shaping_d_phi shaping_d_next "
+    "n_constraints".split()
 )
+
+
+def _is_constraint_key(key: str) -> bool:
+    """``d0``, ``d0_kind``, ``d1``, ...: the constraints of a model given several."""
+    name = key[:-5] if key.endswith("_kind") else key
+    return name[:1] == "d" and name[1:].isdigit()
 
 
 def load(path):
@@ -191,7 +207,7 @@ def load(path):
             f"{path}: rcmdp model format version {version}; this rcmdp reads version "
             f"{FORMAT_VERSION}"
         )
-    unknown = sorted(set(data) - KNOWN_KEYS)
+    unknown = sorted(k for k in set(data) - KNOWN_KEYS if not _is_constraint_key(k))
     if unknown:
         raise ValueError(f"{path}: unknown keys {unknown} (written by a newer rcmdp?)")
     S, A = _scalar(path, data, "n_states", np.int64), _scalar(path, data, "n_actions", np.int64)
@@ -199,9 +215,18 @@ def load(path):
         raise ValueError(f"{path}: n_states = {S} and n_actions = {A}, expected >= 1")
     P, csr, nnz = _kernel(path, data, S, A)
     budget = _check(path, data, "budget", np.float64, [(), (S, A)])
+    if "n_constraints" in data:
+        K = _scalar(path, data, "n_constraints", np.int64)
+        if K < 1:
+            raise ValueError(f"{path}: n_constraints = {K}, expected >= 1")
+        d = [_reward(path, data, f"d{k}", S, A, csr, nnz) for k in range(K)]
+        beta = _check(path, data, "beta", np.float64, [(K,)])
+    else:
+        d = _reward(path, data, "d", S, A, csr, nnz, required=False)
+        beta = _scalar(path, data, "beta", np.float64)
     kwargs = dict(
-        d=_reward(path, data, "d", S, A, csr, nnz, required=False),
-        beta=_scalar(path, data, "beta", np.float64),
+        d=d,
+        beta=beta,
         p0=_check(path, data, "p0", np.float64, [(S,)]),
         support=_scalar(path, data, "support", str),
     )

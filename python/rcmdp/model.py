@@ -49,6 +49,50 @@ REWARDS = ("lagrangian", "r", "d")
 EVALUATE_MAX_ITER = 10_000
 
 
+def _constraints(d, n_states: int, n_actions: int, csr):
+    """``([(flat, kind), ...], vector)``: the K constraint rewards in the kernel's layout, and
+    whether they were given as several (a list, or a stacked ``(K, S, A)`` / ``(K, S, A, S)``
+    array), in which case ``beta``, ``lam`` and constraint values are (K,) arrays."""
+    if d is None:
+        return [], False
+    if isinstance(d, (list, tuple)):
+        if len(d) == 0:
+            raise ValueError("d: expected at least one constraint reward (K >= 1), got none")
+        return [_reward(x, f"d[{k}]", n_states, n_actions, csr) for k, x in enumerate(d)], True
+    if isinstance(d, np.ndarray) and d.ndim in (3, 4) and d.shape != (n_states, n_actions, n_states):
+        arr = float_array(d, "d")
+        if arr.shape[0] == 0:
+            raise ValueError("d: expected at least one constraint reward (K >= 1), got none")
+        if arr.shape[1:] not in ((n_states, n_actions), (n_states, n_actions, n_states)):
+            raise ValueError(
+                f"d: expected (S, A), (S, A, S), (K, S, A) or (K, S, A, S) with S = {n_states}, "
+                f"A = {n_actions}, got {arr.shape}"
+            )
+        return [_reward(x, f"d[{k}]", n_states, n_actions, csr) for k, x in enumerate(arr)], True
+    return [_reward(d, "d", n_states, n_actions, csr)], False
+
+
+def _beta(beta, n_constraints: int, vector: bool):
+    """A float (one constraint as one array, or none), else a (K,) array."""
+    if not vector:
+        if np.ndim(beta) != 0:
+            raise ValueError(
+                f"beta: expected a float for a model with {n_constraints} constraint(s) given "
+                f"as one array, got shape {np.shape(beta)} (pass d as a list for several)"
+            )
+        return finite_scalar(beta, "beta")
+    if np.ndim(beta) == 0:
+        return np.full(n_constraints, finite_scalar(beta, "beta"))
+    vec = float_array(beta, "beta", ndim=(1,))
+    if vec.shape != (n_constraints,):
+        raise ValueError(
+            f"beta: expected one threshold per constraint, shape ({n_constraints},), got "
+            f"{vec.shape}"
+        )
+    check_finite(vec, "beta")
+    return vec.copy()
+
+
 def _rebuild(args: dict) -> RCMDP:
     return RCMDP(**args)
 
@@ -93,10 +137,12 @@ class RCMDP:
         self._csr = csr
         self._p_flat = data
         r_flat, r_kind = _reward(r, "r", n_states, n_actions, csr)
-        d_flat, d_kind = (None, "sa") if d is None else _reward(d, "d", n_states, n_actions, csr)
+        self._ds, self._d_vector = _constraints(d, n_states, n_actions, csr)
+        self.n_constraints = len(self._ds)
+        d_flat, d_kind = self._ds[0] if self._ds else (None, "sa")
         self._r, self._r_kind, self._d, self._d_kind = r_flat, r_kind, d_flat, d_kind
         self._budget = _budget(budget, n_states, n_actions)  # float, or flat (S*A,)
-        self.beta = finite_scalar(beta, "beta")
+        self.beta = _beta(beta, self.n_constraints, self._d_vector)
         self.p0 = (
             np.full(n_states, 1.0 / n_states) if p0 is None else distribution(p0, "p0", n_states)
         )
@@ -104,9 +150,18 @@ class RCMDP:
         self.shaping_d = _shaping(shaping_d, "shaping_d", n_states)
         if self.shaping_d is not None and d_flat is None:
             raise ValueError("shaping_d: needs a model with a constraint reward d (zeros are fine)")
-        self._model = _core.Model(
-            n_states, n_actions, data, indptr, indices, r_flat, r_kind, d_flat, d_kind,
-            self._budget, self.gamma, self.support, self.shaping_r, self.shaping_d,
+        if self.shaping_d is not None and self.n_constraints > 1:
+            raise ValueError("shaping_d: shapes a single constraint; this model has several")
+        self._core_args = (n_states, n_actions, data, indptr, indices, r_flat, r_kind)
+        self._model = self._make_core(d_flat, d_kind)
+        self._cores = {0: self._model}  # one core model per constraint, built when first used
+        self._lagrangian_core = (None, None)  # (lam bytes, core) of the last vector lam
+
+    def _make_core(self, d_flat, d_kind):
+        """A core model over this model's arrays with the constraint reward ``d_flat``."""
+        return _core.Model(
+            *self._core_args, d_flat, d_kind, self._budget, self.gamma, self.support,
+            self.shaping_r, self.shaping_d,
         )  # fmt: skip
 
     # -- construction helpers -------------------------------------------------------------
@@ -207,7 +262,14 @@ class RCMDP:
 
     @property
     def d(self):
+        """The constraint reward(s): like ``r``, or a list of K of them (several constraints)."""
+        if self._d_vector:
+            return [self._reward_view(flat, kind) for flat, kind in self._ds]
         return self._reward_view(self._d, self._d_kind)
+
+    @property
+    def has_constraint(self) -> bool:
+        return self.n_constraints > 0
 
     def budget_array(self) -> np.ndarray:
         """The budget as an (S, A) array."""
@@ -226,24 +288,110 @@ class RCMDP:
         kind = f"sparse, nnz={self._p_flat.size}" if self.is_sparse else "dense"
         return (
             f"RCMDP(S={self.n_states}, A={self.n_actions}, gamma={self.gamma}, {kind}, "
-            f"support={self.support!r}, constraint={'yes' if self._d is not None else 'no'})"
+            f"support={self.support!r}, constraints={self.n_constraints})"
         )
 
     # -- internals ----------------------------------------------------------------------------
-    def _weights(self, lam, reward="lagrangian") -> tuple[float, float]:
+    def _reward_key(self, reward) -> tuple[str, int | None]:
+        """``"lagrangian" | "r" | "d" | ("d", k)`` as ``(name, k)``; ``k`` is None unless "d"."""
+        if isinstance(reward, tuple):
+            if len(reward) != 2 or reward[0] != "d":
+                raise ValueError(f"reward: expected ('d', k), got {reward!r}")
+            k = reward[1]
+            if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+                raise TypeError(f"reward: the constraint index k must be an integer, got {k!r}")
+            if not 0 <= k < self.n_constraints:
+                raise ValueError(
+                    f"reward: constraint index {k} out of range for a model with "
+                    f"{self.n_constraints} constraint(s)"
+                )
+            return "d", int(k)
         choice(reward, "reward", REWARDS)
-        lam = real_scalar(lam, "lam")
-        if not np.isfinite(lam):
-            raise ValueError(f"lam: expected a finite number, got {lam}")
-        if reward == "r":
-            return 1.0, 0.0
-        if reward == "d":
-            if self._d is None:
-                raise ValueError("reward: 'd' needs a model with a constraint reward d")
-            return 0.0, 1.0
-        if lam != 0.0 and self._d is None:
-            raise ValueError("lam: a nonzero lam needs a model with a constraint reward d")
-        return 1.0, lam
+        if reward != "d":
+            return reward, None
+        if self.n_constraints == 0:
+            raise ValueError("reward: 'd' needs a model with a constraint reward d")
+        if self.n_constraints > 1:
+            raise ValueError(
+                f"reward: 'd' is ambiguous with {self.n_constraints} constraints; pass ('d', k)"
+            )
+        return "d", 0
+
+    def _lam(self, lam):
+        """A float (one constraint given as one array) or a (K,) array (several constraints)."""
+        if not self._d_vector:
+            lam = real_scalar(lam, "lam")
+            if not np.isfinite(lam):
+                raise ValueError(f"lam: expected a finite number, got {lam}")
+            if lam != 0.0 and self._d is None:
+                raise ValueError("lam: a nonzero lam needs a model with a constraint reward d")
+            return lam
+        K = self.n_constraints
+        if np.ndim(lam) == 0:
+            lam = real_scalar(lam, "lam")
+            if lam != 0.0 and K != 1:
+                raise ValueError(f"lam: expected one multiplier per constraint, shape ({K},)")
+            return np.full(K, lam)
+        vec = float_array(lam, "lam", shape=(K,))
+        check_finite(vec, "lam")
+        return vec
+
+    def _core_for(self, k: int):
+        """The core model whose constraint reward is ``d_k``."""
+        if k not in self._cores:
+            self._cores[k] = self._make_core(*self._ds[k])
+        return self._cores[k]
+
+    def _core_for_lam(self, lam: np.ndarray):
+        """``(core, w_d)`` for ``r + sum_k lam_k d_k``: one constraint's core when a single
+        ``lam_k`` is nonzero, else a core over the combined reward (cached for the last lam)."""
+        nonzero = np.flatnonzero(lam)
+        if nonzero.size == 0:
+            return self._model, 0.0
+        if nonzero.size == 1:
+            return self._core_for(int(nonzero[0])), float(lam[nonzero[0]])
+        key = lam.tobytes()
+        if self._lagrangian_core[0] != key:
+            flat, kind = self._combined_d(lam)
+            self._lagrangian_core = (key, self._make_core(flat, kind))
+        return self._lagrangian_core[1], 1.0
+
+    def _combined_d(self, lam):
+        """``sum_k lam_k d_k`` in one layout ('sa' if every d_k is, else per transition)."""
+        if all(kind == "sa" for _, kind in self._ds):
+            return sum(w * flat for w, (flat, _) in zip(lam, self._ds)), "sa"
+        S, A = self.n_states, self.n_actions
+        if self._csr is None:
+            repeats = np.full(S * A, S)
+        else:
+            repeats = np.diff(self._csr.indptr)
+        total = 0.0
+        for w, (flat, kind) in zip(lam, self._ds):
+            total = total + w * (np.repeat(flat, repeats) if kind == "sa" else flat)
+        return np.ascontiguousarray(total, dtype=np.float64), "transition"
+
+    def _target(self, lam, reward="lagrangian"):
+        """``(core model, w_r, w_d)``: the reward ``w_r r + w_d d`` of one core model."""
+        name, k = self._reward_key(reward)
+        lam = self._lam(lam)
+        if name == "r":
+            return self._model, 1.0, 0.0
+        if name == "d":
+            return self._core_for(k), 0.0, 1.0
+        if not self._d_vector:
+            return self._model, 1.0, lam
+        core, w_d = self._core_for_lam(lam)
+        return core, 1.0, w_d
+
+    def _nature_weights(self, core, lam, nature):
+        """Nature's weights for ``nature`` on ``core`` (the reward's own core model)."""
+        c, w_r, w_d = self._target(lam, nature)
+        if c is not core and w_d != 0.0:
+            raise ValueError(
+                "nature: with several constraints, nature's value must use the gradient's own "
+                "constraint reward (or 'r', 'same', 'nominal')"
+            )
+        return w_r, w_d
 
     def _value(self, v) -> np.ndarray:
         v = float_array(v, "v", shape=(self.n_states,))
@@ -289,8 +437,8 @@ class RCMDP:
 
         ``r' = r + lam * d`` (paper, eq. "rcmdp_bellman_optimality"), or ``r`` / ``d`` alone.
         """
-        w_r, w_d = self._weights(lam, reward)
-        q = self._model.q(self._value(v), w_r, w_d, threads_value(threads))
+        core, w_r, w_d = self._target(lam, reward)
+        q = core.q(self._value(v), w_r, w_d, threads_value(threads))
         return q.reshape(self.n_states, self.n_actions)
 
     def bellman(self, v, lam=0.0, reward="lagrangian", threads=None):
@@ -299,8 +447,8 @@ class RCMDP:
         ``(T v)(s) = max_a q(s, a)`` with :meth:`q`'s robust q-values (paper, eq.
         "rcmdp_bellman_optimality"); the policy is the first maximiser.
         """
-        w_r, w_d = self._weights(lam, reward)
-        tv, policy = self._model.bellman(self._value(v), w_r, w_d, threads_value(threads))
+        core, w_r, w_d = self._target(lam, reward)
+        tv, policy = core.bellman(self._value(v), w_r, w_d, threads_value(threads))
         return tv, policy.astype(np.int64)
 
     def worst_case(self, v, lam=0.0, reward="lagrangian", threads=None):
@@ -309,8 +457,8 @@ class RCMDP:
         Dense models give an (S, A, S) array; sparse ones an (S*A, S) CSR array whose pattern is
         P's plus, in simplex support, the state that receives mass.
         """
-        w_r, w_d = self._weights(lam, reward)
-        indptr, indices, data = self._model.worst_case(
+        core, w_r, w_d = self._target(lam, reward)
+        indptr, indices, data = core.worst_case(
             self._value(v), w_r, w_d, threads_value(threads)
         )
         return self._kernel_from_csr(indptr, indices, data)
@@ -339,8 +487,8 @@ class RCMDP:
             raise ValueError("terminal: only meaningful with a finite horizon")
         self._check_discounted()
         choice(method, "method", METHODS)
-        w_r, w_d = self._weights(lam)
-        v, policy, q, iterations, residual, converged = self._model.solve(
+        core, w_r, w_d = self._target(lam)
+        v, policy, q, iterations, residual, converged = core.solve(
             w_r, w_d, tol_value(tol), method, max_iter_value(max_iter), threads_value(threads)
         )
         return Solution(
@@ -362,11 +510,11 @@ class RCMDP:
     def _solve_horizon(self, lam, horizon, terminal, threads) -> FiniteHorizonSolution:
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 0:
             raise ValueError(f"horizon: expected an integer >= 0, got {horizon!r}")
-        w_r, w_d = self._weights(lam)
+        core, w_r, w_d = self._target(lam)
         if terminal is not None:
             terminal = float_array(terminal, "terminal", shape=(self.n_states,))
             check_finite(terminal, "terminal")
-        v, policy = self._model.finite_horizon(
+        v, policy = core.finite_horizon(
             w_r, w_d, int(horizon), terminal, threads_value(threads)
         )
         t, n = int(horizon), self.n_states
@@ -390,18 +538,19 @@ class RCMDP:
         discounted occupancy; the linear solves are faer LU (S <= 2048) or GMRES, to ``tol``.
         """
         self._check_discounted()
-        choice(nature, "nature", ("same", "nominal") + REWARDS)
+        if not isinstance(nature, tuple):
+            choice(nature, "nature", ("same", "nominal") + REWARDS)
         pi = self._policy(policy)
         if pi.dtype == np.uint32:
             raise TypeError("policy: a softmax gradient needs (S, A) probabilities")
-        w_r, w_d = self._weights(lam, reward)
+        core, w_r, w_d = self._target(lam, reward)
         if nature == "same":
             nat = (w_r, w_d)
         elif nature == "nominal":
             nat = None
         else:
-            nat = self._weights(lam, nature)
-        grad, v, q, occ, (indptr, indices, data) = self._model.gradient(
+            nat = self._nature_weights(core, lam, nature)
+        grad, v, q, occ, (indptr, indices, data) = core.gradient(
             pi, self.p0, w_r, w_d, nat, tol_value(tol), threads_value(threads)
         )
         return PolicyGradient(
@@ -427,19 +576,34 @@ class RCMDP:
         """Robust value (S,) of a policy: deterministic (S,) actions or randomized (S, A).
 
         Nature picks its worst case for the chosen reward alone: ``"lagrangian"`` is
-        ``r + lam * d`` (paper, Proposition 2), ``"r"`` and ``"d"`` the reward and constraint
-        values. Certified to ``tol`` in the sup norm; where ``tol`` lies below what float64 can
-        certify (about ``4 eps max|v| / (1 - gamma)``) a RuntimeWarning gives the reached bound,
-        and hitting ``max_iter`` raises RuntimeError. ``start`` (S,) warm-starts nature's policy
-        iteration (e.g. from the previous value of a slowly changing policy): same certificate.
+        ``r + lam * d`` (paper, Proposition 2; ``r + lam . d`` with several constraints),
+        ``"r"`` and ``"d"`` the reward and constraint values, ``("d", k)`` the ``k``-th
+        constraint. A model given several constraints (``d`` a list or stacked array) returns
+        ``(K, S)`` for ``reward="d"``: each constraint on its own worst case. Certified to
+        ``tol`` in the sup norm; where ``tol`` lies below what float64 can certify (about
+        ``4 eps max|v| / (1 - gamma)``) a RuntimeWarning gives the reached bound, and hitting
+        ``max_iter`` raises RuntimeError. ``start`` (S,) warm-starts nature's policy iteration
+        (e.g. from the previous value of a slowly changing policy): same certificate.
         """
         self._check_discounted()
         pol = self._policy(policy)
-        w_r, w_d = self._weights(lam, reward)
+        if self._d_vector and reward == "d":
+            self._lam(lam)
+            if start is not None:
+                start = float_array(start, "start", shape=(self.n_constraints, self.n_states))
+            return np.stack([
+                self._evaluate(pol, 0.0, ("d", k), tol, max_iter, threads,
+                               None if start is None else start[k])
+                for k in range(self.n_constraints)
+            ])  # fmt: skip
+        return self._evaluate(pol, lam, reward, tol, max_iter, threads, start)
+
+    def _evaluate(self, pol, lam, reward, tol, max_iter, threads, start) -> np.ndarray:
+        core, w_r, w_d = self._target(lam, reward)
         if start is not None:
             start = float_array(start, "start", shape=(self.n_states,))
             check_finite(start, "start")
-        v, _iterations, residual, converged = self._model.evaluate(
+        v, _iterations, residual, converged = core.evaluate(
             pol, w_r, w_d, tol_value(tol), max_iter_value(max_iter), threads_value(threads), start
         )
         if not converged:
@@ -453,10 +617,12 @@ class RCMDP:
                 f"evaluate: tol={tol} lies below float64 resolution for this model; the value is "
                 f"certified to {residual:.3g} only",
                 RuntimeWarning,
-                stacklevel=2,
+                stacklevel=3,
             )
         return v
 
-    def robust_return(self, policy, lam=0.0, reward="lagrangian", **kwargs) -> float:
-        """``p0 @ evaluate(policy, ...)``: the robust return ``rho_hat(pi, P, reward)``."""
-        return float(self.p0 @ self.evaluate(policy, lam=lam, reward=reward, **kwargs))
+    def robust_return(self, policy, lam=0.0, reward="lagrangian", **kwargs):
+        """``p0 @ evaluate(policy, ...)``: the robust return ``rho_hat(pi, P, reward)``; a (K,)
+        array for ``reward="d"`` on a model given several constraints."""
+        v = self.evaluate(policy, lam=lam, reward=reward, **kwargs)
+        return v @ self.p0 if v.ndim == 2 else float(self.p0 @ v)

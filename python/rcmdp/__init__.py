@@ -12,6 +12,7 @@ from ._core import worst_case_l1 as _worst_case_l1
 from ._validate import float_array, threads_value
 from .algorithms import TrainResult, train
 from .ambiguity import hoeffding_budget
+from .constrained import ConstrainedSolution, InfeasibleError
 from .model import RCMDP, FiniteHorizonSolution, PolicyGradient, Solution
 
 __all__ = [
@@ -19,6 +20,8 @@ __all__ = [
     "Solution",
     "FiniteHorizonSolution",
     "PolicyGradient",
+    "ConstrainedSolution",
+    "InfeasibleError",
     "TrainResult",
     "train",
     "lyapunov",

@@ -500,6 +500,23 @@ class RCMDP:
             converged=bool(converged),
         )
 
+    def solve_constrained(self, method="epigraph", *, tol=1e-6, threads=None, **options):
+        """The robust constrained problem ``max rho_hat(pi, r)`` s.t. ``rho_hat(pi, d_k) >=
+        beta_k``, every function on its own worst case: a :class:`rcmdp.ConstrainedSolution`.
+
+        ``method="lp"``: the nominal CMDP (budget 0 only) by Altman's occupancy LP (HiGHS,
+        sparse), exact, with the LP duals as multipliers. ``"lagrangian"``: a search over the
+        multiplier(s) with exact robust solves of ``r + lam . d``; the best robustly feasible
+        deterministic policy found. ``"epigraph"`` (default): EpiRC-PGS with exact gradients,
+        warm-started from the multiplier search, to the relative level tolerance ``tol``
+        (:mod:`rcmdp.algorithms.epirc`). The result's ``value`` and ``constraints`` are exact
+        robust evaluations of its policy (the certificate). An infeasible problem raises
+        :class:`rcmdp.InfeasibleError` (a ValueError) with the largest constraint values found.
+        """
+        from .constrained import solve_constrained
+
+        return solve_constrained(self, method, tol=tol, threads=threads, **options)
+
     def _check_discounted(self) -> None:
         if self.gamma >= 1.0:
             raise ValueError(

@@ -9,6 +9,7 @@ name       what                                                        paper
 ``rcpg``   robust-constrained PG                                       Algorithm 1
 ``rcac``   robust-constrained actor-critic                             Algorithm 2 (appendix)
 ``lrcpg``  Lyapunov-stable RCPG (stability constraint ``d_s``)         section 4.1
+``epirc``  EpiRC-PGS, the epigraph form (bisection on the return)      Kitamura et al. 2025
 =========  ==========================================================  =====================
 
 Any of them trains on a Lyapunov-shaped reward with ``shaping=V`` or ``shaping=(V, form)``
@@ -21,11 +22,12 @@ from __future__ import annotations
 from ..lyapunov import shape
 from ..model import RCMDP
 from ._common import Schedule, TrainResult, Units
+from .epirc import epirc
 from .lrcpg import lrcpg
 from .rcac import rcac
 from .rcpg import rcpg
 
-ALGORITHMS = ("pg", "rpg", "cpg", "rcpg", "rcac", "lrcpg")
+ALGORITHMS = ("pg", "rpg", "cpg", "rcpg", "rcac", "lrcpg", "epirc")
 
 
 def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=None,
@@ -61,7 +63,9 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
         return rcpg(target, **kw)
     if algorithm == "rcac":
         return rcac(target, **kw)
+    if algorithm == "epirc":
+        return epirc(target, **kw)
     return lrcpg(target, **kw)
 
 
-__all__ = ["ALGORITHMS", "Schedule", "TrainResult", "Units", "lrcpg", "rcac", "rcpg", "train"]
+__all__ = ["ALGORITHMS", "Schedule", "TrainResult", "Units", "epirc", "lrcpg", "rcac", "rcpg", "train"]

@@ -60,6 +60,14 @@ def check_count(x, name: str, minimum: int = 1) -> int:
     return int(x)
 
 
+def finite_nonnegative(x, name: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name}: expected a number >= 0, got {x!r}")
+    if not (np.isfinite(x) and x >= 0):
+        raise ValueError(f"{name}: expected a finite number >= 0, got {x}")
+    return float(x)
+
+
 def default_horizon(gamma: float) -> int:
     """Episodes long enough that the discount has fallen below 1e-3 (at most 10^4 steps)."""
     if gamma <= 0.0:
@@ -143,8 +151,9 @@ class TrainResult:
     hyperparameters: dict = field(default_factory=dict)
 
     def satisfied(self, model: RCMDP, tol: float = 0.0) -> bool:
-        """Whether the final policy meets the robust constraint ``rho_hat(pi, d) >= beta - tol``."""
-        return model.robust_return(self.policy, reward="d") >= model.beta - tol
+        """Whether the final policy meets every robust constraint ``rho_hat(pi, d_k) >=
+        beta_k - tol``."""
+        return bool(np.all(model.robust_return(self.policy, reward="d") >= model.beta - tol))
 
 
 class Recorder:
@@ -154,8 +163,13 @@ class Recorder:
     KEYS = ("iteration", "robust_r", "robust_d", "nominal_r", "nominal_d", "lam", "time",
             "record_time")  # fmt: skip
 
-    def __init__(self, model, iterations, every, callback, progress, label):
+    def __init__(self, model, iterations, every, callback, progress, label, objective="robust",
+                 constrained=True):  # fmt: skip
         self.model, self.nominal = model, model.with_budget(0.0)
+        # The best recorded iterate for the algorithm's own problem: the largest (robust or
+        # nominal) return of r among those meeting every (robust or nominal) constraint.
+        self.objective, self.constrained = objective, constrained and model.n_constraints > 0
+        self.best_theta, self.best_iteration, self._best_value = None, None, -np.inf
         self.iterations, self.every, self.callback = iterations, max(1, int(every)), callback
         self.rows: list[dict] = []
         self.label = label
@@ -168,7 +182,7 @@ class Recorder:
 
     def _returns(self, pi):
         m, n = self.model, self.nominal
-        has_d = m.d is not None
+        has_d = m.n_constraints > 0
         tol = 1e-8
         return {
             "robust_r": m.robust_return(pi, reward="r", tol=tol),
@@ -188,10 +202,11 @@ class Recorder:
                    "time": self.elapsed}  # fmt: skip
             row["record_time"] = time.perf_counter() - t0
             self.rows.append(row)
+            self._keep_best(k, theta, row)
             if self.progress:
                 sys.stderr.write(
                     f"\r{self.label} {k + 1}/{self.iterations}  robust r {row['robust_r']:.4g}"
-                    f"  robust d {row['robust_d']:.4g}  lam {lam:.3g}   "
+                    f"  robust d {np.min(row['robust_d']):.4g}  lam {np.max(lam):.3g}   "
                 )
                 if last:
                     sys.stderr.write("\n")
@@ -199,6 +214,17 @@ class Recorder:
                 stop = bool(self.callback(k, dict(row)))
         self._t = time.perf_counter()
         return stop
+
+    def _keep_best(self, k, theta, row) -> None:
+        prefix = "robust" if self.objective == "robust" else "nominal"
+        value = row[f"{prefix}_r"]
+        if self.constrained:
+            d = np.atleast_1d(row[f"{prefix}_d"])
+            beta = np.atleast_1d(self.model.beta)
+            if np.any(d < beta - 1e-9 * np.maximum(1.0, np.abs(beta))):
+                return
+        if value > self._best_value:
+            self._best_value, self.best_theta, self.best_iteration = value, theta.copy(), k
 
     def history(self) -> dict[str, np.ndarray]:
         return {key: np.array([row[key] for row in self.rows]) for key in self.KEYS}

@@ -51,6 +51,7 @@ from ._common import (
     Units,
     check_count,
     default_horizon,
+    finite_nonnegative,
     iteration_seed,
     schedule,
 )
@@ -59,6 +60,8 @@ NATURES = ("lagrangian", "r", "d", "separate", "nominal")
 #: Default step sizes (assumption A2: both Robbins-Monro, zeta_1 = o(zeta_2)).
 ZETA_THETA = Schedule(1.0, 0.6, 100.0)
 ZETA_LAM = Schedule(0.1, 0.9, 100.0)
+#: Default theta step with exact gradients: constant (no noise to average out), in reward units.
+EXACT_ZETA_THETA = Schedule(5.0)
 #: Accuracy of the exact robust values the algorithm computes (step 1).
 VALUE_TOL = 1e-8
 
@@ -93,18 +96,50 @@ def monte_carlo_gradient(pi, gamma, rewards, episodes, reward_to_go=False, basel
     return score_sum(pi, s[steps], a[steps], weights[steps]) / n
 
 
-def _nature_value(model, pi, lam, nature, start, threads):
-    """Step 1: the exact value nature minimises, warm-started from the previous iteration's
-    value (the policy moves little per step)."""
-    return model.evaluate(pi, lam=lam, reward=nature, tol=VALUE_TOL, threads=threads,
-                          start=start)  # fmt: skip
+def constraint_steps(model, k, episodes) -> np.ndarray:
+    """Per-step rewards of constraint ``d_k`` along ``episodes`` (n, T): read from the model's
+    arrays at ``(s_t, a_t, s_{t+1})`` (the sampler returns ``d_0``'s only)."""
+    flat, kind = model._ds[k]
+    s, a, s_next = episodes.states[:, :-1], episodes.actions, episodes.states[:, 1:]
+    S, A = model.n_states, model.n_actions
+    if kind == "sa":
+        out = flat[s * A + a]
+    elif not model.is_sparse:
+        out = flat[(s * A + a) * S + s_next]
+    else:
+        csr = model._csr
+        rows = s * A + a
+        start = csr.indptr[rows]
+        # position of s' in its row (sorted indices): a binary search per step
+        pos = start + np.array([np.searchsorted(csr.indices[b:e], j) for b, e, j in
+                                zip(start.ravel(), csr.indptr[rows + 1].ravel(),
+                                    s_next.ravel())]).reshape(rows.shape)  # fmt: skip
+        out = flat[np.minimum(pos, flat.size - 1)]
+    steps = np.arange(out.shape[1])[None, :] < episodes.lengths[:, None]
+    return np.where(steps, out, 0.0)
 
 
-def _exact(model, pi, lam, reward, nature, threads):
-    """``(grad, value)`` of ``rho(pi, K, reward)`` on nature's kernel ``K`` (core, exact)."""
-    g = model.policy_gradient(pi, lam=lam, reward=reward, nature=nature, tol=VALUE_TOL,
-                              threads=threads)  # fmt: skip
-    return g.grad, g.value
+def _direction(g, direction, gamma):
+    """The ascent direction on theta from a :class:`~rcmdp.PolicyGradient`: the gradient
+    itself (``"vanilla"``) or the natural gradient of the softmax policy (``"natural"``,
+    Kakade 2001: the Fisher-preconditioned gradient is the advantage ``q - v`` over
+    ``1 - gamma``; here in per-step units, ``(1 - gamma)`` times it)."""
+    if direction == "vanilla":
+        return g.grad
+    return g.q - g.v[:, None]
+
+
+def _exact_parts(model, pi, lam, part_nature, keys, direction, threads):
+    """Step 3 in expectation (the core, exact): the directions of r and every d_k, each on the
+    kernel ``part_nature`` gives it, and the values on those kernels."""
+    out = []
+    for key, nature in zip(["r"] + keys, part_nature):
+        if nature == "separate":
+            nature = "same"
+        g = model.policy_gradient(pi, lam=lam, reward=key, nature=nature, tol=VALUE_TOL,
+                                  threads=threads)  # fmt: skip
+        out.append((_direction(g, direction, model.gamma), g.value))
+    return out
 
 
 def rcpg(
@@ -114,17 +149,19 @@ def rcpg(
     seed: int,
     episodes: int = 64,
     horizon: int | None = None,
-    zeta_theta=ZETA_THETA,
-    zeta_lam=ZETA_LAM,
-    lam0: float = 0.0,
-    lam_max: float | None = None,
+    zeta_theta=None,
+    zeta_lam=None,
+    lam0=0.0,
+    lam_max=None,
     normalize: bool = True,
-    worst_case: str = "lagrangian",
+    worst_case: str = "separate",
     constrained: bool = True,
-    gradient: str = "mc",
-    reward_to_go: bool = False,
-    baseline: bool = False,
-    lam_kp: float = 0.0,
+    gradient: str = "exact",
+    direction: str = "vanilla",
+    reward_to_go: bool = True,
+    baseline: bool = True,
+    lam_kp: float = 0.5,
+    select: str = "best",
     theta0=None,
     terminal=None,
     record_every: int = 1,
@@ -134,127 +171,179 @@ def rcpg(
     report_on: RCMDP | None = None,
     label: str = "rcpg",
 ) -> TrainResult:
-    """Algorithm 1 on ``model`` (its ``beta`` is the constraint threshold).
+    """Algorithm 1 on ``model`` (its ``beta`` holds the constraint threshold(s)).
 
-    ``worst_case`` is the value nature minimises (``"lagrangian"``, ``"r"``, ``"d"``),
-    ``"separate"`` (each part of the Lagrangian on its own worst case: the exact robust
-    Lagrangian of eq. "rcmdp_lagrange", before Proposition 1 merges the trajectory sets; two
-    batches per iteration) or ``"nominal"`` (no adversary: CPG / PG). ``constrained=False`` fixes ``lam = 0`` (PG / RPG).
-    Default schedules: ``zeta_2(k) = 1 / (1 + k/100)^0.6`` and ``zeta_1(k) = 0.1 / (1 + k/100)^0.9``
-    satisfy A2 (``zeta_1 = o(zeta_2)``). ``normalize=True`` (default) measures both steps in the
-    model's reward units (:class:`~rcmdp.algorithms._common.Units`: the theta step divides by
-    the per-step scale ``r_max + lam d_max``, a positive step-size factor, so still ascent),
-    so that the defaults work whatever the rewards' size; ``normalize=False`` is the paper's
-    raw step (``lam_max`` then defaults to 100). Episodes have ``horizon`` steps (default: until
+    **Defaults (chosen by measurement, ``benches/bench_algorithms.py --only defaults``)**: the
+    model is known, so step 3 uses its expectation (``gradient="exact"``, from the core) along
+    the natural gradient (``direction="natural"``); every part of the Lagrangian is taken on its
+    own worst case (``worst_case="separate"``: the multiplier sees the robust constraint value
+    itself); the multiplier is damped (``lam_kp=0.5``); and the best iterate is returned
+    (``select="best"``: the recorded iterate with the largest robust return of ``r`` among those
+    meeting every robust constraint, else the last one). Default steps: ``zeta_theta = 1``
+    (constant) with the natural direction, ``Schedule(1, 0.6, 100)`` with the vanilla one;
+    ``zeta_lam = Schedule(1, 0.6, 100)``.
+
+    **The paper's literal variant** is ``gradient="mc", direction="vanilla",
+    worst_case="lagrangian", reward_to_go=False, baseline=False, lam_kp=0, select="last",
+    normalize=False, zeta_theta=ZETA_THETA, zeta_lam=ZETA_LAM`` (Proposition 2's shared worst
+    case, the full-return estimator, the raw steps of assumption A2).
+
+    ``worst_case`` is the value nature minimises for the episodes / gradients (``"lagrangian"``,
+    ``"r"``, ``"d"``: the appendix's trajectory sets), ``"separate"`` (each part on its own worst
+    case: the exact robust Lagrangian of eq. "rcmdp_lagrange", before Proposition 1 merges the
+    trajectory sets) or ``"nominal"`` (no adversary: CPG / PG). ``constrained=False`` fixes
+    ``lam = 0`` (PG / RPG). With several constraints ``lam`` is a (K,) vector and ``"d"`` means
+    each constraint's own worst case. ``normalize=True`` measures both steps in the model's
+    reward units (:class:`~rcmdp.algorithms._common.Units`), so the defaults work whatever the
+    rewards' size. Episodes (``gradient="mc"``) have ``horizon`` steps (default: until
     ``gamma^T < 1e-3``) and stop early in ``terminal`` states.
     """
     iterations = check_count(iterations, "iterations")
     episodes = check_count(episodes, "episodes")
+    model._check_discounted()
     horizon = default_horizon(model.gamma) if horizon is None else check_count(horizon, "horizon")
     if worst_case not in NATURES:
         raise ValueError(f"worst_case: expected one of {NATURES}, got {worst_case!r}")
-    if gradient not in ("mc", "exact"):
-        raise ValueError(f"gradient: expected 'mc' or 'exact', got {gradient!r}")
-    if constrained and model.d is None:
+    for name, value, allowed in (("gradient", gradient, ("mc", "exact")),
+                                 ("direction", direction, ("natural", "vanilla")),
+                                 ("select", select, ("best", "last"))):  # fmt: skip
+        if value not in allowed:
+            raise ValueError(f"{name}: expected one of {allowed}, got {value!r}")
+    if constrained and model.n_constraints == 0:
         raise ValueError("constrained: the model has no constraint reward d (use 'pg' / 'rpg')")
+    if gradient == "mc" and direction == "natural" and model.n_states * model.n_actions > 0:
+        raise ValueError("direction: the natural direction needs gradient='exact' (it uses q)")
+    if zeta_theta is None:
+        zeta_theta = EXACT_ZETA_THETA if gradient == "exact" else ZETA_THETA
+    if zeta_lam is None:
+        zeta_lam = Schedule(1.0, 0.6, 100.0) if gradient == "exact" else ZETA_LAM
     zeta_theta, zeta_lam = schedule(zeta_theta, "zeta_theta"), schedule(zeta_lam, "zeta_lam")
-    S, A = model.n_states, model.n_actions
+    lam_kp = finite_nonnegative(lam_kp, "lam_kp")
+    S, A, K = model.n_states, model.n_actions, model.n_constraints
     theta = np.zeros((S, A)) if theta0 is None else np.array(theta0, dtype=np.float64)
     if theta.shape != (S, A) or not np.all(np.isfinite(theta)):
         raise ValueError(f"theta0: expected finite values of shape ({S}, {A})")
     units = Units.of(model) if normalize else Units.raw()
-    lam_max = units.lam_max() if lam_max is None else float(lam_max)
-    lam = float(lam0) if constrained else 0.0
-    beta = model.beta
-    # Which kernel each part of the Lagrangian is taken on: one shared trajectory set
-    # (Proposition 1's simplification), or r's and d's own worst cases ("separate").
-    part_nature = ("r", "d") if worst_case == "separate" else (worst_case, worst_case)
-    if model.d is None:
-        part_nature = (part_nature[0], part_nature[0])
+    lam_max = units.lam_max() if lam_max is None else finite_nonnegative(lam_max, "lam_max")
+    lam = np.zeros(K)
+    if constrained:
+        lam = np.broadcast_to(np.asarray(lam0, dtype=np.float64), (K,)).copy()
+        if not np.all(np.isfinite(lam)) or np.any(lam < 0):
+            raise ValueError(f"lam0: expected finite multipliers >= 0, got {lam0!r}")
+    beta = np.atleast_1d(np.asarray(model.beta, dtype=np.float64)) if K else np.zeros(0)
+    keys = [("d", k) for k in range(K)] if model._d_vector else ["d"] * K
+    # Which kernel each part (r, d_1..d_K) is taken on: one shared trajectory set
+    # (Proposition 1's simplification), or every part's own worst case ("separate").
+    if K > 1 and worst_case in ("lagrangian", "d"):
+        raise ValueError(
+            f"worst_case: {worst_case!r} is one shared kernel; with {K} constraints use "
+            f"'separate' (each constraint on its own worst case), 'r' or 'nominal'"
+        )
+    if worst_case == "separate":
+        part_nature = ["separate"] * (K + 1)
+    else:
+        part_nature = [keys[0] if worst_case == "d" else worst_case] * (K + 1)
     nominal_sampler = Sampler(model) if "nominal" in part_nature else None
     v_hat = {}  # nature's exact values, kept to warm-start the next evaluation
-    recorder = Recorder(report_on or model, iterations, record_every, callback, progress, label)
+    recorder = Recorder(report_on or model, iterations, record_every, callback, progress, label,
+                        objective="nominal" if worst_case == "nominal" else "robust",
+                        constrained=constrained)  # fmt: skip
+
+    def model_lam(x):
+        return x if model._d_vector else float(x[0]) if K else 0.0
 
     for k in range(iterations):
         recorder.start()
         pi = softmax(theta)
         if gradient == "exact":
-            # The expectation of step 3's estimator, from the core (same kernels).
-            grad_r, _ = _exact(model, pi, lam, "r", part_nature[0], threads)
-            grad_d, g_d = np.zeros_like(theta), 0.0
-            if model.d is not None:
-                grad_d, g_d = _exact(model, pi, lam, "d", part_nature[1], threads)
+            parts = _exact_parts(model, pi, model_lam(lam), part_nature, keys, direction,
+                                 threads)  # fmt: skip
+            dir_r, dir_d = parts[0][0], [p[0] for p in parts[1:]]
+            g_d = np.array([p[1] for p in parts[1:]])
         else:
-            # Steps 1-2: exact robust value for nature's objective, its worst-case kernel, and
-            # a batch of episodes from it (one batch per distinct kernel).
-            batch, base = {}, {}
-            shared = part_nature[0] == part_nature[1]
-            for stream, nature in enumerate(dict.fromkeys(part_nature)):
-                if baseline:
-                    # The baseline is the exact value, on this kernel, of the reward the batch
-                    # weighs (the core returns it with the kernel).
-                    objective = "lagrangian" if shared else ("r" if stream == 0 else "d")
-                    g = model.policy_gradient(pi, lam=lam, reward=objective, nature=nature,
-                                              tol=VALUE_TOL, threads=threads)  # fmt: skip
-                    base[nature], kernel = g.v, g.kernel
-                elif nature != "nominal":
-                    v_hat[nature] = _nature_value(model, pi, lam, nature, v_hat.get(nature),
-                                                  threads)  # fmt: skip
-                    kernel = model.worst_case(v_hat[nature], lam=lam, reward=nature,
-                                              threads=threads)  # fmt: skip
-                sampler = nominal_sampler if nature == "nominal" else Sampler(model, kernel)
-                batch[nature] = sampler.episodes(
-                    pi, horizon, episodes, iteration_seed(seed, k, stream), terminal=terminal,
-                    threads=threads,
-                )  # fmt: skip
-            batch_r, batch_d = batch[part_nature[0]], batch[part_nature[1]]
-            g_d = float(discounted_returns(batch_d.constraint, model.gamma).mean())
+            dir_r, dir_d, g_d = _monte_carlo_parts(
+                model, pi, model_lam(lam), part_nature, keys, horizon, episodes, seed, k,
+                terminal, reward_to_go, baseline, v_hat, nominal_sampler, threads,
+            )  # fmt: skip
 
-        # Step 4: theta ascent on the fast time scale, projected lam descent on the slow one.
+        # Step 4: theta ascent on the fast time scale, projected lam descent on the slow one;
+        # the theta step uses the damped multiplier lam + kp (beta - g_d) (PID Lagrangian).
         lam_theta = lam
         if constrained and lam_kp:
-            lam_theta = lam + lam_kp * units.lam_factor() * (beta - g_d)
-            lam_theta = float(np.clip(lam_theta, 0.0, lam_max))
-        if gradient == "exact":
-            grad = grad_r + lam_theta * grad_d
-        elif batch_r is batch_d:
-            # Step 3: the Monte-Carlo gradient of the Lagrangian r + lam d.
-            b = base.get(part_nature[0])
-            x = batch_r.rewards + lam_theta * batch_r.constraint
-            grad = monte_carlo_gradient(pi, model.gamma, x, batch_r, reward_to_go, b)
-        else:
-            b_r, b_d = base.get(part_nature[0]), base.get(part_nature[1])
-            grad = monte_carlo_gradient(
-                pi, model.gamma, batch_r.rewards, batch_r, reward_to_go, b_r
-            )
-            grad = grad + lam_theta * monte_carlo_gradient(
-                pi, model.gamma, batch_d.constraint, batch_d, reward_to_go, b_d
-            )
-        theta = theta + zeta_theta(k) * grad / units.theta_divisor(lam_theta)
+            lam_theta = np.clip(lam + lam_kp * units.lam_factor() * (beta - g_d), 0.0, lam_max)
+        step = dir_r + sum(w * g for w, g in zip(lam_theta, dir_d)) if K else dir_r
+        scale = units.theta_divisor(float(np.sum(lam_theta)) if K else 0.0)
+        if direction == "natural":
+            scale = scale / (1.0 - model.gamma) if normalize else scale
+        theta = theta + zeta_theta(k) * step / scale
         if constrained:
-            lam = lam - zeta_lam(k) * units.lam_factor() * (g_d - beta)
-            lam = float(np.clip(lam, 0.0, lam_max))
-        if recorder(k, theta, lam):
+            lam = np.clip(lam - zeta_lam(k) * units.lam_factor() * (g_d - beta), 0.0, lam_max)
+        if recorder(k, theta, model_lam(lam)):
             break
 
+    final_theta = recorder.best_theta if select == "best" and recorder.best_theta is not None \
+        else theta  # fmt: skip
     return TrainResult(
         algorithm=label,
-        policy=softmax(theta),
-        theta=theta,
-        lam=lam,
+        policy=softmax(final_theta),
+        theta=final_theta,
+        lam=model_lam(lam),
         history=recorder.history(),
         hyperparameters=dict(
-            episodes=episodes,
-            horizon=horizon,
-            zeta_theta=zeta_theta,
-            zeta_lam=zeta_lam,
-            lam0=lam0,
-            lam_max=lam_max,
-            worst_case=worst_case,
-            constrained=constrained,
-            gradient=gradient,
-            reward_to_go=reward_to_go,
-            baseline=baseline,
-            lam_kp=lam_kp,
+            episodes=episodes, horizon=horizon, zeta_theta=zeta_theta, zeta_lam=zeta_lam,
+            lam0=lam0, lam_max=lam_max, worst_case=worst_case, constrained=constrained,
+            gradient=gradient, direction=direction, reward_to_go=reward_to_go,
+            baseline=baseline, lam_kp=lam_kp, select=select,
+            selected_iteration=recorder.best_iteration if select == "best" else None,
         ),  # fmt: skip
     )
+
+
+def _monte_carlo_parts(model, pi, lam, part_nature, keys, horizon, episodes, seed, k, terminal,
+                       reward_to_go, baseline, v_hat, nominal_sampler, threads):  # fmt: skip
+    """Steps 1-3 with episodes: nature's exact value for each distinct kernel, its worst-case
+    kernel, a batch of episodes from it, and the Monte-Carlo gradients of r and every d_k
+    (reward-to-go and the exact baseline when asked); returns ``(grad_r, [grad_d_k], g_d)``."""
+    K = len(keys)
+    natures = [keys[i - 1] if n == "separate" and i else ("r" if n == "separate" else n)
+               for i, n in enumerate(part_nature)]  # fmt: skip
+    batches, kernels_base = {}, {}
+    for stream, nature in enumerate(dict.fromkeys(natures)):
+        if nature == "nominal":
+            sampler = nominal_sampler
+        else:
+            tag = str(nature)
+            v_hat[tag] = model.evaluate(pi, lam=lam, reward=nature, tol=VALUE_TOL,
+                                        threads=threads, start=v_hat.get(tag))  # fmt: skip
+            kernel = model.worst_case(v_hat[tag], lam=lam, reward=nature, threads=threads)
+            kernels_base[nature] = kernel
+            sampler = Sampler(model, kernel)
+        batches[nature] = sampler.episodes(pi, horizon, episodes, iteration_seed(seed, k, stream),
+                                           terminal=terminal, threads=threads)  # fmt: skip
+
+    def part(i, key):
+        batch = batches[natures[i]]
+        if i == 0:
+            x = batch.rewards
+        elif not model._d_vector:
+            x = batch.constraint
+        else:
+            x = constraint_steps(model, i - 1, batch)
+        b = None
+        if baseline:
+            nat = natures[i]
+            if nat == "nominal":
+                b = model.with_budget(0.0).evaluate(pi, lam=lam, reward=key, tol=VALUE_TOL,
+                                                    threads=threads)  # fmt: skip
+            else:
+                b = model.policy_gradient(pi, lam=lam, reward=key, nature=nat, tol=VALUE_TOL,
+                                          threads=threads).v  # fmt: skip
+        grad = monte_carlo_gradient(pi, model.gamma, x, batch, reward_to_go, b)
+        return grad, float(discounted_returns(x, model.gamma).mean())
+
+    grad_r, _ = part(0, "r")
+    grads, g_d = [], np.zeros(K)
+    for i, key in enumerate(keys, start=1):
+        g, g_d[i - 1] = part(i, key)
+        grads.append(g)
+    return grad_r, grads, g_d

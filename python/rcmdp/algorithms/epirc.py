@@ -1,0 +1,285 @@
+"""EpiRC-PGS: the epigraph form of the robust constrained problem (Kitamura, Kozuno, Kumagai et
+al., ICLR 2025, "Near-Optimal Policy Identification in Robust Constrained MDPs via Epigraph
+Form"), restated for rewards: maximise ``rho_hat(pi, r)`` subject to ``rho_hat(pi, d_k) >= beta_k``.
+
+Robust CMDPs lack strong duality in general, and a Lagrangian with one shared worst case can be
+trapped (the paper's Proposition 2; :mod:`rcmdp.algorithms.rcpg`). The epigraph form avoids
+multipliers: the best level ``b`` of the return is the largest one at which
+
+    Delta_b(pi) = max( b - rho_hat(pi, r),  max_k beta_k - rho_hat(pi, d_k) )
+
+can be brought to ``<= 0``. One run:
+
+1. bracket ``[lo, hi]``: ``hi`` the robust optimum of ``r`` alone (no constrained policy does
+   better), ``lo`` the return of the warm start when it is feasible (default: the best robustly
+   feasible deterministic policy of the multiplier search,
+   :meth:`rcmdp.RCMDP.solve_constrained` with ``method="lagrangian"``), else ``min r / (1-gamma)``;
+2. outer bisection: ``b = (lo + hi) / 2``;
+3. inner loop (warm-started from the previous level's best iterate), at most ``inner`` steps:
+   every function's exact robust value, each on **its own** worst-case kernel (the core);
+   ``Delta_b`` and its active function ``f*``; stop as soon as ``Delta_b <= 0``; otherwise one
+   projected ascent step on ``f*`` alone, with Danskin's gradient ``x_{P_f*}(s) q_{P_f*}(s, a)``
+   of the direct tabular policy ``pi(a|s)`` on ``f*``'s worst case ``P_f*``;
+4. ``Delta_b <= 0`` reached: ``lo`` = the return reached (``>= b``); else ``hi = b``;
+5. stop when ``hi - lo <= tol * max(1, |hi|)`` or the step budget ``iterations`` is spent; return
+   the best robustly feasible iterate met (largest ``rho_hat(pi, r)``).
+
+The step (``step="pmd"``, default, chosen by measurement: ``benches/bench_algorithms.py --only
+defaults``) is the policy-mirror form of step 3 with a Euclidean mirror map: every state moves along
+``q_{P_f*}(s, .)`` without the occupancy weight ``x(s)`` (so states that are rarely visited are
+not starved, the failure of the plain gradient step on sparse models), projected on the simplex;
+its size is Polyak's rule for a known target: the step whose first-order gain
+``sum_s x(s) (pi'(s) - pi(s)) . q(s)`` equals ``Delta_b`` (found by bisection on the step, since
+the projected gain is monotone in it), capped at ``eta`` in units of the q-spread.
+``step="gradient"`` is the authors' plain step ``pi + alpha x q`` projected, ``alpha`` by the
+same rule.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..constrained import (
+    CERT_TOL,
+    as_probabilities,
+    betas,
+    certify,
+    constraint_keys,
+    is_feasible,
+    solve_lagrangian,
+)
+from ..model import RCMDP
+from ._common import TrainResult, check_count, check_seed
+
+STEPS = ("pmd", "gradient")
+#: Accuracy of the exact robust values inside the loop (far below the level bracket's tol).
+VALUE_TOL = 1e-9
+
+
+def project_simplex(y: np.ndarray) -> np.ndarray:
+    """Euclidean projection of every row of ``y`` (S, A) on the probability simplex
+    (sort-based, O(A log A) a row; Held, Wolfe & Crowder 1974)."""
+    n = y.shape[1]
+    u = -np.sort(-y, axis=1)
+    css = np.cumsum(u, axis=1) - 1.0
+    k = np.arange(1, n + 1)
+    cond = u - css / k > 0
+    rho = n - 1 - np.argmax(cond[:, ::-1], axis=1)
+    tau = css[np.arange(y.shape[0]), rho] / (rho + 1.0)
+    return np.maximum(y - tau[:, None], 0.0)
+
+
+class _Functions:
+    """Exact robust values of ``r`` and every ``d_k`` for a policy, each on its own worst case,
+    warm-started from the previous policy's values."""
+
+    def __init__(self, model: RCMDP, threads):
+        self.model, self.threads = model, threads
+        self.keys = ["r"] + constraint_keys(model)
+        self.starts: dict = {}
+        self.evaluations = 0
+
+    def values(self, pi) -> np.ndarray:
+        out = np.empty(len(self.keys))
+        for i, key in enumerate(self.keys):
+            v = self.model.evaluate(pi, reward=key, tol=VALUE_TOL, threads=self.threads,
+                                    start=self.starts.get(i))  # fmt: skip
+            self.starts[i] = v
+            out[i] = self.model.p0 @ v
+        self.evaluations += len(self.keys)
+        return out
+
+    def gradient(self, pi, i):
+        """``(q (S, A), x (S,))`` of function ``i`` on its own worst case (Danskin)."""
+        g = self.model.policy_gradient(pi, reward=self.keys[i], nature="same", tol=VALUE_TOL,
+                                       threads=self.threads)  # fmt: skip
+        return g.q, g.occupancy
+
+
+def _delta(values: np.ndarray, b: float, beta: np.ndarray) -> tuple[float, int]:
+    """``Delta_b`` and the index of its active function (0: r, 1 + k: d_k)."""
+    gaps = np.concatenate(([b - values[0]], beta - values[1:]))
+    i = int(np.argmax(gaps))
+    return float(gaps[i]), i
+
+
+def _polyak_step(pi, q, x, target, eta, step):
+    """The projected step along ``q`` (``pmd``) or ``x q`` (``gradient``) whose first-order gain
+    ``sum_s x(s) (pi'(s) - pi(s)) . q(s)`` reaches ``target``, at most ``eta`` q-spreads."""
+    direction = q if step == "pmd" else x[:, None] * q
+    spread = float(np.max(direction.max(axis=1) - direction.min(axis=1)))
+    if spread <= 0.0:
+        return pi
+    alpha_max = eta / spread
+
+    def moved(alpha):
+        return project_simplex(pi + alpha * direction)
+
+    def gain(p):
+        return float(np.sum(x[:, None] * (p - pi) * q))
+
+    if gain(moved(alpha_max)) <= target:
+        return moved(alpha_max)
+    lo, hi = 0.0, alpha_max
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        if gain(moved(mid)) < target:
+            lo = mid
+        else:
+            hi = mid
+    return moved(hi)
+
+
+def _upper_level(model, threads) -> float:
+    """The robust optimum of ``r`` alone: no constrained policy's return is above it."""
+    sol = model.solve(lam=np.zeros(model.n_constraints) if model._d_vector else 0.0,
+                      method="pi", tol=CERT_TOL, threads=threads)  # fmt: skip
+    return float(model.p0 @ sol.v) + CERT_TOL
+
+
+def _lower_level(model) -> float:
+    """A return no policy falls below: the smallest one-step reward (shaping included) for
+    ever (nature may move mass anywhere, so per-transition minima count)."""
+    low = float(np.min(model._r)) if model._r.size else 0.0
+    if model.shaping_r is not None:
+        phi, nxt = model.shaping_r
+        low += float(np.min(phi)) - max(nxt * float(np.max(phi)), nxt * float(np.min(phi)))
+    lo = low / (1.0 - model.gamma)
+    return lo - 1e-9 * max(1.0, abs(lo))
+
+
+def _warm_start(model, warm_start, threads):
+    if warm_start is None:
+        return np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
+    if isinstance(warm_start, str):
+        if warm_start != "lagrangian":
+            raise ValueError(f"warm_start: expected 'lagrangian', None or a policy, got {warm_start!r}")
+        try:
+            return solve_lagrangian(model, threads=threads).policy
+        except ValueError:  # infeasible for deterministic policies: start uniform
+            return np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
+    model._policy(warm_start)  # validates
+    return as_probabilities(model, warm_start).astype(np.float64)
+
+
+def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step, relax=1.0):
+    """The bisection and its inner loops; returns the best feasible (or least infeasible)
+    policy, the bisection's history and the number of inner steps taken."""
+    beta = betas(model)
+    funcs = _Functions(model, threads)
+    pi = _warm_start(model, warm_start, threads)
+    hi = _upper_level(model, threads)
+    vals = funcs.values(pi)
+    feasible = is_feasible(vals[1:], beta)
+    lo = min(vals[0], hi) if feasible else _lower_level(model)
+    best = (vals[0], pi) if feasible else None
+    least = (float(np.max(beta - vals[1:])), pi)
+    levels, steps = [], 0
+    while steps < iterations and hi - lo > tol * max(1.0, abs(hi)):
+        b = 0.5 * (lo + hi)
+        best_delta, best_pi, reached, t = np.inf, pi, False, 0
+        while True:  # vals are pi's values
+            delta, active = _delta(vals, b, beta)
+            violation = float(np.max(beta - vals[1:]))
+            if is_feasible(vals[1:], beta) and (best is None or vals[0] > best[0]):
+                best = (vals[0], pi)
+            if violation < least[0]:
+                least = (violation, pi)
+            if delta < best_delta:
+                best_delta, best_pi = delta, pi
+            on_step(steps, pi, vals, b, delta)
+            if delta <= 0.0:
+                reached = True
+                break
+            if t >= inner or steps >= iterations:
+                break
+            q, x = funcs.gradient(pi, active)
+            pi = _polyak_step(pi, q, x, relax * delta, eta, step)
+            vals = funcs.values(pi)
+            t += 1
+            steps += 1
+        levels.append(dict(level=b, inner=t, delta=best_delta, reached=reached, lo=lo, hi=hi))
+        if reached:
+            lo = max(b, min(vals[0], hi))
+        else:
+            hi = b
+            if best_pi is not pi:
+                pi = best_pi
+                vals = funcs.values(pi)
+    final = best[1] if best is not None else least[1]
+    return final, levels, steps, funcs.evaluations
+
+
+def epirc(
+    model: RCMDP,
+    *,
+    iterations: int,
+    seed: int,
+    inner: int = 200,
+    step: str = "gradient",
+    eta: float = 1.0,
+    tol: float = 1e-5,
+    warm_start="lagrangian",
+    relax: float = 1.0,
+    record_every: int = 1,
+    callback=None,
+    progress=None,
+    threads=None,
+    report_on: RCMDP | None = None,
+    label: str = "epirc",
+) -> TrainResult:
+    """EpiRC-PGS on ``model`` (see the module docstring): ``iterations`` bounds the inner
+    steps in all, ``inner`` those of one level; ``tol`` the relative width of the final level
+    bracket. Exact values and gradients: nothing is random, ``seed`` is accepted for the common
+    interface. ``history`` has one row per inner step (``iteration``, ``level``, ``delta``,
+    ``robust_r``, ``robust_d``, ``time``) and ``hyperparameters["levels"]`` the bisection (level,
+    inner steps, best ``Delta_b``, reached, bracket).
+    """
+    iterations = check_count(iterations, "iterations")
+    check_seed(seed)
+    inner = check_count(inner, "inner")
+    if step not in STEPS:
+        raise ValueError(f"step: expected one of {STEPS}, got {step!r}")
+    if not (isinstance(eta, (int, float)) and np.isfinite(eta) and eta > 0):
+        raise ValueError(f"eta: expected a finite step cap > 0, got {eta!r}")
+    if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol: expected a relative tolerance > 0, got {tol!r}")
+    if model.n_constraints == 0:
+        raise ValueError("model: EpiRC needs a model with a constraint reward d")
+    model._check_discounted()
+    rows, t0 = [], time.perf_counter()
+    every = max(1, int(record_every))
+
+    def on_step(k, pi, vals, b, delta):
+        if k % every == 0:
+            rows.append(dict(iteration=k, level=b, delta=delta, robust_r=vals[0],
+                             robust_d=vals[1:].copy(), time=time.perf_counter() - t0))  # fmt: skip
+            if callback is not None and callback(k, dict(rows[-1])):
+                raise StopIteration
+
+    try:
+        pi, levels, steps, evaluations = _run(model, iterations, inner, step, eta, tol,
+                                              warm_start, threads, on_step, relax)  # fmt: skip
+    except StopIteration:
+        pi, levels, steps, evaluations = None, [], len(rows), 0
+    if pi is None:
+        pi = np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
+    history = {key: np.array([row[key] for row in rows]) for key in
+               ("iteration", "level", "delta", "robust_r", "robust_d", "time")}  # fmt: skip
+    if not model._d_vector and history["robust_d"].ndim == 2:
+        history["robust_d"] = history["robust_d"][:, 0]
+    with np.errstate(divide="ignore"):
+        theta = np.log(pi)
+    return TrainResult(
+        algorithm=label, policy=pi, theta=theta, lam=np.nan, history=history,
+        hyperparameters=dict(inner=inner, step=step, eta=eta, tol=tol, levels=levels,
+                             steps=steps, evaluations=evaluations),
+    )  # fmt: skip
+
+
+def epigraph_solve(model: RCMDP, *, tol=1e-6, threads=None, iterations=20_000, **options):
+    """``solve_constrained(method="epigraph")``: EpiRC to ``tol``, certified."""
+    res = epirc(model, iterations=iterations, seed=0, tol=tol, threads=threads, **options)
+    return certify(model, res.policy, "epigraph", None, res.hyperparameters["steps"], threads)

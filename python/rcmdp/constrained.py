@@ -1,0 +1,340 @@
+"""Exact and near-exact solvers of the robust constrained problem
+``max_pi rho_hat(pi, r)  s.t.  rho_hat(pi, d_k) >= beta_k`` (every function on its own worst case):
+:meth:`rcmdp.RCMDP.solve_constrained`.
+
+* ``method="lp"``: the nominal CMDP (budget 0) by Altman's occupancy LP (Altman 1999), solved by
+  HiGHS with sparse matrices; the optimal policy randomises in at most K states and the duals of
+  the constraint rows are the optimal multipliers.
+* ``method="lagrangian"``: a search over the multiplier(s) with exact robust solves of
+  ``r + lam . d``; every candidate's deterministic policy is evaluated exactly, ``r`` and each
+  ``d_k`` on its own worst case; the best robustly feasible one is returned. Robust CMDPs lack
+  strong duality in general, so this is a strong baseline, not an optimum.
+* ``method="epigraph"``: EpiRC-PGS (Kitamura et al., ICLR 2025, "Near-Optimal Policy
+  Identification in Robust Constrained MDPs via Epigraph Form"), exact gradients, warm-started
+  from the multiplier search (so it is never worse than it), run to a tolerance.
+
+Every method returns a :class:`ConstrainedSolution` whose ``value`` and ``constraints`` are the
+certificate: exact robust evaluations of the returned policy (to ``tol``), each function on its
+own worst case. An infeasible problem raises :class:`InfeasibleError` with the largest robust
+constraint values found.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linprog
+
+METHODS = ("lp", "lagrangian", "epigraph")
+#: Accuracy of every robust evaluation behind a certificate.
+CERT_TOL = 1e-9
+#: Relative slack on a constraint below which a policy still counts as feasible (rounding of
+#: the LP and of the evaluations; far below the 1% a user would notice).
+FEASIBILITY_RTOL = 1e-6
+
+
+class InfeasibleError(ValueError):
+    """No policy found that meets every robust constraint; ``best`` (K,) holds the largest
+    robust value of each constraint any policy reached (each maximised on its own)."""
+
+    def __init__(self, message: str, best: np.ndarray):
+        super().__init__(message)
+        self.best = best
+
+
+@dataclass(frozen=True)
+class ConstrainedSolution:
+    """Result of :meth:`rcmdp.RCMDP.solve_constrained`.
+
+    ``policy`` (S, A) probabilities; ``value`` its robust return of ``r`` and ``constraints``
+    (K,) its robust returns of every ``d_k``, each on its own worst case (exact evaluations to
+    ``tol``: the certificate); ``beta`` (K,) the thresholds; ``feasible`` whether every
+    constraint holds (within a relative 1e-6); ``multipliers`` (K,) the LP duals (``"lp"``) or
+    the multiplier of the returned policy (``"lagrangian"``), None for ``"epigraph"``;
+    ``v_r`` (S,) and ``v_d`` (K, S) the robust values behind ``value`` and ``constraints``.
+    """
+
+    policy: np.ndarray
+    value: float
+    constraints: np.ndarray
+    beta: np.ndarray
+    feasible: bool
+    multipliers: np.ndarray | None
+    method: str
+    v_r: np.ndarray
+    v_d: np.ndarray
+    tol: float
+    iterations: int
+
+    @property
+    def violation(self) -> float:
+        """``max_k (beta_k - constraints_k)``, clipped at 0."""
+        return float(max(0.0, np.max(self.beta - self.constraints)))
+
+    def __repr__(self) -> str:
+        S, A = self.policy.shape
+        mult = "None" if self.multipliers is None else np.array2string(
+            self.multipliers, precision=4, separator=", ")  # fmt: skip
+        return (
+            f"ConstrainedSolution(method={self.method!r}, S={S}, A={A}, value={self.value:.6g}, "
+            f"constraints={np.array2string(self.constraints, precision=6, separator=', ')}, "
+            f"beta={np.array2string(self.beta, precision=6, separator=', ')}, "
+            f"feasible={self.feasible}, multipliers={mult}, iterations={self.iterations})"
+        )
+
+
+# -- shared pieces --------------------------------------------------------------------------------
+
+
+def betas(model) -> np.ndarray:
+    return np.atleast_1d(np.asarray(model.beta, dtype=np.float64))
+
+
+def constraint_keys(model) -> list:
+    return [("d", k) for k in range(model.n_constraints)]
+
+
+def lam_arg(model, lam: np.ndarray):
+    """The model's own multiplier type: a float (one constraint as one array) or (K,)."""
+    return lam if model._d_vector else float(lam[0])
+
+
+def as_probabilities(model, policy) -> np.ndarray:
+    policy = np.asarray(policy)
+    if policy.ndim == 2:
+        return policy
+    pi = np.zeros((model.n_states, model.n_actions))
+    pi[np.arange(model.n_states), policy] = 1.0
+    return pi
+
+
+def robust_values(model, policy, tol=CERT_TOL, threads=None):
+    """``(v_r (S,), v_d (K, S))``: exact robust values, each function on its own worst case."""
+    v_r = model.evaluate(policy, reward="r", tol=tol, threads=threads)
+    v_d = np.stack([model.evaluate(policy, reward=key, tol=tol, threads=threads)
+                    for key in constraint_keys(model)])  # fmt: skip
+    return v_r, v_d
+
+
+def is_feasible(constraints, beta) -> bool:
+    return bool(np.all(constraints >= beta - FEASIBILITY_RTOL * np.maximum(1.0, np.abs(beta))))
+
+
+def certify(model, policy, method, multipliers, iterations, threads=None, tol=CERT_TOL):
+    """A :class:`ConstrainedSolution` whose values are exact robust evaluations of ``policy``."""
+    pi = as_probabilities(model, policy)
+    v_r, v_d = robust_values(model, pi, tol, threads)
+    beta = betas(model)
+    constraints = v_d @ model.p0
+    return ConstrainedSolution(
+        policy=pi, value=float(model.p0 @ v_r), constraints=constraints, beta=beta,
+        feasible=is_feasible(constraints, beta), multipliers=multipliers, method=method,
+        v_r=v_r, v_d=v_d, tol=tol, iterations=int(iterations),
+    )  # fmt: skip
+
+
+def best_constraint_values(model, threads=None) -> np.ndarray:
+    """``max_pi rho_hat(pi, d_k)`` for every k: exact robust solves of each ``d_k`` alone
+    (deterministic policies suffice for s,a-rectangular sets)."""
+    best = []
+    for key in constraint_keys(model):
+        core, w_r, w_d = model._target(0.0 if not model._d_vector else np.zeros(
+            model.n_constraints), key)  # fmt: skip
+        v, policy, *_ = core.solve(w_r, w_d, CERT_TOL, "pi", None, threads)
+        best.append(model.robust_return(policy.astype(np.int64), reward=key, tol=CERT_TOL,
+                                        threads=threads))  # fmt: skip
+    return np.array(best)
+
+
+def raise_infeasible(model, threads=None, found=None, deterministic=False):
+    beta = betas(model)
+    best = best_constraint_values(model, threads)
+    alone = ", ".join(f"d[{k}]: {b:.6g} (beta {t:.6g})" for k, (b, t) in enumerate(zip(best, beta)))
+    detail = ""
+    if found is not None:
+        detail = (f"; the least violating policy found has constraint values "
+                  f"{np.array2string(found, precision=6, separator=', ')}")  # fmt: skip
+    if np.all(best >= beta) and deterministic:
+        reason = ("each constraint can be met alone, but no deterministic policy of the "
+                  "multiplier search meets them together; method='epigraph' searches randomised "
+                  "policies")
+    elif np.all(best >= beta):
+        reason = "each constraint can be met alone, but no policy found meets them together"
+    else:
+        reason = "some constraint cannot be met by any policy"
+    raise InfeasibleError(
+        f"beta: the robust constrained problem is infeasible ({reason}); the largest robust "
+        f"constraint values, each maximised alone: {alone}{detail}",
+        best,
+    )
+
+
+# -- method="lp": Altman's occupancy LP ---------------------------------------------------------
+
+
+def expected_rewards(nominal, key) -> np.ndarray:
+    """(S, A) expected one-step rewards under the nominal kernel (the core's q of v = 0, which
+    folds in per-transition rewards and shaping)."""
+    lam = np.zeros(nominal.n_constraints) if nominal._d_vector else 0.0
+    return nominal.q(np.zeros(nominal.n_states), lam=lam, reward=key)
+
+
+def flow_matrix(model) -> sp.csr_array:
+    """``E x = p0``: ``sum_a x(s', a) - gamma sum_{s,a} P(s'|s,a) x(s,a)``, sparse (S, S*A)."""
+    S, A = model.n_states, model.n_actions
+    P = model._csr if model.is_sparse else sp.csr_array(model.P.reshape(S * A, S))
+    own = sp.csr_array((np.ones(S * A), (np.repeat(np.arange(S), A), np.arange(S * A))),
+                       shape=(S, S * A))  # fmt: skip
+    return sp.csr_array(own - model.gamma * P.T)
+
+
+def solve_lp(model, threads=None) -> ConstrainedSolution:
+    if np.any(model.budget_array() != 0.0):
+        raise ValueError(
+            "method: 'lp' solves the nominal CMDP (budget 0); this model's budget is positive: "
+            "use method='epigraph' or method='lagrangian'"
+        )
+    S, A = model.n_states, model.n_actions
+    r = expected_rewards(model, "r").ravel()
+    D = np.stack([expected_rewards(model, key).ravel() for key in constraint_keys(model)])
+    beta = betas(model)
+    res = linprog(
+        -r, A_ub=sp.csr_array(-D), b_ub=-beta, A_eq=flow_matrix(model), b_eq=model.p0,
+        bounds=(0, None), method="highs",
+    )  # fmt: skip
+    if res.status == 2:
+        raise_infeasible(model, threads)
+    if res.status != 0:
+        raise RuntimeError(f"solve_constrained: HiGHS failed ({res.message})")
+    x = np.maximum(res.x.reshape(S, A), 0.0)
+    mass = x.sum(axis=1, keepdims=True)
+    pi = np.where(mass > 0, x / np.where(mass > 0, mass, 1.0), 1.0 / A)
+    multipliers = -np.asarray(res.ineqlin.marginals, dtype=np.float64)
+    sol = certify(model, pi, "lp", np.maximum(multipliers, 0.0), res.nit, threads)
+    return sol
+
+
+# -- method="lagrangian": multiplier search with exact robust solves ----------------------------
+
+
+class _Candidates:
+    """Every deterministic policy met in the search, evaluated exactly (each function on its
+    own worst case); keeps the best feasible one."""
+
+    def __init__(self, model, threads):
+        self.model, self.threads = model, threads
+        self.beta = betas(model)
+        self.seen: dict[bytes, tuple] = {}
+        self.best = None  # (value, policy, lam)
+        self.least_violating = None  # (violation, constraints)
+
+    def add(self, lam: np.ndarray):
+        """Solve for ``r + lam . d``; returns the policy's robust constraint values (K,)."""
+        m = self.model
+        sol = m.solve(lam=lam_arg(m, lam), method="pi", tol=CERT_TOL * 10, threads=self.threads)
+        key = sol.policy.tobytes()
+        if key not in self.seen:
+            v_r, v_d = robust_values(m, sol.policy, CERT_TOL, self.threads)
+            self.seen[key] = (float(m.p0 @ v_r), v_d @ m.p0)
+        value, constraints = self.seen[key]
+        if is_feasible(constraints, self.beta):
+            if self.best is None or value > self.best[0]:
+                self.best = (value, sol.policy, lam.copy())
+        violation = float(np.max(self.beta - constraints))
+        if self.least_violating is None or violation < self.least_violating[0]:
+            self.least_violating = (violation, constraints)
+        return constraints
+
+
+def _lam_scale(model) -> float:
+    """Multipliers in units of r per d: ``max|r| / max|d|``."""
+    r = float(np.abs(model._r).max()) if model._r.size else 1.0
+    d = max((float(np.abs(flat).max()) for flat, _ in model._ds if flat.size), default=1.0)
+    return (r if r > 0 else 1.0) / (d if d > 0 else 1.0)
+
+
+def _search_one(cands: _Candidates, scale: float, steps: int) -> None:
+    """K = 1: the smallest feasible multiplier by doubling then bisection on a log scale (the
+    robust constraint value of the optimal policy for ``r + lam d`` grows with ``lam``)."""
+    beta = cands.beta[0]
+    if cands.add(np.zeros(1))[0] >= beta:
+        return
+    lo, hi = 0.0, scale
+    while cands.add(np.array([hi]))[0] < beta:
+        lo, hi = hi, hi * 4.0
+        if hi > scale * 1e12:
+            return
+    for _ in range(steps):
+        mid = np.sqrt(lo * hi) if lo > 0 else hi / 4.0
+        if cands.add(np.array([mid]))[0] >= beta:
+            hi = mid
+        else:
+            lo = mid
+        if hi - lo <= 1e-9 * hi:
+            break
+
+
+def _search_many(cands: _Candidates, scale: float, steps: int) -> None:
+    """K > 1: projected subgradient descent on the dual function (its subgradient at ``lam``
+    is ``beta - rho(pi_lam, d)``), steps in units of ``scale``, then a bisection on the size of
+    the best direction found."""
+    K = cands.beta.size
+    lam = np.zeros(K)
+    span = np.maximum(np.abs(cands.beta), 1.0)
+    for t in range(steps):
+        g = cands.beta - cands.add(lam)
+        if np.all(g <= 0) and t == 0:
+            return
+        lam = np.maximum(0.0, lam + scale * (g / span) * 2.0 / np.sqrt(t + 1.0))
+    direction = cands.best[2] if cands.best is not None and np.any(cands.best[2]) else lam
+    if not np.any(direction):
+        direction = np.ones(K) * scale
+    lo, hi = 0.0, 1.0
+    while not is_feasible(cands.add(direction * hi), cands.beta):
+        lo, hi = hi, hi * 4.0
+        if hi > 1e12:
+            return
+    for _ in range(steps // 2):
+        mid = 0.5 * (lo + hi)
+        if is_feasible(cands.add(direction * mid), cands.beta):
+            hi = mid
+        else:
+            lo = mid
+
+
+def solve_lagrangian(model, steps=60, threads=None) -> ConstrainedSolution:
+    cands = _Candidates(model, threads)
+    scale = _lam_scale(model)
+    if model.n_constraints == 1:
+        _search_one(cands, scale, steps)
+    else:
+        _search_many(cands, scale, steps)
+    if cands.best is None:
+        raise_infeasible(model, threads, cands.least_violating[1], deterministic=True)
+    _, policy, lam = cands.best
+    return certify(model, policy, "lagrangian", lam, len(cands.seen), threads)
+
+
+# -- entry point --------------------------------------------------------------------------------
+
+
+def solve_constrained(model, method="epigraph", *, tol=1e-6, threads=None, **options):
+    """See :meth:`rcmdp.RCMDP.solve_constrained`."""
+    from ._validate import choice, threads_value
+
+    choice(method, "method", METHODS)
+    threads = threads_value(threads)
+    if model.n_constraints == 0:
+        raise ValueError("d: solve_constrained needs a model with a constraint reward d")
+    model._check_discounted()
+    if method == "lp":
+        if options:
+            raise TypeError(f"solve_constrained: unknown option(s) {sorted(options)} for 'lp'")
+        return solve_lp(model, threads)
+    if method == "lagrangian":
+        return solve_lagrangian(model, threads=threads, **options)
+    from .algorithms.epirc import epigraph_solve
+
+    return epigraph_solve(model, tol=tol, threads=threads, **options)

@@ -54,6 +54,9 @@ from ..model import RCMDP
 from ._common import TrainResult, check_count, check_seed
 
 STEPS = ("pmd", "gradient")
+#: ``Delta_b`` at most this (relative to the level) counts as reached: the values themselves are
+#: exact only to VALUE_TOL, and Polyak steps approach 0 from above without ever crossing it.
+REACHED = 1e-9
 #: Accuracy of the exact robust values inside the loop (far below the level bracket's tol).
 VALUE_TOL = 1e-9
 
@@ -190,7 +193,7 @@ def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step,
             if delta < best_delta:
                 best_delta, best_pi = delta, pi
             on_step(steps, pi, vals, b, delta)
-            if delta <= 0.0:
+            if delta <= REACHED * max(1.0, abs(b)):
                 reached = True
                 break
             if t >= inner or steps >= iterations:
@@ -222,7 +225,7 @@ def epirc(
     eta: float = 1.0,
     tol: float = 1e-5,
     warm_start="lagrangian",
-    relax: float = 1.0,
+    relax: float = 1.5,
     record_every: int = 1,
     callback=None,
     progress=None,

@@ -20,6 +20,20 @@ Algorithm 2, run for ``walkers`` trajectories side by side):
 
 Walkers restart from ``p0`` after ``horizon`` steps or on entering a ``terminal`` state (where
 the critic's next value is 0). Updates of walkers in the same state are averaged.
+
+**Default: the exact critic** (``critic="exact"``, chosen by measurement,
+``benches/bench_algorithms.py --only defaults``: the TD critic of Algorithm 2 ends 3-10% from the
+optimum and violates the constraint on small random CMDPs within a few thousand iterations).
+The model is known, so the critic of steps 4-5 is the expectation the TD error estimates: the
+exact robust q-values of ``r`` and of every ``d_k``, each on its own worst case (the core);
+the actor takes, in every state a walker visits,
+the all-actions step ``pi(a|s) A_lam(s, a)`` (the expectation over ``a_t`` of
+``A_lam(s, a_t) grad log pi(a_t|s)``; Allen et al. 2017, "Mean Actor-Critic") weighed by the
+share of walkers there; ``A_lam = A_r + lam . A_d``, with one group of walkers per part
+(``r`` and every ``d_k``) moving under that part's own worst case. The multiplier sees the exact robust
+constraint values and is damped (``lam_kp``), and the best recorded feasible iterate is
+returned (``select="best"``). ``critic="td"``, ``lam_kp=0``, ``select="last"`` is Algorithm 2
+as printed (with the constraint critic above).
 """
 
 from __future__ import annotations
@@ -67,17 +81,20 @@ def rcac(
     walkers: int = 64,
     horizon: int | None = None,
     zeta_w=ZETA_W,
-    zeta_theta=ZETA_THETA,
-    zeta_lam=ZETA_LAM,
+    zeta_theta=None,
+    zeta_lam=None,
     lam0: float = 0.0,
     lam_max: float | None = None,
     normalize: bool = True,
     constrained: bool = True,
     robust: bool = True,
     kernel_every: int = 1,
+    critic: str = "exact",
+    lam_kp: float = 0.5,
     theta0=None,
     terminal=None,
-    record_every: int = 100,
+    record_every: int | None = None,
+    select: str = "best",
     callback=None,
     progress=None,
     threads=None,
@@ -95,9 +112,28 @@ def rcac(
     iterations = check_count(iterations, "iterations")
     walkers = check_count(walkers, "walkers")
     kernel_every = check_count(kernel_every, "kernel_every")
+    if select not in ("best", "last"):
+        raise ValueError(f"select: expected 'best' or 'last', got {select!r}")
+    if critic not in ("exact", "td"):
+        raise ValueError(f"critic: expected 'exact' or 'td', got {critic!r}")
     horizon = default_horizon(model.gamma) if horizon is None else check_count(horizon, "horizon")
-    if constrained and model.d is None:
+    if critic == "exact":
+        return _rcac_exact(model, iterations=iterations, seed=seed, walkers=walkers,
+                           horizon=horizon, zeta_theta=zeta_theta, zeta_lam=zeta_lam, lam0=lam0,
+                           lam_max=lam_max, normalize=normalize, constrained=constrained,
+                           robust=robust, lam_kp=lam_kp, select=select, theta0=theta0,
+                           terminal=terminal, record_every=record_every or 1,
+                           callback=callback, progress=progress, threads=threads,
+                           report_on=report_on, label=label)  # fmt: skip
+    zeta_theta = ZETA_THETA if zeta_theta is None else zeta_theta
+    zeta_lam = ZETA_LAM if zeta_lam is None else zeta_lam
+    record_every = 100 if record_every is None else record_every
+    model._check_discounted()
+    horizon = default_horizon(model.gamma) if horizon is None else check_count(horizon, "horizon")
+    if constrained and model.n_constraints == 0:
         raise ValueError("constrained: the model has no constraint reward d")
+    if critic == "td" and model.n_constraints > 1:
+        raise ValueError("critic: the TD critic handles one constraint; use critic='exact'")
     zeta_w, zeta_theta = schedule(zeta_w, "zeta_w"), schedule(zeta_theta, "zeta_theta")
     zeta_lam = schedule(zeta_lam, "zeta_lam")
     S, A, gamma = model.n_states, model.n_actions, model.gamma
@@ -114,7 +150,8 @@ def rcac(
     s = _draw(rng, np.broadcast_to(model.p0, (walkers, S)))
     age = np.zeros(walkers, dtype=np.int64)
     sampler = None if robust else Sampler(model)
-    recorder = Recorder(report_on or model, iterations, record_every, callback, progress, label)
+    recorder = Recorder(report_on or model, iterations, record_every, callback, progress, label,
+                        objective="robust" if robust else "nominal", constrained=constrained)  # fmt: skip
 
     for k in range(iterations):
         recorder.start()
@@ -145,6 +182,8 @@ def rcac(
         if recorder(k, theta, lam):
             break
 
+    if select == "best" and recorder.best_theta is not None:
+        theta = recorder.best_theta
     return TrainResult(
         algorithm=label,
         policy=softmax(theta),
@@ -166,3 +205,89 @@ def rcac(
             constraint_critic=u,
         ),  # fmt: skip
     )
+
+
+#: Default steps of the exact critic (constant actor step, as RCPG's exact default).
+EXACT_ZETA_THETA = Schedule(5.0)
+EXACT_ZETA_LAM = Schedule(1.0, 0.6, 100.0)
+
+
+def _rcac_exact(model, *, iterations, seed, walkers, horizon, zeta_theta, zeta_lam, lam0, lam_max,
+                normalize, constrained, robust, lam_kp, select, theta0, terminal, record_every,
+                callback, progress, threads, report_on, label):  # fmt: skip
+    """RC-AC with the exact critic (see the module docstring)."""
+    from ._common import finite_nonnegative
+
+    zeta_theta = schedule(EXACT_ZETA_THETA if zeta_theta is None else zeta_theta, "zeta_theta")
+    zeta_lam = schedule(EXACT_ZETA_LAM if zeta_lam is None else zeta_lam, "zeta_lam")
+    lam_kp = finite_nonnegative(lam_kp, "lam_kp")
+    S, A, K, gamma = model.n_states, model.n_actions, model.n_constraints, model.gamma
+    theta = np.zeros((S, A)) if theta0 is None else np.array(theta0, dtype=np.float64)
+    if theta.shape != (S, A) or not np.all(np.isfinite(theta)):
+        raise ValueError(f"theta0: expected finite values of shape ({S}, {A})")
+    stop_at = np.zeros(S, dtype=bool) if terminal is None else np.asarray(terminal, dtype=bool)
+    units = Units.of(model) if normalize else Units.raw()
+    lam_max = units.lam_max() if lam_max is None else finite_nonnegative(lam_max, "lam_max")
+    lam = np.zeros(K)
+    if constrained:
+        lam = np.broadcast_to(np.asarray(lam0, dtype=np.float64), (K,)).copy()
+    beta = np.atleast_1d(np.asarray(model.beta, dtype=np.float64)) if K else np.zeros(0)
+    keys = ["r"] + ([("d", k) for k in range(K)] if model._d_vector else ["d"] * K)
+    nature = "same" if robust else "nominal"
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
+    n_parts = 1 + (K if constrained else 0)
+    # One group of walkers per part (r, d_1..d_K), each moving under its part's own worst case
+    # (the analogue of RCPG's separate trajectory sets).
+    s = _draw(rng, np.broadcast_to(model.p0, (n_parts * walkers, S))).reshape(n_parts, walkers)
+    age = np.zeros((n_parts, walkers), dtype=np.int64)
+    recorder = Recorder(report_on or model, iterations, record_every, callback, progress, label,
+                        objective="robust" if robust else "nominal", constrained=constrained)
+
+    def model_lam(x):
+        return x if model._d_vector else float(x[0]) if K else 0.0
+
+    for k in range(iterations):
+        recorder.start()
+        pi = softmax(theta)
+        # Critic: exact robust q-values of r and of every d_k, each on its own worst case.
+        parts = [model.policy_gradient(pi, reward=key, nature=nature, tol=1e-8, threads=threads)
+                 for key in keys[:n_parts]]  # fmt: skip
+        g_d = np.array([p.value for p in parts[1:]])
+        lam_theta = lam
+        if constrained and lam_kp:
+            lam_theta = np.clip(lam + lam_kp * units.lam_factor() * (beta - g_d), 0.0, lam_max)
+        # Actor: the all-actions step in every state a walker of a part occupies, by its share.
+        weights = np.concatenate(([1.0], lam_theta))
+        step = np.zeros((S, A))
+        for i, p in enumerate(parts):
+            share = np.bincount(s[i], minlength=S) / walkers
+            step += weights[i] * share[:, None] * pi * (p.q - p.v[:, None])
+        scale = units.theta_divisor(float(np.sum(lam_theta)) if K else 0.0) * (1.0 - gamma)
+        theta = theta + zeta_theta(k) * step / scale
+        if constrained:
+            lam = np.clip(lam - zeta_lam(k) * units.lam_factor() * (g_d - beta), 0.0, lam_max)
+        # Walkers: one step under their part's worst case, restarts from p0.
+        for i, p in enumerate(parts):
+            a = _draw(rng, pi[s[i]])
+            nxt, _, _ = Sampler(model, p.kernel).transitions(
+                s[i], a, iteration_seed(seed, k, i), threads=threads)  # fmt: skip
+            age[i] += 1
+            restart = stop_at[nxt] | (age[i] >= horizon)
+            s[i] = nxt
+            if restart.any():
+                s[i, restart] = _draw(rng, np.broadcast_to(model.p0, (int(restart.sum()), S)))
+                age[i, restart] = 0
+        if recorder(k, theta, model_lam(lam)):
+            break
+
+    if select == "best" and recorder.best_theta is not None:
+        theta = recorder.best_theta
+    return TrainResult(
+        algorithm=label, policy=softmax(theta), theta=theta, lam=model_lam(lam),
+        history=recorder.history(),
+        hyperparameters=dict(walkers=walkers, horizon=horizon, zeta_theta=zeta_theta,
+                             zeta_lam=zeta_lam, lam0=lam0, lam_max=lam_max,
+                             constrained=constrained, robust=robust, critic="exact",
+                             lam_kp=lam_kp, select=select,
+                             selected_iteration=recorder.best_iteration),
+    )  # fmt: skip

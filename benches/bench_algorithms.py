@@ -7,7 +7,17 @@
 * ``lp``: CPG and RCPG with exact gradients and the damped multiplier on the two budget-0
   CMDPs of ``tests/test_train.py``, against Altman's occupancy LP (HiGHS).
 
-Usage: ``python benches/bench_algorithms.py [--only estimators|lp]``.
+* ``defaults``: every algorithm of ``rcmdp.train`` with its DEFAULT hyperparameters on random
+  dense and sparse CMDPs (budgets 0 to 0.3, one and two constraints), the constrained inventory
+  (the README example) and a navigation grid with an active hazard constraint: the gap of the
+  return to the best reference, the worst constraint violation, iterations and wall time, and the
+  wall time each run needed to first reach a feasible iterate within 1% of the reference. Each
+  algorithm is judged on its own problem: ``pg`` the nominal optimum of ``r``, ``rpg`` the robust
+  one, ``cpg`` the nominal CMDP (occupancy LP), ``rcpg``, ``rcac`` and ``epirc`` the robust CMDP
+  (the LP at budget 0, else the better of ``solve_constrained("lagrangian")`` and
+  ``("epigraph")``), ``lrcpg`` the robust CMDP of its stability constraint.
+
+Usage: ``python benches/bench_algorithms.py [--only estimators|lp|defaults]``.
 """
 
 from __future__ import annotations
@@ -15,6 +25,8 @@ from __future__ import annotations
 import argparse
 import pathlib
 import sys
+
+import numpy as np
 
 import rcmdp
 from rcmdp.experiments import DOMAINS, protocol
@@ -54,11 +66,120 @@ def lp():
                   f"{model.beta:.5f} ({100 * (got_d - model.beta) / abs(model.beta):+.3f}%)")  # fmt: skip
 
 
+ITERATIONS = 2000
+
+
+def _navigation_cmdp(n=8, budget=0.1, tightness=0.5):
+    """Navigation with hazards 20% and an active robust hazard constraint."""
+    from rcmdp.domains import navigation
+
+    model = navigation(n=n, hazard_fraction=0.2, gamma=0.95, budget=budget, seed=1)
+    worst = model.robust_return(model.solve(method="pi").policy, reward="d")
+    best = model.p0 @ model.replace(r=model.d).solve(method="pi").v
+    return model.replace(beta=float(worst + tightness * (best - worst)))
+
+
+def _default_cases():
+    from rcmdp.domains import constrained_inventory, random_cmdp
+
+    yield "random dense S=30 A=4, budget 0", random_cmdp(30, 4, budget=0.0, seed=0)
+    yield "random dense S=30 A=4, budget 0.1", random_cmdp(30, 4, budget=0.1, seed=1)
+    yield "random dense S=30 A=4, budget 0.3", random_cmdp(30, 4, budget=0.3, seed=2)
+    yield "random sparse S=200 A=4, budget 0", random_cmdp(200, 4, sparse=True, seed=3)
+    yield "random sparse S=200 A=4, budget 0.2", random_cmdp(200, 4, sparse=True, budget=0.2,
+                                                            seed=4)  # fmt: skip
+    yield "random dense S=20 A=3, K=2, budget 0", random_cmdp(20, 3, n_constraints=2,
+                                                             tightness=0.3, seed=5)  # fmt: skip
+    yield "random dense S=20 A=3, K=2, budget 0.2", random_cmdp(
+        20, 3, n_constraints=2, tightness=0.3, budget=0.2, seed=6)  # fmt: skip
+    yield "constrained inventory, budget 0.05, beta -9.2 (README)", constrained_inventory(
+        budget=0.05, beta=-9.2)  # fmt: skip
+    yield "constrained inventory, budget 0 (default beta)", constrained_inventory()
+    yield "navigation 8x8, budget 0.1, hazard constraint", _navigation_cmdp()
+
+
+def _robust_reference(model):
+    if np.all(model.budget_array() == 0):
+        return model.solve_constrained("lp").value
+    best = model.solve_constrained("epigraph").value
+    try:
+        best = max(best, model.solve_constrained("lagrangian").value)
+    except rcmdp.InfeasibleError:
+        pass
+    return best
+
+
+def _problem(model, algorithm):
+    """``(model the values are taken on, reference value, constrained?)``."""
+    if algorithm == "pg":
+        nominal = model.with_budget(0.0)
+        return nominal, float(nominal.p0 @ nominal.solve(method="pi").v), False
+    if algorithm == "rpg":
+        return model, float(model.p0 @ model.solve(method="pi").v), False
+    if algorithm == "cpg":
+        nominal = model.with_budget(0.0)
+        return nominal, nominal.solve_constrained("lp").value, True
+    return model, _robust_reference(model), True
+
+
+def _time_to_one_percent(history, ref, beta, constrained, prefix="robust"):
+    """Wall time of the first record that is feasible and within 1% of ``ref``."""
+    r = np.asarray(history[f"{prefix}_r"])
+    ok = r >= ref - 0.01 * abs(ref)
+    if constrained:
+        d = np.asarray(history[f"{prefix}_d"]).reshape(len(r), -1)
+        ok &= np.all(d >= np.atleast_1d(beta) - 1e-9 * np.maximum(1, np.abs(beta)), axis=1)
+    hit = np.flatnonzero(ok)
+    return float(history["time"][hit[0]]) if hit.size else float("nan")
+
+
+def defaults():
+    import time
+
+    from rcmdp.lyapunov import stability_constraint
+
+    print("| problem | algorithm | reference | return | gap | worst violation | iterations "
+          "| wall time | time to 1% |")  # fmt: skip
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    algorithms = ("pg", "rpg", "cpg", "rcpg", "rcac", "epirc")
+    for name, model in _default_cases():
+        runs = [(a, model, {}) for a in algorithms]
+        if name.startswith("navigation"):
+            runs.append(("lrcpg", model, {"goal": [model.n_states - 1]}))
+        for algorithm, m, extra in runs:
+            t0 = time.perf_counter()
+            res = rcmdp.train(m, algorithm, iterations=ITERATIONS, seed=0, progress=False,
+                              **extra)  # fmt: skip
+            wall = time.perf_counter() - t0
+            if algorithm == "lrcpg":
+                judged = stability_constraint(m, res.hyperparameters["lyapunov"], beta=0.0)
+                ref, constrained = _robust_reference(judged), True
+                on = judged
+            else:
+                on, ref, constrained = _problem(m, algorithm)
+            got = on.robust_return(res.policy, reward="r")
+            viol = 0.0
+            if constrained:
+                d = np.atleast_1d(on.robust_return(res.policy, reward="d"))
+                beta = np.atleast_1d(on.beta)
+                viol = float(np.max((beta - d) / np.maximum(np.abs(beta), 1e-12)))
+            hist = res.history
+            prefix = "nominal" if algorithm in ("pg", "cpg") else "robust"
+            t1 = float("nan") if algorithm == "lrcpg" else _time_to_one_percent(
+                hist, ref, on.beta, constrained, prefix)  # fmt: skip
+            steps = res.hyperparameters.get("steps", len(hist["iteration"]))
+            print(f"| {name} | {algorithm} | {ref:.4f} | {got:.4f} | "
+                  f"{100 * (ref - got) / abs(ref):+.2f}% | {100 * max(viol, 0):.2f}% | {steps} | "
+                  f"{wall:.1f} s | {t1:.1f} s |", flush=True)  # fmt: skip
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", choices=["estimators", "lp"])
+    ap.add_argument("--only", choices=["estimators", "lp", "defaults"])
     args = ap.parse_args()
     if args.only in (None, "estimators"):
         estimators()
     if args.only in (None, "lp"):
         lp()
+    if args.only in (None, "defaults"):
+        defaults()

@@ -144,7 +144,8 @@ def test_shared_lagrangian_worst_case_can_miss_the_robust_constraint():
     """Proposition 2's shared worst case: the multiplier sees d on the kernel that minimises
     r + lam d, above the robust constraint value, and lets the policy violate it here."""
     model, _ = constrained_mdp(4, budget=0.3)
-    rc = rcmdp.train(model, "rcpg", iterations=3000, seed=0, **CONVERGENT)
+    rc = rcmdp.train(model, "rcpg", iterations=3000, seed=0, worst_case="lagrangian",
+                     select="last", **CONVERGENT)  # fmt: skip
     pi = rc.policy
     seen = model.policy_gradient(pi, lam=rc.lam, reward="d", nature="lagrangian").value
     robust = model.robust_return(pi, reward="d")
@@ -176,8 +177,13 @@ def test_train_api_and_thread_independence(algorithm):
         if key not in ("time",):
             np.testing.assert_array_equal(a.history[key], b.history[key])
     np.testing.assert_array_equal(a.theta, b.theta)
-    c = rcmdp.train(model, algorithm, threads=1, **{**kw, "seed": 8})
-    if algorithm in ("pg", "rpg", "cpg", "rcpg", "lrcpg", "rcac"):
+    # Exact gradients (the default) use no randomness; sampled ones change with the seed.
+    mc = {"rcac": {"critic": "td"}, "epirc": None}.get(algorithm, {"gradient": "mc"})
+    if mc is not None:
+        a = rcmdp.train(model, algorithm, threads=1, **kw, **mc)
+        b = rcmdp.train(model, algorithm, threads=2, **kw, **mc)
+        np.testing.assert_array_equal(a.theta, b.theta)
+        c = rcmdp.train(model, algorithm, threads=1, **{**kw, "seed": 8}, **mc)
         assert not np.array_equal(a.theta, c.theta)
 
 
@@ -223,7 +229,7 @@ def test_rcpg_improves_the_lagrangian_with_monte_carlo_gradients():
     """The paper's estimator, default schedules: the robust Lagrangian return goes up."""
     model = _small_cmdp()
     res = rcmdp.train(model, "rcpg", iterations=300, seed=1, episodes=128, reward_to_go=True,
-                      baseline=True, progress=False)  # fmt: skip
+                      baseline=True, progress=False, gradient="mc")  # fmt: skip
     h = res.history
     start = h["robust_r"][0] + h["lam"][0] * (h["robust_d"][0] - model.beta)
     end_pi = res.policy
@@ -242,7 +248,7 @@ def test_rcac_critic_learns_the_robust_value_of_a_frozen_policy():
     rng = np.random.default_rng(0)
     theta0 = rng.normal(size=(6, 3))
     res = rcmdp.train(
-        model, "rcac", iterations=6000, seed=0, walkers=256, theta0=theta0, lam0=0.5,
+        model, "rcac", iterations=6000, seed=0, walkers=256, theta0=theta0, lam0=0.5, critic="td",
         zeta_theta=0.0, zeta_lam=0.0, zeta_w=Schedule(0.5, 0.7, 200.0), record_every=10**6,
         progress=False,
     )  # fmt: skip

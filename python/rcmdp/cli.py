@@ -9,15 +9,16 @@ from pathlib import Path
 
 import numpy as np
 
-DEMO_ALGORITHMS = (("PG", "pg", {}), ("CPG", "cpg", {}), ("RCPG", "rcpg", {"worst_case": "d"}))
+DEMO_ALGORITHMS = (("PG", "pg", {}), ("CPG", "cpg", {}), ("RCPG", "rcpg", {}),
+                   ("EpiRC", "epirc", {}))  # fmt: skip
 
 
 def demo(args) -> int:
-    """Data-driven robust constrained inventory: PG, CPG and RCPG judged on the worst case."""
+    """Data-driven robust constrained inventory: PG, CPG, RCPG and EpiRC judged on the worst
+    case."""
     from . import train
     from .domains import constrained_inventory
     from .experiments import plots, protocol
-    from .experiments.comparison import PG_SETTINGS
 
     t0 = time.perf_counter()
     truth = constrained_inventory()
@@ -32,8 +33,7 @@ def demo(args) -> int:
     curves, rows = [], []
     for label, algorithm, hyper in DEMO_ALGORITHMS:
         res = train(model, algorithm, iterations=args.iterations, seed=args.seed,
-                    record_every=max(1, args.iterations // 50), progress=args.progress,
-                    **PG_SETTINGS, **hyper)  # fmt: skip
+                    progress=args.progress, **hyper)  # fmt: skip
         ev = protocol.evaluate(setup, res.policy)
         rows.append((label, ev))
         h = res.history

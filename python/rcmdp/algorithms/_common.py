@@ -221,7 +221,7 @@ class Recorder:
         if self.constrained:
             d = np.atleast_1d(row[f"{prefix}_d"])
             beta = np.atleast_1d(self.model.beta)
-            if np.any(d < beta - 1e-9 * np.maximum(1.0, np.abs(beta))):
+            if np.any(d < beta):  # strictly: the user checks d >= beta
                 return
         if value > self._best_value:
             self._best_value, self.best_theta, self.best_iteration = value, theta.copy(), k

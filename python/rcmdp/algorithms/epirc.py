@@ -47,15 +47,14 @@ from ..constrained import (
     betas,
     certify,
     constraint_keys,
-    is_feasible,
     solve_lagrangian,
 )
 from ..model import RCMDP
 from ._common import TrainResult, check_count, check_seed
 
 STEPS = ("pmd", "gradient")
-#: ``Delta_b`` at most this (relative to the level) counts as reached: the values themselves are
-#: exact only to VALUE_TOL, and Polyak steps approach 0 from above without ever crossing it.
+#: A level counts as reached when every constraint holds and the return is within this
+#: (relative) of it: Polyak steps approach the level from below without ever crossing it.
 REACHED = 1e-9
 #: Accuracy of the exact robust values inside the loop (far below the level bracket's tol).
 VALUE_TOL = 1e-9
@@ -175,7 +174,7 @@ def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step,
     pi = _warm_start(model, warm_start, threads)
     hi = _upper_level(model, threads)
     vals = funcs.values(pi)
-    feasible = is_feasible(vals[1:], beta)
+    feasible = bool(np.all(vals[1:] >= beta))
     lo = min(vals[0], hi) if feasible else _lower_level(model)
     best = (vals[0], pi) if feasible else None
     least = (float(np.max(beta - vals[1:])), pi)
@@ -186,14 +185,15 @@ def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step,
         while True:  # vals are pi's values
             delta, active = _delta(vals, b, beta)
             violation = float(np.max(beta - vals[1:]))
-            if is_feasible(vals[1:], beta) and (best is None or vals[0] > best[0]):
+            meets = bool(np.all(vals[1:] >= beta))  # strictly: the user checks d >= beta
+            if meets and (best is None or vals[0] > best[0]):
                 best = (vals[0], pi)
             if violation < least[0]:
                 least = (violation, pi)
             if delta < best_delta:
                 best_delta, best_pi = delta, pi
             on_step(steps, pi, vals, b, delta)
-            if delta <= REACHED * max(1.0, abs(b)):
+            if meets and b - vals[0] <= REACHED * max(1.0, abs(b)):
                 reached = True
                 break
             if t >= inner or steps >= iterations:
@@ -236,8 +236,9 @@ def epirc(
     """EpiRC-PGS on ``model`` (see the module docstring): ``iterations`` bounds the inner
     steps in all, ``inner`` those of one level; ``tol`` the relative width of the final level
     bracket. Exact values and gradients: nothing is random, ``seed`` is accepted for the common
-    interface. ``history`` has one row per inner step (``iteration``, ``level``, ``delta``,
-    ``robust_r``, ``robust_d``, ``time``) and ``hyperparameters["levels"]`` the bisection (level,
+    interface. ``history`` has one row per recorded inner step (``iteration``, ``level``,
+    ``delta`` and the usual ``robust_r``, ``robust_d``, ``nominal_r``, ``nominal_d``, ``lam``
+    (NaN: no multiplier), ``time``, ``record_time``) and ``hyperparameters["levels"]`` the bisection (level,
     inner steps, best ``Delta_b``, reached, bracket).
     """
     iterations = check_count(iterations, "iterations")
@@ -252,15 +253,28 @@ def epirc(
     if model.n_constraints == 0:
         raise ValueError("model: EpiRC needs a model with a constraint reward d")
     model._check_discounted()
-    rows, t0 = [], time.perf_counter()
+    rows, t0, spent = [], time.perf_counter(), [0.0]
     every = max(1, int(record_every))
+    nominal = (report_on or model).with_budget(0.0)
+    reported = report_on or model
+    keys = ["r"] + constraint_keys(model)
 
     def on_step(k, pi, vals, b, delta):
-        if k % every == 0:
-            rows.append(dict(iteration=k, level=b, delta=delta, robust_r=vals[0],
-                             robust_d=vals[1:].copy(), time=time.perf_counter() - t0))  # fmt: skip
-            if callback is not None and callback(k, dict(rows[-1])):
-                raise StopIteration
+        if k % every:
+            return
+        t_rec = time.perf_counter()
+        # The values of the model the user asked to report on (the shaped one's are vals).
+        own = vals if reported is model else np.array(
+            [reported.robust_return(pi, reward=key, tol=1e-8) for key in keys])  # fmt: skip
+        nom = [nominal.robust_return(pi, reward=key, tol=1e-8) for key in keys]
+        record_time = time.perf_counter() - t_rec
+        spent[0] += record_time
+        rows.append(dict(iteration=k, level=b, delta=delta, robust_r=own[0],
+                         robust_d=own[1:].copy(), nominal_r=nom[0], nominal_d=np.array(nom[1:]),
+                         lam=np.nan, time=time.perf_counter() - t0 - spent[0],
+                         record_time=record_time))  # fmt: skip
+        if callback is not None and callback(k, dict(rows[-1])):
+            raise StopIteration
 
     try:
         pi, levels, steps, evaluations = _run(model, iterations, inner, step, eta, tol,
@@ -270,9 +284,12 @@ def epirc(
     if pi is None:
         pi = np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
     history = {key: np.array([row[key] for row in rows]) for key in
-               ("iteration", "level", "delta", "robust_r", "robust_d", "time")}  # fmt: skip
-    if not model._d_vector and history["robust_d"].ndim == 2:
-        history["robust_d"] = history["robust_d"][:, 0]
+               ("iteration", "level", "delta", "robust_r", "robust_d", "nominal_r", "nominal_d",
+                "lam", "time", "record_time")}  # fmt: skip
+    if not model._d_vector:
+        for key in ("robust_d", "nominal_d"):
+            if history[key].ndim == 2:
+                history[key] = history[key][:, 0]
     with np.errstate(divide="ignore"):
         theta = np.log(pi)
     return TrainResult(
@@ -284,5 +301,10 @@ def epirc(
 
 def epigraph_solve(model: RCMDP, *, tol=1e-6, threads=None, iterations=20_000, **options):
     """``solve_constrained(method="epigraph")``: EpiRC to ``tol``, certified."""
+    from ..constrained import raise_infeasible
+
     res = epirc(model, iterations=iterations, seed=0, tol=tol, threads=threads, **options)
-    return certify(model, res.policy, "epigraph", None, res.hyperparameters["steps"], threads)
+    sol = certify(model, res.policy, "epigraph", None, res.hyperparameters["steps"], threads)
+    if not sol.feasible:
+        raise_infeasible(model, threads, sol.constraints)
+    return sol

@@ -61,7 +61,7 @@ NATURES = ("lagrangian", "r", "d", "separate", "nominal")
 ZETA_THETA = Schedule(1.0, 0.6, 100.0)
 ZETA_LAM = Schedule(0.1, 0.9, 100.0)
 #: Default theta step with exact gradients: constant (no noise to average out), in reward units.
-EXACT_ZETA_THETA = Schedule(5.0)
+EXACT_ZETA_THETA = Schedule(1.0)
 #: Accuracy of the exact robust values the algorithm computes (step 1).
 VALUE_TOL = 1e-8
 
@@ -119,27 +119,27 @@ def constraint_steps(model, k, episodes) -> np.ndarray:
     return np.where(steps, out, 0.0)
 
 
-def _direction(g, direction, gamma):
-    """The ascent direction on theta from a :class:`~rcmdp.PolicyGradient`: the gradient
-    itself (``"vanilla"``) or the natural gradient of the softmax policy (``"natural"``,
-    Kakade 2001: the Fisher-preconditioned gradient is the advantage ``q - v`` over
-    ``1 - gamma``; here in per-step units, ``(1 - gamma)`` times it)."""
-    if direction == "vanilla":
-        return g.grad
-    return g.q - g.v[:, None]
-
-
-def _exact_parts(model, pi, lam, part_nature, keys, direction, threads):
-    """Step 3 in expectation (the core, exact): the directions of r and every d_k, each on the
-    kernel ``part_nature`` gives it, and the values on those kernels."""
+def _exact_parts(model, pi, lam, part_nature, keys, threads):
+    """Step 3 in expectation (the core, exact): the gradients of r and every d_k, each on the
+    kernel ``part_nature`` gives it (:class:`~rcmdp.PolicyGradient`: gradient, occupancy,
+    value on that kernel)."""
     out = []
     for key, nature in zip(["r"] + keys, part_nature):
-        if nature == "separate":
-            nature = "same"
-        g = model.policy_gradient(pi, lam=lam, reward=key, nature=nature, tol=VALUE_TOL,
-                                  threads=threads)  # fmt: skip
-        out.append((_direction(g, direction, model.gamma), g.value))
+        out.append(model.policy_gradient(pi, lam=lam, reward=key,
+                                         nature="same" if nature == "separate" else nature,
+                                         tol=VALUE_TOL, threads=threads))  # fmt: skip
     return out
+
+
+def _natural(grads, occupancies, weights, gamma):
+    """The Lagrangian gradient with each state's row divided by the weights' mix of the parts'
+    occupancies: a positive diagonal preconditioner (stationary points unchanged), which makes
+    every state move as if it were visited (for one part, ``pi (q - v)``, the softmax natural
+    gradient's shape; Kakade 2001), so rarely visited states are not starved."""
+    total = sum(w * g for w, g in zip(weights, grads))
+    mix = sum(w * x for w, x in zip(weights, occupancies)) / sum(weights)
+    floor = 1e-12 / (1.0 - gamma)
+    return total / np.maximum(mix, floor)[:, None] / (1.0 - gamma)
 
 
 def rcpg(
@@ -157,7 +157,7 @@ def rcpg(
     worst_case: str = "separate",
     constrained: bool = True,
     gradient: str = "exact",
-    direction: str = "vanilla",
+    direction: str = "natural",
     reward_to_go: bool = True,
     baseline: bool = True,
     lam_kp: float = 0.5,
@@ -174,14 +174,17 @@ def rcpg(
     """Algorithm 1 on ``model`` (its ``beta`` holds the constraint threshold(s)).
 
     **Defaults (chosen by measurement, ``benches/bench_algorithms.py --only defaults``)**: the
-    model is known, so step 3 uses its expectation (``gradient="exact"``, from the core) along
-    the natural gradient (``direction="natural"``); every part of the Lagrangian is taken on its
-    own worst case (``worst_case="separate"``: the multiplier sees the robust constraint value
-    itself); the multiplier is damped (``lam_kp=0.5``); and the best iterate is returned
-    (``select="best"``: the recorded iterate with the largest robust return of ``r`` among those
-    meeting every robust constraint, else the last one). Default steps: ``zeta_theta = 1``
-    (constant) with the natural direction, ``Schedule(1, 0.6, 100)`` with the vanilla one;
-    ``zeta_lam = Schedule(1, 0.6, 100)``.
+    model is known, so step 3 uses its expectation (``gradient="exact"``, from the core);
+    every part of the Lagrangian is taken on its own worst case (``worst_case="separate"``: the
+    multiplier sees the robust constraint value itself); the gradient's state rows are divided
+    by the parts' mixed occupancy (``direction="natural"``, a positive diagonal preconditioner:
+    the same stationary points, but rarely visited states are not starved; ``"vanilla"`` is the
+    plain gradient); the multiplier is damped (``lam_kp=0.5``); and the best iterate is
+    returned (``select="best"``: the recorded iterate with the largest robust return of ``r``
+    among those meeting every robust constraint, else the last one). Default steps with exact
+    gradients: ``zeta_theta = 1`` (constant: there is no noise to average out) and
+    ``zeta_lam = Schedule(1, 0.6, 100)``; with Monte-Carlo ones the A2 schedules below (and
+    the vanilla direction).
 
     **The paper's literal variant** is ``gradient="mc", direction="vanilla",
     worst_case="lagrangian", reward_to_go=False, baseline=False, lam_kp=0, select="last",
@@ -211,8 +214,8 @@ def rcpg(
             raise ValueError(f"{name}: expected one of {allowed}, got {value!r}")
     if constrained and model.n_constraints == 0:
         raise ValueError("constrained: the model has no constraint reward d (use 'pg' / 'rpg')")
-    if gradient == "mc" and direction == "natural" and model.n_states * model.n_actions > 0:
-        raise ValueError("direction: the natural direction needs gradient='exact' (it uses q)")
+    if gradient == "mc" and direction == "natural":
+        direction = "vanilla"  # the preconditioner needs the occupancies of exact gradients
     if zeta_theta is None:
         zeta_theta = EXACT_ZETA_THETA if gradient == "exact" else ZETA_THETA
     if zeta_lam is None:
@@ -256,10 +259,9 @@ def rcpg(
         recorder.start()
         pi = softmax(theta)
         if gradient == "exact":
-            parts = _exact_parts(model, pi, model_lam(lam), part_nature, keys, direction,
-                                 threads)  # fmt: skip
-            dir_r, dir_d = parts[0][0], [p[0] for p in parts[1:]]
-            g_d = np.array([p[1] for p in parts[1:]])
+            parts = _exact_parts(model, pi, model_lam(lam), part_nature, keys, threads)
+            dir_r, dir_d = parts[0].grad, [p.grad for p in parts[1:]]
+            g_d = np.array([p.value for p in parts[1:]])
         else:
             dir_r, dir_d, g_d = _monte_carlo_parts(
                 model, pi, model_lam(lam), part_nature, keys, horizon, episodes, seed, k,
@@ -271,10 +273,12 @@ def rcpg(
         lam_theta = lam
         if constrained and lam_kp:
             lam_theta = np.clip(lam + lam_kp * units.lam_factor() * (beta - g_d), 0.0, lam_max)
-        step = dir_r + sum(w * g for w, g in zip(lam_theta, dir_d)) if K else dir_r
-        scale = units.theta_divisor(float(np.sum(lam_theta)) if K else 0.0)
+        weights = np.concatenate(([1.0], lam_theta))
         if direction == "natural":
-            scale = scale / (1.0 - model.gamma) if normalize else scale
+            step = _natural([dir_r, *dir_d], [p.occupancy for p in parts], weights, model.gamma)
+        else:
+            step = sum(w * g for w, g in zip(weights, [dir_r, *dir_d]))
+        scale = units.theta_divisor(float(np.sum(lam_theta)) if K else 0.0)
         theta = theta + zeta_theta(k) * step / scale
         if constrained:
             lam = np.clip(lam - zeta_lam(k) * units.lam_factor() * (g_d - beta), 0.0, lam_max)

@@ -6,11 +6,14 @@ Every generator returns the TRUE model as an :class:`rcmdp.RCMDP` (budget 0 unle
 * :func:`navigation`: an N x N grid with seeded hazards (sparse, scales to 1000 x 1000).
 * :func:`riverswim`: Strehl & Littman's chain (and Osband et al.'s variant).
 * :func:`machine_replacement`: Delage & Mannor's deteriorating machine with two repair states.
+* :func:`random_cmdp`: random constrained MDPs, dense or sparse, K constraints, active and
+  feasible thresholds.
 
 :func:`sample_counts` draws transition counts from a model and :func:`estimate` builds the
 data-driven model (empirical frequencies, Hoeffding budgets).
 """
 
+from .garnet import random_cmdp
 from .inventory import constrained_inventory, inventory
 from .machine import machine_replacement
 from .navigation import navigation
@@ -23,6 +26,7 @@ __all__ = [
     "inventory",
     "machine_replacement",
     "navigation",
+    "random_cmdp",
     "riverswim",
     "sample_counts",
 ]

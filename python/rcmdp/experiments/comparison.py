@@ -1,5 +1,5 @@
-"""The paper's comparison (PG, RPG, CPG, RCPG, RC-AC, L-RCPG, Lyapunov-shaped RCPG) and the
-Lyapunov shaping speed-up, on one domain, over several seeds; results as CSV, figures, a table.
+"""The paper's comparison (PG, RPG, CPG, RCPG, RC-AC, L-RCPG, Lyapunov-shaped RCPG, plus EpiRC and
+RCPG exactly as the paper states it) and the Lyapunov shaping speed-up, on one domain, over several seeds; results as CSV, figures, a table.
 
 Each function returns plain rows (lists of dicts) and writes nothing; :func:`run` writes the
 files (see :mod:`rcmdp.experiments`).
@@ -17,12 +17,16 @@ from ..lyapunov import goal_lyapunov
 from ..model import RCMDP
 from . import protocol
 
-#: The policy-gradient settings of every experiment: the paper's Monte-Carlo estimator with
-#: reward-to-go and the exact robust value as baseline (both unbiased; the plain full-return
-#: estimator's variance stalls the softmax policies well below the optimum: on the inventory
-#: estimate RPG reaches a robust return of 328 of 410 with it, 403 with these), and a larger
-#: theta step that the lower variance allows.
-PG_SETTINGS = dict(reward_to_go=True, baseline=True, zeta_theta=Schedule(3.0, 0.6, 100.0))
+#: The Monte-Carlo settings of the first experiments (before exact gradients became the
+#: default): the paper's estimator with reward-to-go and the exact robust value as baseline
+#: (both unbiased; the plain full-return estimator's variance stalls the softmax policies well
+#: below the optimum: on the inventory estimate RPG reaches a robust return of 328 of 410 with
+#: it, 403 with these), and a larger theta step that the lower variance allows.
+PG_SETTINGS = dict(gradient="mc", reward_to_go=True, baseline=True,
+                   zeta_theta=Schedule(3.0, 0.6, 100.0))  # fmt: skip
+#: RCPG as the paper states it (Algorithm 1 with Proposition 2's shared Lagrangian worst case,
+#: Monte-Carlo gradients, the plain multiplier, the last iterate), with the estimator above.
+PAPER_RCPG = dict(PG_SETTINGS, worst_case="lagrangian", lam_kp=0.0, select="last")
 
 
 @dataclass
@@ -35,31 +39,32 @@ class Domain:
     n_per_pair: int
     delta: float = 0.05
     iterations: int = 2000
-    rcac_iterations: int = 20000
+    rcac_iterations: int = 2000
     horizon: int | None = None
-    hyper: dict = field(default_factory=lambda: dict(PG_SETTINGS))
+    hyper: dict = field(default_factory=dict)  # on top of the algorithms' defaults
 
 
 def algorithms(domain: Domain, V: np.ndarray) -> list:
     """The comparison set: (label, algorithm, hyperparameters, iterations)."""
     it, hp = domain.iterations, dict(domain.hyper)
-    ac = dict(kernel_every=10, record_every=max(1, domain.rcac_iterations // 100))
     return [
         ("PG", "pg", hp, it),
         ("RPG", "rpg", hp, it),
         ("CPG", "cpg", hp, it),
         ("RCPG", "rcpg", hp, it),
-        ("RCPG (worst case vs d)", "rcpg", {**hp, "worst_case": "d"}, it),
-        ("RC-AC", "rcac", ac, domain.rcac_iterations),
+        ("RCPG (paper: shared worst case, MC)", "rcpg", {**hp, **PAPER_RCPG}, it),
+        ("RC-AC", "rcac", hp, domain.rcac_iterations),
         ("L-RCPG", "lrcpg", {**hp, "lyapunov": V}, it),
         ("Lyapunov-shaped RCPG", "rcpg", {**hp, "shaping": V}, it),
+        ("EpiRC", "epirc", hp, it),
     ]
 
 
 def _train(model, algorithm, hyper, iterations, seed):
     hyper = dict(hyper)
     shaping = hyper.pop("shaping", None)
-    hyper.setdefault("record_every", max(1, iterations // 100))
+    if hyper.get("gradient") == "mc":  # cheap iterations: record a hundred of them
+        hyper.setdefault("record_every", max(1, iterations // 100))
     t0 = time.perf_counter()
     res = train(model, algorithm, iterations=iterations, seed=seed, shaping=shaping,
                 progress=False, **hyper)  # fmt: skip
@@ -81,7 +86,7 @@ def comparison(domain: Domain, seeds, n_models: int = 100, quick: bool = False):
         for label, alg, hyper, iterations in algorithms(domain, V):
             if quick:
                 iterations = max(2, iterations // 200)
-            if domain.horizon is not None and alg != "rcac":
+            if domain.horizon is not None and hyper.get("gradient") == "mc":
                 hyper = {**hyper, "horizon": domain.horizon}
             res, wall = _train(setup.estimate, alg, hyper, iterations, seed)
             row = {"domain": domain.name, "algorithm": label, "seed": seed, "beta": setup.estimate.beta,
@@ -118,8 +123,6 @@ def shaping_speedup(domain: Domain, seeds, quick: bool = False):
         for label, shaping in (("none", None), ("potential", (V, "potential")),
                                ("paper", (V, "paper"))):  # fmt: skip
             hyper = {**domain.hyper, "shaping": shaping, "record_every": 1}
-            if domain.horizon is not None:
-                hyper["horizon"] = domain.horizon
             res, wall = _train(setup.estimate, "rcpg", hyper, iterations, seed)
             h = res.history
             k95 = iterations_to_fraction(h["iteration"], h["robust_r"])

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import protocol
-from .comparison import PG_SETTINGS
 
 BACKENDS = ("serial", "ray")
 
@@ -49,9 +48,7 @@ def _hyper(setup, algorithm: str) -> dict:
     from ..lyapunov import goal_lyapunov
     from . import DOMAINS
 
-    if algorithm == "rcac":
-        return {"kernel_every": 10}
-    hyper = dict(PG_SETTINGS)
+    hyper = {}  # the algorithms' defaults
     if algorithm == "lrcpg":
         hyper["lyapunov"] = goal_lyapunov(setup.estimate, DOMAINS[setup.name]().goal)
     return hyper
@@ -63,7 +60,7 @@ def run_task(task: Task, setup) -> dict:
 
     t0 = time.perf_counter()
     res = train(setup.estimate, task.algorithm, iterations=task.iterations, seed=task.seed,
-                progress=False, record_every=task.iterations, **_hyper(setup, task.algorithm))  # fmt: skip
+                progress=False, **_hyper(setup, task.algorithm))  # fmt: skip
     row = {**task.__dict__, "beta": setup.estimate.beta, "lam": res.lam,
            **protocol.evaluate(setup, res.policy)}  # fmt: skip
     row["wall_s"] = time.perf_counter() - t0

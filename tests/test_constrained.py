@@ -1,0 +1,288 @@
+"""Constrained optimisation against independent references: ``solve_constrained`` (Altman's
+occupancy LP, the multiplier search, the epigraph algorithm) and every learning algorithm's
+default settings.
+
+References: the CMDP optimum as the best mixture of deterministic policies (each evaluated by a
+numpy linear solve, the mixture weights by a separate HiGHS LP: the occupancy polytope's vertices
+are the deterministic policies), an occupancy LP written here from scratch, the LP dual
+(numpy value iteration of ``r + mu . d``), and robust policy values by row-wise LPs
+(``tests/reference.py``)."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import scipy.optimize as so
+from reference import lp_robust_policy_value, numpy_nominal_vi, numpy_policy_value
+
+import rcmdp
+from rcmdp.domains import navigation, random_cmdp
+
+# -- independent references ---------------------------------------------------------------------
+
+
+def _stack_d(model):
+    d = model.d if isinstance(model.d, list) else [model.d]
+    return np.stack([np.asarray(x) for x in d])
+
+
+def mixture_optimum(model):
+    """The nominal CMDP optimum by brute force: every deterministic policy's returns (numpy
+    solves), then the best mixture meeting every constraint (an LP over mixture weights)."""
+    P, r, D = model.P, np.asarray(model.r), _stack_d(model)
+    S, A = r.shape
+    returns = []
+    for actions in itertools.product(range(A), repeat=S):
+        pol = np.array(actions)
+        returns.append([model.p0 @ numpy_policy_value(P, x, model.gamma, pol)
+                        for x in (r, *D)])  # fmt: skip
+    R = np.array(returns)  # (n_policies, 1 + K)
+    beta = np.atleast_1d(model.beta)
+    res = so.linprog(-R[:, 0], A_ub=-R[:, 1:].T, b_ub=-beta, A_eq=np.ones((1, len(R))), b_eq=[1],
+                     bounds=(0, None), method="highs")  # fmt: skip
+    assert res.status == 0
+    return -res.fun
+
+
+def occupancy_lp_value(model):
+    """Altman's LP, dense, written independently of rcmdp.constrained."""
+    P, r, D = model.P, np.asarray(model.r), _stack_d(model)
+    S, A = r.shape
+    A_eq = np.zeros((S, S * A))
+    for s in range(S):
+        for a in range(A):
+            A_eq[s, s * A + a] += 1.0
+            A_eq[:, s * A + a] -= model.gamma * P[s, a]
+    res = so.linprog(-r.ravel(), A_ub=-D.reshape(len(D), -1), b_ub=-np.atleast_1d(model.beta),
+                     A_eq=A_eq, b_eq=model.p0, bounds=(0, None), method="highs")  # fmt: skip
+    assert res.status == 0
+    return -res.fun
+
+
+def _tiny(seed, K=1, S=3, A=3, tightness=0.5):
+    return random_cmdp(S, A, n_constraints=K, tightness=tightness, seed=seed)
+
+
+# -- method="lp" --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("K,seed", [(1, 0), (1, 1), (1, 2), (1, 3), (3, 4), (3, 5), (3, 7), (3, 8)])
+def test_lp_matches_the_best_mixture_of_deterministic_policies(seed, K):
+    model = _tiny(seed, K=K, tightness=0.5 if K == 1 else 0.1)
+    expected = mixture_optimum(model)
+    assert expected < model.p0 @ model.solve().v - 1e-6  # the constraints bind
+    sol = model.solve_constrained("lp")
+    assert sol.value == pytest.approx(expected, abs=1e-7)
+    assert sol.feasible and sol.policy.shape == (3, 3)
+    # The certificate: the returned policy's values, by an independent numpy solve.
+    P, r = model.P, np.asarray(model.r)
+    P_pi = np.einsum("sa,sat->st", sol.policy, P)
+    v = np.linalg.solve(np.eye(3) - model.gamma * P_pi, (sol.policy * r).sum(axis=1))
+    assert sol.value == pytest.approx(model.p0 @ v, abs=1e-8)
+    assert np.all(sol.constraints >= np.atleast_1d(model.beta) - 1e-7)
+
+
+@pytest.mark.parametrize("K", [1, 3])
+@pytest.mark.parametrize("seed", range(3))
+def test_lp_duals_close_the_duality_gap_with_complementary_slackness(seed, K):
+    model = random_cmdp(6, 3, n_constraints=K, tightness=0.5 if K == 1 else 0.25, seed=seed)
+    try:
+        sol = model.solve_constrained("lp")
+    except rcmdp.InfeasibleError:
+        pytest.skip("jointly infeasible instance")
+    mu = sol.multipliers
+    assert mu.shape == (K,) and np.all(mu >= 0)
+    # Dual function at mu: max_pi rho(r + mu . d) - mu . beta (numpy value iteration).
+    D = _stack_d(model)
+    v, _ = numpy_nominal_vi(model.P, np.asarray(model.r) + np.tensordot(mu, D, 1), model.gamma)
+    dual = model.p0 @ v - mu @ np.atleast_1d(model.beta)
+    assert dual == pytest.approx(sol.value, abs=1e-6)  # zero duality gap
+    slack = sol.constraints - np.atleast_1d(model.beta)
+    np.testing.assert_allclose(mu * slack, 0.0, atol=1e-6)  # complementary slackness
+    assert mu.max() > 1e-6  # the constraints are active: the test could fail
+
+
+def test_lp_works_on_sparse_models_and_refuses_a_positive_budget():
+    model = random_cmdp(300, 4, sparse=True, seed=2)
+    sol = model.solve_constrained("lp")
+    assert sol.feasible
+    assert sol.value == pytest.approx(
+        occupancy_lp_value(model.replace(P=model.P.toarray().reshape(300, 4, 300))), rel=1e-7)
+    with pytest.raises(ValueError, match="epigraph"):
+        model.with_budget(0.1).solve_constrained("lp")
+
+
+def test_infeasible_problem_reports_the_largest_constraint_value():
+    model = _tiny(0)
+    best_d = max(  # brute force over deterministic policies
+        model.p0 @ numpy_policy_value(model.P, np.asarray(model.d), model.gamma, np.array(a))
+        for a in itertools.product(range(3), repeat=3)
+    )
+    hopeless = model.replace(beta=best_d + 0.5)
+    for method in ("lp", "lagrangian", "epigraph"):
+        with pytest.raises(rcmdp.InfeasibleError, match="beta") as info:
+            hopeless.solve_constrained(method)
+        assert info.value.best[0] == pytest.approx(best_d, abs=1e-7)
+        assert f"{best_d:.6g}" in str(info.value)
+
+
+def test_bad_arguments():
+    model = _tiny(1)
+    with pytest.raises(ValueError, match="method"):
+        model.solve_constrained("simplex")
+    with pytest.raises(ValueError, match="d"):
+        model.replace(d=None).solve_constrained("lp")
+    with pytest.raises(TypeError, match="option"):
+        model.solve_constrained("lp", steps=3)
+
+
+# -- method="lagrangian" ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("budget", [0.0, 0.3])
+def test_multiplier_search_returns_a_feasible_deterministic_policy(budget):
+    model = random_cmdp(3, 2, budget=budget, seed=4)
+    sol = model.solve_constrained("lagrangian")
+    assert set(np.unique(sol.policy)) <= {0.0, 1.0}
+    # Every deterministic policy's robust values by row-wise LPs: the answer is feasible and
+    # no feasible deterministic policy beats it by more than the search's resolution.
+    P, r, d = model.P, np.asarray(model.r), np.asarray(model.d)
+    best = -np.inf
+    for actions in itertools.product(range(2), repeat=3):
+        pol = np.array(actions)
+        vd = model.p0 @ lp_robust_policy_value(P, d, model.gamma, budget, pol)
+        if vd >= model.beta - 1e-9:
+            best = max(best, model.p0 @ lp_robust_policy_value(P, r, model.gamma, budget, pol))
+    assert sol.feasible and sol.value <= best + 1e-7
+    pol = sol.policy.argmax(axis=1)
+    assert sol.constraints[0] == pytest.approx(
+        model.p0 @ lp_robust_policy_value(P, d, model.gamma, budget, pol), abs=1e-7)
+
+
+# -- method="epigraph" and rcmdp.train(..., "epirc") ---------------------------------------------
+
+
+@pytest.mark.parametrize("K,seed", [(1, 0), (1, 1), (1, 2), (3, 3), (3, 4)])
+def test_epirc_reaches_the_lp_optimum_at_budget_zero(K, seed):
+    model = random_cmdp(8, 3, n_constraints=K, tightness=0.5 if K == 1 else 0.2, seed=seed)
+    opt = occupancy_lp_value(model)
+    res = rcmdp.train(model, "epirc", iterations=3000, seed=0)
+    got = model.robust_return(res.policy, reward="r")
+    d = np.atleast_1d(model.robust_return(res.policy, reward="d"))
+    beta = np.atleast_1d(model.beta)
+    assert got >= opt - 0.01 * abs(opt) and got <= opt + 1e-6
+    assert np.all(d >= beta - 0.01 * np.abs(beta))
+
+
+@pytest.mark.parametrize("K,seed", [(1, 5), (1, 6), (2, 7)])
+def test_epigraph_beats_the_multiplier_search_and_meets_every_robust_constraint(K, seed):
+    model = random_cmdp(6, 3, n_constraints=K, budget=0.3, tightness=0.5 if K == 1 else 0.3,
+                        seed=seed)  # fmt: skip
+    lag = model.solve_constrained("lagrangian")
+    epi = model.solve_constrained("epigraph")
+    assert epi.value >= lag.value - 1e-9
+    assert epi.feasible
+    # The certificate's constraint values, checked by row-wise LP evaluations of the policy.
+    for k, dk in enumerate(_stack_d(model)):
+        v = lp_robust_policy_value(model.P, dk, model.gamma, 0.3, epi.policy)
+        assert model.p0 @ v == pytest.approx(epi.constraints[k], abs=1e-6)
+        assert model.p0 @ v >= np.atleast_1d(model.beta)[k] - 1e-6
+
+
+def test_epirc_escapes_the_shared_lagrangian_trap():
+    """A 5-state CMDP at budget 0.3 where the paper's RCPG (Proposition 2: one worst case for
+    ``r + lam d``, the multiplier fed by ``d`` on that kernel) settles where it *believes* the
+    constraint holds: at small ``lam`` nature's kernel attacks ``r``, so ``d`` measured there
+    lies above its robust value, the multiplier stops growing, and the robust constraint is
+    violated by more than 10%. EpiRC evaluates each function on its own worst case and never
+    uses a multiplier: it meets the robust constraint, with a return no worse than the multiplier
+    search's."""
+    from test_train import CONVERGENT, constrained_mdp
+
+    model, _ = constrained_mdp(4, budget=0.3)
+    paper = rcmdp.train(model, "rcpg", iterations=3000, seed=0, worst_case="lagrangian",
+                        select="last", **CONVERGENT)  # fmt: skip
+    believed = model.policy_gradient(paper.policy, lam=paper.lam, reward="d",
+                                     nature="lagrangian").value  # fmt: skip
+    assert believed >= model.beta - 0.01 * abs(model.beta)
+    assert model.robust_return(paper.policy, reward="d") < model.beta - 0.1 * abs(model.beta)
+    epi = rcmdp.train(model, "epirc", iterations=3000, seed=0)
+    assert model.robust_return(epi.policy, reward="d") >= model.beta - 1e-6
+    lag = model.solve_constrained("lagrangian")
+    assert model.robust_return(epi.policy, reward="r") >= lag.value - 1e-9
+    levels = epi.hyperparameters["levels"]
+    assert levels and {"level", "inner", "delta", "reached"} <= set(levels[0])
+    assert {"level", "delta"} <= set(epi.history)
+
+
+# -- section 1: every algorithm's defaults -------------------------------------------------------
+
+DEFAULT_CASES = {
+    "dense, budget 0, K=1": dict(n_states=8, n_actions=3, seed=10),
+    "sparse, budget 0.2, K=1": dict(n_states=20, n_actions=3, sparse=True, budget=0.2, seed=11),
+    "dense, budget 0.2, K=2": dict(n_states=8, n_actions=3, n_constraints=2, budget=0.2,
+                                   tightness=0.3, seed=12),  # fmt: skip
+    "sparse, budget 0, K=2": dict(n_states=20, n_actions=3, sparse=True, n_constraints=2,
+                                  tightness=0.3, seed=13),  # fmt: skip
+}
+
+
+def _robust_reference(model):
+    if np.all(model.budget_array() == 0):
+        return occupancy_lp_value(model if not model.is_sparse else model.replace(
+            P=model.P.toarray().reshape(model.n_states, model.n_actions, model.n_states)))
+    return max(model.solve_constrained("lagrangian").value,
+               model.solve_constrained("epigraph").value)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def default_cases():
+    out = {}
+    for name, kw in DEFAULT_CASES.items():
+        model = random_cmdp(**kw)
+        out[name] = (model, _robust_reference(model))
+    return out
+
+
+@pytest.mark.parametrize("case", list(DEFAULT_CASES))
+@pytest.mark.parametrize("algorithm", ["pg", "rpg", "cpg", "rcpg", "rcac", "epirc"])
+def test_default_settings_reach_the_reference(default_cases, case, algorithm):
+    model, robust_ref = default_cases[case]
+    res = rcmdp.train(model, algorithm, iterations=2000, seed=0, progress=False)
+    nominal = model.with_budget(0.0)
+    if algorithm == "pg":
+        on, ref, constrained = nominal, nominal.p0 @ nominal.solve(method="pi").v, False
+    elif algorithm == "rpg":
+        on, ref, constrained = model, model.p0 @ model.solve(method="pi").v, False
+    elif algorithm == "cpg":
+        on, ref, constrained = nominal, _robust_reference(nominal), True
+    else:
+        on, ref, constrained = model, robust_ref, True
+    got = on.robust_return(res.policy, reward="r")
+    assert got >= ref - 0.01 * abs(ref), (got, ref)
+    if constrained:
+        d = np.atleast_1d(on.robust_return(res.policy, reward="d"))
+        beta = np.atleast_1d(on.beta)
+        assert np.all(d >= beta - 0.01 * np.abs(beta)), (d, beta)
+
+
+def test_lrcpg_defaults_reach_the_stability_constrained_optimum():
+    model = navigation(n=5, budget=0.1)
+    res = rcmdp.train(model, "lrcpg", iterations=2000, seed=0, goal=[24], progress=False)
+    stable = rcmdp.lyapunov.stability_constraint(model, res.hyperparameters["lyapunov"], 0.0)
+    ref = max(stable.solve_constrained("lagrangian").value,
+              stable.solve_constrained("epigraph").value)  # fmt: skip
+    assert stable.robust_return(res.policy, reward="d") >= -0.01
+    assert stable.robust_return(res.policy, reward="r") >= ref - 0.01 * abs(ref)
+
+
+def test_readme_example_meets_its_constraint():
+    from rcmdp.domains import constrained_inventory
+
+    model = constrained_inventory(budget=0.05, beta=-9.2)
+    res = rcmdp.train(model, "rcpg", iterations=1000, seed=0)
+    assert res.satisfied(model)
+    ref = model.solve_constrained("epigraph").value
+    assert model.robust_return(res.policy, reward="r") >= ref - 0.01 * abs(ref)

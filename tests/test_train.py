@@ -55,7 +55,7 @@ def constrained_mdp(seed, S=5, A=3, gamma=0.9, budget=0.0):
 # Exact gradients, a constant theta step and a damped multiplier: the settings under which the
 # last iterate converges (see the rcpg docstring; the paper's plain multiplier oscillates).
 CONVERGENT = dict(
-    gradient="exact", zeta_theta=Schedule(5.0), zeta_lam=Schedule(1.0, 0.6, 100.0), lam_kp=0.5,
+    gradient="exact", direction="vanilla", zeta_theta=Schedule(5.0), zeta_lam=Schedule(1.0, 0.6, 100.0), lam_kp=0.5,
     normalize=False, record_every=1000, progress=False,
 )  # fmt: skip
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from ..lyapunov import shape
 from ..model import RCMDP
-from ._common import Schedule, TrainResult, Units
+from ._common import Schedule, TrainResult, Units, check_seed
 from .epirc import epirc
 from .lrcpg import lrcpg
 from .rcac import rcac
@@ -44,6 +44,7 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
         raise ValueError(f"algorithm: expected one of {', '.join(ALGORITHMS)}, got {algorithm!r}")
     if not isinstance(model, RCMDP):
         raise TypeError(f"model: expected an rcmdp.RCMDP, got {type(model).__name__}")
+    check_seed(seed)
     target = model
     if shaping is not None:
         V, form = shaping if isinstance(shaping, tuple) else (shaping, "potential")

@@ -52,7 +52,9 @@ from ..constrained import (
 from ..model import RCMDP
 from ._common import TrainResult, check_count, check_seed
 
-STEPS = ("pmd", "gradient")
+STEPS = ("bundle", "gradient", "pmd")
+#: Functions whose gap is within this fraction of the largest take part in a bundle step.
+NEAR_ACTIVE = 0.5
 #: A level counts as reached when every constraint holds and the return is within this
 #: (relative) of it: Polyak steps approach the level from below without ever crossing it.
 REACHED = 1e-9
@@ -134,6 +136,46 @@ def _polyak_step(pi, q, x, target, eta, step):
     return moved(hi)
 
 
+def _min_norm_combination(G: np.ndarray) -> np.ndarray:
+    """Weights ``mu`` on the simplex minimising ``||sum_i mu_i G_i||`` (Frank-Wolfe on the
+    Gram matrix; G is (n, m), n small)."""
+    n = G.shape[0]
+    gram = G @ G.T
+    mu = np.full(n, 1.0 / n)
+    for _ in range(100):
+        grad = gram @ mu
+        i = int(np.argmin(grad))
+        d = -mu
+        d[i] += 1.0
+        curvature = d @ gram @ d
+        if curvature <= 0:
+            break
+        gamma = float(np.clip(-(grad @ d) / curvature, 0.0, 1.0))
+        if gamma <= 1e-12:
+            break
+        mu = mu + gamma * d
+    return mu
+
+
+def _bundle_step(pi, funcs, vals, b, beta, target):
+    """One step on ``Delta_b`` along the min-norm element of the near-active functions'
+    gradients (each on its own worst case; tangent to the simplex), the steepest ascent
+    direction of their minimum, sized by Polyak's rule and projected."""
+    gaps = np.concatenate(([b - vals[0]], beta - vals[1:]))
+    near = np.flatnonzero(gaps >= gaps.max() - NEAR_ACTIVE * abs(gaps.max()))
+    grads = []
+    for i in near:
+        q, x = funcs.gradient(pi, int(i))
+        g = x[:, None] * q
+        grads.append((g - g.mean(axis=1, keepdims=True)).ravel())
+    G = np.array(grads)
+    direction = (_min_norm_combination(G) @ G).reshape(pi.shape)
+    norm2 = float(np.sum(direction * direction))
+    if norm2 <= 0.0:
+        return pi
+    return project_simplex(pi + (target / norm2) * direction)
+
+
 def _upper_level(model, threads) -> float:
     """The robust optimum of ``r`` alone: no constrained policy's return is above it."""
     sol = model.solve(lam=np.zeros(model.n_constraints) if model._d_vector else 0.0,
@@ -198,8 +240,11 @@ def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step,
                 break
             if t >= inner or steps >= iterations:
                 break
-            q, x = funcs.gradient(pi, active)
-            pi = _polyak_step(pi, q, x, relax * delta, eta, step)
+            if step == "bundle":
+                pi = _bundle_step(pi, funcs, vals, b, beta, relax * delta)
+            else:
+                q, x = funcs.gradient(pi, active)
+                pi = _polyak_step(pi, q, x, relax * delta, eta, step)
             vals = funcs.values(pi)
             t += 1
             steps += 1
@@ -221,7 +266,7 @@ def epirc(
     iterations: int,
     seed: int,
     inner: int = 200,
-    step: str = "gradient",
+    step: str = "bundle",
     eta: float = 1.0,
     tol: float = 1e-5,
     warm_start="lagrangian",

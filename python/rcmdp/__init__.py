@@ -1,7 +1,8 @@
 """rcmdp: fast robust and robust-constrained dynamic programming on tabular MDPs.
 
-The first implementation of Russel, Benosman, Van Baar, Corcodel, "Lyapunov Robust
-Constrained-MDPs": s,a-rectangular L1 ambiguity sets, robust and RCMDP Bellman operators
+The first implementation of Russel, Benosman, van Baar, Corcodel, "Lyapunov Robust
+Constrained-MDPs: Soft-Constrained Robustly Stable Policy Optimization under Model Uncertainty",
+arXiv:2108.02701 (2021): s,a-rectangular L1 ambiguity sets, robust and RCMDP Bellman operators
 (``r' = r + lam * d``), certified robust value and policy iteration, on a Rust core.
 """
 
@@ -13,6 +14,7 @@ from ._validate import float_array, threads_value
 from .algorithms import TrainResult, train
 from .ambiguity import hoeffding_budget
 from .model import RCMDP, FiniteHorizonSolution, PolicyGradient, Solution
+from .transitions import counts_from_samples
 
 __all__ = [
     "RCMDP",
@@ -23,6 +25,7 @@ __all__ = [
     "train",
     "lyapunov",
     "hoeffding_budget",
+    "counts_from_samples",
     "worst_case_l1",
     "set_num_threads",
     "get_num_threads",

@@ -1,4 +1,5 @@
-"""Command line: ``rcmdp demo | solve | train | experiment`` (``rcmdp COMMAND --help``)."""
+"""Command line: ``rcmdp demo | solve | train | experiment`` (``rcmdp COMMAND --help``), also
+``python -m rcmdp``. Help texts are plain text (:data:`DESCRIPTIONS`), not these docstrings."""
 
 from __future__ import annotations
 
@@ -10,6 +11,20 @@ from pathlib import Path
 import numpy as np
 
 DEMO_ALGORITHMS = (("PG", "pg", {}), ("CPG", "cpg", {}), ("RCPG", "rcpg", {"worst_case": "d"}))
+
+#: What ``--help`` prints for the program and each command (plain text: argparse shows it as is).
+DESCRIPTIONS = {
+    "rcmdp": "Robust and robust-constrained MDPs (Russel et al., arXiv:2108.02701). "
+             "Run 'rcmdp COMMAND --help' for the options of a command.",
+    "demo": "Data-driven robust constrained inventory: trains PG, CPG and RCPG on a model "
+            "estimated from samples and judges them on its worst case.",
+    "solve": "Robust solve of a model: an .npz file written by RCMDP.save, or a .csv table of "
+             "transitions with columns s, a, s_next, p, r (and optionally d), with or without "
+             "a header row (see rcmdp.transitions); a .csv needs --gamma and --budget.",
+    "train": "Train one algorithm on a built-in domain (its true model with the given budget).",
+    "experiment": "Run one of the paper's experiments (see rcmdp.experiments): tables, "
+                  "figures and their CSV files under --out.",
+}  # fmt: skip
 
 
 def demo(args) -> int:
@@ -53,13 +68,26 @@ def demo(args) -> int:
     return 0
 
 
-def solve(args) -> int:
-    """Robust solve of a model file written by ``RCMDP.save``."""
+def _load_model(args):
+    """The model of ``rcmdp solve``: an ``.npz`` model file or a ``.csv`` transitions table."""
     from .model import RCMDP
 
-    model = RCMDP.load(args.model)
+    if Path(args.model).suffix.lower() != ".csv":
+        return RCMDP.load(args.model), False
+    from .transitions import read_csv
+
+    if args.gamma is None or args.budget is None:
+        raise ValueError(f"{args.model}: a .csv transitions table needs --gamma and --budget")
+    return RCMDP.from_transitions(read_csv(args.model), args.gamma, args.budget), True
+
+
+def solve(args) -> int:
+    """Robust solve of a model file (``RCMDP.save``) or a transitions table (``.csv``)."""
+    model, from_table = _load_model(args)
+    if args.gamma is not None and not from_table:
+        model = model.replace(gamma=args.gamma)
     changes = {}
-    if args.budget is not None:
+    if args.budget is not None and not from_table:
         changes["budget"] = args.budget
     if args.support is not None:
         changes["support"] = args.support
@@ -128,24 +156,24 @@ def experiment(args) -> int:
     """One of the paper's experiments (see rcmdp.experiments)."""
     from .experiments import run
 
-    run(args.name, out=args.out, seeds=args.seeds, quick=args.quick)
+    run(args.name, out=args.out, seeds=args.seeds, quick=args.quick, progress=args.progress)
     return 0
 
 
 def _progress_flag(p) -> None:
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                   help="progress line on stderr (default: only on a terminal)")  # fmt: skip
+                   help="progress bar on stderr (default: only on a terminal)")  # fmt: skip
 
 
 def main(argv=None) -> int:
     from .algorithms import ALGORITHMS
     from .experiments import EXPERIMENTS
 
-    parser = argparse.ArgumentParser(prog="rcmdp", description=__doc__)
+    parser = argparse.ArgumentParser(prog="rcmdp", description=DESCRIPTIONS["rcmdp"])
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("demo", help="robust constrained inventory from data: PG, CPG, RCPG",
-                       description=demo.__doc__)  # fmt: skip
+                       description=DESCRIPTIONS["demo"])  # fmt: skip
     p.add_argument("--samples", type=int, default=1000, help="samples per state-action pair")
     p.add_argument("--delta", type=float, default=0.05, help="confidence level of the budgets")
     p.add_argument("--iterations", type=int, default=1000, help="training iterations")
@@ -154,10 +182,11 @@ def main(argv=None) -> int:
     _progress_flag(p)
     p.set_defaults(func=demo)
 
-    p = sub.add_parser("solve", help="robust solve of a model file (RCMDP.save)",
-                       description=solve.__doc__)  # fmt: skip
-    p.add_argument("model", help="an .npz file written by RCMDP.save")
-    p.add_argument("--budget", type=float, help="override the file's L1 budget")
+    p = sub.add_parser("solve", help="robust solve of a model file (.npz) or transitions (.csv)",
+                       description=DESCRIPTIONS["solve"])  # fmt: skip
+    p.add_argument("model", help="an .npz file written by RCMDP.save, or a .csv transitions table")
+    p.add_argument("--budget", type=float, help="L1 budget (overrides an .npz file's)")
+    p.add_argument("--gamma", type=float, help="discount factor (overrides an .npz file's)")
     p.add_argument("--support", choices=["simplex", "nominal"], help="override the support")
     p.add_argument("--method", choices=["vi", "pi"], default="pi")
     p.add_argument("--lam", type=float, default=0.0, help="Lagrange multiplier: r + lam d")
@@ -166,7 +195,7 @@ def main(argv=None) -> int:
     p.set_defaults(func=solve)
 
     p = sub.add_parser("train", help="train an algorithm on a built-in domain",
-                       description=train_command.__doc__)  # fmt: skip
+                       description=DESCRIPTIONS["train"])  # fmt: skip
     p.add_argument("--domain", default="constrained-inventory",
                    help="inventory, constrained-inventory, navigation, riverswim, machine")  # fmt: skip
     p.add_argument("--size", type=int, help="domain size (capacity, grid side, chain length)")
@@ -180,11 +209,12 @@ def main(argv=None) -> int:
     p.set_defaults(func=train_command)
 
     p = sub.add_parser("experiment", help="run one of the paper's experiments",
-                       description=experiment.__doc__)  # fmt: skip
+                       description=DESCRIPTIONS["experiment"])  # fmt: skip
     p.add_argument("name", choices=EXPERIMENTS)
     p.add_argument("--out", default="rcmdp-results", help="output directory (a folder per name)")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--quick", action="store_true", help="a few iterations only (smoke test)")
+    _progress_flag(p)
     p.set_defaults(func=experiment)
 
     args = parser.parse_args(argv)

@@ -143,6 +143,20 @@ class RCMDP:
 
         return from_mdptoolbox(P, R, discount, budget, **kwargs)
 
+    @classmethod
+    def from_transitions(cls, table, gamma, budget, **kwargs) -> RCMDP:
+        """A model from a table of rows ``(s, a, s_next, p, r[, d])`` (numpy or pandas):
+        duplicates summed, sparse when smaller (see :mod:`rcmdp.transitions`)."""
+        from .transitions import from_transitions
+
+        return from_transitions(table, gamma, budget, **kwargs)
+
+    def to_transitions(self, as_frame: bool = False):
+        """The table of rows ``(s, a, s_next, p, r[, d])`` (see :mod:`rcmdp.transitions`)."""
+        from .transitions import to_transitions
+
+        return to_transitions(self, as_frame=as_frame)
+
     def save(self, path) -> None:
         """Write the model to an ``.npz`` file (format: :mod:`rcmdp.io`); exact round trip."""
         from .io import save

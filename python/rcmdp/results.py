@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._repr import fields_repr
+
 
 @dataclass(frozen=True)
 class Solution:
@@ -22,6 +24,13 @@ class Solution:
     residual: float
     converged: bool
 
+    def __repr__(self) -> str:
+        S, A = self.q.shape
+        return fields_repr(
+            "Solution", S=S, A=A, converged=self.converged, residual=self.residual,
+            iterations=self.iterations, v=self.v,
+        )  # fmt: skip
+
 
 @dataclass(frozen=True)
 class FiniteHorizonSolution:
@@ -35,6 +44,13 @@ class FiniteHorizonSolution:
     v: np.ndarray
     policy: np.ndarray
     horizon: int
+
+    def __repr__(self) -> str:
+        # Exact by construction: no iteration, so no convergence flag or residual to show.
+        return fields_repr(
+            "FiniteHorizonSolution", S=self.v.shape[1], horizon=self.horizon, exact=True,
+            v0=self.v[0],
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -52,3 +68,9 @@ class PolicyGradient:
     occupancy: np.ndarray
     kernel: object
     value: float
+
+    def __repr__(self) -> str:
+        S, A = self.grad.shape
+        return fields_repr(
+            "PolicyGradient", S=S, A=A, value=self.value, grad=self.grad, kernel=self.kernel,
+        )  # fmt: skip

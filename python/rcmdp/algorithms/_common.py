@@ -4,13 +4,14 @@ record of exact returns, seeds, progress and callbacks."""
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import _progress
+from .._repr import fields_repr, summarize
 from ..model import RCMDP
 from ..policy import softmax
 
@@ -142,14 +143,50 @@ class TrainResult:
     history: dict[str, np.ndarray]
     hyperparameters: dict = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        h = self.history
+        last = {k: (v[-1] if len(v) else None) for k, v in h.items()}
+        robust_d = last.get("robust_d")
+        if robust_d is not None and np.all(np.isnan(robust_d)):
+            robust_d = None  # no constraint
+        # Training has no convergence certificate: the repr reports where it stopped.
+        return fields_repr(
+            "TrainResult", algorithm=self.algorithm, S=self.policy.shape[0],
+            A=self.policy.shape[1],
+            iterations=None if last.get("iteration") is None else int(last["iteration"]) + 1,
+            records=len(h.get("iteration", ())), robust_r=last.get("robust_r"),
+            robust_d=robust_d, lam=self.lam, time_s=last.get("time"),
+        )  # fmt: skip
+
+    def to_pandas(self):
+        """The history as a ``pandas.DataFrame``, one row per record (pandas is optional).
+
+        A history entry with one value per constraint (2-D) becomes columns ``name[j]``.
+        """
+        try:
+            import pandas as pd
+        except ImportError as exc:
+            raise ImportError(
+                "TrainResult.to_pandas needs pandas, which rcmdp does not require: "
+                "pip install pandas"
+            ) from exc
+        columns = {}
+        for key, values in self.history.items():
+            values = np.asarray(values)
+            if values.ndim == 2:
+                columns.update({f"{key}[{j}]": values[:, j] for j in range(values.shape[1])})
+            else:
+                columns[key] = values
+        return pd.DataFrame(columns)
+
     def satisfied(self, model: RCMDP, tol: float = 0.0) -> bool:
         """Whether the final policy meets the robust constraint ``rho_hat(pi, d) >= beta - tol``."""
         return model.robust_return(self.policy, reward="d") >= model.beta - tol
 
 
 class Recorder:
-    """Exact returns of the current policy every ``every`` iterations, a progress line on
-    terminals, and the user's callback ``callback(k, record) -> bool | None`` (True stops)."""
+    """Exact returns of the current policy every ``every`` iterations, a progress bar (tqdm, on
+    terminals and in notebooks: :mod:`rcmdp._progress`), and the user's callback ``callback(k, record) -> bool | None`` (True stops)."""
 
     KEYS = ("iteration", "robust_r", "robust_d", "nominal_r", "nominal_d", "lam", "time",
             "record_time")  # fmt: skip
@@ -159,7 +196,7 @@ class Recorder:
         self.iterations, self.every, self.callback = iterations, max(1, int(every)), callback
         self.rows: list[dict] = []
         self.label = label
-        self.progress = sys.stderr.isatty() if progress is None else bool(progress)
+        self.bar = _progress.bar(iterations, label, progress)
         self.elapsed = 0.0
         self._t = time.perf_counter()
 
@@ -188,17 +225,16 @@ class Recorder:
                    "time": self.elapsed}  # fmt: skip
             row["record_time"] = time.perf_counter() - t0
             self.rows.append(row)
-            if self.progress:
-                sys.stderr.write(
-                    f"\r{self.label} {k + 1}/{self.iterations}  robust r {row['robust_r']:.4g}"
-                    f"  robust d {row['robust_d']:.4g}  lam {lam:.3g}   "
-                )
-                if last:
-                    sys.stderr.write("\n")
+            self.bar.set_postfix_str(
+                f"robust r {summarize(row['robust_r'])}, d {summarize(row['robust_d'])}, "
+                f"lam {summarize(lam)}", refresh=False,
+            )  # fmt: skip
             if self.callback is not None:
                 stop = bool(self.callback(k, dict(row)))
+        self.bar.update(k + 1 - self.bar.n)
         self._t = time.perf_counter()
         return stop
 
     def history(self) -> dict[str, np.ndarray]:
+        self.bar.close()  # the run is over (also when a callback stopped it early)
         return {key: np.array([row[key] for row in self.rows]) for key in self.KEYS}

@@ -56,10 +56,12 @@ def table(rows) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run(name: str, out="rcmdp-results", seeds=5, quick: bool = False, log=print) -> dict:
+def run(name: str, out="rcmdp-results", seeds=5, quick: bool = False, log=print,
+        progress=None) -> dict:  # fmt: skip
     """Run experiment ``name`` over ``range(seeds)`` and write its files under ``out/name``.
 
-    ``quick=True`` trains for a few iterations only (a smoke test of the whole pipeline).
+    ``quick=True`` trains for a few iterations only (a smoke test of the whole pipeline);
+    ``progress`` shows bars over the runs (default: on a terminal or in a notebook).
     Returns the summary rows and the paths written.
     """
     if name not in DOMAINS:
@@ -70,11 +72,11 @@ def run(name: str, out="rcmdp-results", seeds=5, quick: bool = False, log=print)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     log(f"[{name}] comparison over seeds {list(seeds)} ...")
-    results, curves = comparison(domain, seeds, quick=quick)
+    results, curves = comparison(domain, seeds, quick=quick, progress=progress)
     rows = summary(results)
     beta = rows[0]["beta"]
     log(f"[{name}] shaping speed-up ...")
-    shaping_rows = shaping_speedup(domain, seeds, quick=quick)
+    shaping_rows = shaping_speedup(domain, seeds, quick=quick, progress=progress)
     plots.write_csv(out / "results.csv", results)
     plots.write_csv(out / "summary.csv", rows)
     (out / "summary.md").write_text(table(rows))

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import _progress
 from ..algorithms import Schedule, train
 from ..lyapunov import goal_lyapunov
 from ..model import RCMDP
@@ -66,19 +67,25 @@ def _train(model, algorithm, hyper, iterations, seed):
     return res, time.perf_counter() - t0
 
 
-def comparison(domain: Domain, seeds, n_models: int = 100, quick: bool = False):
+def comparison(domain: Domain, seeds, n_models: int = 100, quick: bool = False, progress=None):
     """Train every algorithm on the data-driven model of every seed; evaluate (protocol step 4).
+
+    ``progress`` shows a bar over the runs (default: on a terminal or in a notebook).
 
     Returns ``(results, curves)``: one row per (algorithm, seed) with the evaluations, and one
     row per record of every run (iteration, robust returns of ``r`` and ``d`` on the estimate,
     ``lam``).
     """
     results, curves = [], []
+    seeds = list(seeds)
+    runs = len(algorithms(domain, None)) * len(seeds)
+    bar = _progress.bar(runs, f"{domain.name} comparison", progress, unit="run")
     for seed in seeds:
         setup = protocol.build(domain.name, domain.truth, domain.n_per_pair, domain.delta, seed,
                                n_models)  # fmt: skip
         V = goal_lyapunov(setup.estimate, domain.goal)
         for label, alg, hyper, iterations in algorithms(domain, V):
+            bar.set_postfix_str(f"seed {seed}, {label}")
             if quick:
                 iterations = max(2, iterations // 200)
             if domain.horizon is not None and alg != "rcac":
@@ -94,6 +101,8 @@ def comparison(domain: Domain, seeds, n_models: int = 100, quick: bool = False):
                 curves.append({"algorithm": label, "seed": seed, "iteration": int(h["iteration"][i]),
                                "robust_r": h["robust_r"][i], "robust_d": h["robust_d"][i],
                                "lam": h["lam"][i]})  # fmt: skip
+            bar.update()
+    bar.close()
     return results, curves
 
 
@@ -107,10 +116,12 @@ def iterations_to_fraction(iterations, values, fraction=0.95):
     return int(iterations[hit[0]])
 
 
-def shaping_speedup(domain: Domain, seeds, quick: bool = False):
+def shaping_speedup(domain: Domain, seeds, quick: bool = False, progress=None):
     """RCPG without shaping, with the potential form and with the paper's form; iterations and
-    wall time to 95% of the final robust return, per seed."""
+    wall time to 95% of the final robust return, per seed (``progress``: a bar over the runs)."""
     rows = []
+    seeds = list(seeds)
+    bar = _progress.bar(3 * len(seeds), f"{domain.name} shaping", progress, unit="run")
     iterations = max(2, domain.iterations // 200) if quick else domain.iterations
     for seed in seeds:
         setup = protocol.build(domain.name, domain.truth, domain.n_per_pair, domain.delta, seed, 0)
@@ -128,6 +139,8 @@ def shaping_speedup(domain: Domain, seeds, quick: bool = False):
                          "iterations_to_95": k95, "time_to_95_s": t95,
                          "final_robust_r": float(h["robust_r"][-1]),
                          "final_robust_d": float(h["robust_d"][-1]), "wall_s": wall})  # fmt: skip
+            bar.update()
+    bar.close()
     return rows
 
 

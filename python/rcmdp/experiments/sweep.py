@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from .. import _progress
 from . import protocol
 from .comparison import PG_SETTINGS
 
@@ -72,9 +73,11 @@ def run_task(task: Task, setup) -> dict:
 
 def sweep(
     domains=("inventory",), algorithms=("cpg", "rcpg"), seeds=range(3), budget_scales=(1.0,),
-    deltas=(0.05,), iterations=500, n_models=100, backend="serial", out=None,
+    deltas=(0.05,), iterations=500, n_models=100, backend="serial", out=None, progress=None,
 ) -> list[dict]:  # fmt: skip
     """Run the grid; returns one row per task (and writes them to ``out`` as CSV if given).
+
+    ``progress`` shows a bar over the tasks (default: on a terminal or in a notebook).
 
     ``backend="ray"`` needs Ray (``pip install ".[ray]"``) and uses the running Ray instance,
     or starts a local one (``ray.init()``); everything else is the same as ``"serial"``.
@@ -83,11 +86,16 @@ def sweep(
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     points = list(itertools.product(domains, deltas, budget_scales, list(seeds)))
     tasks = [(p, Task(*p, algorithm=a, iterations=iterations)) for p in points for a in algorithms]
+    bar = _progress.bar(len(tasks), "sweep", progress, unit="task")
     if backend == "serial":
         setups = {p: _setup(*p, n_models) for p in points}
-        rows = [run_task(task, setups[p]) for p, task in tasks]
+        rows = []
+        for p, task in tasks:
+            rows.append(run_task(task, setups[p]))
+            bar.update()
     else:
-        rows = _ray_rows(points, tasks, n_models)
+        rows = _ray_rows(points, tasks, n_models, bar)
+    bar.close()
     if out is not None:
         from .plots import write_csv
 
@@ -95,7 +103,7 @@ def sweep(
     return rows
 
 
-def _ray_rows(points, tasks, n_models):
+def _ray_rows(points, tasks, n_models, bar):
     try:
         import ray
     except ImportError as exc:  # pragma: no cover - depends on the environment
@@ -108,4 +116,8 @@ def _ray_rows(points, tasks, n_models):
     refs = {p: build.remote(*p, n_models) for p in points}
     remote_task = ray.remote(run_task)
     futures = [remote_task.remote(task, refs[p]) for p, task in tasks]
-    return ray.get(futures)
+    rows = []
+    for future in futures:  # in task order, so the table's order does not depend on timing
+        rows.append(ray.get(future))
+        bar.update()
+    return rows

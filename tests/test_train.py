@@ -213,10 +213,10 @@ def test_callback_sees_records_and_can_stop(capsys):
     assert capsys.readouterr().err == ""
 
 
-def test_progress_line_when_asked(capsys):
+def test_progress_bar_when_asked(capsys):
     rcmdp.train(_small_cmdp(), "cpg", iterations=3, seed=0, progress=True)
     err = capsys.readouterr().err
-    assert "cpg 3/3" in err
+    assert "cpg" in err and "3/3" in err and "robust r" in err
 
 
 def test_rcpg_improves_the_lagrangian_with_monte_carlo_gradients():

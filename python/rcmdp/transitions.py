@@ -344,7 +344,7 @@ def _sample_indices(x, name: str, limit: int, what: str) -> np.ndarray:
     bad = np.flatnonzero((arr < 0) | (arr >= limit))
     if bad.size:
         raise ValueError(
-            f"{name}: entry {bad[0]} is {arr[bad[0]]}, expected a {what} in 0..{limit - 1}"
+            f"{name}: entry {bad[0]} is {arr[bad[0]]}, expected {what} indices 0..{limit - 1}"
         )
     return arr.astype(np.int64)
 

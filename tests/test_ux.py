@@ -1,0 +1,424 @@
+"""What a user meets first: short reprs, transition tables in and out, counts from logs, the
+progress bar, ``python -m rcmdp``, and the README's quick start as printed."""
+
+from __future__ import annotations
+
+import pathlib
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from conftest import random_kernel, sparse_like
+
+import rcmdp
+import rcmdp.domains
+import rcmdp.experiments
+from rcmdp import _progress
+from rcmdp._repr import fields_repr, summarize
+from rcmdp.algorithms import TrainResult
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+#: A repr is one line a person reads at a glance.
+MAX_REPR = 200
+
+
+# -- reprs -------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def big_model():
+    rng = np.random.default_rng(3)
+    S, A = 300, 5
+    P = random_kernel(rng, S, A)
+    return rcmdp.RCMDP(P, rng.random((S, A)), 0.9, 0.2, d=-rng.random((S, A)))
+
+
+def _short(text: str) -> str:
+    assert len(text) <= MAX_REPR, text
+    assert "\n" not in text and "..." not in text  # numpy's elided arrays
+    return text
+
+
+def test_solution_repr_is_short_and_says_whether_it_converged(big_model):
+    sol = big_model.solve(lam=0.5)
+    text = _short(repr(sol))
+    assert text.startswith("Solution(S=300, A=5, converged=True, residual=")
+    assert f"iterations={sol.iterations}" in text
+    assert f"{sol.v.min():.4g}" in text and f"{sol.v.max():.4g}" in text  # the value range
+    stopped = _short(repr(big_model.solve(method="vi", max_iter=1)))
+    assert "converged=False" in stopped
+    assert str(sol) == text  # print() shows the same line
+
+
+def test_other_result_reprs_are_short(big_model):
+    fh = _short(repr(big_model.solve(horizon=7)))
+    assert fh.startswith("FiniteHorizonSolution(S=300, horizon=7, exact=True")
+    pi = np.full((300, 5), 0.2)
+    g = big_model.policy_gradient(pi)
+    text = _short(repr(g))
+    assert f"value={g.value:.4g}" in text and "kernel=(300, 5, 300) float64" in text
+    sparse = big_model.replace(P=sp.csr_array(big_model.P.reshape(1500, 300)))
+    assert "kernel=sparse (1500, 300) nnz=" in _short(repr(sparse.policy_gradient(pi)))
+
+
+def test_train_result_repr_shows_the_final_record():
+    model = rcmdp.domains.riverswim(n=6).with_budget(0.1)
+    model = model.replace(d=-np.abs(model.r), beta=-1.0)
+    res = rcmdp.train(model, "rcpg", iterations=12, seed=0, progress=False, record_every=5)
+    text = _short(repr(res))
+    h = res.history
+    assert text.startswith("TrainResult(algorithm='rcpg', S=6, A=2, iterations=12, records=4,")
+    for key in ("robust_r", "robust_d"):
+        assert f"{key}={h[key][-1]:.4g}" in text
+    assert f"lam={res.lam:.4g}" in text
+    unconstrained = rcmdp.train(model.replace(d=None), "pg", iterations=3, seed=0, progress=False)
+    assert "robust_d" not in repr(unconstrained)  # NaN: no constraint
+
+
+def test_summaries_of_vectors_and_arrays():
+    assert fields_repr("X", lam=0.5, lam2=np.array([0.5, 1.25]), skip=None) == (
+        "X(lam=0.5, lam2=[0.5, 1.25])"
+    )  # several constraints: a vector multiplier is listed
+    assert summarize(np.arange(10.0)) == "(10,) float64 in [0, 9]"
+    assert summarize(np.array([np.nan, 1.0, 2.0] * 3)) == "(9,) float64 in [1, 2]"
+    assert summarize(np.float64(3.0)) == "3" and summarize(np.int64(7)) == "7"
+    assert summarize(True) == "True" and summarize("rcpg") == "'rcpg'"
+
+
+# -- TrainResult.to_pandas -------------------------------------------------------------------------
+def _result(history):
+    return TrainResult("rcpg", np.full((2, 2), 0.5), np.zeros((2, 2)), 0.0, history)
+
+
+def test_to_pandas_is_the_history():
+    pd = pytest.importorskip("pandas")
+    history = {"iteration": np.arange(4), "robust_r": np.linspace(0, 1, 4),
+               "robust_d": np.arange(8.0).reshape(4, 2), "lam": np.ones(4)}  # fmt: skip
+    df = _result(history).to_pandas()
+    assert isinstance(df, pd.DataFrame) and len(df) == 4
+    assert list(df.columns) == ["iteration", "robust_r", "robust_d[0]", "robust_d[1]", "lam"]
+    np.testing.assert_array_equal(df["robust_d[1]"], [1.0, 3.0, 5.0, 7.0])
+    np.testing.assert_array_equal(df["iteration"], np.arange(4))
+
+
+def test_to_pandas_without_pandas_says_how_to_get_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "pandas", None)  # makes `import pandas` fail
+    with pytest.raises(ImportError, match="pip install pandas"):
+        _result({"iteration": np.arange(2)}).to_pandas()
+
+
+def test_pandas_is_not_required():
+    code = ("import sys; import rcmdp, rcmdp.transitions, rcmdp.algorithms; "
+            "assert 'pandas' not in sys.modules")  # fmt: skip
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+# -- transition tables -------------------------------------------------------------------------
+def _models(rng):
+    """Dense and sparse models, (S, A) and per-transition rewards, with and without d; sparse
+    ones with explicit zeros in the pattern (they belong to the nominal support)."""
+    S, A = 7, 3
+    P = random_kernel(rng, S, A, density=0.4)
+    rows, cols = np.nonzero(P.reshape(S * A, S))
+    zero = int(np.flatnonzero(P[0, 0] == 0)[0])  # stored as an explicit zero below
+    rows, cols = np.append(rows, 0), np.append(cols, zero)
+    Psp = sp.csr_array((P.reshape(S * A, S)[rows, cols], (rows, cols)), shape=(S * A, S))
+    assert Psp.nnz == np.count_nonzero(P) + 1
+    R3 = rng.uniform(-1, 1, (S, A, S))
+    out = []
+    for with_d in (False, True):
+        d_sa = -rng.random((S, A)) if with_d else None
+        out.append(rcmdp.RCMDP(P, rng.random((S, A)), 0.9, 0.1, d=d_sa))
+        out.append(rcmdp.RCMDP(P, R3, 0.9, 0.1, d=R3 * 0.5 if with_d else None))
+        out.append(rcmdp.RCMDP(Psp, rng.random((S, A)), 0.9, 0.1, d=d_sa, support="nominal"))
+        out.append(rcmdp.RCMDP(Psp, sparse_like(Psp, R3), 0.9, 0.1,
+                               d=sparse_like(Psp, -R3) if with_d else None))  # fmt: skip
+    return out
+
+
+def _assert_same_model(a, b):
+    assert a.is_sparse == b.is_sparse and (a.n_states, a.n_actions) == (b.n_states, b.n_actions)
+    if a.is_sparse:
+        for attr in ("indptr", "indices", "data"):
+            np.testing.assert_array_equal(getattr(a.P, attr), getattr(b.P, attr), strict=False)
+    else:
+        np.testing.assert_array_equal(a.P, b.P, strict=True)
+    assert (a._r_kind, a._d_kind if a.d is not None else None) == (
+        b._r_kind, b._d_kind if b.d is not None else None)  # fmt: skip
+    np.testing.assert_array_equal(a._r, b._r, strict=True)
+    assert (a._d is None) == (b._d is None)
+    if a._d is not None:
+        np.testing.assert_array_equal(a._d, b._d, strict=True)
+
+
+def test_transitions_round_trip_exactly(rng):
+    for model in _models(rng):
+        table = model.to_transitions()
+        assert table.shape[1] == (6 if model.d is not None else 5)
+        back = rcmdp.RCMDP.from_transitions(table, model.gamma, model.budget,
+                                            sparse=model.is_sparse, support=model.support)  # fmt: skip
+        _assert_same_model(model, back)
+        np.testing.assert_array_equal(back.to_transitions(), table)
+        np.testing.assert_array_equal(back.solve().v, model.solve().v)
+
+
+def test_the_table_lists_the_kernel(rng):
+    """Checked entry by entry against the model's own arrays (loops, not the same code)."""
+    S, A = 5, 2
+    P = random_kernel(rng, S, A, density=0.5)
+    R3 = rng.uniform(-1, 1, (S, A, S))
+    model = rcmdp.RCMDP(P, R3, 0.9, 0.0, d=-rng.random((S, A)))
+    rows = [tuple(row) for row in model.to_transitions()]
+    expected = [(s, a, t, P[s, a, t], R3[s, a, t], model.d[s, a])
+                for s in range(S) for a in range(A) for t in range(S)
+                if P[s, a, t] != 0 or R3[s, a, t] != 0]  # fmt: skip
+    assert rows == expected
+
+
+def test_a_dataframe_round_trips_and_renamed_columns_work(rng):
+    pytest.importorskip("pandas")
+    model = _models(rng)[-1]  # sparse, per-transition r and d
+    df = model.to_transitions(as_frame=True)
+    assert list(df.columns) == ["s", "a", "s_next", "p", "r", "d"] and df["s"].dtype.kind == "i"
+    shuffled = df.sample(frac=1.0, random_state=0)  # row order does not matter
+    _assert_same_model(model, rcmdp.RCMDP.from_transitions(shuffled, 0.9, 0.1, sparse=True))
+    craam = df.rename(columns={"s": "idstatefrom", "a": "idaction", "s_next": "idstateto",
+                               "p": "probability", "r": "reward"})  # fmt: skip
+    _assert_same_model(model, rcmdp.RCMDP.from_transitions(craam, 0.9, 0.1, sparse=True))
+    mine = df.rename(columns={"s": "from", "d": "cost"})
+    back = rcmdp.RCMDP.from_transitions(mine, 0.9, 0.1, sparse=True,
+                                        columns={"s": "from", "d": "cost"})  # fmt: skip
+    _assert_same_model(model, back)
+
+
+def test_duplicates_are_summed_and_rewards_keep_their_expectation(rng):
+    S, A = 4, 2
+    P = random_kernel(rng, S, A)
+    R3 = rng.uniform(-1, 1, (S, A, S))
+    rows = []
+    for s, a, t in np.ndindex(S, A, S):  # each transition split in two rows, rewards differ
+        rows += [(s, a, t, 0.25 * P[s, a, t], R3[s, a, t] + 1.0),
+                 (s, a, t, 0.75 * P[s, a, t], R3[s, a, t] - 1.0 / 3.0)]  # fmt: skip
+    table = np.array(rows)[rng.permutation(len(rows))]
+    model = rcmdp.RCMDP.from_transitions(table, 0.9, 0.0, sparse=False)
+    np.testing.assert_allclose(model.P, P, rtol=1e-15, atol=1e-16)
+    # Expected reward of every transition: sum of p r over its rows (loops, brute force).
+    expected = np.zeros((S, A, S))
+    for s, a, t, p, r in rows:
+        expected[int(s), int(a), int(t)] += p * r
+    np.testing.assert_allclose(model.P * model.r, expected, atol=1e-14)
+
+
+def test_layout_is_sparse_when_smaller():
+    nav = rcmdp.domains.navigation(n=6)  # a few successors per pair
+    assert rcmdp.RCMDP.from_transitions(nav.to_transitions(), nav.gamma, 0.1).is_sparse
+    dense = rcmdp.RCMDP(np.full((6, 2, 6), 1 / 6), np.zeros((6, 2)), 0.9, 0.1)
+    assert not rcmdp.RCMDP.from_transitions(dense.to_transitions(), 0.9, 0.1).is_sparse
+
+
+def test_reward_kind_can_be_forced(rng):
+    model = rcmdp.RCMDP(random_kernel(rng, 3, 2), rng.random((3, 2)), 0.9, 0.1)
+    table = model.to_transitions()
+    forced = rcmdp.RCMDP.from_transitions(table, 0.9, 0.1, reward_kind="transition", sparse=False)
+    assert forced._r_kind == "transition"
+    np.testing.assert_array_equal(forced.r, np.broadcast_to(model.r[:, :, None], (3, 2, 3)))
+    table[1, 4] += 1.0
+    with pytest.raises(ValueError, match=r"^r: row 1 differs from another row of \(s=0, a=0\)"):
+        rcmdp.RCMDP.from_transitions(table, 0.9, 0.1, reward_kind="sa")
+
+
+def _good_table():
+    #       s  a  s' p    r    d
+    return np.array([[0, 0, 0, 0.5, 1.0, -1.0],
+                     [0, 0, 1, 0.5, 1.0, -1.0],
+                     [0, 1, 1, 1.0, 0.0, 0.0],
+                     [1, 0, 0, 1.0, 2.0, -1.0],
+                     [1, 1, 1, 0.3, 0.0, 0.0],
+                     [1, 1, 0, 0.7, 0.0, 0.0]])  # fmt: skip
+
+
+BAD_TABLES = [
+    # (column, row, new value, message pattern after "column: row i ")
+    (0, 2, -1.0, r"is -1, expected state >= 0"),
+    (0, 3, 1.5, r"is 1.5, expected an integer state"),
+    (1, 4, np.nan, r"is nan, expected an integer action"),
+    (2, 5, -2.0, r"is -2, expected state >= 0"),
+    (3, 1, -0.5, r"is -0.5, expected a probability in \[0, 1\]"),
+    (3, 2, 1.5, r"is 1.5, expected a probability in \[0, 1\]"),
+    (3, 4, np.nan, r"is nan, expected a probability"),
+    (3, 4, 0.2, r"and the other rows of \(s=1, a=1\) sum to 0.9, expected 1"),
+    (4, 0, np.inf, r"is inf, expected a finite number"),
+    (5, 3, np.nan, r"is nan, expected a finite number"),
+]
+
+
+@pytest.mark.parametrize("column, row, value, message", BAD_TABLES)
+def test_every_bad_table_names_the_column_and_the_row(column, row, value, message):
+    table = _good_table()
+    rcmdp.RCMDP.from_transitions(table, 0.9, 0.1)  # the good table is fine
+    table[row, column] = value
+    name = ("s", "a", "s_next", "p", "r", "d")[column]
+    with pytest.raises(ValueError, match=rf"^{name}: row {row} {message}"):
+        rcmdp.RCMDP.from_transitions(table, 0.9, 0.1)
+
+
+def test_bad_tables_out_of_range_missing_pairs_and_shapes():
+    table = _good_table()
+    with pytest.raises(ValueError, match=r"^a: row 2 is 1, expected action 0\.\.0"):
+        rcmdp.RCMDP.from_transitions(table, 0.9, 0.1, n_actions=1)
+    with pytest.raises(ValueError, match=r"^s_next: row 1 is 1, expected state 0\.\.0"):
+        rcmdp.RCMDP.from_transitions(table[:2], 0.9, 0.1, n_states=1)
+    with pytest.raises(ValueError, match=r"^p: no rows for \(s=0, a=1\)"):
+        rcmdp.RCMDP.from_transitions(np.delete(table, 2, axis=0), 0.9, 0.1)
+    with pytest.raises(ValueError, match=r"^table: expected 5 columns"):
+        rcmdp.RCMDP.from_transitions(table[:, :4], 0.9, 0.1)
+    with pytest.raises(ValueError, match=r"^table: no rows"):
+        rcmdp.RCMDP.from_transitions(table[:0], 0.9, 0.1)
+
+
+def test_bad_dataframes_name_the_column_row_and_index():
+    pd = pytest.importorskip("pandas")
+    df = pd.DataFrame(_good_table(), columns=["s", "a", "s_next", "p", "r", "d"])
+    with pytest.raises(ValueError, match=r"^table: no column 'p'"):
+        rcmdp.RCMDP.from_transitions(df.drop(columns="p"), 0.9, 0.1)
+    text = df.astype({"r": object})
+    text.loc[3, "r"] = "high"
+    with pytest.raises(ValueError, match=r"^r: row 3 is 'high', expected a number"):
+        rcmdp.RCMDP.from_transitions(text, 0.9, 0.1)
+    labelled = df.set_index(pd.Index([f"t{i}" for i in range(6)]))
+    labelled.loc["t4", "p"] = -1.0
+    with pytest.raises(ValueError, match=r"^p: row 4 \(index 't4'\) is -1"):
+        rcmdp.RCMDP.from_transitions(labelled, 0.9, 0.1)
+
+
+# -- counts from logged samples ----------------------------------------------------------------
+@pytest.mark.parametrize("S, A, n", [(5, 3, 400), (50, 4, 300), (2000, 2, 1000)])
+def test_counts_from_samples_match_add_at(S, A, n):
+    rng = np.random.default_rng(S)
+    s, a, t = rng.integers(0, S, n), rng.integers(0, A, n), rng.integers(0, S, n)
+    expected = np.zeros((S, A, S), dtype=np.int64)
+    np.add.at(expected, (s, a, t), 1)
+    for sparse in (None, False, True):
+        counts = rcmdp.counts_from_samples(s, a, t, S, A, sparse=sparse)
+        if sp.issparse(counts):
+            assert counts.shape == (S * A, S) and counts.nnz == np.count_nonzero(expected)
+            counts = counts.toarray().reshape(S, A, S)
+        else:
+            assert sparse is not True
+        np.testing.assert_array_equal(counts, expected, strict=True)
+    default = rcmdp.counts_from_samples(s, a, t, S, A)
+    if S in (5, 2000):  # nearly every pair and successor seen / a few samples per pair
+        assert sp.issparse(default) == (S == 2000)
+
+
+def test_counts_feed_the_data_driven_model():
+    truth = rcmdp.domains.riverswim(n=5)
+    rng = np.random.default_rng(0)
+    s = rng.integers(0, 5, 5000)
+    a = rng.integers(0, 2, 5000)
+    flat = truth.P.reshape(10, 5) if not truth.is_sparse else truth.P.toarray()
+    t = np.array([rng.choice(5, p=flat[i * 2 + j]) for i, j in zip(s, a)])
+    for sparse in (False, True):
+        counts = rcmdp.counts_from_samples(s, a, t, 5, 2, sparse=sparse)
+        model = rcmdp.RCMDP.from_counts(counts, np.zeros((5, 2)), truth.gamma, delta=0.05)
+        P = model.P.toarray().reshape(5, 2, 5) if model.is_sparse else model.P
+        assert np.abs(P - flat.reshape(5, 2, 5)).max() < 0.1
+
+
+def test_counts_from_samples_rejects_bad_logs():
+    with pytest.raises(ValueError, match=r"^actions: entry 1 is 2, expected action indices 0\.\.1"):
+        rcmdp.counts_from_samples([0, 1], [0, 2], [1, 0], 2, 2)
+    with pytest.raises(TypeError, match=r"^states: expected integer states"):
+        rcmdp.counts_from_samples([0.5], [0], [0], 2, 2)
+    with pytest.raises(ValueError, match=r"^next_states: .* one entry per sample"):
+        rcmdp.counts_from_samples([0, 1], [0, 1], [0], 2, 2)
+
+
+# -- progress ------------------------------------------------------------------------------------
+def test_progress_is_silent_off_a_terminal(capsys):
+    model = rcmdp.domains.riverswim(n=4)
+    rcmdp.train(model, "pg", iterations=5, seed=0)  # default: capsys's stderr is no terminal
+    assert capsys.readouterr().err == ""
+    rcmdp.experiments.sweep(algorithms=("pg",), seeds=[0], iterations=2, n_models=2)
+    assert capsys.readouterr().err == ""
+    rcmdp.train(model, "pg", iterations=5, seed=0, progress=True)
+    assert "5/5" in capsys.readouterr().err
+
+
+def test_progress_default_follows_the_terminal(monkeypatch):
+    class Terminal:
+        def isatty(self):
+            return True
+
+    assert not _progress.enabled(None)
+    monkeypatch.setattr(sys, "stderr", Terminal())
+    assert _progress.enabled(None) and not _progress.enabled(False)
+    with pytest.raises(TypeError, match="^progress: "):
+        _progress.enabled("yes")
+
+
+def test_a_subprocess_without_terminal_prints_no_progress():
+    code = ("import rcmdp, rcmdp.domains; rcmdp.train(rcmdp.domains.riverswim(n=4), 'pg', iterations=20, "
+            "seed=0)")  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)  # fmt: skip
+    assert proc.returncode == 0 and proc.stderr == "" and proc.stdout == ""
+
+
+# -- command line ----------------------------------------------------------------------------------
+def _cli(*args, module="rcmdp"):
+    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True,
+                          timeout=300)  # fmt: skip
+
+
+@pytest.mark.parametrize("command", [[], ["demo"], ["solve"], ["train"], ["experiment"]])
+def test_python_m_rcmdp_help_is_plain_text(command):
+    proc = _cli(*command, "--help")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("usage: rcmdp")
+    assert not re.search(r"``|:func:|:mod:|:class:|:meth:", proc.stdout)
+    assert proc.stdout == _cli(*command, "--help", module="rcmdp.cli").stdout
+
+
+def test_solve_reads_a_csv_table(tmp_path, rng):
+    P = random_kernel(rng, 6, 2, density=0.5)
+    model = rcmdp.RCMDP(P, rng.random((6, 2)), 0.9, 0.2)
+    table = model.to_transitions()
+    plain, named = tmp_path / "plain.csv", tmp_path / "named.csv"
+    np.savetxt(plain, table, delimiter=",")
+    np.savetxt(named, table, delimiter=",", header="s,a,s_next,p,r", comments="")
+    expected = model.solve(method="pi").v
+    for path in (plain, named):
+        out = tmp_path / "sol.npz"
+        proc = _cli("solve", str(path), "--gamma", "0.9", "--budget", "0.2", "--output", str(out))
+        assert proc.returncode == 0, proc.stderr
+        np.testing.assert_allclose(np.load(out)["v"], expected, atol=1e-7)
+    missing = _cli("solve", str(plain))
+    assert missing.returncode == 2 and "--gamma and --budget" in missing.stderr
+    table[0, 3] = -0.1
+    np.savetxt(plain, table, delimiter=",")
+    bad = _cli("solve", str(plain), "--gamma", "0.9", "--budget", "0.2")
+    assert bad.returncode == 2 and "p: row 0 is -0.1" in bad.stderr
+
+
+# -- README ------------------------------------------------------------------------------------------
+def _readme_quick_start():
+    text = (ROOT / "README.md").read_text()
+    section = text.split("## Quick start", 1)[1]
+    code, rest = section.split("```python\n", 1)[1].split("```", 1)
+    printed = rest.split("```text\n", 1)[1].split("```", 1)[0]
+    return code, printed
+
+
+def test_readme_quick_start_prints_what_the_readme_shows():
+    code, printed = _readme_quick_start()
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, cwd=ROOT)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == printed
+
+
+def test_readme_cites_the_paper_not_a_path():
+    text = (ROOT / "README.md").read_text()
+    assert "arXiv:2108.02701" in text and "shared/paper" not in text

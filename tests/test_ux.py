@@ -416,7 +416,10 @@ def test_readme_quick_start_prints_what_the_readme_shows():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=300, cwd=ROOT)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout == printed
+    # The certified residual is rounding noise (~1e-13): its digits may differ on another CPU.
+    residual = r"residual=([0-9.e+-]+)"
+    assert float(re.search(residual, proc.stdout).group(1)) <= 1e-8
+    assert re.sub(residual, "residual=?", proc.stdout) == re.sub(residual, "residual=?", printed)
 
 
 def test_readme_cites_the_paper_not_a_path():

@@ -35,8 +35,8 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
     ``iterations`` and ``seed`` are required (every random choice derives from ``seed``; the
     result does not depend on the thread count). Hyperparameters go to the algorithm's
     function (:func:`rcpg`, :func:`rcac`, :func:`lrcpg`); ``callback(k, record)`` is called at
-    every record (return True to stop), ``progress`` shows a progress line (default: only on a
-    terminal). Ctrl-C interrupts between (and inside) core calls with KeyboardInterrupt.
+    every record (return True to stop), ``progress`` shows a tqdm progress bar (default: only on a
+    terminal or in a notebook; ``False`` silences it). Ctrl-C interrupts between (and inside) core calls with KeyboardInterrupt.
     """
     if algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm: expected one of {', '.join(ALGORITHMS)}, got {algorithm!r}")

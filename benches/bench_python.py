@@ -1,7 +1,7 @@
 """End-to-end benchmarks of rcmdp against numpy, pymdptoolbox and mdpsolver, side by side.
 
     pip install ".[bench]"          # pymdptoolbox 4.0b3, mdpsolver 0.10.2
-    python benches/bench_python.py  # all sections; --only sweep,grid,sparse,threads
+    python benches/bench_python.py  # all sections; --only sweep,grid,sparse,threads,calls
 
 Every comparison runs in this one process, back to back, so that ratios are meaningful on a
 noisy shared machine; each timing is the median of several repeats (one for long solves).
@@ -259,9 +259,30 @@ def bench_threads(results):
     results["threads"] = out
 
 
+# -- 5. per-call overhead of the binding (tiny inputs: conversion, GIL, error mapping) ---------
+def bench_calls(results, calls=2000, repeat=7):
+    """Median time of one call on a 4-state model: what the binding itself costs per call (the
+    stable-ABI build's concern; heavy calls amortise it)."""
+    rng = np.random.default_rng(5)
+    P = rng.dirichlet(np.ones(4), size=(4, 2))
+    model = rcmdp.RCMDP(P, rng.random((4, 2)), 0.9, 0.1)
+    v, pbar, z = rng.random(4), rng.dirichlet(np.ones(4)), rng.random(4)
+    out = {}
+    for name, f in (
+        ("bellman", lambda: model.bellman(v)),
+        ("evaluate", lambda: model.evaluate(np.zeros(4, dtype=np.int64))),
+        ("worst_case_l1", lambda: rcmdp.worst_case_l1(pbar, z, 0.1)),
+    ):
+        f()
+        t, _ = timed(lambda f=f: [f() for _ in range(calls)], repeat)
+        out[name] = t / calls
+        print(f"[calls] {name:<14} {t / calls * 1e6:.2f} us per call (median of {repeat} x {calls})")
+    results["calls"] = out
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--only", default="sweep,grid,sparse,threads")
+    parser.add_argument("--only", default="sweep,grid,sparse,threads,calls")
     parser.add_argument("--grid-n", type=int, default=316, help="grid side (316: ~1e5 states)")
     parser.add_argument("--json", default="benches/out/bench_python.json")
     parser.add_argument("--child-sparse", help=argparse.SUPPRESS)
@@ -281,6 +302,8 @@ def main():
         bench_sparse(results)
     if "threads" in sections:
         bench_threads(results)
+    if "calls" in sections:
+        bench_calls(results)
     if "scale" in sections:  # not in the default set: 10^6 states, ~1.5 GB at peak
         bench_sparse(results, S=1_000_000, methods=("pi", "vi", "evaluate"), key="scale")
     os.makedirs(os.path.dirname(args.json), exist_ok=True)

@@ -425,3 +425,12 @@ def test_readme_quick_start_prints_what_the_readme_shows():
 def test_readme_cites_the_paper_not_a_path():
     text = (ROOT / "README.md").read_text()
     assert "arXiv:2108.02701" in text and "shared/paper" not in text
+
+
+# -- one wheel -------------------------------------------------------------------------------------
+def test_the_compiled_module_is_the_stable_abi_build():
+    path = rcmdp._core.__file__
+    assert path.endswith(".abi3.so") or path.endswith(".pyd"), (
+        f"{path}: not the stable-ABI build; a per-version module left by an older build shadows "
+        f"the abi3 one (delete python/rcmdp/_core.cpython-*.so and reinstall)"
+    )

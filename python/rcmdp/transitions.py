@@ -286,25 +286,14 @@ def from_transitions(table, gamma, budget, *, n_states=None, n_actions=None, bet
 
 
 # -- writing a table ------------------------------------------------------------------------
-def _entries(model):
-    """Flat ``(S*A*S)``-keys of the transitions a table lists, and their positions in the data."""
-    S, A = model.n_states, model.n_actions
-    if model.is_sparse:
-        csr = model.P
-        rows = np.repeat(np.arange(S * A, dtype=np.int64), np.diff(csr.indptr))
-        return rows * S + csr.indices.astype(np.int64), None
-    listed = model._p_flat != 0
-    for flat, kind in ((model._r, model._r_kind), (model._d, model._d_kind)):
-        if flat is not None and kind == "transition":
-            listed |= flat != 0  # a reward on a zero-probability transition is information
-    keys = np.flatnonzero(listed)
-    return keys, keys
-
-
-def _values(flat, kind, keys, positions, S):
-    if kind == "sa":
-        return flat[keys // S]
-    return flat if positions is None else flat[positions]
+def _column(x, keys, S: int, A: int) -> np.ndarray:
+    """A reward view (``model.r`` / ``model.d``) at the listed transitions (flat keys)."""
+    if sp.issparse(x):  # a sparse model's per-transition reward: on P's pattern, in its order
+        return np.asarray(x.data, dtype=np.float64)
+    x = np.asarray(x)
+    if x.shape == (S, A):
+        return x.reshape(-1)[keys // S]
+    return x.reshape(-1)[keys]
 
 
 def to_transitions(model, as_frame: bool = False):
@@ -314,14 +303,23 @@ def to_transitions(model, as_frame: bool = False):
     with ``as_frame=True``, a pandas DataFrame with those column names (integer indices).
     """
     S, A = model.n_states, model.n_actions
-    keys, positions = _entries(model)
+    P, rewards = model.P, {"r": model.r, "d": model.d}
+    if sp.issparse(P):  # every stored entry, explicit zeros included
+        rows = np.repeat(np.arange(S * A, dtype=np.int64), np.diff(P.indptr))
+        keys, p = rows * S + P.indices.astype(np.int64), P.data
+    else:
+        listed = P.reshape(-1) != 0
+        for x in rewards.values():
+            if x is not None and np.ndim(x) == 3:  # a reward where p = 0 is information too
+                listed |= np.asarray(x).reshape(-1) != 0
+        keys = np.flatnonzero(listed)
+        p = P.reshape(-1)[keys]
     pair, s_next = np.divmod(keys, S)
     s, a = np.divmod(pair, A)
-    p = model._p_flat if positions is None else model._p_flat[positions]
-    columns = {"s": s, "a": a, "s_next": s_next, "p": p,
-               "r": _values(model._r, model._r_kind, keys, positions, S)}  # fmt: skip
-    if model._d is not None:
-        columns["d"] = _values(model._d, model._d_kind, keys, positions, S)
+    columns = {"s": s, "a": a, "s_next": s_next, "p": np.asarray(p, dtype=np.float64)}
+    for name, x in rewards.items():
+        if x is not None:
+            columns[name] = _column(x, keys, S, A)
     if not as_frame:
         return np.column_stack([np.asarray(c, dtype=np.float64) for c in columns.values()])
     try:

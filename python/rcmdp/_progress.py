@@ -33,5 +33,4 @@ def bar(total: int, desc: str, progress, unit: str = "it"):
     """A ``tqdm.auto.tqdm`` bar over ``total`` steps (disabled unless :func:`enabled`)."""
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, desc=desc, unit=unit, disable=not enabled(progress),
-                dynamic_ncols=True, file=sys.stderr)  # fmt: skip
+    return tqdm(total=total, desc=desc, unit=unit, disable=not enabled(progress), file=sys.stderr)

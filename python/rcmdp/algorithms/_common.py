@@ -225,15 +225,18 @@ class Recorder:
                    "time": self.elapsed}  # fmt: skip
             row["record_time"] = time.perf_counter() - t0
             self.rows.append(row)
-            self.bar.set_postfix_str(
-                f"robust r {summarize(row['robust_r'])}, d {summarize(row['robust_d'])}, "
-                f"lam {summarize(lam)}", refresh=False,
-            )  # fmt: skip
+            self.bar.set_postfix_str(self._postfix(row), refresh=False)
             if self.callback is not None:
                 stop = bool(self.callback(k, dict(row)))
         self.bar.update(k + 1 - self.bar.n)
         self._t = time.perf_counter()
         return stop
+
+    def _postfix(self, row) -> str:
+        text = f"robust r {summarize(row['robust_r'])}"
+        if self.model.d is not None:
+            text += f", d {summarize(row['robust_d'])}, lam {summarize(row['lam'])}"
+        return text
 
     def history(self) -> dict[str, np.ndarray]:
         self.bar.close()  # the run is over (also when a callback stopped it early)

@@ -282,6 +282,9 @@ def test_bad_dataframes_name_the_column_row_and_index():
     df = pd.DataFrame(_good_table(), columns=["s", "a", "s_next", "p", "r", "d"])
     with pytest.raises(ValueError, match=r"^table: no column 'p'"):
         rcmdp.RCMDP.from_transitions(df.drop(columns="p"), 0.9, 0.1)
+    with pytest.raises(ValueError, match=r"^table: no column 'cost'"):
+        rcmdp.RCMDP.from_transitions(df, 0.9, 0.1, columns={"d": "cost"})
+    assert rcmdp.RCMDP.from_transitions(df.drop(columns="d"), 0.9, 0.1).d is None
     text = df.astype({"r": object})
     text.loc[3, "r"] = "high"
     with pytest.raises(ValueError, match=r"^r: row 3 is 'high', expected a number"):

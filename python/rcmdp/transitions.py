@@ -63,7 +63,7 @@ def _columns(table, columns) -> dict:
             found = [n for n in wanted if n in names]
             if found:
                 out[key] = np.asarray(table[found[0]])
-            elif key != "d":
+            elif key != "d" or (columns and "d" in columns):  # d is optional unless named
                 raise ValueError(
                     f"table: no column {wanted[0]!r} (expected columns s, a, s_next, p, r and "
                     f"optionally d; got {names})"

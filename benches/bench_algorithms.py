@@ -1,8 +1,8 @@
 """Algorithm-quality figures quoted in the README and the closing notes (not speed).
 
 * ``estimators``: RPG on the inventory experiment's data-driven model (seed 0), 1000 iterations,
-  with the paper's full-return Monte-Carlo estimator (default settings), with reward-to-go and
-  the exact baseline (``PG_SETTINGS``), and with exact gradients; robust returns against the
+  with the paper's full-return Monte-Carlo estimator, with reward-to-go and the exact baseline
+  (``PG_SETTINGS``), with exact gradients, and with the defaults; robust returns against the
   robust optimum.
 * ``lp``: CPG and RCPG with exact gradients and the damped multiplier on the two budget-0
   CMDPs of ``tests/test_train.py``, against Altman's occupancy LP (HiGHS).
@@ -40,9 +40,12 @@ def estimators():
     optimum = float(model.p0 @ model.solve(method="pi").v)
     print(f"inventory estimate (seed 0): robust optimum {optimum:.2f}")
     variants = {
-        "paper estimator, defaults": {},
+        "paper's full-return estimator, A2 steps": dict(gradient="mc", reward_to_go=False,
+                                                         baseline=False),
         "reward-to-go + exact baseline (PG_SETTINGS)": PG_SETTINGS,
-        "exact gradient, PG_SETTINGS steps": {**PG_SETTINGS, "gradient": "exact"},
+        "exact gradient, PG_SETTINGS steps": {**PG_SETTINGS, "gradient": "exact",
+                                              "direction": "vanilla"},
+        "defaults (exact, preconditioned)": {},
     }
     for name, hyper in variants.items():
         res = rcmdp.train(model, "rpg", iterations=1000, seed=0, record_every=1000,

@@ -36,7 +36,7 @@ def test_demo_prints_the_table_and_writes_a_figure(tmp_path):
         assert word in out
     assert (tmp_path / "demo.png").stat().st_size > 1000
     rows = list(csv.DictReader(open(tmp_path / "demo.csv")))
-    assert {r["algorithm"] for r in rows} == {"PG", "CPG", "RCPG"}
+    assert {r["algorithm"] for r in rows} == {"PG", "CPG", "RCPG", "EpiRC"}
     assert proc.stderr == ""  # no progress output when not a terminal
 
 
@@ -84,7 +84,7 @@ def test_experiment_quick_writes_every_file(tmp_path, name):
               "satisfaction.csv", "shaping.png", "shaping.csv"):  # fmt: skip
         assert (folder / f).stat().st_size > 0, f
     rows = list(csv.DictReader(open(folder / "results.csv")))
-    assert len(rows) == 2 * 8  # seeds x algorithms
+    assert len(rows) == 2 * 9  # seeds x algorithms
     for r in rows:
         # The verdicts agree with the numbers they summarise.
         assert (float(r["robust_d"]) >= float(r["beta"]) - 1e-9) == (

@@ -286,3 +286,58 @@ def test_readme_example_meets_its_constraint():
     assert res.satisfied(model)
     ref = model.solve_constrained("epigraph").value
     assert model.robust_return(res.policy, reward="r") >= ref - 0.01 * abs(ref)
+
+
+# -- several constraints: the API and its bad input ----------------------------------------------
+
+
+def test_several_constraints_match_one_model_per_constraint():
+    rng = np.random.default_rng(0)
+    S, A, K = 6, 3, 3
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    r, d = rng.random((S, A)), -rng.random((K, S, A))
+    stacked = rcmdp.RCMDP(P, r, 0.9, 0.2, d=d, beta=[-3.0, -3.0, -3.0])
+    listed = rcmdp.RCMDP(P, r, 0.9, 0.2, d=list(d), beta=np.full(K, -3.0))
+    pi = rng.dirichlet(np.ones(A), size=S)
+    singles = [rcmdp.RCMDP(P, r, 0.9, 0.2, d=d[k]) for k in range(K)]
+    expected = [m.robust_return(pi, reward="d") for m in singles]
+    np.testing.assert_allclose(stacked.robust_return(pi, reward="d"), expected, rtol=1e-12)
+    np.testing.assert_allclose(listed.robust_return(pi, reward="d"), expected, rtol=1e-12)
+    assert stacked.robust_return(pi, reward=("d", 2)) == pytest.approx(expected[2], rel=1e-12)
+    lam = np.array([0.5, 0.0, 2.0])
+    combined = rcmdp.RCMDP(P, r + 0.5 * d[0] + 2.0 * d[2], 0.9, 0.2)
+    assert stacked.robust_return(pi, lam=lam) == pytest.approx(combined.robust_return(pi), rel=1e-12)
+    np.testing.assert_allclose(stacked.solve(lam=lam).v, combined.solve().v, atol=1e-7)
+    g = stacked.policy_gradient(pi, reward=("d", 1))
+    assert g.value == pytest.approx(singles[1].policy_gradient(pi, reward="d").value, rel=1e-10)
+
+
+def test_several_constraints_bad_input():
+    rng = np.random.default_rng(1)
+    S, A = 4, 2
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    r, d = rng.random((S, A)), -rng.random((2, S, A))
+    with pytest.raises(ValueError, match="^beta: expected one threshold per constraint"):
+        rcmdp.RCMDP(P, r, 0.9, 0.1, d=d, beta=[0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="^beta: entry"):
+        rcmdp.RCMDP(P, r, 0.9, 0.1, d=d, beta=[0.0, np.nan])
+    with pytest.raises(ValueError, match="^beta: expected a finite number"):
+        rcmdp.RCMDP(P, r, 0.9, 0.1, d=d[0], beta=np.inf)
+    with pytest.raises(ValueError, match="^beta: expected a float"):
+        rcmdp.RCMDP(P, r, 0.9, 0.1, d=d[0], beta=[0.0, 0.0])
+    with pytest.raises(ValueError, match=r"^d: expected at least one constraint reward \(K >= 1\)"):
+        rcmdp.RCMDP(P, r, 0.9, 0.1, d=[])
+    with pytest.raises(ValueError, match=r"^d\[1\]: expected shape"):
+        rcmdp.RCMDP(P, r, 0.9, 0.1, d=[d[0], d[1][:, :1]])
+    m = rcmdp.RCMDP(P, r, 0.9, 0.1, d=d, beta=[-1.0, -1.0])
+    pi = np.full((S, A), 0.5)
+    with pytest.raises(ValueError, match="^lam: expected shape"):
+        m.robust_return(pi, lam=[1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="^lam: expected one multiplier per constraint"):
+        m.robust_return(pi, lam=1.0)
+    with pytest.raises(ValueError, match="^reward: constraint index 2 out of range"):
+        m.robust_return(pi, reward=("d", 2))
+    with pytest.raises(ValueError, match="^reward: 'd' is ambiguous"):
+        m.q(np.zeros(S), reward="d")
+    with pytest.raises(ValueError, match="^worst_case"):
+        rcmdp.train(m, "rcpg", iterations=1, seed=0, worst_case="lagrangian")

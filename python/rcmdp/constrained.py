@@ -74,15 +74,14 @@ class ConstrainedSolution:
         return float(max(0.0, np.max(self.beta - self.constraints)))
 
     def __repr__(self) -> str:
+        from ._repr import fields_repr
+
         S, A = self.policy.shape
-        mult = "None" if self.multipliers is None else np.array2string(
-            self.multipliers, precision=4, separator=", ")  # fmt: skip
-        return (
-            f"ConstrainedSolution(method={self.method!r}, S={S}, A={A}, value={self.value:.6g}, "
-            f"constraints={np.array2string(self.constraints, precision=6, separator=', ')}, "
-            f"beta={np.array2string(self.beta, precision=6, separator=', ')}, "
-            f"feasible={self.feasible}, multipliers={mult}, iterations={self.iterations})"
-        )
+        return fields_repr(
+            "ConstrainedSolution", method=self.method, S=S, A=A, feasible=self.feasible,
+            value=self.value, constraints=self.constraints, beta=self.beta,
+            multipliers=self.multipliers, iterations=self.iterations,
+        )  # fmt: skip
 
 
 # -- shared pieces --------------------------------------------------------------------------------

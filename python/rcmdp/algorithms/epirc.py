@@ -24,15 +24,17 @@ can be brought to ``<= 0``. One run:
 5. stop when ``hi - lo <= tol * max(1, |hi|)`` or the step budget ``iterations`` is spent; return
    the best robustly feasible iterate met (largest ``rho_hat(pi, r)``).
 
-The step (``step="pmd"``, default, chosen by measurement: ``benches/bench_algorithms.py --only
-defaults``) is the policy-mirror form of step 3 with a Euclidean mirror map: every state moves along
-``q_{P_f*}(s, .)`` without the occupancy weight ``x(s)`` (so states that are rarely visited are
-not starved, the failure of the plain gradient step on sparse models), projected on the simplex;
-its size is Polyak's rule for a known target: the step whose first-order gain
-``sum_s x(s) (pi'(s) - pi(s)) . q(s)`` equals ``Delta_b`` (found by bisection on the step, since
-the projected gain is monotone in it), capped at ``eta`` in units of the q-spread.
-``step="gradient"`` is the authors' plain step ``pi + alpha x q`` projected, ``alpha`` by the
-same rule.
+The step (``step="auto"``, default, chosen by measurement, ``benches/bench_algorithms.py --only
+defaults``): with one constraint ``"gradient"``, the authors' projected step
+``pi + alpha x q`` on the single active function, ``alpha`` by Polyak's rule for a known target
+(the step whose first-order gain ``sum_s x(s) (pi'(s) - pi(s)) . q(s)`` equals ``relax``
+times ``Delta_b``, found by bisection since the projected gain is monotone in it, capped at
+``eta`` in units of the gradient's spread); with two or more, ``"bundle"``: the min-norm
+combination of the near-active functions' gradients (tangent to the simplex), the steepest
+direction for their minimum, Polyak-sized, since single-function steps zigzag between three or
+more functions. ``step="pmd"`` is the policy-mirror form of step 3 with a Euclidean mirror
+map: every state moves along ``q_{P_f*}(s, .)`` without the occupancy weight ``x(s)`` (so states that are rarely visited are
+not starved), projected, sized by the same rule; it measured worse than both at budget > 0.
 """
 
 from __future__ import annotations
@@ -52,7 +54,7 @@ from ..constrained import (
 from ..model import RCMDP
 from ._common import TrainResult, check_count, check_seed
 
-STEPS = ("bundle", "gradient", "pmd")
+STEPS = ("auto", "bundle", "gradient", "pmd")
 #: Functions whose gap is within this fraction of the largest take part in a bundle step.
 NEAR_ACTIVE = 0.5
 #: A level counts as reached when every constraint holds and the return is within this
@@ -266,7 +268,7 @@ def epirc(
     iterations: int,
     seed: int,
     inner: int = 200,
-    step: str = "bundle",
+    step: str = "auto",
     eta: float = 1.0,
     tol: float = 1e-5,
     warm_start="lagrangian",
@@ -291,6 +293,8 @@ def epirc(
     inner = check_count(inner, "inner")
     if step not in STEPS:
         raise ValueError(f"step: expected one of {STEPS}, got {step!r}")
+    if step == "auto":  # measured: the single-active step wins with one constraint, not more
+        step = "gradient" if model.n_constraints == 1 else "bundle"
     if not (isinstance(eta, (int, float)) and np.isfinite(eta) and eta > 0):
         raise ValueError(f"eta: expected a finite step cap > 0, got {eta!r}")
     if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):

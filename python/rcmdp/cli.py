@@ -137,13 +137,16 @@ def train_command(args) -> int:
     if args.beta is not None:
         model = model.replace(beta=args.beta)
     extra = {"goal": [model.n_states - 1]} if args.algorithm == "lrcpg" else {}
-    if model.d is None and args.algorithm in ("cpg", "rcpg", "rcac"):
+    if model.d is None and args.algorithm in ("cpg", "rcpg", "rcac", "epirc"):
         raise SystemExit(f"--algorithm {args.algorithm}: domain {args.domain} has no constraint")
     res = train(model, args.algorithm, iterations=args.iterations, seed=args.seed,
                 progress=args.progress, **extra)  # fmt: skip
     h = res.history
+    # The returned policy (the best feasible iterate by default), evaluated exactly.
+    r = model.robust_return(res.policy, reward="r")
+    d = model.robust_return(res.policy, reward="d") if model.d is not None else float("nan")
     print(f"{args.algorithm} on {args.domain} ({model!r}), {args.iterations} iterations, seed "
-          f"{args.seed}: robust return of r {h['robust_r'][-1]:.4g}, of d {h['robust_d'][-1]:.4g}, "
+          f"{args.seed}: robust return of r {r:.4g}, of d {d:.4g}, "
           f"lam {res.lam:.4g}, {h['time'][-1]:.2f} s")  # fmt: skip
     if args.output:
         np.savez(args.output, policy=res.policy, theta=res.theta, lam=res.lam, **{

@@ -24,8 +24,9 @@ def random_cmdp(
 ) -> RCMDP:
     """A random CMDP with rewards ``r ~ U(0, 1)`` and costs ``d_k = -U(0, 1)`` per pair.
 
-    Rows of the kernel are Dirichlet(0.5) over all states (dense) or over ``branching`` random
-    next states (``sparse=True``: a CSR kernel). Each threshold ``beta_k`` lies ``tightness`` of
+    Rows of the kernel are Dirichlet(0.5) over all states (dense) or Dirichlet(0.5) over
+    ``branching`` distinct random next states (``sparse=True``: a CSR kernel, built without a
+    dense array, so large ``S`` works). Each threshold ``beta_k`` lies ``tightness`` of
     the way from the robust constraint value of the robust reward-optimal policy to the best
     robust value of ``d_k`` alone: with ``0 < tightness < 1`` every constraint is feasible on
     its own and active. With several constraints (returned as a list, ``beta`` (K,)) the joint
@@ -33,16 +34,21 @@ def random_cmdp(
     """
     rng = np.random.default_rng(seed)
     S, A = n_states, n_actions
-    P = rng.dirichlet(np.full(S, 0.5), size=(S, A))
-    if sparse:
-        keep = np.zeros((S, A, S), dtype=bool)
-        idx = np.argsort(rng.random((S, A, S)), axis=2)[:, :, : max(1, min(branching, S))]
-        np.put_along_axis(keep, idx, True, axis=2)
-        P = np.where(keep, P, 0.0)
-        P /= P.sum(axis=2, keepdims=True)
+    if sparse:  # built row by row in CSR form: memory O(S A branching), never O(S^2 A)
+        b = max(1, min(branching, S))
+        if S <= 4096:
+            cols = np.sort(np.argsort(rng.random((S * A, S)), axis=1)[:, :b], axis=1)
+        else:  # b distinct states a row: redraw the (rare) rows with a repeat
+            cols = np.sort(rng.integers(0, S, (S * A, b)), axis=1)
+            while (bad := np.flatnonzero((np.diff(cols, axis=1) == 0).any(axis=1))).size:
+                cols[bad] = np.sort(rng.integers(0, S, (bad.size, b)), axis=1)
+        vals = rng.dirichlet(np.full(b, 0.5), size=S * A)
+        kernel = sp.csr_array((vals.ravel(), cols.ravel(), np.arange(0, S * A * b + 1, b)),
+                              shape=(S * A, S))  # fmt: skip
+    else:
+        kernel = rng.dirichlet(np.full(S, 0.5), size=(S, A))
     r = rng.uniform(0.0, 1.0, (S, A))
     d = -rng.uniform(0.0, 1.0, (n_constraints, S, A))
-    kernel = sp.csr_array(P.reshape(S * A, S)) if sparse else P
     p0 = np.full(S, 1.0 / S)
     unconstrained = RCMDP(kernel, r, gamma, budget, p0=p0).solve(method="pi").policy
     beta = np.empty(n_constraints)

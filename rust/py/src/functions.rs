@@ -1,0 +1,40 @@
+//! Module-level functions: one-row worst cases and the thread settings.
+use crate::detach::to_py_err;
+use crate::model::slice;
+use crate::pool;
+use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use rcmdp_core as core;
+
+/// The exact L1 worst case of one row: `(p, value)`.
+#[pyfunction]
+#[pyo3(signature = (pbar, z, budget, mask=None))]
+pub(crate) fn worst_case_l1<'py>(
+    py: Python<'py>,
+    pbar: PyReadonlyArray1<'py, f64>,
+    z: PyReadonlyArray1<'py, f64>,
+    budget: f64,
+    mask: Option<PyReadonlyArray1<'py, bool>>,
+) -> PyResult<(Bound<'py, PyArray1<f64>>, f64)> {
+    let pbar_s = slice(&pbar, "pbar")?;
+    let z_s = slice(&z, "z")?;
+    let mask_s = match &mask {
+        Some(m) => Some(slice(m, "support")?),
+        None => None,
+    };
+    let (p, value) = core::oracle::worst_case_l1(pbar_s, z_s, budget, mask_s).map_err(to_py_err)?;
+    Ok((p.into_pyarray(py), value))
+}
+
+/// Sets the default number of threads of every later call (`threads=None`).
+#[pyfunction]
+pub(crate) fn set_num_threads(n: usize) -> PyResult<()> {
+    pool::set_default(n).map_err(PyValueError::new_err)
+}
+
+/// The default number of threads.
+#[pyfunction]
+pub(crate) fn get_num_threads() -> usize {
+    pool::default_threads()
+}

@@ -435,3 +435,104 @@ def hoeffding_reference(counts, delta):
             n = int(counts[s, a].sum())
             out[s, a] = 2.0 if n == 0 else min(2.0, math.sqrt(2.0 / n * L))
     return out
+
+
+# ---------------------------------------------------------------------------
+# Inner problems of the other ambiguity sets (weighted L1, L-infinity, KL)
+# ---------------------------------------------------------------------------
+
+
+def lp_worst_case_sets(rows, ambiguity):
+    """min{p.z : p in simplex, p in the set} for many rows ``(pbar, z, psi, weights, mask)`` as
+    ONE block-diagonal HiGHS LP; ``ambiguity`` is "l1", "l1w" or "linf". Variables per row:
+    ``p`` then (L1 sets) ``t >= |p - pbar|`` with ``sum w t <= psi``. Returns the K values."""
+    c_parts, a_ub, a_eq, b_eq, bounds = [], [], [], [], []
+    col = 0
+    spans = []
+    for pbar, z, psi, w, mask in rows:
+        n = len(pbar)
+        allowed = np.ones(n, bool) if mask is None else np.asarray(mask)
+        p_hi = np.where(allowed, 1.0, 0.0)
+        if ambiguity == "linf":
+            lo = np.maximum(pbar - psi, 0.0)
+            hi = np.minimum(pbar + psi, p_hi)
+            bounds += list(zip(lo, hi))
+            c_parts.append(np.asarray(z, float))
+            a_eq.append((np.arange(n) + col, np.ones(n)))
+            b_eq.append(1.0)
+            spans.append((col, n))
+            col += n
+            continue
+        w = np.ones(n) if w is None else np.asarray(w)
+        bounds += [(0.0, h) for h in p_hi] + [(0.0, None)] * n
+        c_parts.append(np.concatenate([z, np.zeros(n)]))
+        eye_p, eye_t = np.arange(n) + col, np.arange(n) + col + n
+        # p - t <= pbar and -p - t <= -pbar.
+        a_ub.append(("pair", eye_p, eye_t, 1.0, pbar))
+        a_ub.append(("pair", eye_p, eye_t, -1.0, -pbar))
+        a_ub.append(("budget", eye_t, w, psi))
+        a_eq.append((eye_p, np.ones(n)))
+        b_eq.append(1.0)
+        spans.append((col, n))
+        col += 2 * n
+    c = np.concatenate(c_parts)
+    A_eq = sp.lil_array((len(a_eq), col))
+    for r, (cols, vals) in enumerate(a_eq):
+        A_eq[r, cols] = vals
+    kw = {}
+    if a_ub:
+        rows_i, cols_i, vals_i, rhs = [], [], [], []
+        r = 0
+        for item in a_ub:
+            if item[0] == "pair":
+                _, ip, it, sign, pb = item
+                for k in range(len(ip)):
+                    rows_i += [r, r]
+                    cols_i += [ip[k], it[k]]
+                    vals_i += [sign, -1.0]
+                    rhs.append(pb[k])
+                    r += 1
+            else:
+                _, it, w, psi = item
+                rows_i += [r] * len(it)
+                cols_i += list(it)
+                vals_i += list(w)
+                rhs.append(psi)
+                r += 1
+        kw["A_ub"] = sp.csr_array((vals_i, (rows_i, cols_i)), shape=(r, col))
+        kw["b_ub"] = np.array(rhs)
+    res = _linprog(c, A_eq=sp.csr_array(A_eq), b_eq=np.array(b_eq), bounds=bounds, **kw)
+    return np.array([res.x[s : s + n] @ rows[k][1] for k, (s, n) in enumerate(spans)])
+
+
+def kl_dual_value(pbar, z, psi):
+    """min{p.z : KL(p || pbar) <= psi} from its dual ``max_lam -lam psi - lam log E_pbar
+    exp(-z/lam)`` maximised over log(lam) on a fine grid, refined by scipy's bounded scalar
+    minimiser; the limits lam -> 0 (min z on the support) and, for psi = 0, lam -> inf (the
+    nominal value) are lower bounds too."""
+    from scipy.optimize import minimize_scalar
+
+    on = pbar > 0
+    p, y = pbar[on], z[on]
+    zmin = y.min()
+
+    def g(log_lam):
+        lam = np.exp(log_lam)
+        # log1p/expm1: at large lam the log is tiny and lam times it would lose digits.
+        inner = np.sum(p * np.expm1(-np.multiply.outer(1.0 / np.atleast_1d(lam), y - zmin)), 1)
+        out = zmin - lam * psi - lam * np.log1p(inner)
+        return out if np.ndim(log_lam) else float(out[0])
+
+    grid = np.linspace(-25, 25, 4001)
+    vals = g(grid)
+    k = int(np.argmax(vals))
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    best = -minimize_scalar(lambda x: -g(x), bounds=(lo, hi), method="bounded",
+                            options={"xatol": 1e-12}).fun  # fmt: skip
+    limit = float(pbar @ z) if psi == 0 else zmin
+    return max(best, vals.max(), zmin, limit)
+
+
+def kl_divergence(p, q):
+    on = p > 0
+    return float(np.sum(p[on] * np.log(p[on] / q[on])))

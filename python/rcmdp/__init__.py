@@ -6,8 +6,10 @@ Constrained-MDPs": s,a-rectangular L1 ambiguity sets, robust and RCMDP Bellman o
 """
 
 from . import lyapunov
+from ._convert import AMBIGUITIES, row_weights
 from ._core import __version__, get_num_threads
 from ._core import set_num_threads as _set_num_threads
+from ._core import worst_case as _worst_case
 from ._core import worst_case_l1 as _worst_case_l1
 from ._validate import float_array, threads_value
 from .algorithms import TrainResult, train
@@ -24,6 +26,7 @@ __all__ = [
     "lyapunov",
     "hoeffding_budget",
     "worst_case_l1",
+    "worst_case",
     "set_num_threads",
     "get_num_threads",
     "__version__",
@@ -50,6 +53,34 @@ def worst_case_l1(pbar, z, budget, support=None):
             raise TypeError(f"support: expected a boolean mask, got dtype {mask.dtype}")
         mask = np.ascontiguousarray(mask)
     return _worst_case_l1(pbar, z, psi, mask)
+
+
+def worst_case(pbar, z, budget, *, ambiguity="l1", weights=None, support=None):
+    """Exact ``argmin { p @ z : p in simplex, p in the set around pbar }`` for one row: ``(p, value)``.
+
+    ``ambiguity``: ``"l1"`` (``||p - pbar||_1 <= budget``), ``"l1w"`` (``sum_j weights_j
+    |p_j - pbar_j| <= budget``, ``weights`` of shape ``(S,)``, finite and > 0), ``"linf"``
+    (``|p_j - pbar_j| <= budget`` for every ``j``) or ``"kl"`` (``KL(p || pbar) <= budget``; ``p``
+    keeps ``pbar``'s zeros). ``support``, a boolean mask, restricts where ``p`` may put mass (it
+    must contain every state with ``pbar > 0``). All exact, without an LP; see
+    ``docs`` in the README for the algorithms.
+    """
+    import numpy as np
+
+    from ._validate import choice, real_scalar
+
+    ambiguity = choice(ambiguity, "ambiguity", AMBIGUITIES)
+    pbar = float_array(pbar, "pbar", ndim=(1,))
+    z = float_array(z, "z", ndim=(1,))
+    psi = real_scalar(budget, "budget")
+    w = row_weights(weights, ambiguity, pbar.shape[0])
+    mask = None
+    if support is not None:
+        mask = np.asarray(support)
+        if mask.dtype != np.bool_:
+            raise TypeError(f"support: expected a boolean mask, got dtype {mask.dtype}")
+        mask = np.ascontiguousarray(mask)
+    return _worst_case(pbar, z, psi, ambiguity, w, mask)
 
 
 def set_num_threads(n: int) -> None:

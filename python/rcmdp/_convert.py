@@ -108,3 +108,30 @@ def _shaping(spec, name: str, n_states: int):
     phi = float_array(phi, f"{name} potential", shape=(n_states,))
     check_finite(phi, f"{name} potential")
     return phi, finite_scalar(nxt, f"{name} next")
+
+
+AMBIGUITIES = ("l1", "l1w", "linf", "kl")
+RECTANGULARITIES = ("sa", "s")
+
+
+def _positive_weights(w: np.ndarray) -> None:
+    check_finite(w, "weights")
+    if np.any(w <= 0):
+        j = int(np.argmin(w))
+        raise ValueError(
+            f"weights: expected entries > 0 (a zero weight leaves a transition outside the budget, "
+            f"so the budget no longer bounds the set); entry {j} is {w.flat[j]}"
+        )
+
+
+def row_weights(weights, ambiguity: str, n: int):
+    """Weights of one row for ``worst_case``: ``(n,)`` float64 for ``"l1w"``, None otherwise."""
+    if ambiguity != "l1w":
+        if weights is not None:
+            raise ValueError(f"weights: only ambiguity='l1w' takes weights, got ambiguity={ambiguity!r}")
+        return None
+    if weights is None:
+        raise ValueError("weights: ambiguity='l1w' needs weights of shape (S,)")
+    w = float_array(weights, "weights", shape=(n,))
+    _positive_weights(w)
+    return w

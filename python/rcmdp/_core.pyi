@@ -5,7 +5,15 @@ from typing import final
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["Model", "Sampler", "worst_case_l1", "set_num_threads", "get_num_threads", "__version__"]
+__all__ = [
+    "Model",
+    "Sampler",
+    "worst_case_l1",
+    "worst_case",
+    "set_num_threads",
+    "get_num_threads",
+    "__version__",
+]
 
 __version__: str
 
@@ -13,6 +21,14 @@ def worst_case_l1(
     pbar: npt.NDArray[np.float64],
     z: npt.NDArray[np.float64],
     budget: float,
+    mask: npt.NDArray[np.bool_] | None = None,
+) -> tuple[npt.NDArray[np.float64], float]: ...
+def worst_case(
+    pbar: npt.NDArray[np.float64],
+    z: npt.NDArray[np.float64],
+    budget: float,
+    ambiguity: str,
+    weights: npt.NDArray[np.float64] | None = None,
     mask: npt.NDArray[np.bool_] | None = None,
 ) -> tuple[npt.NDArray[np.float64], float]: ...
 def set_num_threads(n: int) -> None: ...

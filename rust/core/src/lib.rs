@@ -11,6 +11,7 @@
 //!   finite-horizon backward induction.
 //! - [`gradient`]: exact (robust) policy gradients of softmax policies.
 //! - [`sample`]: seeded, parallel episode and step sampling.
+pub mod ambiguity;
 pub mod bellman;
 pub mod error;
 pub mod exec;

@@ -70,7 +70,7 @@ pub fn worst_case_l1(
     Ok((p, value))
 }
 
-fn validate_row(pbar: &[f64], z: &[f64], psi: f64, mask: Option<&[bool]>) -> Result<()> {
+pub(crate) fn validate_row(pbar: &[f64], z: &[f64], psi: f64, mask: Option<&[bool]>) -> Result<()> {
     if pbar.is_empty() {
         return Err(Error::invalid("pbar", "expected at least one state"));
     }

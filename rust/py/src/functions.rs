@@ -38,3 +38,46 @@ pub(crate) fn set_num_threads(n: usize) -> PyResult<()> {
 pub(crate) fn get_num_threads() -> usize {
     pool::default_threads()
 }
+
+/// The exact worst case of one row under `ambiguity` (`"l1"`, `"l1w"`, `"linf"`, `"kl"`):
+/// `(p, value)`.
+#[pyfunction]
+#[pyo3(signature = (pbar, z, budget, ambiguity, weights=None, mask=None))]
+pub(crate) fn worst_case<'py>(
+    py: Python<'py>,
+    pbar: PyReadonlyArray1<'py, f64>,
+    z: PyReadonlyArray1<'py, f64>,
+    budget: f64,
+    ambiguity: &str,
+    weights: Option<PyReadonlyArray1<'py, f64>>,
+    mask: Option<PyReadonlyArray1<'py, bool>>,
+) -> PyResult<(Bound<'py, PyArray1<f64>>, f64)> {
+    let weights = match &weights {
+        Some(w) => Some(slice(w, "weights")?),
+        None => None,
+    };
+    let set = match (ambiguity, weights) {
+        ("l1", _) => core::ambiguity::RowSet::L1,
+        ("l1w", Some(w)) => core::ambiguity::RowSet::WeightedL1(w),
+        ("l1w", None) => {
+            return Err(PyValueError::new_err(
+                "weights: ambiguity='l1w' needs weights",
+            ))
+        }
+        ("linf", _) => core::ambiguity::RowSet::Linf,
+        ("kl", _) => core::ambiguity::RowSet::Kl,
+        _ => {
+            return Err(PyValueError::new_err(format!(
+                "ambiguity: expected 'l1', 'l1w', 'linf' or 'kl', got {ambiguity:?}"
+            )))
+        }
+    };
+    let mask = match &mask {
+        Some(m) => Some(slice(m, "support")?),
+        None => None,
+    };
+    let (p, value) =
+        core::ambiguity::worst_case(slice(&pbar, "pbar")?, slice(&z, "z")?, budget, set, mask)
+            .map_err(to_py_err)?;
+    Ok((p.into_pyarray(py), value))
+}

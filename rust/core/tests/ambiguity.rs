@@ -1,0 +1,349 @@
+//! Inner problems of the ambiguity sets against independent references: vertex enumeration
+//! of the polytope (every basis of active constraints solved by Gauss-Jordan) for the
+//! polyhedral sets, and a fine grid plus golden-section search of the 1-D dual for KL.
+#![allow(clippy::needless_range_loop)]
+use rcmdp_core::ambiguity::{worst_case, InnerProblem, Interval, RowSet};
+
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn distribution(&mut self, n: usize, zero_prob: f64) -> Vec<f64> {
+        let mut p: Vec<f64> = (0..n)
+            .map(|_| {
+                if self.next() < zero_prob {
+                    0.0
+                } else {
+                    self.next()
+                }
+            })
+            .collect();
+        if p.iter().all(|&x| x == 0.0) {
+            p[(self.next() * n as f64) as usize % n] = 1.0;
+        }
+        let s: f64 = p.iter().sum();
+        p.iter_mut().for_each(|x| *x /= s);
+        p
+    }
+    /// Values on a coarse grid, so that ties are common.
+    fn z(&mut self, n: usize) -> Vec<f64> {
+        (0..n).map(|_| (self.next() * 4.0).floor() - 1.0).collect()
+    }
+}
+
+/// Solves the square system `m x = b` (Gauss-Jordan, partial pivoting); None if singular.
+fn solve_linear(mut m: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
+    let n = b.len();
+    for c in 0..n {
+        let piv = (c..n).max_by(|&i, &j| m[i][c].abs().total_cmp(&m[j][c].abs()))?;
+        if m[piv][c].abs() < 1e-12 {
+            return None;
+        }
+        m.swap(c, piv);
+        b.swap(c, piv);
+        for r in 0..n {
+            if r != c {
+                let f = m[r][c] / m[c][c];
+                for k in c..n {
+                    m[r][k] -= f * m[c][k];
+                }
+                b[r] -= f * b[c];
+            }
+        }
+    }
+    Some((0..n).map(|i| b[i] / m[i][i]).collect())
+}
+
+/// `min c.x` over `{ a x <= b, sum x = 1 }` (bounded), by enumerating vertices.
+fn vertex_min(c: &[f64], a: &[Vec<f64>], b: &[f64]) -> f64 {
+    let n = c.len();
+    let mut best = f64::INFINITY;
+    let m = a.len();
+    let mut pick = vec![0usize; n - 1];
+    fn next_combo(pick: &mut [usize], m: usize) -> bool {
+        let k = pick.len();
+        for i in (0..k).rev() {
+            if pick[i] < m - k + i {
+                pick[i] += 1;
+                for j in i + 1..k {
+                    pick[j] = pick[j - 1] + 1;
+                }
+                return true;
+            }
+        }
+        false
+    }
+    for (i, x) in pick.iter_mut().enumerate() {
+        *x = i;
+    }
+    loop {
+        let mut rows: Vec<Vec<f64>> = pick.iter().map(|&i| a[i].clone()).collect();
+        let mut rhs: Vec<f64> = pick.iter().map(|&i| b[i]).collect();
+        rows.push(vec![1.0; n]);
+        rhs.push(1.0);
+        if let Some(x) = solve_linear(rows, rhs) {
+            let feasible = a
+                .iter()
+                .zip(b)
+                .all(|(ai, bi)| ai.iter().zip(&x).map(|(p, q)| p * q).sum::<f64>() <= bi + 1e-9);
+            if feasible {
+                best = best.min(c.iter().zip(&x).map(|(p, q)| p * q).sum());
+            }
+        }
+        if !next_combo(&mut pick, m) {
+            return best;
+        }
+    }
+}
+
+/// The weighted-L1 ball split into orthants (sign patterns of `p - pbar`): each is a polytope.
+fn weighted_l1_min(pbar: &[f64], z: &[f64], w: &[f64], psi: f64, allowed: &[bool]) -> f64 {
+    let n = pbar.len();
+    let mut best = f64::INFINITY;
+    for signs in 0..(1u32 << n) {
+        let sigma = |j: usize| if signs >> j & 1 == 1 { 1.0 } else { -1.0 };
+        let mut a = Vec::new();
+        let mut b = Vec::new();
+        for j in 0..n {
+            let mut row = vec![0.0; n];
+            row[j] = -1.0; // p_j >= 0
+            a.push(row.clone());
+            b.push(0.0);
+            if !allowed[j] {
+                row[j] = 1.0;
+                a.push(row);
+                b.push(0.0);
+                continue;
+            }
+            row[j] = -sigma(j); // sigma_j (p_j - pbar_j) >= 0
+            a.push(row);
+            b.push(-sigma(j) * pbar[j]);
+        }
+        a.push((0..n).map(|j| w[j] * sigma(j)).collect());
+        b.push(psi + (0..n).map(|j| w[j] * sigma(j) * pbar[j]).sum::<f64>());
+        best = best.min(vertex_min(z, &a, &b));
+    }
+    best
+}
+
+fn interval_min(z: &[f64], lower: &[f64], upper: &[f64]) -> f64 {
+    let n = z.len();
+    let mut a = Vec::new();
+    let mut b = Vec::new();
+    for j in 0..n {
+        let mut row = vec![0.0; n];
+        row[j] = -1.0;
+        a.push(row.clone());
+        b.push(-lower[j]);
+        row[j] = 1.0;
+        a.push(row);
+        b.push(upper[j]);
+    }
+    vertex_min(z, &a, &b)
+}
+
+fn l1_dist(p: &[f64], q: &[f64], w: &[f64]) -> f64 {
+    p.iter()
+        .zip(q)
+        .zip(w)
+        .map(|((a, b), c)| c * (a - b).abs())
+        .sum()
+}
+
+fn check_distribution(p: &[f64], allowed: &[bool]) {
+    assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-12, "sum {:?}", p);
+    for j in 0..p.len() {
+        assert!(p[j] >= -1e-15, "negative {:?}", p);
+        if !allowed[j] {
+            assert_eq!(p[j], 0.0);
+        }
+    }
+}
+
+fn dot(p: &[f64], z: &[f64]) -> f64 {
+    p.iter().zip(z).map(|(a, b)| a * b).sum()
+}
+
+#[test]
+fn polyhedral_sets_match_vertex_enumeration() {
+    let mut rng = Rng(7);
+    for case in 0..3000 {
+        let n = 1 + case % 4;
+        let pbar = rng.distribution(n, 0.3);
+        let z = rng.z(n);
+        let psi = match case % 5 {
+            0 => 0.0,
+            1 => 5.0, // reaches a vertex
+            _ => rng.next() * 1.5,
+        };
+        let nominal = case % 3 == 0;
+        let allowed: Vec<bool> = (0..n).map(|j| !nominal || pbar[j] > 0.0).collect();
+        let mask = nominal.then_some(allowed.as_slice());
+        let w: Vec<f64> = (0..n)
+            .map(|_| 0.2 + 2.0 * (rng.next() * 3.0).floor())
+            .collect();
+        let ones = vec![1.0; n];
+        for (set, weights) in [(RowSet::L1, &ones), (RowSet::WeightedL1(&w), &w)] {
+            let (p, value) = worst_case(&pbar, &z, psi, set, mask).unwrap();
+            check_distribution(&p, &allowed);
+            assert!((dot(&p, &z) - value).abs() < 1e-12);
+            assert!(l1_dist(&p, &pbar, weights) <= psi + 1e-9, "case {case}");
+            let want = weighted_l1_min(&pbar, &z, weights, psi, &allowed);
+            assert!(
+                (value - want).abs() < 1e-9,
+                "case {case}: {value} vs {want} ({set:?})"
+            );
+        }
+        let (p, value) = worst_case(&pbar, &z, psi, RowSet::Linf, mask).unwrap();
+        check_distribution(&p, &allowed);
+        assert!((dot(&p, &z) - value).abs() < 1e-12);
+        let lower: Vec<f64> = pbar.iter().map(|&x| (x - psi).max(0.0)).collect();
+        let upper: Vec<f64> = (0..n)
+            .map(|j| {
+                if allowed[j] {
+                    (pbar[j] + psi).min(1.0)
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        for j in 0..n {
+            assert!(p[j] >= lower[j] - 1e-12 && p[j] <= upper[j] + 1e-12);
+        }
+        let want = interval_min(&z, &lower, &upper);
+        assert!(
+            (value - want).abs() < 1e-9,
+            "case {case}: linf {value} vs {want}"
+        );
+    }
+}
+
+#[test]
+fn explicit_interval_bounds_match_vertex_enumeration() {
+    let mut rng = Rng(11);
+    for case in 0..1000 {
+        let n = 1 + case % 4;
+        let pbar = rng.distribution(n, 0.2);
+        let z = rng.z(n);
+        let lower: Vec<f64> = pbar.iter().map(|&x| x * rng.next()).collect();
+        let upper: Vec<f64> = pbar
+            .iter()
+            .map(|&x| (x + rng.next() * 0.5).min(1.0))
+            .collect();
+        let set = Interval::Bounds {
+            lower: &lower,
+            upper: &upper,
+        };
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        order.sort_by(|&i, &j| z[i as usize].total_cmp(&z[j as usize]).then(i.cmp(&j)));
+        let mut p = vec![0.0; n];
+        let value = set.solve(&pbar, &z, &order, &mut p);
+        assert!((dot(&p, &z) - value).abs() < 1e-12);
+        for j in 0..n {
+            assert!(p[j] >= lower[j] - 1e-15 && p[j] <= upper[j] + 1e-15);
+        }
+        let want = interval_min(&z, &lower, &upper);
+        assert!(
+            (value - want).abs() < 1e-9,
+            "case {case}: {value} vs {want}"
+        );
+    }
+}
+
+fn kl(p: &[f64], q: &[f64]) -> f64 {
+    p.iter()
+        .zip(q)
+        .filter(|e| *e.0 > 0.0)
+        .map(|(a, b)| a * (a / b).ln())
+        .sum()
+}
+
+/// `max_lam -lam psi - lam log sum pbar exp(-z / lam)` on a log grid, refined by golden section.
+fn kl_dual_max(pbar: &[f64], z: &[f64], psi: f64) -> f64 {
+    let zmin = z
+        .iter()
+        .zip(pbar)
+        .filter(|e| *e.1 > 0.0)
+        .map(|e| *e.0)
+        .fold(f64::INFINITY, f64::min);
+    let g = |lam: f64| {
+        let s: f64 = pbar
+            .iter()
+            .zip(z)
+            .filter(|e| *e.0 > 0.0)
+            .map(|(p, x)| p * (-(x - zmin) / lam).exp())
+            .sum();
+        zmin - lam * psi - lam * s.ln()
+    };
+    let grid: Vec<f64> = (0..=2000)
+        .map(|k| 10f64.powf(-8.0 + 12.0 * k as f64 / 2000.0))
+        .collect();
+    let k = (0..grid.len())
+        .max_by(|&i, &j| g(grid[i]).total_cmp(&g(grid[j])))
+        .unwrap();
+    let (mut a, mut b) = (grid[k.saturating_sub(1)], grid[(k + 1).min(grid.len() - 1)]);
+    let r = 0.5 * (5f64.sqrt() - 1.0);
+    for _ in 0..200 {
+        let (c, d) = (b - r * (b - a), a + r * (b - a));
+        if g(c) > g(d) {
+            b = d;
+        } else {
+            a = c;
+        }
+    }
+    // The limits lam -> 0 (min z) and, for psi = 0, lam -> infinity (pbar . z) are lower
+    // bounds too.
+    let limit = if psi == 0.0 { dot(pbar, z) } else { zmin };
+    g(0.5 * (a + b)).max(zmin).max(limit)
+}
+
+#[test]
+fn kl_matches_its_dual_and_stays_in_the_set() {
+    let mut rng = Rng(3);
+    for case in 0..3000 {
+        let n = 1 + case % 6;
+        let pbar = rng.distribution(n, 0.3);
+        let z = rng.z(n);
+        let psi = match case % 5 {
+            0 => 0.0,
+            1 => 10.0,
+            _ => rng.next() * rng.next() * 2.0,
+        };
+        let (p, value) = worst_case(&pbar, &z, psi, RowSet::Kl, None).unwrap();
+        let support: Vec<bool> = pbar.iter().map(|&x| x > 0.0).collect();
+        check_distribution(&p, &support); // zeros of pbar stay zero
+        assert!((dot(&p, &z) - value).abs() < 1e-12);
+        assert!(
+            kl(&p, &pbar) <= psi + 1e-9,
+            "case {case}: kl {} > {psi}",
+            kl(&p, &pbar)
+        );
+        // p is feasible, so value >= the minimum = the dual maximum.
+        let dual = kl_dual_max(&pbar, &z, psi);
+        assert!(
+            value <= dual + 1e-8,
+            "case {case}: {value} vs dual {dual} pbar {pbar:?} z {z:?} psi {psi} kl {}",
+            kl(&p, &pbar)
+        );
+        assert!(value >= dual - 1e-8, "case {case}: {value} vs dual {dual}");
+    }
+}
+
+#[test]
+fn bad_rows_are_rejected() {
+    let pbar = [0.5, 0.5];
+    let z = [0.0, 1.0];
+    let err = worst_case(&pbar, &z, 0.1, RowSet::WeightedL1(&[1.0, 0.0]), None).unwrap_err();
+    assert!(err.to_string().starts_with("weights"), "{err}");
+    let err = worst_case(&pbar, &z, 0.1, RowSet::WeightedL1(&[1.0]), None).unwrap_err();
+    assert!(err.to_string().starts_with("weights"), "{err}");
+    let err = worst_case(&pbar, &z, 0.1, RowSet::WeightedL1(&[1.0, f64::NAN]), None).unwrap_err();
+    assert!(err.to_string().starts_with("weights"), "{err}");
+    let err = worst_case(&pbar, &z, f64::INFINITY, RowSet::Kl, None).unwrap_err();
+    assert!(err.to_string().starts_with("budget"), "{err}");
+}

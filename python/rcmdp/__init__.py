@@ -13,7 +13,7 @@ from ._core import worst_case as _worst_case
 from ._core import worst_case_l1 as _worst_case_l1
 from ._validate import float_array, threads_value
 from .algorithms import TrainResult, train
-from .ambiguity import hoeffding_budget
+from .ambiguity import bayesian_budget, hoeffding_budget
 from .model import RCMDP, FiniteHorizonSolution, PolicyGradient, Solution
 
 __all__ = [
@@ -25,6 +25,7 @@ __all__ = [
     "train",
     "lyapunov",
     "hoeffding_budget",
+    "bayesian_budget",
     "worst_case_l1",
     "worst_case",
     "set_num_threads",

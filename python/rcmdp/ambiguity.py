@@ -71,3 +71,108 @@ def hoeffding_budget(counts, delta: float) -> np.ndarray:
             stacklevel=2,
         )
     return np.ascontiguousarray(psi, dtype=np.float64)
+
+
+def _bayes_options(delta, prior, samples, seed):
+    if isinstance(delta, bool) or not isinstance(delta, (int, float, np.floating)):
+        raise TypeError(f"delta: expected a number in (0, 1), got {delta!r}")
+    if not (0.0 < float(delta) < 1.0):
+        raise ValueError(f"delta: expected 0 < delta < 1, got {delta}")
+    if isinstance(prior, bool) or not isinstance(prior, (int, float, np.floating)):
+        raise TypeError(f"prior: expected a number > 0, got {prior!r}")
+    if not (math.isfinite(prior) and prior > 0):
+        raise ValueError(f"prior: expected a finite Dirichlet concentration > 0, got {prior}")
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+        raise ValueError(f"samples: expected a positive integer, got {samples!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed: expected an integer, got {seed!r}")
+
+
+def _posterior_rows(counts, prior):
+    """Per row ``s*A + a``: (next states, Dirichlet parameters) of the posterior, and (S, A).
+
+    Dense counts: a symmetric ``prior`` on every next state. Sparse counts: on the row's stored
+    entries only (the support the data admit; rows without stored entries get none).
+    """
+    if sp.issparse(counts):
+        c = sp.csr_array(counts, dtype=np.float64)
+        c.sum_duplicates()
+        c.sort_indices()
+        n_rows, n_states = c.shape
+        rows = [
+            (
+                c.indices[c.indptr[i] : c.indptr[i + 1]],
+                c.data[c.indptr[i] : c.indptr[i + 1]] + prior,
+            )
+            for i in range(n_rows)
+        ]
+        return rows, n_states, n_rows // n_states
+    c = np.asarray(counts, dtype=np.float64)
+    cols = np.arange(c.shape[2])
+    return [(cols, row + prior) for row in c.reshape(-1, c.shape[2])], c.shape[0], c.shape[1]
+
+
+def _row_budget(alpha, w, level, samples, rng):
+    draws = rng.dirichlet(alpha, size=samples)
+    mean = alpha / alpha.sum()
+    dist = np.abs(draws - mean) @ w
+    return float(np.quantile(dist, level, method="higher")), mean
+
+
+def bayesian_budget(counts, delta, *, prior=1.0, samples=2000, seed=0, weights=None):
+    """Bayesian L1 budgets ``psi`` of shape ``(S, A)`` (Russel & Petrik, NeurIPS 2019, "Beyond
+    Confidence Regions: Tight Bayesian Ambiguity Sets for Robust MDPs").
+
+    Each row's posterior is Dirichlet(``counts + prior``); ``samples`` draws (seeded by ``seed``)
+    give the distances ``||p_k - pbar||_1`` (weighted by ``weights``, ``(S,)``, when given) to the
+    posterior mean ``pbar``, and ``psi[s, a]`` is their ``1 - delta / (S A)`` quantile (the
+    union bound over pairs gives joint posterior confidence ``1 - delta``). The set is centred on
+    the posterior mean (``RCMDP.from_counts(..., method="bayes")``), not on the frequencies.
+    ``samples`` should exceed ``S A / delta`` for the quantile to be resolved; the upper sample
+    quantile is used, so small ``samples`` err on the large side. Sparse counts put the prior
+    on each row's stored entries; a row without any gets budget 2. Clipped to 2.
+    """
+    return _bayes(counts, delta, prior, samples, seed, weights)[1]
+
+
+def _bayes(counts, delta, prior, samples, seed, weights):
+    """(posterior-mean rows, psi (S, A))."""
+    _bayes_options(delta, prior, samples, seed)
+    n, n_states, n_actions = _visit_counts(counts)
+    rows, _, _ = _posterior_rows(counts, float(prior))
+    w_all = np.ones(n_states)
+    if weights is not None:
+        from ._convert import row_weights
+
+        w_all = row_weights(weights, "l1w", n_states)
+    level = 1.0 - float(delta) / (n_states * n_actions)
+    rng = np.random.default_rng(seed)
+    psi = np.full(n_states * n_actions, MAX_BUDGET)
+    means = []
+    for i, (cols, alpha) in enumerate(rows):
+        if cols.size == 0:
+            means.append((cols, alpha))
+            continue
+        psi[i], mean = _row_budget(alpha, w_all[cols], level, int(samples), rng)
+        means.append((cols, mean))
+    cap = MAX_BUDGET * w_all.max()
+    return means, np.minimum(psi, cap).reshape(n_states, n_actions)
+
+
+def posterior_mean_kernel(means, n_states, n_actions, sparse):
+    """The nominal kernel of a Bayesian model from ``_bayes``'s rows (a self-loop for a row
+    without support), dense ``(S, A, S)`` or CSR ``(S*A, S)``."""
+    if not sparse:
+        P = np.stack([m for _, m in means]).reshape(n_states, n_actions, n_states)
+        return np.ascontiguousarray(P)
+    indptr, indices, data = [0], [], []
+    for i, (cols, mean) in enumerate(means):
+        if cols.size == 0:
+            cols, mean = np.array([i // n_actions]), np.array([1.0])
+        indices.append(cols)
+        data.append(mean)
+        indptr.append(indptr[-1] + cols.size)
+    return sp.csr_array(
+        (np.concatenate(data), np.concatenate(indices), np.array(indptr)),
+        shape=(n_states * n_actions, n_states),
+    )

@@ -39,7 +39,7 @@ from ._validate import (
     threads_value,
     tol_value,
 )
-from .ambiguity import hoeffding_budget
+from .ambiguity import _bayes, hoeffding_budget, posterior_mean_kernel
 from .results import FiniteHorizonSolution, PolicyGradient, Solution
 
 SUPPORTS = ("simplex", "nominal")
@@ -111,12 +111,21 @@ class RCMDP:
 
     # -- construction helpers -------------------------------------------------------------
     @classmethod
-    def from_counts(cls, counts, r, gamma, delta, d=None, beta=0.0, p0=None, support="simplex"):
+    def from_counts(
+        cls, counts, r, gamma, delta, d=None, beta=0.0, p0=None, support="simplex",
+        method="hoeffding", prior=1.0, samples=2000, seed=0,
+    ):  # fmt: skip
         """The paper's data-driven model: empirical frequencies and Hoeffding budgets.
 
         ``counts`` is ``(S, A, S)`` (dense) or ``(S*A, S)`` (sparse). Pairs never visited get a
         self-loop as nominal row and budget 2 (anything goes in the simplex support).
+        ``method="bayes"``: posterior-mean kernel and :func:`rcmdp.bayesian_budget` budgets
+        (``prior``, ``samples``, ``seed`` are passed to it); far smaller at equal ``delta``.
         """
+        if choice(method, "method", ("hoeffding", "bayes")) == "bayes":
+            means, budget = _bayes(counts, delta, prior, samples, seed, None)
+            P = posterior_mean_kernel(means, *budget.shape, sp.issparse(counts))
+            return cls(P, r, gamma, budget, d=d, beta=beta, p0=p0, support=support)
         budget = hoeffding_budget(counts, delta)
         n_states, n_actions = budget.shape
         if sp.issparse(counts):

@@ -135,3 +135,31 @@ def row_weights(weights, ambiguity: str, n: int):
     w = float_array(weights, "weights", shape=(n,))
     _positive_weights(w)
     return w
+
+
+def model_weights(weights, ambiguity: str, n_states: int, n_actions: int, csr):
+    """Weighted-L1 weights in the kernel's layout (flat ``S*A*S``, or one per stored entry of a
+    sparse P), from ``(S,)`` (per next state), ``(S, A, S)`` (dense P) or a sparse matrix with
+    P's pattern; None for the other sets (which take no weights)."""
+    if ambiguity != "l1w":
+        if weights is not None:
+            raise ValueError(f"weights: only ambiguity='l1w' takes weights, got ambiguity={ambiguity!r}")
+        return None
+    if weights is None:
+        raise ValueError("weights: ambiguity='l1w' needs weights, (S,) or in P's layout")
+    if sp.issparse(weights):
+        w, kind = _reward(weights, "weights", n_states, n_actions, csr)
+        if kind != "transition":
+            raise ValueError("weights: expected a sparse matrix with P's pattern")
+    else:
+        arr = float_array(weights, "weights", ndim=(1, 3))
+        if arr.shape == (n_states,):
+            w = np.tile(arr, n_states * n_actions) if csr is None else arr[csr.indices]
+        elif arr.shape == (n_states, n_actions, n_states) and csr is None:
+            w = arr.reshape(-1)
+        else:
+            shapes = f"({n_states},)" + ("" if csr is not None else f" or {(n_states, n_actions, n_states)}")
+            raise ValueError(f"weights: expected shape {shapes} or a sparse matrix with P's pattern, got {arr.shape}")
+    w = np.ascontiguousarray(w, dtype=np.float64)
+    _positive_weights(w)
+    return w

@@ -52,6 +52,8 @@ class Model:
         support: str,
         shaping_r: tuple[npt.NDArray[np.float64], float] | None = None,
         shaping_d: tuple[npt.NDArray[np.float64], float] | None = None,
+        ambiguity: str = "l1",
+        weights: npt.NDArray[np.float64] | None = None,
     ) -> Model: ...
     def q(
         self, v: npt.NDArray[np.float64], w_r: float, w_d: float, threads: int | None = None

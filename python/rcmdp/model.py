@@ -26,7 +26,15 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import _core
-from ._convert import _budget, _kernel, _reward, _shaping
+from ._convert import (
+    AMBIGUITIES,
+    RECTANGULARITIES,
+    _budget,
+    _kernel,
+    _reward,
+    _shaping,
+    model_weights,
+)
 from ._validate import (
     check_finite,
     choice,
@@ -74,6 +82,14 @@ class RCMDP:
         Initial distribution; uniform by default.
     support : "simplex" or "nominal"
         Where nature may move mass (see module docstring).
+    ambiguity : "l1", "l1w", "linf" or "kl"
+        The set around each row: ``||p - pbar||_1 <= budget`` (default), ``sum_j weights_j
+        |p_j - pbar_j| <= budget``, ``max_j |p_j - pbar_j| <= budget``, or ``KL(p || pbar) <=
+        budget`` (KL keeps ``pbar``'s support whatever ``support`` says).
+    weights : with ``ambiguity="l1w"``, (S,) (per next state), (S, A, S) (dense P) or a sparse
+        matrix with P's pattern; finite and > 0. A sparse P needs ``support="nominal"``.
+    rectangular : "sa"
+        s,a-rectangular sets (one budget per pair). ``"s"`` is not implemented yet.
     shaping_r, shaping_d : (phi, next), optional
         Potential shaping of ``r`` (or ``d``): every transition earns
         ``phi[s] - next * phi[s']`` on top (paper, eq. "shape_reward", with ``next = 1``;
@@ -84,9 +100,13 @@ class RCMDP:
 
     def __init__(
         self, P, r, gamma, budget, d=None, beta=0.0, p0=None, support="simplex",
-        shaping_r=None, shaping_d=None,
+        shaping_r=None, shaping_d=None, ambiguity="l1", weights=None, rectangular="sa",
     ):  # fmt: skip
         self.support = choice(support, "support", SUPPORTS)
+        self.ambiguity = choice(ambiguity, "ambiguity", AMBIGUITIES)
+        if choice(rectangular, "rectangular", RECTANGULARITIES) == "s":
+            raise NotImplementedError("rectangular: s-rectangular sets are not implemented yet")
+        self.rectangular = rectangular
         self.gamma = gamma_value(gamma)
         n_states, n_actions, data, indptr, indices, csr = _kernel(P)
         self.n_states, self.n_actions = n_states, n_actions
@@ -104,9 +124,12 @@ class RCMDP:
         self.shaping_d = _shaping(shaping_d, "shaping_d", n_states)
         if self.shaping_d is not None and d_flat is None:
             raise ValueError("shaping_d: needs a model with a constraint reward d (zeros are fine)")
+        self._set_weights = model_weights(weights, self.ambiguity, n_states, n_actions, csr)
+        self.weights = weights
         self._model = _core.Model(
             n_states, n_actions, data, indptr, indices, r_flat, r_kind, d_flat, d_kind,
             self._budget, self.gamma, self.support, self.shaping_r, self.shaping_d,
+            self.ambiguity, self._set_weights,
         )  # fmt: skip
 
     # -- construction helpers -------------------------------------------------------------
@@ -169,6 +192,7 @@ class RCMDP:
         return dict(
             P=self.P, r=self.r, gamma=self.gamma, budget=self.budget, d=self.d, beta=self.beta,
             p0=self.p0, support=self.support, shaping_r=self.shaping_r, shaping_d=self.shaping_d,
+            ambiguity=self.ambiguity, weights=self.weights, rectangular=self.rectangular,
         )  # fmt: skip
 
     def replace(self, **changes) -> RCMDP:

@@ -7,9 +7,10 @@
 //! When `r'` does not depend on `s'`, the order of `z = r' + gamma v` over next states is the
 //! order of `v` for every row, so a sweep sorts once ([`Sweep::new`]) and each row pays its
 //! nonzeros plus the greedy walk. Rows whose reward depends on `s'` sort on their own.
+use crate::ambiguity::{InnerProblem, Interval, Kl, WeightedL1};
 use crate::error::{Error, Result};
 use crate::exec::Exec;
-use crate::model::{Kernel, Model, RowView, Support, Weights};
+use crate::model::{Ambiguity, Kernel, Model, RowView, Support, Weights};
 use crate::oracle::{moved_mass, take_from_top};
 use rayon::prelude::*;
 use std::borrow::Cow;
@@ -163,6 +164,54 @@ pub struct Scratch {
     removed: Vec<(u32, f64)>,
     /// The state that received mass, and how much.
     dest: (u32, f64),
+    /// Sets other than L1: the row's candidates (state, pbar, z, weight), in increasing z
+    /// when the set reads the order.
+    cand: Candidates,
+    /// Filled when recording a set other than L1: the minimiser's entries (state, p).
+    minimiser: Vec<(u32, f64)>,
+}
+
+#[derive(Default)]
+struct Candidates {
+    states: Vec<u32>,
+    pbar: Vec<f64>,
+    z: Vec<f64>,
+    w: Vec<f64>,
+    /// `0..n`: the candidates are stored in increasing z, so this is their order.
+    iota: Vec<u32>,
+    p: Vec<f64>,
+}
+
+impl Candidates {
+    fn clear(&mut self) {
+        self.states.clear();
+        self.pbar.clear();
+        self.z.clear();
+        self.w.clear();
+    }
+
+    fn push(&mut self, state: u32, pbar: f64, z: f64, w: f64) {
+        self.states.push(state);
+        self.pbar.push(pbar);
+        self.z.push(z);
+        self.w.push(w);
+    }
+
+    /// Sorts the candidates by `(z, state)` (rows whose reward depends on the next state).
+    fn sort_by_z(&mut self) {
+        let n = self.states.len();
+        let mut idx: Vec<u32> = (0..n as u32).collect();
+        idx.sort_unstable_by(|&i, &j| {
+            let (i, j) = (i as usize, j as usize);
+            self.z[i]
+                .total_cmp(&self.z[j])
+                .then(self.states[i].cmp(&self.states[j]))
+        });
+        let take = |x: &[f64]| idx.iter().map(|&k| x[k as usize]).collect::<Vec<f64>>();
+        let (pbar, z, w) = (take(&self.pbar), take(&self.z), take(&self.w));
+        self.states = idx.iter().map(|&k| self.states[k as usize]).collect();
+        (self.pbar, self.z, self.w) = (pbar, z, w);
+    }
 }
 
 /// One sweep's shared state: the value it is applied to and the shared order of `v`.
@@ -340,10 +389,150 @@ impl<'m, 'v> Sweep<'m, 'v> {
         } else {
             0.0
         };
+        if !matches!(self.model.ambiguity, Ambiguity::L1) && psi > 0.0 {
+            return c + self.set_row(view, row, psi, scr, record);
+        }
         c + match view {
             RowView::Dense(p) => self.dense_row(p, row, psi, scr, record),
             RowView::Sparse { cols, vals, lo } => self.sparse_row(cols, vals, lo, psi, scr, record),
         }
+    }
+
+    /// A row of a set other than L1: gathers the candidates (in increasing z where the set
+    /// reads the order, from the shared sort when there is one) and solves the set's inner
+    /// problem on them.
+    fn set_row(
+        &self,
+        view: RowView<'_>,
+        row: usize,
+        psi: f64,
+        scr: &mut Scratch,
+        record: bool,
+    ) -> f64 {
+        let set = self.model.ambiguity;
+        let sorted = !matches!(set, Ambiguity::Kl);
+        let cand = &mut scr.cand;
+        self.gather(view, row, psi, sorted, cand);
+        if sorted && self.per_row_sort {
+            cand.sort_by_z();
+        }
+        let n = cand.states.len();
+        cand.p.resize(n, 0.0);
+        if cand.iota.len() < n {
+            cand.iota = (0..n as u32).collect();
+        }
+        let (pbar, z, order) = (&cand.pbar[..], &cand.z[..], &cand.iota[..n]);
+        let p = &mut cand.p[..n];
+        let value = match set {
+            Ambiguity::WeightedL1(_) => WeightedL1 { psi, w: &cand.w }.solve(pbar, z, order, p),
+            Ambiguity::Linf => Interval::Ball { psi }.solve(pbar, z, order, p),
+            Ambiguity::Kl => Kl { psi }.solve(pbar, z, order, p),
+            Ambiguity::L1 => unreachable!("L1 rows take the greedy fast path"),
+        };
+        if record {
+            scr.minimiser.clear();
+            scr.minimiser.extend(
+                cand.states
+                    .iter()
+                    .zip(cand.p.iter())
+                    .filter(|e| *e.1 != 0.0 || self.keeps_zeros())
+                    .map(|(&s, &x)| (s, x)),
+            );
+            scr.minimiser.sort_unstable_by_key(|e| e.0);
+        }
+        value
+    }
+
+    /// Sparse kernels keep their stored entries in the worst-case kernel (zeros included).
+    fn keeps_zeros(&self) -> bool {
+        matches!(self.model.kernel, Kernel::Sparse { .. })
+    }
+
+    /// The candidates of `row`: the states nature may use, with pbar, z and weight.
+    fn gather(&self, view: RowView<'_>, row: usize, psi: f64, sorted: bool, cand: &mut Candidates) {
+        cand.clear();
+        let g = self.model.gamma;
+        let nominal_only =
+            self.model.support == Support::Nominal || matches!(self.model.ambiguity, Ambiguity::Kl);
+        let weight = |pos: usize| match self.model.ambiguity {
+            Ambiguity::WeightedL1(w) => w[pos],
+            _ => 1.0,
+        };
+        match view {
+            RowView::Dense(p) => {
+                let n = self.model.n_states;
+                let base = row * n;
+                let mut add = |j: usize| {
+                    if !nominal_only || p[j] > 0.0 {
+                        let t = if self.trans {
+                            self.model.reward_trans(self.w, base + j)
+                        } else {
+                            0.0
+                        };
+                        cand.push(j as u32, p[j], t + g * self.v[j], weight(base + j));
+                    }
+                };
+                if sorted && !self.per_row_sort {
+                    self.order.iter().for_each(|&j| add(j as usize));
+                } else {
+                    (0..n).for_each(add);
+                }
+            }
+            RowView::Sparse { cols, vals, lo } => {
+                let z = |k: usize| {
+                    let t = if self.trans {
+                        self.model.reward_trans(self.w, lo + k)
+                    } else {
+                        0.0
+                    };
+                    t + g * self.v[cols[k] as usize]
+                };
+                let mut pos: Vec<usize> = (0..cols.len()).collect();
+                if sorted && !self.per_row_sort {
+                    pos.sort_unstable_by_key(|&k| self.rank[cols[k] as usize]);
+                }
+                for k in pos {
+                    cand.push(cols[k], vals[k], z(k), weight(lo + k));
+                }
+                if !nominal_only {
+                    self.gather_off_pattern(cols, psi, cand);
+                }
+            }
+        }
+    }
+
+    /// L-infinity on a sparse row with simplex support: each state off the pattern can take
+    /// at most `psi`, so the cheapest `ceil(1 / psi)` of them (in the shared order of `v`, their
+    /// reward part being 0) are all nature can use.
+    fn gather_off_pattern(&self, cols: &[u32], psi: f64, cand: &mut Candidates) {
+        let g = self.model.gamma;
+        let wanted = (1.0 / psi).ceil().min(self.model.n_states as f64) as usize;
+        let extra = self
+            .order
+            .iter()
+            .filter(|&&s| cols.binary_search(&s).is_err())
+            .take(wanted);
+        let off: Vec<u32> = extra.copied().collect();
+        for s in off {
+            cand.push(s, 0.0, g * self.v[s as usize], 1.0);
+        }
+        if !self.per_row_sort {
+            // Merge into the sorted candidates: one more sort of a short list.
+            self.sort_merged(cand);
+        }
+    }
+
+    fn sort_merged(&self, cand: &mut Candidates) {
+        if self.rank.is_empty() {
+            return;
+        }
+        let n = cand.states.len();
+        let mut idx: Vec<u32> = (0..n as u32).collect();
+        idx.sort_unstable_by_key(|&k| self.rank[cand.states[k as usize] as usize]);
+        let take = |x: &[f64]| idx.iter().map(|&k| x[k as usize]).collect::<Vec<f64>>();
+        let (pbar, z, w) = (take(&cand.pbar), take(&cand.z), take(&cand.w));
+        cand.states = idx.iter().map(|&k| cand.states[k as usize]).collect();
+        (cand.pbar, cand.z, cand.w) = (pbar, z, w);
     }
 
     /// `p` is the row's `S` probabilities.
@@ -524,6 +713,13 @@ impl<'m, 'v> Sweep<'m, 'v> {
     ) -> f64 {
         let q = self.row(row, scr, true);
         let start = out.len();
+        if !matches!(self.model.ambiguity, Ambiguity::L1)
+            && self.robust
+            && self.model.psi(row) > 0.0
+        {
+            out.extend(scr.minimiser.iter().map(|&(j, x)| (j, weight * x)));
+            return q;
+        }
         match self.model.row_view(row) {
             RowView::Dense(p) => {
                 out.extend(p.iter().enumerate().map(|(j, &x)| (j as u32, weight * x)));

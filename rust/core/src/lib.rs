@@ -5,6 +5,7 @@
 //! Constrained-MDPs". Pure Rust: the Python package `rcmdp` is a thin binding over it.
 //!
 //! - [`oracle`]: the exact L1 worst case `min { p . z : p in simplex, ||p - pbar||_1 <= psi }`.
+//! - [`ambiguity`]: the inner problems of every set (L1, weighted L1, L-infinity, KL).
 //! - [`model`]: borrowed, validated views of a model (dense or CSR kernels).
 //! - [`bellman`]: robust / RCMDP Bellman operators, sharing one sort per sweep.
 //! - [`solve`]: certified value iteration, partial policy iteration, robust policy evaluation,
@@ -24,5 +25,5 @@ pub mod solve;
 pub use bellman::{Csr, Policy, Sweep};
 pub use error::{Error, Result};
 pub use exec::Exec;
-pub use model::{Budget, Kernel, Model, Reward, Support, Weights};
+pub use model::{Ambiguity, Budget, Kernel, Model, Reward, Support, Weights};
 pub use solve::{evaluate, evaluate_from, solve, Method, Options, Solution};

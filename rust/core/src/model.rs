@@ -43,6 +43,20 @@ pub enum Budget<'a> {
     PerStateAction(&'a [f64]),
 }
 
+/// The s,a-rectangular set around each nominal row (its budget is the model's [`Budget`]).
+#[derive(Clone, Copy, Debug)]
+pub enum Ambiguity<'a> {
+    /// `||p - pbar||_1 <= psi`: the paper's set.
+    L1,
+    /// `sum_j w_j |p_j - pbar_j| <= psi`, weights `> 0` in the kernel's layout (`S*A*S` dense
+    /// entries, or one per stored CSR entry).
+    WeightedL1(&'a [f64]),
+    /// `|p_j - pbar_j| <= psi` for every `j`.
+    Linf,
+    /// `KL(p || pbar) <= psi`; nature keeps `pbar`'s support whatever [`Support`] says.
+    Kl,
+}
+
 /// Where nature may move probability mass.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Support {
@@ -77,6 +91,7 @@ pub struct Model<'a> {
     pub budget: Budget<'a>,
     pub gamma: f64,
     pub support: Support,
+    pub ambiguity: Ambiguity<'a>,
     /// Potential-based shaping of `r`, if any (see [`Shaping`]).
     pub shaping_r: Option<Shaping<'a>>,
     /// The same for `d` (the paper's Lyapunov stability cost `d_s = -(V(s') - V(s))` is the
@@ -203,6 +218,7 @@ impl<'a> Model<'a> {
             budget,
             gamma,
             support,
+            ambiguity: Ambiguity::L1,
             shaping_r: None,
             shaping_d: None,
         };
@@ -309,6 +325,24 @@ impl<'a> Model<'a> {
                 check_finite(arg, x)
             }
         }
+    }
+
+    /// The same model with another ambiguity set (validated here, once).
+    pub fn with_ambiguity(self, ambiguity: Ambiguity<'a>) -> Result<Self> {
+        if let Ambiguity::WeightedL1(w) = ambiguity {
+            let want = match self.kernel {
+                Kernel::Dense(p) => p.len(),
+                Kernel::Sparse { data, .. } => data.len(),
+            };
+            crate::ambiguity::check_weights(w, want)?;
+            if matches!(self.kernel, Kernel::Sparse { .. }) && self.support == Support::Simplex {
+                return Err(Error::invalid(
+                    "support",
+                    "weighted L1 on a sparse P has weights on P's stored entries only, so nature moves mass within them: pass support='nominal' (store explicit zeros to widen the pattern)",
+                ));
+            }
+        }
+        Ok(Model { ambiguity, ..self })
     }
 
     /// The same model with `r` or `d` shaped by the potential `phi` (see [`Shaping`]).

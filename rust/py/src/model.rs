@@ -40,6 +40,29 @@ pub(crate) struct Model {
     /// Potential `phi` and next-state coefficient of the shaping of `r` and of `d`.
     shaping_r: Option<(Py<PyArray1<f64>>, f64)>,
     shaping_d: Option<(Py<PyArray1<f64>>, f64)>,
+    ambiguity: AmbiguityKind,
+    /// Weighted-L1 weights in the kernel's layout.
+    weights: Option<Py<PyArray1<f64>>>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(crate) enum AmbiguityKind {
+    L1,
+    WeightedL1,
+    Linf,
+    Kl,
+}
+
+pub(crate) fn parse_ambiguity(s: &str) -> PyResult<AmbiguityKind> {
+    match s {
+        "l1" => Ok(AmbiguityKind::L1),
+        "l1w" => Ok(AmbiguityKind::WeightedL1),
+        "linf" => Ok(AmbiguityKind::Linf),
+        "kl" => Ok(AmbiguityKind::Kl),
+        _ => Err(PyValueError::new_err(format!(
+            "ambiguity: expected 'l1', 'l1w', 'linf' or 'kl', got {s:?}"
+        ))),
+    }
 }
 
 /// Borrowed slices of a [`Model`], alive while the read-only borrows are.
@@ -52,6 +75,7 @@ pub(crate) struct Views<'py> {
     budget: Option<PyReadonlyArray1<'py, f64>>,
     phi_r: Option<PyReadonlyArray1<'py, f64>>,
     phi_d: Option<PyReadonlyArray1<'py, f64>>,
+    weights: Option<PyReadonlyArray1<'py, f64>>,
 }
 
 pub(crate) fn slice<'a, T: numpy::Element>(
@@ -80,6 +104,7 @@ impl Model {
             budget: self.budget.as_ref().map(|a| a.bind(py).readonly()),
             phi_r: self.shaping_r.as_ref().map(|a| a.0.bind(py).readonly()),
             phi_d: self.shaping_d.as_ref().map(|a| a.0.bind(py).readonly()),
+            weights: self.weights.as_ref().map(|a| a.bind(py).readonly()),
         }
     }
 
@@ -129,6 +154,19 @@ impl Model {
             budget,
             gamma: self.gamma,
             support: self.support,
+            ambiguity: match (self.ambiguity, &v.weights) {
+                (AmbiguityKind::L1, _) => core::Ambiguity::L1,
+                (AmbiguityKind::WeightedL1, Some(w)) => {
+                    core::Ambiguity::WeightedL1(slice(w, "weights")?)
+                }
+                (AmbiguityKind::WeightedL1, None) => {
+                    return Err(PyValueError::new_err(
+                        "weights: ambiguity='l1w' needs weights",
+                    ))
+                }
+                (AmbiguityKind::Linf, _) => core::Ambiguity::Linf,
+                (AmbiguityKind::Kl, _) => core::Ambiguity::Kl,
+            },
             shaping_r: shaping(&v.phi_r, &self.shaping_r)?,
             shaping_d: shaping(&v.phi_d, &self.shaping_d)?,
         })
@@ -197,6 +235,8 @@ impl Model {
         support: &str,
         shaping_r: Option<(Py<PyArray1<f64>>, f64)>,
         shaping_d: Option<(Py<PyArray1<f64>>, f64)>,
+        ambiguity: &str,
+        weights: Option<Py<PyArray1<f64>>>,
     ) -> PyResult<Self> {
         let (budget_scalar, budget) = match budget.extract::<f64>() {
             Ok(x) => (x, None),
@@ -226,6 +266,8 @@ impl Model {
             budget,
             shaping_r,
             shaping_d,
+            ambiguity: parse_ambiguity(ambiguity)?,
+            weights,
         };
         let views = model.views(py);
         let m = model.core(&views)?;
@@ -240,7 +282,8 @@ impl Model {
                 m.budget,
                 m.gamma,
                 m.support,
-            )?;
+            )?
+            .with_ambiguity(m.ambiguity)?;
             let checked = match m.shaping_r {
                 Some(sh) => checked.with_shaping(core::model::Target::Reward, sh.phi, sh.next)?,
                 None => checked,

@@ -12,7 +12,7 @@ use rcmdp_core::Weights;
 #[pymethods]
 impl Model {
     #[new]
-    #[pyo3(signature = (n_states, n_actions, p, indptr, indices, r, r_kind, d, d_kind, budget, gamma, support, shaping_r=None, shaping_d=None))]
+    #[pyo3(signature = (n_states, n_actions, p, indptr, indices, r, r_kind, d, d_kind, budget, gamma, support, shaping_r=None, shaping_d=None, ambiguity="l1", weights=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -30,10 +30,12 @@ impl Model {
         support: &str,
         shaping_r: Option<(Py<PyArray1<f64>>, f64)>,
         shaping_d: Option<(Py<PyArray1<f64>>, f64)>,
+        ambiguity: &str,
+        weights: Option<Py<PyArray1<f64>>>,
     ) -> PyResult<Self> {
         Model::build(
             py, n_states, n_actions, p, indptr, indices, r, r_kind, d, d_kind, budget, gamma,
-            support, shaping_r, shaping_d,
+            support, shaping_r, shaping_d, ambiguity, weights,
         )
     }
 

@@ -1,0 +1,189 @@
+"""RCMDP(..., ambiguity=...) for the weighted-L1, L-infinity and KL sets: q-values, Bellman sweeps,
+worst-case kernels, solves and policy evaluation on small models, dense and sparse, both
+supports, against row-wise HiGHS LPs (polyhedral sets) and the KL dual (tests/reference.py)."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from reference import kl_divergence, kl_dual_value, lp_worst_case_sets
+
+import rcmdp
+
+S, A, GAMMA = 5, 3, 0.9
+
+
+def small_model(seed, *, sparse, ambiguity, support, transition_reward=False):
+    rng = np.random.default_rng(seed)
+    P = rng.random((S, A, S)) * (rng.random((S, A, S)) < 0.6)
+    P[..., 0] += 1e-3 * (P.sum(axis=2) == 0)  # no empty row
+    P /= P.sum(axis=2, keepdims=True)
+    r = rng.normal(size=(S, A, S)) if transition_reward else rng.normal(size=(S, A))
+    budget = rng.random((S, A)) * 0.8
+    budget[0, 0] = 0.0
+    w = rng.choice([0.5, 1.0, 2.0], size=(S, A, S)) if ambiguity == "l1w" else None
+    if sparse:
+        Ps = sp.csr_array(P.reshape(S * A, S))
+        if transition_reward:
+            r = sp.csr_array(np.where(P > 0, r, 0.0).reshape(S * A, S))
+        ws = None
+        if w is not None:
+            ws = sp.csr_array(np.where(P > 0, w, 0.0).reshape(S * A, S))
+        m = rcmdp.RCMDP(Ps, r, GAMMA, budget, support=support, ambiguity=ambiguity, weights=ws)
+    else:
+        m = rcmdp.RCMDP(P, r, GAMMA, budget, support=support, ambiguity=ambiguity, weights=w)
+    return m, P, np.asarray(r.toarray()).reshape(S, A, S) if sp.issparse(r) else r, budget, w
+
+
+def reference_q(P, r, budget, w, v, ambiguity, mask_of):
+    """Row-wise robust q-values by the independent references."""
+    q = np.empty((S, A))
+    rows = []
+    for s in range(S):
+        for a in range(A):
+            z = (r[s, a] if r.ndim == 3 else 0.0) + GAMMA * v
+            z = np.broadcast_to(z, (S,)).astype(float)
+            rows.append((P[s, a], z, budget[s, a], None if w is None else w[s, a], mask_of(s, a)))
+    if ambiguity == "kl":
+        vals = [kl_dual_value(pbar, z, psi) for pbar, z, psi, _, _ in rows]
+    else:
+        vals = lp_worst_case_sets(rows, ambiguity)
+    for k, val in enumerate(vals):
+        s, a = divmod(k, A)
+        q[s, a] = val + (0.0 if r.ndim == 3 else r[s, a])
+    return q
+
+
+CASES = [
+    (amb, sparse, support, trans)
+    for amb in ["l1w", "linf", "kl"]
+    for sparse in [False, True]
+    for support in ["simplex", "nominal"]
+    for trans in [False, True]
+    if not (amb == "l1w" and sparse and support == "simplex")
+]
+
+
+@pytest.mark.parametrize("ambiguity, sparse, support, trans", CASES)
+def test_q_bellman_worst_case_against_references(ambiguity, sparse, support, trans):
+    m, P, r, budget, w = small_model(
+        3, sparse=sparse, ambiguity=ambiguity, support=support, transition_reward=trans
+    )
+    # Where nature may put mass: a sparse P's pattern is its nonzeros here.
+    nominal = support == "nominal" or ambiguity == "kl"
+
+    def mask_of(s, a):
+        return P[s, a] > 0 if nominal else None
+
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        v = rng.normal(size=S) * 3
+        v[1] = v[2]  # a tie
+        q = m.q(v)
+        ref = reference_q(P, r, budget, w, v, ambiguity, mask_of)
+        np.testing.assert_allclose(q, ref, atol=1e-8)
+        tv, greedy = m.bellman(v)
+        np.testing.assert_allclose(tv, q.max(axis=1), atol=0)
+        np.testing.assert_array_equal(greedy, q.argmax(axis=1))
+        K = m.worst_case(v)
+        K = K.toarray().reshape(S, A, S) if sp.issparse(K) else K
+        for s in range(S):
+            for a in range(A):
+                p, pbar, psi = K[s, a], P[s, a], budget[s, a]
+                assert abs(p.sum() - 1) < 1e-12 and p.min() >= -1e-15
+                if nominal:
+                    assert np.all(p[pbar == 0] == 0)
+                if ambiguity == "linf":
+                    assert np.abs(p - pbar).max() <= psi + 1e-12
+                elif ambiguity == "l1w":
+                    assert np.sum(w[s, a] * np.abs(p - pbar)) <= psi + 1e-9
+                else:
+                    assert kl_divergence(p, pbar) <= psi + 1e-9
+                z = (r[s, a] if r.ndim == 3 else 0.0) + GAMMA * v
+                rsa = 0.0 if r.ndim == 3 else r[s, a]
+                assert rsa + p @ z == pytest.approx(q[s, a], abs=1e-10)
+
+
+@pytest.mark.parametrize("ambiguity, sparse, support, trans", CASES[::3])
+def test_solve_is_a_fixed_point_and_vi_pi_agree(ambiguity, sparse, support, trans):
+    m, P, r, budget, w = small_model(
+        5, sparse=sparse, ambiguity=ambiguity, support=support, transition_reward=trans
+    )
+    nominal = support == "nominal" or ambiguity == "kl"
+    vi = m.solve(tol=1e-10)
+    pi = m.solve(tol=1e-10, method="pi")
+    np.testing.assert_allclose(vi.v, pi.v, atol=1e-8)
+    ref = reference_q(P, r, budget, w, vi.v, ambiguity, lambda s, a: P[s, a] > 0 if nominal else None)
+    np.testing.assert_allclose(vi.v, ref.max(axis=1), atol=1e-7)  # v = T v by the references
+    # The optimal policy's robust value, and a randomised policy's, satisfy v = T_pi v.
+    rng = np.random.default_rng(0)
+    pi_rand = rng.dirichlet(np.ones(A), size=S)
+    v_rand = m.evaluate(pi_rand, tol=1e-12)
+    ref = reference_q(P, r, budget, w, v_rand, ambiguity, lambda s, a: P[s, a] > 0 if nominal else None)
+    np.testing.assert_allclose(v_rand, (pi_rand * ref).sum(axis=1), atol=1e-7)
+    assert np.all(m.evaluate(vi.policy, tol=1e-12) >= v_rand - 1e-8)
+
+
+def test_default_is_l1_and_budget_zero_is_nominal():
+    m, P, r, budget, _ = small_model(2, sparse=False, ambiguity="l1", support="simplex")
+    v = np.arange(S, dtype=float)
+    base = rcmdp.RCMDP(P, r, GAMMA, budget)
+    np.testing.assert_array_equal(m.q(v), base.q(v))
+    for amb, w in [("l1w", np.ones(S)), ("linf", None), ("kl", None)]:
+        zero = rcmdp.RCMDP(P, r, GAMMA, 0.0, ambiguity=amb, weights=w)
+        np.testing.assert_allclose(zero.q(v), r + GAMMA * P @ v, atol=1e-13)
+    # Unit weights per next state: weighted L1 is L1.
+    unit = rcmdp.RCMDP(P, r, GAMMA, budget, ambiguity="l1w", weights=np.ones(S))
+    np.testing.assert_allclose(unit.q(v), base.q(v), atol=1e-12)
+
+
+def test_model_copies_keep_the_set():
+    m, *_ = small_model(2, sparse=False, ambiguity="kl", support="simplex")
+    import pickle
+
+    for copy in [m.replace(beta=1.0), pickle.loads(pickle.dumps(m))]:
+        assert copy.ambiguity == "kl"
+        np.testing.assert_array_equal(copy.q(np.ones(S)), m.q(np.ones(S)))
+
+
+def _bad(**kwargs):
+    P = np.full((2, 1, 2), 0.5)
+    return rcmdp.RCMDP(P, np.zeros((2, 1)), 0.9, 0.1, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs, arg",
+    [
+        ({"ambiguity": "wasserstein"}, "ambiguity"),
+        ({"rectangular": "x"}, "rectangular"),
+        ({"ambiguity": "l1w"}, "weights"),
+        ({"ambiguity": "l1w", "weights": np.ones(3)}, "weights"),
+        ({"ambiguity": "l1w", "weights": np.ones((2, 2))}, "weights"),
+        ({"ambiguity": "l1w", "weights": np.array([1.0, -1.0])}, "weights"),
+        ({"ambiguity": "l1w", "weights": np.array([1.0, np.nan])}, "weights"),
+        ({"ambiguity": "l1w", "weights": np.array([1.0, 0.0])}, "weights"),
+        ({"ambiguity": "kl", "weights": np.ones(2)}, "weights"),
+    ],
+)
+def test_bad_set_arguments(kwargs, arg):
+    with pytest.raises(ValueError, match=f"^{arg}"):
+        _bad(**kwargs)
+
+
+def test_bad_kl_budget_and_sparse_weighted_simplex():
+    P = np.full((2, 1, 2), 0.5)
+    with pytest.raises(ValueError, match="^budget"):
+        rcmdp.RCMDP(P, np.zeros((2, 1)), 0.9, np.inf, ambiguity="kl")
+    with pytest.raises(ValueError, match="^support"):
+        rcmdp.RCMDP(sp.csr_array(P.reshape(2, 2)), np.zeros((2, 1)), 0.9, 0.1, ambiguity="l1w",
+                    weights=np.ones(2))  # fmt: skip
+    with pytest.raises(NotImplementedError, match="^rectangular"):
+        _bad(rectangular="s")
+
+
+@pytest.mark.parametrize("ambiguity", ["l1w", "linf", "kl"])
+def test_thread_count_does_not_change_results(ambiguity):
+    m, *_ = small_model(8, sparse=True, ambiguity=ambiguity, support="nominal")
+    v = np.random.default_rng(2).normal(size=S)
+    np.testing.assert_array_equal(m.q(v, threads=1), m.q(v, threads=2))
+    one, two = m.solve(threads=1), m.solve(threads=2)
+    np.testing.assert_array_equal(one.v, two.v)

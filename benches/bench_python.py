@@ -1,7 +1,7 @@
 """End-to-end benchmarks of rcmdp against numpy, pymdptoolbox and mdpsolver, side by side.
 
     pip install ".[bench]"          # pymdptoolbox 4.0b3, mdpsolver 0.10.2
-    python benches/bench_python.py  # all sections; --only sweep,grid,sparse,threads
+    python benches/bench_python.py  # all sections; --only sweep,sets,grid,sparse,threads
 
 Every comparison runs in this one process, back to back, so that ratios are meaningful on a
 noisy shared machine; each timing is the median of several repeats (one for long solves).
@@ -77,6 +77,47 @@ def bench_sweep(results):
                             rcmdp_nominal_s=t_nom, ratio_robust_to_numpy=t_ours / t_np)  # fmt: skip
     print(f"[sweep] dense S={S} A={A}: numpy nominal {t_np * 1e3:.2f} ms, rcmdp robust(0.1) "
           f"{t_ours * 1e3:.2f} ms (ratio {t_ours / t_np:.2f}), rcmdp nominal {t_nom * 1e3:.2f} ms")  # fmt: skip
+
+
+# -- 1b. one sweep per ambiguity set, side by side with the L1 sweep --------------------------
+SETS = [("l1", None), ("l1w", "per-state"), ("linf", None), ("kl", None)]
+
+
+def _set_models(P, R, gamma, budget, S, support):
+    w = np.random.default_rng(5).choice([0.5, 1.0, 2.0], size=S)
+    for amb, kind in SETS:
+        yield amb, rcmdp.RCMDP(P, R, gamma, budget, support=support, ambiguity=amb,
+                               weights=w if kind else None)  # fmt: skip
+
+
+def _bench_sets_on(label, P, R, gamma, budget, S, support, repeat, results):
+    v = np.random.default_rng(2).random(S)
+    nominal = rcmdp.RCMDP(P, R, gamma, 0.0, support=support)
+    nominal.bellman(v)
+    t_nom, _ = timed(lambda: nominal.bellman(v), repeat)
+    row = {"nominal_s": t_nom}
+    for amb, model in _set_models(P, R, gamma, budget, S, support):
+        model.bellman(v)  # warm up
+        row[f"{amb}_s"], _ = timed(lambda m=model: m.bellman(v), repeat)
+    base = row["l1_s"]
+    results[f"sets_{label}"] = row
+    cells = ", ".join(f"{a} {row[f'{a}_s'] * 1e3:.1f} ms ({row[f'{a}_s'] / base:.2f}x L1)" for a, _ in SETS)
+    print(f"[sets] {label}: nominal {t_nom * 1e3:.1f} ms; {cells}")
+
+
+def bench_sets(results):
+    """Sweep cost of every set against the L1 sweep, dense S = 2000 and sparse 10^5 states."""
+    S, A, gamma = 2000, 8, 0.95
+    rng = np.random.default_rng(1)
+    P = rng.random((S, A, S))
+    P /= P.sum(axis=2, keepdims=True)
+    R = rng.random((S, A))
+    _bench_sets_on("dense_S2000", P, R, gamma, 0.1, S, "simplex", 10, results)
+    del P
+    S, A, nnz = 100_000, 4, 10
+    P, R = random_sparse(S, A, nnz, seed=0)
+    # Weighted L1 on a sparse P lives on its pattern: support="nominal" for every set here.
+    _bench_sets_on("sparse_1e5", P, R, gamma, 0.1, S, "nominal", 10, results)
 
 
 # -- 2. end to end on a slow-mixing grid ------------------------------------------------------
@@ -261,7 +302,7 @@ def bench_threads(results):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--only", default="sweep,grid,sparse,threads")
+    parser.add_argument("--only", default="sweep,sets,grid,sparse,threads")
     parser.add_argument("--grid-n", type=int, default=316, help="grid side (316: ~1e5 states)")
     parser.add_argument("--json", default="benches/out/bench_python.json")
     parser.add_argument("--child-sparse", help=argparse.SUPPRESS)
@@ -275,6 +316,8 @@ def main():
     sections = args.only.split(",")
     if "sweep" in sections:
         bench_sweep(results)
+    if "sets" in sections:
+        bench_sets(results)
     if "grid" in sections:
         bench_grid(results, args.grid_n)
     if "sparse" in sections:

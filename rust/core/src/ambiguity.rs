@@ -69,6 +69,13 @@ pub struct WeightedL1<'w> {
     pub w: &'w [f64],
 }
 
+/// A weighted-L1 homotopy event: a donor joins, or the receiver becomes envelope line `k - 1`.
+#[derive(Clone, Copy, Debug)]
+enum Event {
+    Donor(usize),
+    Receiver(usize),
+}
+
 /// Lower envelope of the lines `z_j + lam w_j`, `lam >= 0`: `(line positions, breakpoints)`,
 /// line `k` minimal on `[t_k, t_{k+1})` with `t_0 = 0`.
 fn lower_envelope(z: &[f64], w: &[f64], order: &[u32]) -> (Vec<usize>, Vec<f64>) {
@@ -144,18 +151,52 @@ impl InnerProblem for WeightedL1<'_> {
         }
         let w = self.w;
         let (lines, starts) = lower_envelope(z, w, order);
-        // Events, by decreasing multiplier: a donor joins, or the receiver changes.
-        enum Event {
-            Donor(usize),
-            Receiver(usize),
-        }
         let mut events: Vec<(f64, Event)> = (0..pbar.len())
             .filter(|&i| pbar[i] > 0.0)
             .map(|i| (self.threshold(z, &lines, &starts, i), Event::Donor(i)))
             .filter(|e| e.0 > 0.0)
             .collect();
         events.extend((1..lines.len()).map(|k| (starts[k], Event::Receiver(k))));
-        events.sort_by(|a, b| b.0.total_cmp(&a.0));
+        // Small budgets stop after the first few events: select the largest `k` multipliers,
+        // sort only those, and widen `k` when the budget is not reached within them.
+        let desc = |a: &(f64, Event), b: &(f64, Event)| b.0.total_cmp(&a.0);
+        let mut k = events.len().min(32);
+        loop {
+            if k < events.len() {
+                events.select_nth_unstable_by(k - 1, desc);
+            }
+            events[..k].sort_by(desc);
+            // A crossing is final only above every event left outside the prefix.
+            let floor = if k < events.len() {
+                events[k - 1].0
+            } else {
+                f64::NEG_INFINITY
+            };
+            if let Some(value) = self.walk(pbar, z, &lines, &events[..k], floor, p) {
+                return value;
+            }
+            if k == events.len() {
+                return dot(p, z);
+            }
+            k = (k * 8).min(events.len());
+        }
+    }
+}
+
+impl WeightedL1<'_> {
+    /// Applies `events` (sorted by decreasing multiplier) until the budget is exceeded, at a
+    /// multiplier above `floor`: writes the minimiser, returns its value. Without a crossing
+    /// above `floor`: None, or (no events outside, `floor = -inf`) the vertex written to `p`.
+    fn walk(
+        &self,
+        pbar: &[f64],
+        z: &[f64],
+        lines: &[usize],
+        events: &[(f64, Event)],
+        floor: f64,
+        p: &mut [f64],
+    ) -> Option<f64> {
+        let w = self.w;
         // Above every event: the receiver is the last envelope line, nobody donates.
         let (mut mass, mut mass_w) = (0.0, 0.0);
         let mut recv = lines.len() - 1;
@@ -177,7 +218,7 @@ impl InnerProblem for WeightedL1<'_> {
                 k += 1;
             }
             let used = budget(mass, mass_w, recv);
-            if used > self.psi {
+            if used > self.psi && lam > floor {
                 // Mix: theta of the solution below lam*, the rest of the one above.
                 let spent = budget(before, before_w, before_recv);
                 let theta = ((self.psi - spent) / (used - spent)).clamp(0.0, 1.0);
@@ -189,15 +230,21 @@ impl InnerProblem for WeightedL1<'_> {
                 }
                 p[lines[before_recv]] += (1.0 - theta) * before;
                 p[lines[recv]] += theta * mass;
-                return dot(p, z);
+                return Some(dot(p, z));
             }
+            if lam <= floor {
+                return None;
+            }
+        }
+        if floor > f64::NEG_INFINITY {
+            return None;
         }
         // The budget reaches the vertex: all donors give to the smallest z.
         for &i in &donors {
             p[i] = 0.0;
         }
         p[lines[recv]] += mass;
-        dot(p, z)
+        Some(dot(p, z))
     }
 }
 
@@ -314,19 +361,17 @@ impl InnerProblem for Kl {
 
 /// The `t > 0` with `KL(q_t || pbar) = psi` (`0 < psi < -log M`), to machine precision.
 fn kl_root(pbar: &[f64], y: &[f64], psi: f64, p: &mut [f64]) -> f64 {
-    let ymax = y
+    // Start where KL(q_t) ~ t^2 Var_pbar(y) / 2 (its expansion at t = 0) meets psi: Newton then
+    // needs a handful of steps. The bracket [lo, hi] grows from [0, inf).
+    let mean: f64 = pbar.iter().zip(y).map(|(p, y)| p * y).sum();
+    let var0: f64 = pbar
         .iter()
-        .zip(pbar)
-        .filter(|e| *e.1 > 0.0)
-        .map(|e| *e.0)
-        .fold(0.0, f64::max);
-    let (mut lo, mut hi) = (0.0, 1.0 / ymax);
-    while tilt(pbar, y, hi, p).0 < psi {
-        lo = hi;
-        hi *= 2.0;
-    }
-    let mut t = 0.5 * (lo + hi);
-    for _ in 0..200 {
+        .zip(y)
+        .map(|(p, y)| p * (y - mean) * (y - mean))
+        .sum();
+    let mut t = (2.0 * psi / var0).sqrt();
+    let (mut lo, mut hi) = (0.0, f64::INFINITY);
+    for _ in 0..400 {
         let (kl, _, var) = tilt(pbar, y, t, p);
         if kl == psi {
             break;
@@ -338,13 +383,18 @@ fn kl_root(pbar: &[f64], y: &[f64], psi: f64, p: &mut [f64]) -> f64 {
         }
         let slope = t * var;
         let newton = t - (kl - psi) / slope;
-        let next = if slope > 0.0 && newton > lo && newton < hi {
+        // Without an upper end yet, a step grows t at most fourfold (flat KL would otherwise
+        // throw Newton far out, where bisection back would take a thousand steps).
+        let next = if slope > 0.0 && newton > lo && newton < hi.min(4.0 * t) {
             newton
-        } else {
+        } else if hi.is_finite() {
             0.5 * (lo + hi)
+        } else {
+            4.0 * t
         };
         // Newton converges from one side, so the bracket alone would not say when to stop.
-        if (next - t).abs() <= 2.0 * f64::EPSILON * t || hi - lo <= 4.0 * f64::EPSILON * hi {
+        let tight = hi.is_finite() && hi - lo <= 4.0 * f64::EPSILON * hi;
+        if tight || (next - t).abs() <= 2.0 * f64::EPSILON * t {
             break;
         }
         t = next;

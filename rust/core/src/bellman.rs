@@ -234,6 +234,9 @@ pub struct Sweep<'m, 'v> {
     order: Vec<u32>,
     /// `rank[s]` = position of `s` in `order` (sparse kernels only).
     rank: Vec<u32>,
+    /// `gamma u`, the `z` of every dense row whose reward does not depend on the next state
+    /// (sets other than L1 only; empty otherwise).
+    gz: Vec<f64>,
 }
 
 /// Maps `x` to an integer with the order of `f64::total_cmp`.
@@ -348,6 +351,13 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 }
             }
         }
+        let other_set = robust && !matches!(model.ambiguity, Ambiguity::L1);
+        let dense = matches!(model.kernel, Kernel::Dense(_));
+        let gz = if other_set && dense && !trans {
+            v.iter().map(|x| model.gamma * x).collect()
+        } else {
+            Vec::new()
+        };
         Ok(Sweep {
             model,
             w,
@@ -358,6 +368,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             per_row_sort,
             order,
             rank,
+            gz,
         })
     }
 
@@ -411,6 +422,12 @@ impl<'m, 'v> Sweep<'m, 'v> {
     ) -> f64 {
         let set = self.model.ambiguity;
         let sorted = !matches!(set, Ambiguity::Kl);
+        if let (RowView::Dense(p), false) = (view, self.gz.is_empty()) {
+            // KL never leaves pbar's support, whatever the model's support says.
+            if !sorted || self.model.support == Support::Simplex {
+                return self.dense_set_row(p, row, psi, scr, record);
+            }
+        }
         let cand = &mut scr.cand;
         self.gather(view, row, psi, sorted, cand);
         if sorted && self.per_row_sort {
@@ -439,6 +456,41 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     .map(|(&s, &x)| (s, x)),
             );
             scr.minimiser.sort_unstable_by_key(|e| e.0);
+        }
+        value
+    }
+
+    /// A dense row in simplex support against the shared sort: the set reads the row, `gamma u`
+    /// and the shared order in place (no gathering).
+    fn dense_set_row(
+        &self,
+        pbar: &[f64],
+        row: usize,
+        psi: f64,
+        scr: &mut Scratch,
+        record: bool,
+    ) -> f64 {
+        let n = self.model.n_states;
+        let p = &mut scr.cand.p;
+        p.resize(n, 0.0);
+        let (z, order) = (&self.gz[..], &self.order[..]);
+        let value = match self.model.ambiguity {
+            Ambiguity::WeightedL1(w) => {
+                let w = &w[row * n..(row + 1) * n];
+                WeightedL1 { psi, w }.solve(pbar, z, order, p)
+            }
+            Ambiguity::Linf => Interval::Ball { psi }.solve(pbar, z, order, p),
+            Ambiguity::Kl => Kl { psi }.solve(pbar, z, order, p),
+            Ambiguity::L1 => unreachable!("L1 rows take the greedy fast path"),
+        };
+        if record {
+            scr.minimiser.clear();
+            scr.minimiser.extend(
+                p.iter()
+                    .enumerate()
+                    .filter(|e| *e.1 != 0.0)
+                    .map(|(j, &x)| (j as u32, x)),
+            );
         }
         value
     }

@@ -187,3 +187,13 @@ def test_thread_count_does_not_change_results(ambiguity):
     np.testing.assert_array_equal(m.q(v, threads=1), m.q(v, threads=2))
     one, two = m.solve(threads=1), m.solve(threads=2)
     np.testing.assert_array_equal(one.v, two.v)
+
+
+@pytest.mark.parametrize("ambiguity, sparse", [("l1w", False), ("l1w", True), ("kl", True), ("linf", False)])
+def test_save_load_keeps_the_set(tmp_path, ambiguity, sparse):
+    m, *_ = small_model(4, sparse=sparse, ambiguity=ambiguity, support="nominal")
+    m.save(tmp_path / "m.npz")
+    back = rcmdp.RCMDP.load(tmp_path / "m.npz")
+    assert back.ambiguity == ambiguity
+    v = np.random.default_rng(0).normal(size=S)
+    np.testing.assert_array_equal(back.q(v), m.q(v))

@@ -31,6 +31,8 @@ key                dtype      shape               meaning
 ``shaping_r_phi``  float64    (S,)                optional: potential shaping of ``r`` (the
 ``shaping_r_next`` float64    ()                  model's ``shaping_r = (phi, next)``)
 ``shaping_d_phi``, ``shaping_d_next``             the same for ``d``
+``ambiguity``      str        ()                  optional: the set (absent: ``"l1"``)
+``weights``        float64    (S, A, S) or (nnz,) optional: weighted-L1 weights in P's layout
 =================  =========  ==================  ============================================
 
 Arrays are the model's own float64 data, so a loaded model has bit-identical ``P``, ``r``,
@@ -100,6 +102,11 @@ def save(model, path) -> None:
         if spec is not None:
             out[f"{name}_phi"] = np.asarray(spec[0], dtype=np.float64)
             out[f"{name}_next"] = np.float64(spec[1])
+    if model.ambiguity != "l1":
+        out["ambiguity"] = np.array(model.ambiguity)
+    if model._set_weights is not None:
+        w = model._set_weights
+        out["weights"] = w.reshape(S, A, S) if model._csr is None else w
     with open(os.fspath(path), "wb") as f:
         np.savez_compressed(f, **out)
 
@@ -173,7 +180,8 @@ def _kernel(path, data, S, A):
 
 KNOWN_KEYS = frozenset(
     "rcmdp_format layout n_states n_actions gamma beta support p0 budget P P_data P_indices "
-    "P_indptr r r_kind d d_kind shaping_r_phi shaping_r_next shaping_d_phi shaping_d_next".split()
+    "P_indptr r r_kind d d_kind shaping_r_phi shaping_r_next shaping_d_phi shaping_d_next "
+    "ambiguity weights".split()
 )
 
 
@@ -209,6 +217,12 @@ def load(path):
         if f"{name}_phi" in data or f"{name}_next" in data:
             phi = _check(path, data, f"{name}_phi", np.float64, [(S,)])
             kwargs[name] = (phi, _scalar(path, data, f"{name}_next", np.float64))
+    if "ambiguity" in data:
+        kwargs["ambiguity"] = _scalar(path, data, "ambiguity", str)
+    if "weights" in data:
+        shape = (S, A, S) if csr is None else (nnz,)
+        w = _check(path, data, "weights", np.float64, [shape])
+        kwargs["weights"] = w if csr is None else sp.csr_array((w, csr.indices, csr.indptr), shape=csr.shape)
     r = _reward(path, data, "r", S, A, csr, nnz)
     gamma = _scalar(path, data, "gamma", np.float64)
     try:

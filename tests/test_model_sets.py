@@ -197,3 +197,23 @@ def test_save_load_keeps_the_set(tmp_path, ambiguity, sparse):
     assert back.ambiguity == ambiguity
     v = np.random.default_rng(0).normal(size=S)
     np.testing.assert_array_equal(back.q(v), m.q(v))
+
+
+def _fd_gradient(f, theta, h=1e-5):
+    g = np.zeros_like(theta)
+    for idx in np.ndindex(theta.shape):
+        e = np.zeros_like(theta)
+        e[idx] = h
+        g[idx] = (f(theta + e) - f(theta - e)) / (2 * h)
+    return g
+
+
+@pytest.mark.parametrize("ambiguity, sparse", [("l1w", False), ("linf", True), ("kl", False), ("kl", True)])
+def test_robust_gradient_matches_finite_differences(ambiguity, sparse):
+    from rcmdp.policy import softmax
+
+    m, *_ = small_model(6, sparse=sparse, ambiguity=ambiguity, support="nominal")
+    theta = np.random.default_rng(3).normal(size=(S, A))
+    exact = m.policy_gradient(softmax(theta)).grad
+    fd = _fd_gradient(lambda t: m.robust_return(softmax(t), tol=1e-13), theta)
+    np.testing.assert_allclose(exact, fd, atol=1e-6 * max(1.0, np.abs(fd).max()))

@@ -108,3 +108,58 @@ def _shaping(spec, name: str, n_states: int):
     phi = float_array(phi, f"{name} potential", shape=(n_states,))
     check_finite(phi, f"{name} potential")
     return phi, finite_scalar(nxt, f"{name} next")
+
+
+AMBIGUITIES = ("l1", "l1w", "linf", "kl")
+RECTANGULARITIES = ("sa", "s")
+
+
+def _positive_weights(w: np.ndarray) -> None:
+    check_finite(w, "weights")
+    if np.any(w <= 0):
+        j = int(np.argmin(w))
+        raise ValueError(
+            f"weights: expected entries > 0 (a zero weight leaves a transition outside the budget, "
+            f"so the budget no longer bounds the set); entry {j} is {w.flat[j]}"
+        )
+
+
+def row_weights(weights, ambiguity: str, n: int):
+    """Weights of one row for ``worst_case``: ``(n,)`` float64 for ``"l1w"``, None otherwise."""
+    if ambiguity != "l1w":
+        if weights is not None:
+            raise ValueError(f"weights: only ambiguity='l1w' takes weights, got ambiguity={ambiguity!r}")
+        return None
+    if weights is None:
+        raise ValueError("weights: ambiguity='l1w' needs weights of shape (S,)")
+    w = float_array(weights, "weights", shape=(n,))
+    _positive_weights(w)
+    return w
+
+
+def model_weights(weights, ambiguity: str, n_states: int, n_actions: int, csr):
+    """Weighted-L1 weights in the kernel's layout (flat ``S*A*S``, or one per stored entry of a
+    sparse P), from ``(S,)`` (per next state), ``(S, A, S)`` (dense P) or a sparse matrix with
+    P's pattern; None for the other sets (which take no weights)."""
+    if ambiguity != "l1w":
+        if weights is not None:
+            raise ValueError(f"weights: only ambiguity='l1w' takes weights, got ambiguity={ambiguity!r}")
+        return None
+    if weights is None:
+        raise ValueError("weights: ambiguity='l1w' needs weights, (S,) or in P's layout")
+    if sp.issparse(weights):
+        w, kind = _reward(weights, "weights", n_states, n_actions, csr)
+        if kind != "transition":
+            raise ValueError("weights: expected a sparse matrix with P's pattern")
+    else:
+        arr = float_array(weights, "weights", ndim=(1, 3))
+        if arr.shape == (n_states,):
+            w = np.tile(arr, n_states * n_actions) if csr is None else arr[csr.indices]
+        elif arr.shape == (n_states, n_actions, n_states) and csr is None:
+            w = arr.reshape(-1)
+        else:
+            shapes = f"({n_states},)" + ("" if csr is not None else f" or {(n_states, n_actions, n_states)}")
+            raise ValueError(f"weights: expected shape {shapes} or a sparse matrix with P's pattern, got {arr.shape}")
+    w = np.ascontiguousarray(w, dtype=np.float64)
+    _positive_weights(w)
+    return w

@@ -26,7 +26,15 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import _core
-from ._convert import _budget, _kernel, _reward, _shaping
+from ._convert import (
+    AMBIGUITIES,
+    RECTANGULARITIES,
+    _budget,
+    _kernel,
+    _reward,
+    _shaping,
+    model_weights,
+)
 from ._validate import (
     check_finite,
     choice,
@@ -39,7 +47,7 @@ from ._validate import (
     threads_value,
     tol_value,
 )
-from .ambiguity import hoeffding_budget
+from .ambiguity import _bayes, hoeffding_budget, posterior_mean_kernel
 from .results import FiniteHorizonSolution, PolicyGradient, Solution
 
 SUPPORTS = ("simplex", "nominal")
@@ -118,6 +126,14 @@ class RCMDP:
         Initial distribution; uniform by default.
     support : "simplex" or "nominal"
         Where nature may move mass (see module docstring).
+    ambiguity : "l1", "l1w", "linf" or "kl"
+        The set around each row: ``||p - pbar||_1 <= budget`` (default), ``sum_j weights_j
+        |p_j - pbar_j| <= budget``, ``max_j |p_j - pbar_j| <= budget``, or ``KL(p || pbar) <=
+        budget`` (KL keeps ``pbar``'s support whatever ``support`` says).
+    weights : with ``ambiguity="l1w"``, (S,) (per next state), (S, A, S) (dense P) or a sparse
+        matrix with P's pattern; finite and > 0. A sparse P needs ``support="nominal"``.
+    rectangular : "sa"
+        s,a-rectangular sets (one budget per pair). ``"s"`` is not implemented yet.
     shaping_r, shaping_d : (phi, next), optional
         Potential shaping of ``r`` (or ``d``): every transition earns
         ``phi[s] - next * phi[s']`` on top (paper, eq. "shape_reward", with ``next = 1``;
@@ -128,9 +144,13 @@ class RCMDP:
 
     def __init__(
         self, P, r, gamma, budget, d=None, beta=0.0, p0=None, support="simplex",
-        shaping_r=None, shaping_d=None,
+        shaping_r=None, shaping_d=None, ambiguity="l1", weights=None, rectangular="sa",
     ):  # fmt: skip
         self.support = choice(support, "support", SUPPORTS)
+        self.ambiguity = choice(ambiguity, "ambiguity", AMBIGUITIES)
+        if choice(rectangular, "rectangular", RECTANGULARITIES) == "s":
+            raise NotImplementedError("rectangular: s-rectangular sets are not implemented yet")
+        self.rectangular = rectangular
         self.gamma = gamma_value(gamma)
         n_states, n_actions, data, indptr, indices, csr = _kernel(P)
         self.n_states, self.n_actions = n_states, n_actions
@@ -152,6 +172,8 @@ class RCMDP:
             raise ValueError("shaping_d: needs a model with a constraint reward d (zeros are fine)")
         if self.shaping_d is not None and self.n_constraints > 1:
             raise ValueError("shaping_d: shapes a single constraint; this model has several")
+        self._set_weights = model_weights(weights, self.ambiguity, n_states, n_actions, csr)
+        self.weights = weights
         self._core_args = (n_states, n_actions, data, indptr, indices, r_flat, r_kind)
         self._model = self._make_core(d_flat, d_kind)
         self._cores = {0: self._model}  # one core model per constraint, built when first used
@@ -161,17 +183,26 @@ class RCMDP:
         """A core model over this model's arrays with the constraint reward ``d_flat``."""
         return _core.Model(
             *self._core_args, d_flat, d_kind, self._budget, self.gamma, self.support,
-            self.shaping_r, self.shaping_d,
+            self.shaping_r, self.shaping_d, self.ambiguity, self._set_weights,
         )  # fmt: skip
 
     # -- construction helpers -------------------------------------------------------------
     @classmethod
-    def from_counts(cls, counts, r, gamma, delta, d=None, beta=0.0, p0=None, support="simplex"):
+    def from_counts(
+        cls, counts, r, gamma, delta, d=None, beta=0.0, p0=None, support="simplex",
+        method="hoeffding", prior=1.0, samples=2000, seed=0,
+    ):  # fmt: skip
         """The paper's data-driven model: empirical frequencies and Hoeffding budgets.
 
         ``counts`` is ``(S, A, S)`` (dense) or ``(S*A, S)`` (sparse). Pairs never visited get a
         self-loop as nominal row and budget 2 (anything goes in the simplex support).
+        ``method="bayes"``: posterior-mean kernel and :func:`rcmdp.bayesian_budget` budgets
+        (``prior``, ``samples``, ``seed`` are passed to it); far smaller at equal ``delta``.
         """
+        if choice(method, "method", ("hoeffding", "bayes")) == "bayes":
+            means, budget = _bayes(counts, delta, prior, samples, seed, None)
+            P = posterior_mean_kernel(means, *budget.shape, sp.issparse(counts))
+            return cls(P, r, gamma, budget, d=d, beta=beta, p0=p0, support=support)
         budget = hoeffding_budget(counts, delta)
         n_states, n_actions = budget.shape
         if sp.issparse(counts):
@@ -229,6 +260,7 @@ class RCMDP:
         return dict(
             P=self.P, r=self.r, gamma=self.gamma, budget=self.budget, d=self.d, beta=self.beta,
             p0=self.p0, support=self.support, shaping_r=self.shaping_r, shaping_d=self.shaping_d,
+            ambiguity=self.ambiguity, weights=self.weights, rectangular=self.rectangular,
         )  # fmt: skip
 
     def replace(self, **changes) -> RCMDP:

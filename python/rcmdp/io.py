@@ -100,8 +100,15 @@ def save(model, path) -> None:
         if spec is not None:
             out[f"{name}_phi"] = np.asarray(spec[0], dtype=np.float64)
             out[f"{name}_next"] = np.float64(spec[1])
-    with open(os.fspath(path), "wb") as f:
+    with open(_path(path), "wb") as f:
         np.savez_compressed(f, **out)
+
+
+def _path(path):
+    try:
+        return os.fspath(path)
+    except TypeError:
+        raise TypeError(f"path: expected a file path (str or os.PathLike), got {path!r}") from None
 
 
 def _read(path) -> dict:
@@ -181,7 +188,7 @@ def load(path):
     """Read the :class:`rcmdp.RCMDP` that :func:`save` wrote to ``path`` (format above)."""
     from .model import RCMDP
 
-    path = os.fspath(path)
+    path = _path(path)
     data = _read(path)
     if "rcmdp_format" not in data:
         raise ValueError(f"{path}: not an rcmdp model file (no 'rcmdp_format' key)")

@@ -25,13 +25,36 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from ._validate import check_finite, choice, float_array
+from ._validate import check_finite, choice, finite_scalar, float_array
 from .model import RCMDP
 
 FORMS = ("potential", "paper")
 
 
+def _check_model(model) -> None:
+    if not isinstance(model, RCMDP):
+        raise TypeError(f"model: expected an rcmdp.RCMDP, got {type(model).__name__}")
+
+
+def _state_mask(x, name: str, n_states: int) -> np.ndarray:
+    """A boolean (S,) mask from a mask or from state indices (each error names ``name``)."""
+    idx = np.asarray(x)
+    if idx.dtype == np.bool_:
+        if idx.shape != (n_states,):
+            raise ValueError(f"{name}: expected a boolean mask of shape ({n_states},)")
+        return idx.copy()
+    if idx.ndim > 1 or not (np.issubdtype(idx.dtype, np.integer) or idx.size == 0):
+        raise TypeError(f"{name}: expected a boolean mask or integer state indices")
+    idx = idx.reshape(-1).astype(np.int64)
+    if idx.size and (idx.min() < -n_states or idx.max() >= n_states):
+        raise ValueError(f"{name}: state indices must be in 0..{n_states - 1}")
+    mask = np.zeros(n_states, dtype=bool)
+    mask[idx] = True
+    return mask
+
+
 def _potential(model: RCMDP, V, name="V") -> np.ndarray:
+    _check_model(model)
     V = float_array(V, name, shape=(model.n_states,))
     check_finite(V, name)
     return V
@@ -87,8 +110,8 @@ def goal_lyapunov(model: RCMDP, goal, gamma: float = 0.999, robust: bool = True)
     ``max_p E_p[V(s')] <= (V(s) - 1) / gamma <= V(s)`` (descent against every kernel in the
     set). States that cannot reach the goal get ``V`` close to ``1 / (1 - gamma)``.
     """
-    mask = np.zeros(model.n_states, dtype=bool)
-    mask[np.asarray(goal)] = True
+    _check_model(model)
+    mask = _state_mask(goal, "goal", model.n_states)
     if not mask.any():
         raise ValueError("goal: expected at least one goal state")
     r = np.where(mask, 0.0, -1.0)[:, None].repeat(model.n_actions, axis=1)
@@ -125,6 +148,7 @@ def descent_check(
     leaves states out of the verdict (e.g. the goal, where ``V`` is 0 and cannot descend).
     """
     V = _potential(model, V)
+    tol = finite_scalar(tol, "tol")
     pi = model._policy(policy)
     if pi.dtype == np.uint32:
         probs = np.zeros((model.n_states, model.n_actions))
@@ -142,7 +166,7 @@ def descent_check(
     satisfied = delta_policy < -tol if strict else delta_policy <= tol
     keep = np.ones(model.n_states, dtype=bool)
     if exclude is not None:
-        keep[np.asarray(exclude)] = False
+        keep &= ~_state_mask(exclude, "exclude", model.n_states)
     return DescentReport(
         delta=delta,
         delta_policy=delta_policy,

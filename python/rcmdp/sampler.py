@@ -14,7 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import _core
-from ._validate import distribution, threads_value
+from ._validate import distribution, float_array, threads_value
 
 
 @dataclass(frozen=True)
@@ -41,9 +41,11 @@ def _seed(seed) -> int:
 def _csr_arrays(model, kernel):
     shape = (model.n_states * model.n_actions, model.n_states)
     if sp.issparse(kernel):
-        csr = sp.csr_array(kernel, dtype=np.float64)
+        if kernel.dtype != np.float64:
+            raise TypeError(f"kernel: expected float64 entries, got dtype {kernel.dtype}")
+        csr = sp.csr_array(kernel)
     else:
-        k = np.asarray(kernel, dtype=np.float64)
+        k = float_array(kernel, "kernel")
         if k.shape != (model.n_states, model.n_actions, model.n_states):
             raise ValueError(
                 f"kernel: expected shape {(model.n_states, model.n_actions, model.n_states)}"
@@ -66,6 +68,10 @@ class Sampler:
     layout such as ``model.worst_case(v)``. Build one per kernel and reuse it."""
 
     def __init__(self, model, kernel=None):
+        from .model import RCMDP
+
+        if not isinstance(model, RCMDP):
+            raise TypeError(f"model: expected an rcmdp.RCMDP, got {type(model).__name__}")
         self.model = model
         arrays = None if kernel is None else _csr_arrays(model, kernel)
         self._sampler = _core.Sampler(model._model, arrays)
@@ -82,8 +88,8 @@ class Sampler:
             pol = pi.reshape(-1)
         p0 = m.p0 if p0 is None else distribution(p0, "p0", m.n_states)
         for name, x in (("horizon", horizon), ("n_episodes", n_episodes)):
-            if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or x < 0:
-                raise ValueError(f"{name}: expected an integer >= 0, got {x!r}")
+            if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or not 0 <= x < 2**63:
+                raise ValueError(f"{name}: expected an integer in [0, 2**63), got {x!r}")
         mask = None
         if terminal is not None:
             mask = np.ascontiguousarray(terminal)

@@ -18,14 +18,33 @@ the original model.
 
 from __future__ import annotations
 
+import inspect
+
 from ..lyapunov import shape
 from ..model import RCMDP
-from ._common import Schedule, TrainResult, Units
+from ._common import Schedule, TrainResult, Units, check_discounted, check_seed
 from .lrcpg import lrcpg
 from .rcac import rcac
 from .rcpg import rcpg
 
 ALGORITHMS = ("pg", "rpg", "cpg", "rcpg", "rcac", "lrcpg")
+#: The options each name fixes (pg is rcpg with worst_case="nominal", constrained=False, ...).
+FIXED = {"pg": ("worst_case", "constrained"), "rpg": ("worst_case", "constrained"),
+         "cpg": ("worst_case",)}  # fmt: skip
+
+
+def _check_hyperparameters(algorithm: str, hyperparameters: dict) -> None:
+    """Unknown or fixed options raise naming the option (not the inner function's TypeError)."""
+    fn = {"rcac": rcac, "lrcpg": lrcpg}.get(algorithm, rcpg)
+    accepted = set(inspect.signature(fn).parameters) | (
+        set(inspect.signature(rcpg).parameters) if algorithm == "lrcpg" else set()
+    )
+    accepted -= {"model", "iterations", "seed", "hyperparameters", *FIXED.get(algorithm, ())}
+    for key in hyperparameters:
+        if key in FIXED.get(algorithm, ()):
+            raise TypeError(f"{key}: fixed by algorithm {algorithm!r}")
+        if key not in accepted:
+            raise TypeError(f"{key}: not an option of algorithm {algorithm!r}")
 
 
 def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=None,
@@ -38,12 +57,17 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
     every record (return True to stop), ``progress`` shows a progress line (default: only on a
     terminal). Ctrl-C interrupts between (and inside) core calls with KeyboardInterrupt.
     """
-    if algorithm not in ALGORITHMS:
+    if not isinstance(algorithm, str) or algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm: expected one of {', '.join(ALGORITHMS)}, got {algorithm!r}")
     if not isinstance(model, RCMDP):
         raise TypeError(f"model: expected an rcmdp.RCMDP, got {type(model).__name__}")
+    check_seed(seed)
+    check_discounted(model.gamma)
+    _check_hyperparameters(algorithm, hyperparameters)
     target = model
     if shaping is not None:
+        if isinstance(shaping, tuple) and len(shaping) != 2:
+            raise TypeError("shaping: expected V (S,) or a pair (V, form)")
         V, form = shaping if isinstance(shaping, tuple) else (shaping, "potential")
         target = shape(model, V, form=form)
     hp = dict(hyperparameters)

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._validate import finite_scalar
 from ..model import RCMDP
 from ..policy import softmax
 
@@ -49,22 +50,90 @@ def iteration_seed(seed: int, k: int, stream: int = 0) -> int:
 
 
 def check_seed(seed) -> int:
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**63:
-        raise TypeError(f"seed: expected an integer in [0, 2**63), got {seed!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed: expected an integer >= 0, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed: expected an integer >= 0, got {seed}")
     return int(seed)
 
 
 def check_count(x, name: str, minimum: int = 1) -> int:
-    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or x < minimum:
-        raise ValueError(f"{name}: expected an integer >= {minimum}, got {x!r}")
+    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or not minimum <= x < 2**63:
+        raise ValueError(f"{name}: expected an integer in [{minimum}, 2**63), got {x!r}")
     return int(x)
 
 
 def default_horizon(gamma: float) -> int:
     """Episodes long enough that the discount has fallen below 1e-3 (at most 10^4 steps)."""
+    check_discounted(gamma)
     if gamma <= 0.0:
         return 1
     return int(min(10_000, math.ceil(math.log(1e-3) / math.log(gamma))))
+
+
+def check_discounted(gamma: float) -> None:
+    """Training optimises and reports discounted returns: gamma = 1 has no default horizon
+    and no infinite-horizon robust return."""
+    if gamma >= 1.0:
+        raise ValueError(
+            "gamma: training needs gamma < 1 (it optimises and reports discounted returns); "
+            "gamma = 1 models are for finite-horizon solves, solve(horizon=T)"
+        )
+
+
+def _nonnegative(x, name: str, optional: bool = False) -> float | None:
+    if x is None and optional:
+        return None
+    value = finite_scalar(x, name)
+    if value < 0:
+        raise ValueError(f"{name}: expected a number >= 0, got {value}")
+    return value
+
+
+def _flag(x, name: str, optional: bool = False):
+    if (x is None and optional) or isinstance(x, (bool, np.bool_)):
+        return x
+    raise TypeError(f"{name}: expected True or False, got {x!r}")
+
+
+def check_options(model: RCMDP, **options) -> None:
+    """The arguments every learning algorithm shares, checked before the first iteration (each
+    error names its argument). Options not given (or None where allowed) are skipped."""
+    S, A = model.n_states, model.n_actions
+    for name, x in options.items():
+        if name in ("lam0", "lam_kp"):
+            _nonnegative(x, name)
+        elif name == "lam_max":
+            _nonnegative(x, name, optional=True)
+        elif name in ("normalize", "constrained", "reward_to_go", "baseline", "robust"):
+            _flag(x, name)
+        elif name == "progress":
+            _flag(x, name, optional=True)
+        elif name == "record_every":
+            check_count(x, name)
+        elif name == "callback" and x is not None and not callable(x):
+            raise TypeError(f"callback: expected a callable (k, record) or None, got {x!r}")
+        elif name in ("worst_case", "gradient") and not isinstance(x, str):
+            raise ValueError(f"{name}: expected a string option, got {x!r}")
+        elif name == "label" and not isinstance(x, str):
+            raise TypeError(f"label: expected a string, got {type(x).__name__}")
+        elif name == "report_on" and x is not None:
+            if not isinstance(x, RCMDP):
+                raise TypeError(f"report_on: expected an rcmdp.RCMDP, got {type(x).__name__}")
+            if (x.n_states, x.n_actions) != (S, A):
+                raise ValueError(f"report_on: expected a model with S={S}, A={A}")
+            check_discounted(x.gamma)
+        elif name == "theta0" and x is not None:
+            try:
+                theta = np.asarray(x, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise TypeError(f"theta0: expected an ({S}, {A}) array of numbers") from None
+            if theta.shape != (S, A) or not np.all(np.isfinite(theta)):
+                raise ValueError(f"theta0: expected finite values of shape ({S}, {A})")
+        elif name == "terminal" and x is not None:
+            mask = np.asarray(x)
+            if mask.dtype != np.bool_ or mask.shape != (S,):
+                raise ValueError(f"terminal: expected a boolean mask of shape ({S},)")
 
 
 def _shaping_scale(model, phi, nxt) -> float:
@@ -144,6 +213,9 @@ class TrainResult:
 
     def satisfied(self, model: RCMDP, tol: float = 0.0) -> bool:
         """Whether the final policy meets the robust constraint ``rho_hat(pi, d) >= beta - tol``."""
+        if not isinstance(model, RCMDP):
+            raise TypeError(f"model: expected an rcmdp.RCMDP, got {type(model).__name__}")
+        tol = _nonnegative(tol, "tol")
         return model.robust_return(self.policy, reward="d") >= model.beta - tol
 
 

@@ -35,6 +35,7 @@ from ._common import (
     TrainResult,
     Units,
     check_count,
+    check_options,
     default_horizon,
     iteration_seed,
     schedule,
@@ -96,6 +97,9 @@ def rcac(
     walkers = check_count(walkers, "walkers")
     kernel_every = check_count(kernel_every, "kernel_every")
     horizon = default_horizon(model.gamma) if horizon is None else check_count(horizon, "horizon")
+    check_options(model, lam0=lam0, lam_max=lam_max, normalize=normalize, constrained=constrained,
+                  robust=robust, theta0=theta0, terminal=terminal, record_every=record_every,
+                  callback=callback, progress=progress, report_on=report_on, label=label)
     if constrained and model.d is None:
         raise ValueError("constrained: the model has no constraint reward d")
     zeta_w, zeta_theta = schedule(zeta_w, "zeta_w"), schedule(zeta_theta, "zeta_theta")
@@ -111,8 +115,11 @@ def rcac(
     lam_max = units.lam_max() if lam_max is None else float(lam_max)
     lam = float(lam0) if constrained else 0.0
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
-    s = _draw(rng, np.broadcast_to(model.p0, (walkers, S)))
-    age = np.zeros(walkers, dtype=np.int64)
+    try:
+        s = _draw(rng, np.broadcast_to(model.p0, (walkers, S)))
+        age = np.zeros(walkers, dtype=np.int64)
+    except MemoryError:
+        raise ValueError(f"walkers: {walkers} walkers do not fit in memory") from None
     sampler = None if robust else Sampler(model)
     recorder = Recorder(report_on or model, iterations, record_every, callback, progress, label)
 

@@ -50,6 +50,7 @@ from ._common import (
     TrainResult,
     Units,
     check_count,
+    check_options,
     default_horizon,
     iteration_seed,
     schedule,
@@ -151,6 +152,11 @@ def rcpg(
     iterations = check_count(iterations, "iterations")
     episodes = check_count(episodes, "episodes")
     horizon = default_horizon(model.gamma) if horizon is None else check_count(horizon, "horizon")
+    check_options(model, lam0=lam0, lam_max=lam_max, lam_kp=lam_kp, normalize=normalize,
+                  constrained=constrained, reward_to_go=reward_to_go, baseline=baseline,
+                  theta0=theta0, terminal=terminal, record_every=record_every, callback=callback,
+                  progress=progress, report_on=report_on, label=label, worst_case=worst_case,
+                  gradient=gradient)  # fmt: skip
     if worst_case not in NATURES:
         raise ValueError(f"worst_case: expected one of {NATURES}, got {worst_case!r}")
     if gradient not in ("mc", "exact"):

@@ -31,3 +31,15 @@ impl fmt::Display for Error {
 impl std::error::Error for Error {}
 
 pub type Result<T> = std::result::Result<T, Error>;
+
+/// `n` zeros, or an error naming `arg` when `n` values do not fit in memory: an infallible
+/// allocation of an impossible size aborts the whole process (Python included). The probe
+/// reservation is released before the zeroed (lazily mapped) allocation is made.
+pub fn zeroed<T: Clone + Default>(n: Option<usize>, arg: &'static str) -> Result<Vec<T>> {
+    let too_big = || Error::invalid(arg, "the requested output does not fit in memory");
+    let n = n.ok_or_else(too_big)?;
+    let mut probe: Vec<T> = Vec::new();
+    probe.try_reserve_exact(n).map_err(|_| too_big())?;
+    drop(probe);
+    Ok(vec![T::default(); n])
+}

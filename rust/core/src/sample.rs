@@ -5,7 +5,7 @@
 //! its own generator, seeded from `(seed, episode index)`, so the episodes do not depend on the
 //! thread count or on how the batch is split.
 use crate::bellman::Csr;
-use crate::error::{Error, Result};
+use crate::error::{zeroed, Error, Result};
 use crate::exec::Exec;
 use crate::model::{Kernel, Model, Weights};
 use rayon::prelude::*;
@@ -189,14 +189,16 @@ pub fn sample_episodes(
     let pi_cum: Vec<f64> = policy.chunks_exact(a_n).flat_map(cumulative).collect();
     let p0_cum = cumulative(p0);
     let t_n = horizon;
+    let steps = n_episodes.checked_mul(t_n);
+    let cells = t_n.checked_add(1).and_then(|t| t.checked_mul(n_episodes));
     let mut out = Episodes {
         n_episodes,
         horizon,
-        states: vec![0; n_episodes * (t_n + 1)],
-        actions: vec![0; n_episodes * t_n],
-        rewards: vec![0.0; n_episodes * t_n],
-        constraint: vec![0.0; n_episodes * t_n],
-        lengths: vec![0; n_episodes],
+        states: zeroed(cells, "n_episodes")?,
+        actions: zeroed(steps, "n_episodes")?,
+        rewards: zeroed(steps, "n_episodes")?,
+        constraint: zeroed(steps, "n_episodes")?,
+        lengths: zeroed(Some(n_episodes), "n_episodes")?,
     };
     exec.run(|| {
         out.states

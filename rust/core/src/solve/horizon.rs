@@ -4,7 +4,7 @@
 //! (RCMDP) Bellman optimality operator: nature picks its worst case at every stage against the
 //! next stage's value. Exact after `T` sweeps (no certificate needed); the policy depends on time.
 use crate::bellman::Sweep;
-use crate::error::{Error, Result};
+use crate::error::{zeroed, Error, Result};
 use crate::exec::Exec;
 use crate::model::{Model, Weights};
 
@@ -37,11 +37,9 @@ pub fn finite_horizon(
         Some(t) => t.to_vec(),
         None => vec![0.0; n],
     };
-    let cells = (horizon + 1)
-        .checked_mul(n)
-        .ok_or_else(|| Error::invalid("horizon", "horizon * S overflows"))?;
-    let mut v = vec![0.0; cells];
-    let mut policy = vec![0u32; horizon * n];
+    let cells = horizon.checked_add(1).and_then(|t| t.checked_mul(n));
+    let mut v: Vec<f64> = zeroed(cells, "horizon")?;
+    let mut policy: Vec<u32> = zeroed(horizon.checked_mul(n), "horizon")?;
     v[horizon * n..].copy_from_slice(&last);
     for t in (0..horizon).rev() {
         exec.check()?;

@@ -1,0 +1,705 @@
+"""Random calls of the whole public API (docs/RELIABILITY.md, "Random-call contract").
+
+For every public callable (``rcmdp.__all__``, the methods of ``RCMDP``, ``rcmdp.sampler.Sampler``,
+the public functions of ``rcmdp.lyapunov`` and ``rcmdp.train`` with each algorithm name),
+hypothesis (derandomised) builds calls whose arguments are each either omitted, valid, or odd
+(0, 1, negative, NaN, inf, huge, empty, wrong dtype, wrong shape, wrong type). The outcome must
+be a result, or a ``ValueError`` / ``TypeError`` whose message starts with the name of an
+argument; never another exception, a crash or a hang. The calls run in a child process
+(tests/random_calls_worker.py), so an abort fails the test with the call that caused it.
+
+Registering a new public callable is a few lines: an entry in ``REGISTRY`` (which callable,
+which arguments are required) and, for a parameter name never seen before, a strategy in
+``KINDS``. ``test_every_public_callable_is_registered`` fails until both exist.
+
+``RCMDP_RANDOM_CALLS`` sets the number of calls per callable (default 12, a few seconds in all;
+the issue's 3,000-call campaign is ``RCMDP_RANDOM_CALLS=80``).
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import math
+import os
+import pickle
+import re
+import select
+import struct
+import subprocess
+import sys
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from random_calls_worker import never_stop, stop_at_once
+
+import rcmdp
+import rcmdp.algorithms as algorithms
+from rcmdp.algorithms._common import Schedule
+from rcmdp.sampler import Sampler
+
+# The modules (the package re-exports the functions under the same names).
+rcpg = importlib.import_module("rcmdp.algorithms.rcpg")
+rcac = importlib.import_module("rcmdp.algorithms.rcac")
+CALLS = int(os.environ.get("RCMDP_RANDOM_CALLS", "12"))
+CALL_TIMEOUT_S = 60.0
+WORKER = os.path.join(os.path.dirname(__file__), "random_calls_worker.py")
+NAN, INF = float("nan"), float("inf")
+
+# ---------------------------------------------------------------------------------------------
+# The context of one call: a small random model (dense or sparse, with or without d, gamma
+# including 0 and 1), from which the valid values of the other arguments are drawn.
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Ctx:
+    model: rcmdp.RCMDP
+    rng: np.random.Generator
+    tmp: str
+
+    @property
+    def S(self):
+        return self.model.n_states
+
+    @property
+    def A(self):
+        return self.model.n_actions
+
+
+def _kernel(rng, S, A, sparse):
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    if sparse:
+        P = np.where(rng.random((S, A, S)) < 0.5, P, 0.0)
+        P[np.arange(S)[:, None], np.arange(A)[None, :], rng.integers(0, S, (S, A))] += 0.1
+        P /= P.sum(axis=2, keepdims=True)
+        return sp.csr_array(P.reshape(S * A, S))
+    return P
+
+
+@st.composite
+def contexts(draw, tmp):
+    S, A = draw(st.integers(1, 3)), draw(st.integers(1, 2))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    sparse = draw(st.booleans())
+    gamma = draw(st.sampled_from([0.0, 0.5, 0.9, 0.9, float(np.nextafter(1.0, 0.0)), 1.0]))
+    budget = draw(st.sampled_from(["zero", "scalar", "array", "two"]))
+    psi = {"zero": 0.0, "scalar": 0.3, "two": 2.0, "array": rng.uniform(0, 2.5, (S, A))}[budget]
+    with_d = draw(st.booleans())
+    model = rcmdp.RCMDP(
+        _kernel(rng, S, A, sparse), rng.uniform(-1, 1, (S, A)), gamma, psi,
+        d=rng.uniform(-1, 1, (S, A)) if with_d else None, beta=-1.0,
+        p0=rng.dirichlet(np.ones(S)), support=draw(st.sampled_from(["simplex", "nominal"])),
+    )  # fmt: skip
+    return Ctx(model, rng, tmp)
+
+
+# ---------------------------------------------------------------------------------------------
+# Odd values: every parameter is also tried with these (and with its kind's own odd values).
+# ---------------------------------------------------------------------------------------------
+
+GENERIC_ODD = [
+    None, True, False, 0, 1, -1, 0.5, -0.0, -1e-300, NAN, INF, -INF, 1e308, 10**15, 2**64,
+    -(2**63), "x", "", b"r", [], [[]], (), {"a": 1}, 1 + 1j, np.float32(0.5), np.int8(1),
+    np.array([]), np.array(0.5), np.zeros((2, 2, 2)), np.full(3, NAN), object,
+]  # fmt: skip
+
+
+def _odd_arrays(shape):
+    """Boundary arrays for a float64 argument of ``shape``: wrong shape, empty, wrong dtype,
+    NaN / inf / negative / huge entries, 0-d, a sparse matrix."""
+    base = np.full(shape, 0.5)
+    bigger = tuple(n + 1 for n in shape) or (1,)
+    with_entry = []
+    for value in (NAN, INF, -INF, -1.0, -1e-300, 1e308, 0.0):
+        x = base.copy()
+        x.flat[0] = value
+        with_entry.append(x)
+    return [
+        np.full(bigger, 0.5), np.zeros((0,) * max(1, len(shape))), base.astype(np.float32),
+        base.astype(np.int64), base.astype(bool), base.astype(object), base.astype(complex),
+        base.astype(">f8"), base[..., None], np.array(0.5), sp.csr_array(np.ones((2, 2))),
+        *with_entry,
+    ]  # fmt: skip
+
+
+def odd(*specific):
+    """A strategy over the generic odd values and ``specific`` ones (callables of ctx)."""
+    return lambda ctx: st.sampled_from(GENERIC_ODD + [f(ctx) if callable(f) else f
+                                                      for f in specific])  # fmt: skip
+
+
+def arrays_odd(shape_of):
+    return lambda ctx: st.sampled_from(GENERIC_ODD + _odd_arrays(shape_of(ctx)))
+
+
+# ---------------------------------------------------------------------------------------------
+# Kinds: a parameter name -> (valid strategy, odd strategy), each built from the call's ctx.
+# ---------------------------------------------------------------------------------------------
+
+
+def _floats(lo, hi):
+    return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
+
+
+def _vector(ctx, lo=-5.0, hi=5.0):
+    return st.lists(_floats(lo, hi), min_size=ctx.S, max_size=ctx.S).map(np.array)
+
+
+def _distribution(ctx, n):
+    return st.integers(0, 2**32 - 1).map(
+        lambda seed: np.random.default_rng(seed).dirichlet(np.ones(n))
+    )
+
+
+def _policy(ctx):
+    det = st.lists(st.integers(0, ctx.A - 1), min_size=ctx.S, max_size=ctx.S).map(np.array)
+    rand = st.integers(0, 2**32 - 1).map(
+        lambda seed: np.random.default_rng(seed).dirichlet(np.ones(ctx.A), size=ctx.S)
+    )
+    return st.one_of(det, rand)
+
+
+def _randomized_policy(ctx):
+    return st.integers(0, 2**32 - 1).map(
+        lambda seed: np.random.default_rng(seed).dirichlet(np.ones(ctx.A), size=ctx.S)
+    )
+
+
+def _counts(ctx):
+    dense = st.integers(0, 2**32 - 1).map(
+        lambda seed: np.random.default_rng(seed).integers(0, 50, (ctx.S, ctx.A, ctx.S))
+    )
+    return st.one_of(dense, dense.map(lambda c: sp.csr_array(c.reshape(-1, ctx.S).astype(float))))
+
+
+def _mask(ctx):
+    return st.lists(st.booleans(), min_size=ctx.S, max_size=ctx.S).map(np.array)
+
+
+def _goal(ctx):
+    some = st.lists(st.integers(0, ctx.S - 1), min_size=1, max_size=ctx.S).map(np.array)
+    return st.one_of(some, _mask(ctx).filter(lambda m: m.any()))
+
+
+def _int_array(ctx, hi):
+    return st.lists(st.integers(0, hi - 1), min_size=0, max_size=4).map(
+        lambda xs: np.array(xs, dtype=np.int64)
+    )
+
+
+def _schedule():
+    return st.one_of(_floats(0.0, 2.0), st.builds(Schedule, _floats(0.0, 2.0), _floats(0.0, 1.0),
+                                                  _floats(1.0, 100.0)))  # fmt: skip
+
+
+SHAPE_SA = lambda ctx: (ctx.S, ctx.A)  # noqa: E731
+SHAPE_S = lambda ctx: (ctx.S,)  # noqa: E731
+SHAPE_SAS = lambda ctx: (ctx.S, ctx.A, ctx.S)  # noqa: E731
+
+
+@dataclass
+class Kind:
+    valid: object  # ctx -> strategy
+    odd: object = None  # ctx -> strategy (default: the generic odd values)
+
+    def strategy(self, ctx):
+        odd_values = (self.odd or odd())(ctx)
+        return st.one_of(self.valid(ctx), odd_values)
+
+
+def _const(*values):
+    return lambda ctx: st.sampled_from(values)
+
+
+def _other_model(ctx):
+    """An odd value for an argument that takes a model: not a model, or a mismatched one."""
+    other = rcmdp.RCMDP(np.ones((ctx.S + 1, 1, ctx.S + 1)) / (ctx.S + 1), np.zeros((ctx.S + 1, 1)),
+                        0.9, 0.1)  # fmt: skip
+    return st.sampled_from(GENERIC_ODD + [other, ctx.model.P])
+
+
+KINDS: dict[str, Kind] = {
+    # models and their parts
+    "model": Kind(lambda ctx: st.just(ctx.model), _other_model),
+    "P": Kind(lambda ctx: st.just(ctx.model.P), arrays_odd(SHAPE_SAS)),
+    "r": Kind(lambda ctx: st.just(ctx.model.r), arrays_odd(SHAPE_SA)),
+    "d": Kind(lambda ctx: st.sampled_from([None, np.zeros((ctx.S, ctx.A))]), arrays_odd(SHAPE_SA)),
+    "R": Kind(lambda ctx: st.just(np.ones((ctx.S, ctx.A))), arrays_odd(SHAPE_SA)),
+    "gamma": Kind(_const(0.0, 0.5, 0.9, 1.0), odd(1.0 + 1e-9, -1e-300, 2)),
+    "discount": Kind(_const(0.0, 0.5, 0.9), odd(1.0 + 1e-9, 1.0)),
+    "budget": Kind(lambda ctx: st.one_of(_floats(0.0, 3.0), st.just(np.full((ctx.S, ctx.A), 0.2))),
+                   arrays_odd(SHAPE_SA)),  # fmt: skip
+    "beta": Kind(lambda ctx: _floats(-10.0, 10.0)),
+    "p0": Kind(lambda ctx: _distribution(ctx, ctx.S), arrays_odd(SHAPE_S)),
+    "support": Kind(_const("simplex", "nominal"), odd("Simplex", np.array(["simplex"]))),
+    "shaping_r": Kind(lambda ctx: st.one_of(st.none(), _vector(ctx).map(lambda v: (v, 1.0)))),
+    "shaping_d": Kind(lambda ctx: st.one_of(st.none(), _vector(ctx).map(lambda v: (v, 0.9)))),
+    "counts": Kind(_counts, arrays_odd(SHAPE_SAS)),
+    "delta": Kind(lambda ctx: _floats(1e-6, 0.999), odd(1.0)),
+    "changes": Kind(lambda ctx: st.fixed_dictionaries({}, optional={
+        "budget": _floats(0.0, 1.0), "beta": _floats(-1.0, 1.0), "gamma": _floats(0.0, 0.99)})),
+    # operator and solver arguments
+    "v": Kind(_vector, arrays_odd(SHAPE_S)),
+    "start": Kind(_vector, arrays_odd(SHAPE_S)),
+    "terminal_value": Kind(_vector, arrays_odd(SHAPE_S)),
+    "V": Kind(_vector, arrays_odd(SHAPE_S)),
+    "lam": Kind(lambda ctx: st.sampled_from([0.0, 0.5, -0.5])),
+    "reward": Kind(_const("lagrangian", "r", "d"), odd("R", "cost")),
+    "nature": Kind(_const("same", "nominal", "lagrangian", "r", "d"), odd("worst")),
+    "method": Kind(_const("vi", "pi"), odd("VI", np.array(["vi"]))),
+    "tol": Kind(lambda ctx: _floats(1e-9, 1e-2), odd(1e-320, 5e-324)),
+    "max_iter": Kind(lambda ctx: st.one_of(st.none(), st.integers(1, 200)), odd(2**63, 3.0)),
+    "threads": Kind(_const(None, 1, 2), odd(1025, 2**64, 2.0)),
+    "n": Kind(_const(1, 2), odd(1025, 2**64, 2.0)),
+    "policy": Kind(_policy, lambda ctx: st.sampled_from(
+        GENERIC_ODD + _odd_arrays((ctx.S, ctx.A)) + [np.full(ctx.S, ctx.A), np.full(ctx.S, -1),
+                                                    np.zeros(ctx.S), np.zeros(ctx.S, np.uint64) + 2**63])),  # fmt: skip
+    "horizon": Kind(_const(0, 1, 3), odd(10**12, 2**62, 2**64, 2.0)),
+    "terminal": Kind(lambda ctx: st.one_of(st.none(), _vector(ctx)), arrays_odd(SHAPE_S)),
+    "path": Kind(lambda ctx: st.just(os.path.join(ctx.tmp, "model.npz")),
+                 odd("/", "/nonexistent/dir/m.npz", os.devnull)),  # fmt: skip
+    # oracle
+    "pbar": Kind(lambda ctx: _distribution(ctx, 3), arrays_odd(lambda ctx: (3,))),
+    "z": Kind(lambda ctx: st.lists(_floats(-5, 5), min_size=3, max_size=3).map(np.array),
+              arrays_odd(lambda ctx: (3,))),  # fmt: skip
+    # lyapunov
+    "form": Kind(_const("potential", "paper"), odd("Paper")),
+    "goal": Kind(_goal, lambda ctx: st.sampled_from(
+        GENERIC_ODD + [np.array([ctx.S]), np.array([-ctx.S - 1]), np.zeros(ctx.S, bool),
+                       np.ones((ctx.S, 2), bool), np.array([0.5])])),  # fmt: skip
+    "robust": Kind(_const(True, False)),
+    "strict": Kind(_const(True, False)),
+    "exclude": Kind(lambda ctx: st.one_of(st.none(), _mask(ctx)), lambda ctx: st.sampled_from(
+        GENERIC_ODD + [np.array([ctx.S]), np.array([0.5]), np.ones(ctx.S + 1, bool)])),  # fmt: skip
+    # sampler
+    "kernel": Kind(lambda ctx: st.sampled_from([None, ctx.model.P]), arrays_odd(SHAPE_SAS)),
+    "n_episodes": Kind(_const(0, 1, 3), odd(10**12, 2**62, 2**64)),
+    "seed": Kind(lambda ctx: st.integers(0, 2**63 - 1), odd(2**64, -1, 1.5)),
+    "states": Kind(lambda ctx: _int_array(ctx, ctx.S), lambda ctx: st.sampled_from(
+        GENERIC_ODD + [np.array([ctx.S]), np.array([0.0]), np.array(0), np.array([2**40])])),
+    "actions": Kind(lambda ctx: _int_array(ctx, ctx.A), lambda ctx: st.sampled_from(
+        GENERIC_ODD + [np.array([ctx.A]), np.array([0.0]), np.array([-1])])),
+    # training
+    "algorithm": Kind(_const(*algorithms.ALGORITHMS), odd("PG", "sgd", ["pg"])),
+    "iterations": Kind(_const(1, 2), odd(1.5, 2**64 + 0.5)),
+    "shaping": Kind(lambda ctx: st.one_of(st.none(), _vector(ctx),
+                                          _vector(ctx).map(lambda v: (v, "paper"))),
+                    lambda ctx: st.sampled_from(GENERIC_ODD + [(np.zeros(ctx.S),),
+                                                               (np.zeros(ctx.S), "x")])),  # fmt: skip
+    "episodes": Kind(_const(1, 3), odd(10**12, 2**62)),
+    "walkers": Kind(_const(1, 3), odd(10**12, 2**62)),
+    "zeta_theta": Kind(lambda ctx: _schedule()),
+    "zeta_lam": Kind(lambda ctx: _schedule()),
+    "zeta_w": Kind(lambda ctx: _schedule()),
+    "lam0": Kind(_const(0.0, 1.0)),
+    "lam_max": Kind(_const(None, 0.0, 10.0)),
+    "lam_kp": Kind(_const(0.0, 0.5)),
+    "normalize": Kind(_const(True, False)),
+    "constrained": Kind(_const(True, False)),
+    "worst_case": Kind(_const(*rcpg.NATURES), odd("worst")),
+    "gradient": Kind(_const("mc", "exact"), odd("MC")),
+    "reward_to_go": Kind(_const(True, False)),
+    "baseline": Kind(_const(True, False)),
+    "kernel_every": Kind(_const(1, 2), odd(10**12)),
+    "theta0": Kind(lambda ctx: st.one_of(st.none(), st.just(np.zeros((ctx.S, ctx.A)))),
+                   arrays_odd(SHAPE_SA)),  # fmt: skip
+    "record_every": Kind(_const(1, 2), odd(10**15)),
+    "callback": Kind(_const(None, stop_at_once, never_stop)),
+    "progress": Kind(_const(None, False)),
+    "report_on": Kind(lambda ctx: st.sampled_from([None, ctx.model]), _other_model),
+    "label": Kind(_const("run", "")),
+    "lyapunov": Kind(_vector, arrays_odd(SHAPE_S)),
+    # result types (plain dataclasses: any field is accepted)
+    "field": Kind(lambda ctx: st.sampled_from([np.zeros(ctx.S), 0.0, 1, True])),
+}
+
+# ---------------------------------------------------------------------------------------------
+# The registry: one entry per public callable.
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Spec:
+    """How to call one public callable.
+
+    ``target`` is the worker's name for it (``"RCMDP#solve"``: instance method, receiver
+    first); ``receiver`` the kind of its receiver, ``required`` its required parameters in
+    order, ``optional`` its keyword parameters (default: the signature's), ``kinds`` overrides
+    of ``KINDS`` for this callable, ``names`` extra argument names its messages may start with
+    (those of the model it builds, say), ``also`` further exception types that are its
+    documented outcome (``OSError`` for files).
+    """
+
+    target: str
+    required: tuple = ()
+    optional: tuple | None = None
+    receiver: str | None = None
+    kinds: dict = field(default_factory=dict)
+    names: tuple = ()
+    also: tuple = ()
+    fn: object = None
+
+
+MODEL_NAMES = tuple(inspect.signature(rcmdp.RCMDP).parameters)
+def _method(cls_name, name, required=(), **kw):
+    return Spec(f"{cls_name}#{name}", required, receiver="model" if cls_name == "RCMDP"
+                else "sampler", **kw)  # fmt: skip
+
+
+def _dataclass(name, cls):
+    fields = tuple(inspect.signature(cls).parameters)
+    return Spec(name, fields, optional=(), kinds={f: KINDS["field"] for f in fields})
+
+
+def _train(alg):
+    fn = {"rcac": rcac.rcac, "lrcpg": algorithms.lrcpg}.get(alg, rcpg.rcpg)
+    params = [p for p in inspect.signature(fn).parameters.values()
+              if p.kind == p.KEYWORD_ONLY and p.name not in ("iterations", "seed")]  # fmt: skip
+    if alg == "lrcpg":  # its other keywords go to rcpg
+        params += [p for p in inspect.signature(rcpg.rcpg).parameters.values()
+                   if p.kind == p.KEYWORD_ONLY and p.name not in ("iterations", "seed")]  # fmt: skip
+    optional = tuple(dict.fromkeys(["shaping"] + [p.name for p in params]))
+    names = tuple(inspect.signature(fn).parameters) + tuple(inspect.signature(rcpg.rcpg).parameters)
+    return Spec(f"train[{alg}]", ("model", "algorithm", "iterations", "seed"), optional,
+                kinds={"algorithm": Kind(_const(alg), odd("PG"))}, names=names)  # fmt: skip
+
+
+REGISTRY: dict[str, Spec] = {
+    "RCMDP": Spec("RCMDP", ("P", "r", "gamma", "budget"), names=("shaping_r", "shaping_d")),
+    "RCMDP.from_counts": Spec("RCMDP.from_counts", ("counts", "r", "gamma", "delta"),
+                              names=MODEL_NAMES),  # fmt: skip
+    "RCMDP.from_mdptoolbox": Spec("RCMDP.from_mdptoolbox", ("P", "R", "discount"),
+                                  optional=("budget",), names=MODEL_NAMES),  # fmt: skip
+    "RCMDP.load": Spec("RCMDP.load", ("path",), also=(OSError,)),
+    "RCMDP.save": _method("RCMDP", "save", ("path",), also=(OSError,)),
+    "RCMDP.replace": _method("RCMDP", "replace", optional=(), names=MODEL_NAMES + ("replace",)),
+    "RCMDP.with_budget": _method("RCMDP", "with_budget", ("budget",)),
+    "RCMDP.budget_array": _method("RCMDP", "budget_array"),
+    "RCMDP.q": _method("RCMDP", "q", ("v",)),
+    "RCMDP.bellman": _method("RCMDP", "bellman", ("v",)),
+    "RCMDP.worst_case": _method("RCMDP", "worst_case", ("v",)),
+    "RCMDP.solve": _method("RCMDP", "solve", kinds={"terminal": KINDS["terminal_value"]}),
+    "RCMDP.policy_gradient": _method("RCMDP", "policy_gradient", ("policy",),
+                                     kinds={"policy": Kind(_randomized_policy,
+                                                           KINDS["policy"].odd)}),  # fmt: skip
+    "RCMDP.evaluate": _method("RCMDP", "evaluate", ("policy",),
+                              also=(RuntimeError,)),  # documented: max_iter reached  # fmt: skip
+    "RCMDP.robust_return": _method("RCMDP", "robust_return", ("policy",),
+                                   optional=("lam", "reward", "tol", "max_iter", "threads"),
+                                   also=(RuntimeError,)),  # fmt: skip
+    "Solution": _dataclass("Solution", rcmdp.Solution),
+    "FiniteHorizonSolution": _dataclass("FiniteHorizonSolution", rcmdp.FiniteHorizonSolution),
+    "PolicyGradient": _dataclass("PolicyGradient", rcmdp.PolicyGradient),
+    "TrainResult": _dataclass("TrainResult", rcmdp.TrainResult),
+    "TrainResult.satisfied": Spec("TrainResult.satisfied", ("result", "model"), optional=("tol",),
+                                  kinds={"result": Kind(lambda ctx: st.just(_train_result(ctx))),
+                                         "tol": Kind(_const(0.0, 0.1))}),  # fmt: skip
+    "hoeffding_budget": Spec("hoeffding_budget", ("counts", "delta")),
+    "worst_case_l1": Spec("worst_case_l1", ("pbar", "z", "budget"),
+                          kinds={"support": Kind(_const(None, np.ones(3, bool)), odd(
+                              np.ones(2, bool), [True] * 3, np.array([True, True, False])))}),
+    "set_num_threads": Spec("set_num_threads", ("n",), names=("threads",)),
+    "get_num_threads": Spec("get_num_threads"),
+    "lyapunov.shape": Spec("lyapunov.shape", ("model", "V")),
+    "lyapunov.stability_constraint": Spec("lyapunov.stability_constraint", ("model", "V")),
+    "lyapunov.goal_lyapunov": Spec("lyapunov.goal_lyapunov", ("model", "goal"),
+                                   kinds={"gamma": Kind(_const(0.0, 0.5, 0.99),
+                                                        odd(1.0, 1.0 + 1e-9))}),  # fmt: skip
+    "lyapunov.descent_check": Spec("lyapunov.descent_check", ("model", "V", "policy"),
+                                   kinds={"tol": Kind(_const(0.0, 1e-9))}),  # fmt: skip
+    "lyapunov.DescentReport": _dataclass("lyapunov.DescentReport", rcmdp.lyapunov.DescentReport),
+    "Sampler": Spec("Sampler", ("model",), optional=("kernel",)),
+    "Sampler.episodes": _method("Sampler", "episodes", ("policy", "horizon", "n_episodes", "seed"),
+                                kinds={"terminal": Kind(lambda ctx: st.one_of(st.none(), _mask(ctx)),
+                                                        arrays_odd(SHAPE_S))}),  # fmt: skip
+    "Sampler.step": _method("Sampler", "step", ("states", "actions", "seed")),
+    "Sampler.transitions": _method("Sampler", "transitions", ("states", "actions", "seed")),
+    **{f"train[{alg}]": _train(alg) for alg in algorithms.ALGORITHMS},
+}
+
+
+def _train_result(ctx):
+    S, A = ctx.S, ctx.A
+    pi = np.full((S, A), 1.0 / A)
+    return rcmdp.TrainResult("pg", pi, np.zeros((S, A)), 0.0, {}, {})
+
+
+# ---------------------------------------------------------------------------------------------
+# Which public callables exist: a new one without a registry entry fails the suite.
+# ---------------------------------------------------------------------------------------------
+
+
+def _public_methods(cls, prefix):
+    out = []
+    for name, attr in vars(cls).items():
+        if name.startswith("_") or isinstance(attr, property):
+            continue
+        if inspect.isfunction(attr) or isinstance(attr, (classmethod, staticmethod)):
+            out.append(f"{prefix}.{name}")
+    return out
+
+
+def public_callables() -> list[str]:
+    names = []
+    for name in rcmdp.__all__:
+        obj = getattr(rcmdp, name)
+        if inspect.ismodule(obj):
+            for sub, attr in vars(obj).items():
+                if sub.startswith("_") or getattr(attr, "__module__", None) != obj.__name__:
+                    continue
+                if inspect.isfunction(attr):
+                    names.append(f"{name}.{sub}")
+                elif inspect.isclass(attr):
+                    names += [f"{name}.{sub}", *_public_methods(attr, f"{name}.{sub}")]
+        elif inspect.isclass(obj):
+            names += [name, *_public_methods(obj, name)]
+        elif name == "train":
+            names += [f"train[{alg}]" for alg in algorithms.ALGORITHMS]
+        elif callable(obj):
+            names.append(name)
+    return names + ["Sampler", *_public_methods(Sampler, "Sampler")]
+
+
+def _parameters(name, spec):
+    """The parameters the random calls exercise, and the names an error may start with."""
+    if name.startswith("train["):
+        params = list(spec.required) + list(spec.optional)
+        return params, set(params) | set(spec.names)
+    fn = _resolve(spec.target)
+    sig = inspect.signature(fn)
+    plain = [p.name for p in sig.parameters.values()
+             if p.name != "self" and p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)]  # fmt: skip
+    optional = [p for p in plain if p not in spec.required] if spec.optional is None \
+        else list(spec.optional)  # fmt: skip
+    params = list(spec.required) + optional
+    return params, set(params) | set(plain) | set(spec.names)
+
+
+def _resolve(target):
+    if "#" in target:
+        cls, method = target.split("#")
+        return getattr(rcmdp.RCMDP if cls == "RCMDP" else Sampler, method)
+    if target == "TrainResult.satisfied":
+        return rcmdp.TrainResult.satisfied
+    head, *rest = target.split(".")
+    obj = Sampler if head == "Sampler" else getattr(rcmdp, head)
+    for part in rest:
+        obj = getattr(obj, part)
+    return obj
+
+
+def test_every_public_callable_is_registered():
+    missing = sorted(set(public_callables()) - set(REGISTRY))
+    assert not missing, f"public callables without a random-call strategy (add to REGISTRY): {missing}"
+    stale = sorted(set(REGISTRY) - set(public_callables()))
+    assert not stale, f"REGISTRY entries for names that are no longer public: {stale}"
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_every_parameter_has_a_kind(name):
+    spec = REGISTRY[name]
+    params, _ = _parameters(name, spec)
+    missing = [p for p in params if p not in spec.kinds and p not in KINDS and p != "result"]
+    assert not missing, f"{name}: parameters without a strategy (add to KINDS): {missing}"
+
+
+# ---------------------------------------------------------------------------------------------
+# The child process
+# ---------------------------------------------------------------------------------------------
+
+
+class Worker:
+    """The child process that runs the calls; restarted after a crash."""
+
+    def __init__(self):
+        self.proc = None
+
+    def start(self):
+        env = dict(os.environ, RAYON_NUM_THREADS="1", RUST_BACKTRACE="0")
+        self.proc = subprocess.Popen(
+            [sys.executable, WORKER], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, env=env,
+        )  # fmt: skip
+
+    def call(self, target, args, kwargs):
+        """``("ok", type)``, ``("raised", type, msg)``, ``("crashed", rc, stderr)`` or
+        ``("hung", seconds)``."""
+        if self.proc is None or self.proc.poll() is not None:
+            self.start()
+        payload = pickle.dumps((target, args, kwargs))
+        try:
+            self.proc.stdin.write(struct.pack("<Q", len(payload)) + payload)
+            self.proc.stdin.flush()
+            head = self._read(8)
+            (size,) = struct.unpack("<Q", head)
+            return pickle.loads(self._read(size))
+        except TimeoutError:
+            self.stop()
+            return ("hung", CALL_TIMEOUT_S)
+        except (EOFError, BrokenPipeError):
+            rc = self.proc.wait()
+            err = self.proc.stderr.read().decode(errors="replace")[-2000:]
+            self.proc = None
+            return ("crashed", rc, err)
+
+    def _read(self, n):
+        out = b""
+        while len(out) < n:
+            ready, _, _ = select.select([self.proc.stdout], [], [], CALL_TIMEOUT_S)
+            if not ready:
+                raise TimeoutError
+            chunk = os.read(self.proc.stdout.fileno(), n - len(out))
+            if not chunk:
+                raise EOFError
+            out += chunk
+        return out
+
+    def stop(self):
+        if self.proc is not None:
+            self.proc.kill()
+            self.proc.wait()
+            self.proc.stdin.close()
+            self.proc.stdout.close()
+            self.proc.stderr.close()
+            self.proc = None
+
+
+@pytest.fixture(scope="module")
+def worker():
+    w = Worker()
+    yield w
+    w.stop()
+
+
+# ---------------------------------------------------------------------------------------------
+# The random-call test
+# ---------------------------------------------------------------------------------------------
+
+
+def _receiver(spec, ctx, draw):
+    if spec.receiver == "model":
+        return ctx.model
+    if spec.receiver == "sampler":  # the worker builds Sampler(model)
+        return ctx.model
+    return None
+
+
+def _draw_call(draw, name, spec, ctx):
+    params, _ = _parameters(name, spec)
+    args, kwargs, valid = [], {}, True
+    for p in params:
+        kind = spec.kinds.get(p) or KINDS.get(p)
+        if p == "result":
+            args.append(draw(kind.valid(ctx)))
+            continue
+        required = p in spec.required
+        mode = draw(st.sampled_from(["valid", "valid", "odd"] if required
+                                    else ["omit", "omit", "valid", "odd"]))  # fmt: skip
+        if mode == "omit":
+            continue
+        value = draw(kind.valid(ctx) if mode == "valid" else (kind.odd or odd())(ctx))
+        valid &= mode == "valid"
+        if required:
+            args.append(value)
+        else:
+            kwargs[p] = value
+    if spec.target == "RCMDP#replace":
+        kwargs = draw(KINDS["changes"].valid(ctx))
+    receiver = _receiver(spec, ctx, draw)
+    if receiver is not None:
+        args.insert(0, receiver)
+    return args, kwargs, valid
+
+
+OUTCOMES: dict[str, dict[str, int]] = {}
+
+
+def _first_name(message):
+    m = re.match(r"\s*([A-Za-z_][A-Za-z0-9_]*)", message)
+    return m.group(1) if m else None
+
+
+def _check(name, spec, allowed, call, outcome):
+    counts = OUTCOMES.setdefault(name, {"ok": 0, "error": 0})
+    status = outcome[0]
+    if status == "crashed":
+        pytest.fail(f"{name}: the process died (exit {outcome[1]}) on {call!r}\n{outcome[2]}")
+    if status == "hung":
+        pytest.fail(f"{name}: no answer within {outcome[1]} s on {call!r}")
+    if status == "ok":
+        counts["ok"] += 1
+        return
+    exc, msg = outcome[1], outcome[2]
+    also = {cls.__name__ for c in spec.also for cls in (c, *c.__subclasses__())}
+    if exc in also:
+        counts["error"] += 1
+        return
+    assert exc in ("ValueError", "TypeError"), f"{name}: {exc}: {msg}\n  call: {call!r}"
+    first = _first_name(msg)
+    allowed_here = allowed | {"gamma"} if spec.receiver or "model" in allowed else allowed
+    assert first in allowed_here, (
+        f"{name}: {exc} message does not start with an argument name "
+        f"({sorted(allowed_here)}): {msg!r}\n  call: {call!r}"
+    )
+    counts["error"] += 1
+
+
+def _describe(args, kwargs):
+    def short(x):
+        if isinstance(x, rcmdp.RCMDP):
+            return repr(x)
+        if isinstance(x, np.ndarray):
+            return f"array({x.tolist() if x.size <= 8 else x.shape}, dtype={x.dtype})"
+        if isinstance(x, Sampler):
+            return f"Sampler({x.model!r})"
+        text = repr(x)
+        return text if len(text) < 80 else text[:77] + "..."
+
+    return ", ".join([*map(short, args), *(f"{k}={short(v)}" for k, v in kwargs.items())])
+
+
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_random_calls(name, worker, tmp_path):
+    spec = REGISTRY[name]
+    _, allowed = _parameters(name, spec)
+
+    @settings(max_examples=CALLS, derandomize=True, deadline=None, database=None,
+              suppress_health_check=list(HealthCheck))  # fmt: skip
+    @given(data=st.data())
+    def run(data):
+        ctx = data.draw(contexts(str(tmp_path)), label="model")
+        args, kwargs, _ = _draw_call(data.draw, name, spec, ctx)
+        call = f"{spec.target}({_describe(args, kwargs)})"
+        outcome = worker.call(spec.target, tuple(args), kwargs)
+        _check(name, spec, allowed, call, outcome)
+
+    OUTCOMES.pop(name, None)
+    run()
+    counts = OUTCOMES.get(name, {"ok": 0, "error": 0})
+    # Both outcomes must occur: a contract test that only ever sees errors tests nothing.
+    assert counts["ok"] > 0, f"{name}: no call returned a result ({counts})"
+
+
+def test_gamma_one_train_is_refused_by_name(worker):
+    """The defect the issue reports: a gamma = 1 model (valid for finite-horizon solves) given
+    to train without a horizon raised ZeroDivisionError from default_horizon."""
+    P = np.full((2, 1, 2), 0.5)
+    model = rcmdp.RCMDP(P, np.zeros((2, 1)), 1.0, 0.1, d=np.zeros((2, 1)))
+    for alg in algorithms.ALGORITHMS:
+        extra = {"lyapunov": np.array([1.0, 0.0])} if alg == "lrcpg" else {}
+        outcome = worker.call("train[x]", (model, alg), dict(iterations=1, seed=0, **extra))
+        assert outcome[:2] == ("raised", "ValueError"), (alg, outcome)
+        assert _first_name(outcome[2]) == "gamma", (alg, outcome)
+
+
+def test_worker_reports_a_crash(worker):
+    """The harness itself: an abort in the child is reported as a crash (not a lost run), and
+    the next call runs in a fresh child."""
+    outcome = worker.call("abort", (), {})
+    assert outcome[0] == "crashed" and outcome[1] != 0, outcome
+    assert worker.call("get_num_threads", (), {})[0] == "ok"

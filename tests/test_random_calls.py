@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import importlib
 import inspect
-import math
 import os
 import pickle
 import re
@@ -46,7 +45,7 @@ from rcmdp.sampler import Sampler
 rcpg = importlib.import_module("rcmdp.algorithms.rcpg")
 rcac = importlib.import_module("rcmdp.algorithms.rcac")
 CALLS = int(os.environ.get("RCMDP_RANDOM_CALLS", "12"))
-CALL_TIMEOUT_S = 60.0
+CALL_TIMEOUT_S = 30.0
 WORKER = os.path.join(os.path.dirname(__file__), "random_calls_worker.py")
 NAN, INF = float("nan"), float("inf")
 
@@ -89,7 +88,7 @@ def contexts(draw, tmp):
     gamma = draw(st.sampled_from([0.0, 0.5, 0.9, 0.9, float(np.nextafter(1.0, 0.0)), 1.0]))
     budget = draw(st.sampled_from(["zero", "scalar", "array", "two"]))
     psi = {"zero": 0.0, "scalar": 0.3, "two": 2.0, "array": rng.uniform(0, 2.5, (S, A))}[budget]
-    with_d = draw(st.booleans())
+    with_d = draw(st.sampled_from([True, True, False]))
     model = rcmdp.RCMDP(
         _kernel(rng, S, A, sparse), rng.uniform(-1, 1, (S, A)), gamma, psi,
         d=rng.uniform(-1, 1, (S, A)) if with_d else None, beta=-1.0,
@@ -246,7 +245,7 @@ KINDS: dict[str, Kind] = {
     # operator and solver arguments
     "v": Kind(_vector, arrays_odd(SHAPE_S)),
     "start": Kind(_vector, arrays_odd(SHAPE_S)),
-    "terminal_value": Kind(_vector, arrays_odd(SHAPE_S)),
+    "terminal_value": Kind(lambda ctx: st.one_of(st.none(), _vector(ctx)), arrays_odd(SHAPE_S)),
     "V": Kind(_vector, arrays_odd(SHAPE_S)),
     "lam": Kind(lambda ctx: st.sampled_from([0.0, 0.5, -0.5])),
     "reward": Kind(_const("lagrangian", "r", "d"), odd("R", "cost")),
@@ -260,7 +259,7 @@ KINDS: dict[str, Kind] = {
         GENERIC_ODD + _odd_arrays((ctx.S, ctx.A)) + [np.full(ctx.S, ctx.A), np.full(ctx.S, -1),
                                                     np.zeros(ctx.S), np.zeros(ctx.S, np.uint64) + 2**63])),  # fmt: skip
     "horizon": Kind(_const(0, 1, 3), odd(10**12, 2**62, 2**64, 2.0)),
-    "terminal": Kind(lambda ctx: st.one_of(st.none(), _vector(ctx)), arrays_odd(SHAPE_S)),
+    "terminal": Kind(lambda ctx: st.one_of(st.none(), _mask(ctx)), arrays_odd(SHAPE_S)),
     "path": Kind(lambda ctx: st.just(os.path.join(ctx.tmp, "model.npz")),
                  odd("/", "/nonexistent/dir/m.npz", os.devnull)),  # fmt: skip
     # oracle
@@ -342,7 +341,7 @@ class Spec:
     kinds: dict = field(default_factory=dict)
     names: tuple = ()
     also: tuple = ()
-    fn: object = None
+    keyword: tuple = ()  # required keyword-only parameters
 
 
 MODEL_NAMES = tuple(inspect.signature(rcmdp.RCMDP).parameters)
@@ -365,7 +364,7 @@ def _train(alg):
                    if p.kind == p.KEYWORD_ONLY and p.name not in ("iterations", "seed")]  # fmt: skip
     optional = tuple(dict.fromkeys(["shaping"] + [p.name for p in params]))
     names = tuple(inspect.signature(fn).parameters) + tuple(inspect.signature(rcpg.rcpg).parameters)
-    return Spec(f"train[{alg}]", ("model", "algorithm", "iterations", "seed"), optional,
+    return Spec(f"train[{alg}]", ("model", "algorithm"), optional, keyword=("iterations", "seed"),
                 kinds={"algorithm": Kind(_const(alg), odd("PG"))}, names=names)  # fmt: skip
 
 
@@ -375,7 +374,8 @@ REGISTRY: dict[str, Spec] = {
                               names=MODEL_NAMES),  # fmt: skip
     "RCMDP.from_mdptoolbox": Spec("RCMDP.from_mdptoolbox", ("P", "R", "discount"),
                                   optional=("budget",), names=MODEL_NAMES),  # fmt: skip
-    "RCMDP.load": Spec("RCMDP.load", ("path",), also=(OSError,)),
+    "RCMDP.load": Spec("RCMDP.load", ("path",), also=(OSError,),
+                       kinds={"path": Kind(lambda ctx: st.just(_saved(ctx)), KINDS["path"].odd)}),
     "RCMDP.save": _method("RCMDP", "save", ("path",), also=(OSError,)),
     "RCMDP.replace": _method("RCMDP", "replace", optional=(), names=MODEL_NAMES + ("replace",)),
     "RCMDP.with_budget": _method("RCMDP", "with_budget", ("budget",)),
@@ -415,12 +415,17 @@ REGISTRY: dict[str, Spec] = {
     "lyapunov.DescentReport": _dataclass("lyapunov.DescentReport", rcmdp.lyapunov.DescentReport),
     "Sampler": Spec("Sampler", ("model",), optional=("kernel",)),
     "Sampler.episodes": _method("Sampler", "episodes", ("policy", "horizon", "n_episodes", "seed"),
-                                kinds={"terminal": Kind(lambda ctx: st.one_of(st.none(), _mask(ctx)),
-                                                        arrays_odd(SHAPE_S))}),  # fmt: skip
+                                ),  # fmt: skip
     "Sampler.step": _method("Sampler", "step", ("states", "actions", "seed")),
     "Sampler.transitions": _method("Sampler", "transitions", ("states", "actions", "seed")),
     **{f"train[{alg}]": _train(alg) for alg in algorithms.ALGORITHMS},
 }
+
+
+def _saved(ctx):
+    path = os.path.join(ctx.tmp, "saved.npz")
+    ctx.model.save(path)
+    return path
 
 
 def _train_result(ctx):
@@ -468,7 +473,7 @@ def public_callables() -> list[str]:
 def _parameters(name, spec):
     """The parameters the random calls exercise, and the names an error may start with."""
     if name.startswith("train["):
-        params = list(spec.required) + list(spec.optional)
+        params = list(spec.required) + list(spec.keyword) + list(spec.optional)
         return params, set(params) | set(spec.names)
     fn = _resolve(spec.target)
     sig = inspect.signature(fn)
@@ -590,21 +595,27 @@ def _receiver(spec, ctx, draw):
 
 
 def _draw_call(draw, name, spec, ctx):
+    """Arguments for one call: all valid, one odd (the others valid or omitted), or several
+    odd. Single odd arguments test each check on its own; valid calls must mostly succeed."""
     params, _ = _parameters(name, spec)
-    args, kwargs, valid = [], {}, True
+    plan = draw(st.sampled_from(["valid", "valid", "one odd", "one odd", "several odd"]))
+    target = draw(st.sampled_from(params)) if params and plan == "one odd" else None
+    args, kwargs = [], {}
     for p in params:
         kind = spec.kinds.get(p) or KINDS.get(p)
+        required = p in spec.required or p in spec.keyword
         if p == "result":
-            args.append(draw(kind.valid(ctx)))
-            continue
-        required = p in spec.required
-        mode = draw(st.sampled_from(["valid", "valid", "odd"] if required
-                                    else ["omit", "omit", "valid", "odd"]))  # fmt: skip
+            mode = "valid"
+        elif plan == "several odd":
+            mode = draw(st.sampled_from(["valid", "odd"] if required else ["omit", "valid", "odd"]))
+        elif p == target:
+            mode = "odd"
+        else:
+            mode = draw(st.sampled_from(["valid"] if required else ["omit", "valid"]))
         if mode == "omit":
             continue
         value = draw(kind.valid(ctx) if mode == "valid" else (kind.odd or odd())(ctx))
-        valid &= mode == "valid"
-        if required:
+        if p in spec.required:
             args.append(value)
         else:
             kwargs[p] = value
@@ -613,7 +624,7 @@ def _draw_call(draw, name, spec, ctx):
     receiver = _receiver(spec, ctx, draw)
     if receiver is not None:
         args.insert(0, receiver)
-    return args, kwargs, valid
+    return args, kwargs
 
 
 OUTCOMES: dict[str, dict[str, int]] = {}
@@ -624,7 +635,7 @@ def _first_name(message):
     return m.group(1) if m else None
 
 
-def _check(name, spec, allowed, call, outcome):
+def _check(name, spec, allowed, call, outcome, paths=()):
     counts = OUTCOMES.setdefault(name, {"ok": 0, "error": 0})
     status = outcome[0]
     if status == "crashed":
@@ -640,6 +651,9 @@ def _check(name, spec, allowed, call, outcome):
         counts["error"] += 1
         return
     assert exc in ("ValueError", "TypeError"), f"{name}: {exc}: {msg}\n  call: {call!r}"
+    if any(isinstance(a, str) and a and msg.startswith(a) for a in paths):
+        counts["error"] += 1  # io names the file itself: "<path>: not an rcmdp model file"
+        return
     first = _first_name(msg)
     allowed_here = allowed | {"gamma"} if spec.receiver or "model" in allowed else allowed
     assert first in allowed_here, (
@@ -673,10 +687,10 @@ def test_random_calls(name, worker, tmp_path):
     @given(data=st.data())
     def run(data):
         ctx = data.draw(contexts(str(tmp_path)), label="model")
-        args, kwargs, _ = _draw_call(data.draw, name, spec, ctx)
+        args, kwargs = _draw_call(data.draw, name, spec, ctx)
         call = f"{spec.target}({_describe(args, kwargs)})"
         outcome = worker.call(spec.target, tuple(args), kwargs)
-        _check(name, spec, allowed, call, outcome)
+        _check(name, spec, allowed, call, outcome, [*args, *kwargs.values()])
 
     OUTCOMES.pop(name, None)
     run()

@@ -53,6 +53,12 @@ def _state_mask(x, name: str, n_states: int) -> np.ndarray:
     return mask
 
 
+def _flag(x, name: str) -> bool:
+    if not isinstance(x, (bool, np.bool_)):
+        raise TypeError(f"{name}: expected True or False, got {x!r}")
+    return bool(x)
+
+
 def _potential(model: RCMDP, V, name="V") -> np.ndarray:
     _check_model(model)
     V = float_array(V, name, shape=(model.n_states,))
@@ -111,6 +117,7 @@ def goal_lyapunov(model: RCMDP, goal, gamma: float = 0.999, robust: bool = True)
     set). States that cannot reach the goal get ``V`` close to ``1 / (1 - gamma)``.
     """
     _check_model(model)
+    robust = _flag(robust, "robust")
     mask = _state_mask(goal, "goal", model.n_states)
     if not mask.any():
         raise ValueError("goal: expected at least one goal state")
@@ -149,6 +156,7 @@ def descent_check(
     """
     V = _potential(model, V)
     tol = finite_scalar(tol, "tol")
+    robust, strict = _flag(robust, "robust"), _flag(strict, "strict")
     pi = model._policy(policy)
     if pi.dtype == np.uint32:
         probs = np.zeros((model.n_states, model.n_actions))

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import inspect
 
+from .._validate import check_finite, float_array
 from ..lyapunov import shape
 from ..model import RCMDP
 from ._common import Schedule, TrainResult, Units, check_discounted, check_seed
@@ -69,6 +70,8 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
         if isinstance(shaping, tuple) and len(shaping) != 2:
             raise TypeError("shaping: expected V (S,) or a pair (V, form)")
         V, form = shaping if isinstance(shaping, tuple) else (shaping, "potential")
+        V = float_array(V, "shaping", shape=(model.n_states,))
+        check_finite(V, "shaping")
         target = shape(model, V, form=form)
     hp = dict(hyperparameters)
     hp.setdefault("label", algorithm)

@@ -40,6 +40,14 @@ def schedule(x, name: str) -> Callable[[int], float]:
             raise ValueError(f"{name}: expected a step size >= 0, got {x}")
         return Schedule(float(x))
     if callable(x):
+        # Called once here so that a wrong callable fails now, naming the argument.
+        try:
+            first = x(0)
+        except Exception as exc:
+            raise TypeError(f"{name}: calling it as {name}(0) failed ({exc!r})") from None
+        if isinstance(first, bool) or not isinstance(first, (int, float, np.floating, np.integer)) \
+                or not (math.isfinite(first) and first >= 0):  # fmt: skip
+            raise ValueError(f"{name}: expected {name}(0) to be a step size >= 0, got {first!r}")
         return x
     raise TypeError(f"{name}: expected a float, a Schedule or a callable k -> step, got {x!r}")
 
@@ -216,6 +224,8 @@ class TrainResult:
         if not isinstance(model, RCMDP):
             raise TypeError(f"model: expected an rcmdp.RCMDP, got {type(model).__name__}")
         tol = _nonnegative(tol, "tol")
+        if model.d is None:
+            raise ValueError("model: has no constraint reward d, so no constraint to satisfy")
         return model.robust_return(self.policy, reward="d") >= model.beta - tol
 
 

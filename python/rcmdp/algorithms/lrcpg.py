@@ -13,6 +13,7 @@ multiplier); ``hyperparameters["lyapunov"]`` holds ``V``.
 
 from __future__ import annotations
 
+from .._validate import check_finite, float_array
 from ..lyapunov import goal_lyapunov, stability_constraint
 from ..model import RCMDP
 from ._common import TrainResult
@@ -30,6 +31,9 @@ def lrcpg(
     """
     if (lyapunov is None) == (goal is None):
         raise ValueError("lyapunov: give either a Lyapunov function or a goal set (not both)")
+    if lyapunov is not None:
+        lyapunov = float_array(lyapunov, "lyapunov", shape=(model.n_states,))
+        check_finite(lyapunov, "lyapunov")
     V = goal_lyapunov(model, goal) if lyapunov is None else lyapunov
     stable = stability_constraint(model, V, beta)
     hyperparameters.setdefault("label", "lrcpg")

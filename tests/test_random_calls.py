@@ -231,8 +231,10 @@ KINDS: dict[str, Kind] = {
     "R": Kind(lambda ctx: st.just(np.ones((ctx.S, ctx.A))), arrays_odd(SHAPE_SA)),
     "gamma": Kind(_const(0.0, 0.5, 0.9, 1.0), odd(1.0 + 1e-9, -1e-300, 2)),
     "discount": Kind(_const(0.0, 0.5, 0.9), odd(1.0 + 1e-9, 1.0)),
-    "budget": Kind(lambda ctx: st.one_of(_floats(0.0, 3.0), st.just(np.full((ctx.S, ctx.A), 0.2))),
-                   arrays_odd(SHAPE_SA)),  # fmt: skip
+    "budget": Kind(
+        lambda ctx: st.one_of(_floats(0.0, 3.0), st.just(np.full((ctx.S, ctx.A), 0.2))),
+        arrays_odd(SHAPE_SA),
+    ),  # fmt: skip
     "beta": Kind(lambda ctx: _floats(-10.0, 10.0)),
     "p0": Kind(lambda ctx: _distribution(ctx, ctx.S), arrays_odd(SHAPE_S)),
     "support": Kind(_const("simplex", "nominal"), odd("Simplex", np.array(["simplex"]))),
@@ -240,8 +242,16 @@ KINDS: dict[str, Kind] = {
     "shaping_d": Kind(lambda ctx: st.one_of(st.none(), _vector(ctx).map(lambda v: (v, 0.9)))),
     "counts": Kind(_counts, arrays_odd(SHAPE_SAS)),
     "delta": Kind(lambda ctx: _floats(1e-6, 0.999), odd(1.0)),
-    "changes": Kind(lambda ctx: st.fixed_dictionaries({}, optional={
-        "budget": _floats(0.0, 1.0), "beta": _floats(-1.0, 1.0), "gamma": _floats(0.0, 0.99)})),
+    "changes": Kind(
+        lambda ctx: st.fixed_dictionaries(
+            {},
+            optional={
+                "budget": _floats(0.0, 1.0),
+                "beta": _floats(-1.0, 1.0),
+                "gamma": _floats(0.0, 0.99),
+            },
+        )
+    ),
     # operator and solver arguments
     "v": Kind(_vector, arrays_odd(SHAPE_S)),
     "start": Kind(_vector, arrays_odd(SHAPE_S)),
@@ -255,41 +265,77 @@ KINDS: dict[str, Kind] = {
     "max_iter": Kind(lambda ctx: st.one_of(st.none(), st.integers(1, 200)), odd(2**63, 3.0)),
     "threads": Kind(_const(None, 1, 2), odd(1025, 2**64, 2.0)),
     "n": Kind(_const(1, 2), odd(1025, 2**64, 2.0)),
-    "policy": Kind(_policy, lambda ctx: st.sampled_from(
-        GENERIC_ODD + _odd_arrays((ctx.S, ctx.A)) + [np.full(ctx.S, ctx.A), np.full(ctx.S, -1),
-                                                    np.zeros(ctx.S), np.zeros(ctx.S, np.uint64) + 2**63])),  # fmt: skip
+    "policy": Kind(
+        _policy,
+        lambda ctx: st.sampled_from(
+            GENERIC_ODD
+            + _odd_arrays((ctx.S, ctx.A))
+            + [
+                np.full(ctx.S, ctx.A),
+                np.full(ctx.S, -1),
+                np.zeros(ctx.S),
+                np.zeros(ctx.S, np.uint64) + 2**63,
+            ]
+        ),
+    ),  # fmt: skip
     "horizon": Kind(_const(0, 1, 3), odd(10**12, 2**62, 2**64, 2.0)),
     "terminal": Kind(lambda ctx: st.one_of(st.none(), _mask(ctx)), arrays_odd(SHAPE_S)),
-    "path": Kind(lambda ctx: st.just(os.path.join(ctx.tmp, "model.npz")),
-                 odd("/", "/nonexistent/dir/m.npz", os.devnull)),  # fmt: skip
+    "path": Kind(
+        lambda ctx: st.just(os.path.join(ctx.tmp, "model.npz")),
+        odd("/", "/nonexistent/dir/m.npz", os.devnull),
+    ),  # fmt: skip
     # oracle
     "pbar": Kind(lambda ctx: _distribution(ctx, 3), arrays_odd(lambda ctx: (3,))),
-    "z": Kind(lambda ctx: st.lists(_floats(-5, 5), min_size=3, max_size=3).map(np.array),
-              arrays_odd(lambda ctx: (3,))),  # fmt: skip
+    "z": Kind(
+        lambda ctx: st.lists(_floats(-5, 5), min_size=3, max_size=3).map(np.array),
+        arrays_odd(lambda ctx: (3,)),
+    ),  # fmt: skip
     # lyapunov
     "form": Kind(_const("potential", "paper"), odd("Paper")),
-    "goal": Kind(_goal, lambda ctx: st.sampled_from(
-        GENERIC_ODD + [np.array([ctx.S]), np.array([-ctx.S - 1]), np.zeros(ctx.S, bool),
-                       np.ones((ctx.S, 2), bool), np.array([0.5])])),  # fmt: skip
+    "goal": Kind(
+        _goal,
+        lambda ctx: st.sampled_from(
+            GENERIC_ODD
+            + [
+                np.array([ctx.S]),
+                np.array([-ctx.S - 1]),
+                np.zeros(ctx.S, bool),
+                np.ones((ctx.S, 2), bool),
+                np.array([0.5]),
+            ]
+        ),
+    ),  # fmt: skip
     "robust": Kind(_const(True, False)),
     "strict": Kind(_const(True, False)),
-    "exclude": Kind(lambda ctx: st.one_of(st.none(), _mask(ctx)), lambda ctx: st.sampled_from(
-        GENERIC_ODD + [np.array([ctx.S]), np.array([0.5]), np.ones(ctx.S + 1, bool)])),  # fmt: skip
+    "exclude": Kind(
+        lambda ctx: st.one_of(st.none(), _mask(ctx)),
+        lambda ctx: st.sampled_from(
+            GENERIC_ODD + [np.array([ctx.S]), np.array([0.5]), np.ones(ctx.S + 1, bool)]
+        ),
+    ),  # fmt: skip
     # sampler
     "kernel": Kind(lambda ctx: st.sampled_from([None, ctx.model.P]), arrays_odd(SHAPE_SAS)),
     "n_episodes": Kind(_const(0, 1, 3), odd(10**12, 2**62, 2**64)),
     "seed": Kind(lambda ctx: st.integers(0, 2**63 - 1), odd(2**64, -1, 1.5)),
-    "states": Kind(lambda ctx: _int_array(ctx, ctx.S), lambda ctx: st.sampled_from(
-        GENERIC_ODD + [np.array([ctx.S]), np.array([0.0]), np.array(0), np.array([2**40])])),
-    "actions": Kind(lambda ctx: _int_array(ctx, ctx.A), lambda ctx: st.sampled_from(
-        GENERIC_ODD + [np.array([ctx.A]), np.array([0.0]), np.array([-1])])),
+    "states": Kind(
+        lambda ctx: _int_array(ctx, ctx.S),
+        lambda ctx: st.sampled_from(
+            GENERIC_ODD + [np.array([ctx.S]), np.array([0.0]), np.array(0), np.array([2**40])]
+        ),
+    ),
+    "actions": Kind(
+        lambda ctx: _int_array(ctx, ctx.A),
+        lambda ctx: st.sampled_from(
+            GENERIC_ODD + [np.array([ctx.A]), np.array([0.0]), np.array([-1])]
+        ),
+    ),
     # training
     "algorithm": Kind(_const(*algorithms.ALGORITHMS), odd("PG", "sgd", ["pg"])),
     "iterations": Kind(_const(1, 2), odd(1.5, 2**64 + 0.5)),
-    "shaping": Kind(lambda ctx: st.one_of(st.none(), _vector(ctx),
-                                          _vector(ctx).map(lambda v: (v, "paper"))),
-                    lambda ctx: st.sampled_from(GENERIC_ODD + [(np.zeros(ctx.S),),
-                                                               (np.zeros(ctx.S), "x")])),  # fmt: skip
+    "shaping": Kind(
+        lambda ctx: st.one_of(st.none(), _vector(ctx), _vector(ctx).map(lambda v: (v, "paper"))),
+        lambda ctx: st.sampled_from(GENERIC_ODD + [(np.zeros(ctx.S),), (np.zeros(ctx.S), "x")]),
+    ),  # fmt: skip
     "episodes": Kind(_const(1, 3), odd(10**12, 2**62)),
     "walkers": Kind(_const(1, 3), odd(10**12, 2**62)),
     "zeta_theta": Kind(lambda ctx: _schedule()),
@@ -305,8 +351,9 @@ KINDS: dict[str, Kind] = {
     "reward_to_go": Kind(_const(True, False)),
     "baseline": Kind(_const(True, False)),
     "kernel_every": Kind(_const(1, 2), odd(10**12)),
-    "theta0": Kind(lambda ctx: st.one_of(st.none(), st.just(np.zeros((ctx.S, ctx.A)))),
-                   arrays_odd(SHAPE_SA)),  # fmt: skip
+    "theta0": Kind(
+        lambda ctx: st.one_of(st.none(), st.just(np.zeros((ctx.S, ctx.A)))), arrays_odd(SHAPE_SA)
+    ),  # fmt: skip
     "record_every": Kind(_const(1, 2), odd(10**15)),
     "callback": Kind(_const(None, stop_at_once, never_stop)),
     "progress": Kind(_const(None, False)),
@@ -345,6 +392,8 @@ class Spec:
 
 
 MODEL_NAMES = tuple(inspect.signature(rcmdp.RCMDP).parameters)
+
+
 def _method(cls_name, name, required=(), **kw):
     return Spec(f"{cls_name}#{name}", required, receiver="model" if cls_name == "RCMDP"
                 else "sampler", **kw)  # fmt: skip
@@ -370,12 +419,18 @@ def _train(alg):
 
 REGISTRY: dict[str, Spec] = {
     "RCMDP": Spec("RCMDP", ("P", "r", "gamma", "budget"), names=("shaping_r", "shaping_d")),
-    "RCMDP.from_counts": Spec("RCMDP.from_counts", ("counts", "r", "gamma", "delta"),
-                              names=MODEL_NAMES),  # fmt: skip
-    "RCMDP.from_mdptoolbox": Spec("RCMDP.from_mdptoolbox", ("P", "R", "discount"),
-                                  optional=("budget",), names=MODEL_NAMES),  # fmt: skip
-    "RCMDP.load": Spec("RCMDP.load", ("path",), also=(OSError,),
-                       kinds={"path": Kind(lambda ctx: st.just(_saved(ctx)), KINDS["path"].odd)}),
+    "RCMDP.from_counts": Spec(
+        "RCMDP.from_counts", ("counts", "r", "gamma", "delta"), names=MODEL_NAMES
+    ),  # fmt: skip
+    "RCMDP.from_mdptoolbox": Spec(
+        "RCMDP.from_mdptoolbox", ("P", "R", "discount"), optional=("budget",), names=MODEL_NAMES
+    ),  # fmt: skip
+    "RCMDP.load": Spec(
+        "RCMDP.load",
+        ("path",),
+        also=(OSError,),
+        kinds={"path": Kind(lambda ctx: st.just(_saved(ctx)), KINDS["path"].odd)},
+    ),
     "RCMDP.save": _method("RCMDP", "save", ("path",), also=(OSError,)),
     "RCMDP.replace": _method("RCMDP", "replace", optional=(), names=MODEL_NAMES + ("replace",)),
     "RCMDP.with_budget": _method("RCMDP", "with_budget", ("budget",)),
@@ -384,38 +439,65 @@ REGISTRY: dict[str, Spec] = {
     "RCMDP.bellman": _method("RCMDP", "bellman", ("v",)),
     "RCMDP.worst_case": _method("RCMDP", "worst_case", ("v",)),
     "RCMDP.solve": _method("RCMDP", "solve", kinds={"terminal": KINDS["terminal_value"]}),
-    "RCMDP.policy_gradient": _method("RCMDP", "policy_gradient", ("policy",),
-                                     kinds={"policy": Kind(_randomized_policy,
-                                                           KINDS["policy"].odd)}),  # fmt: skip
-    "RCMDP.evaluate": _method("RCMDP", "evaluate", ("policy",),
-                              also=(RuntimeError,)),  # documented: max_iter reached  # fmt: skip
-    "RCMDP.robust_return": _method("RCMDP", "robust_return", ("policy",),
-                                   optional=("lam", "reward", "tol", "max_iter", "threads"),
-                                   also=(RuntimeError,)),  # fmt: skip
+    "RCMDP.policy_gradient": _method(
+        "RCMDP",
+        "policy_gradient",
+        ("policy",),
+        kinds={"policy": Kind(_randomized_policy, KINDS["policy"].odd)},
+    ),  # fmt: skip
+    "RCMDP.evaluate": _method(
+        "RCMDP", "evaluate", ("policy",), also=(RuntimeError,)
+    ),  # documented: max_iter reached  # fmt: skip
+    "RCMDP.robust_return": _method(
+        "RCMDP",
+        "robust_return",
+        ("policy",),
+        optional=("lam", "reward", "tol", "max_iter", "threads"),
+        also=(RuntimeError,),
+    ),  # fmt: skip
     "Solution": _dataclass("Solution", rcmdp.Solution),
     "FiniteHorizonSolution": _dataclass("FiniteHorizonSolution", rcmdp.FiniteHorizonSolution),
     "PolicyGradient": _dataclass("PolicyGradient", rcmdp.PolicyGradient),
     "TrainResult": _dataclass("TrainResult", rcmdp.TrainResult),
-    "TrainResult.satisfied": Spec("TrainResult.satisfied", ("result", "model"), optional=("tol",),
-                                  kinds={"result": Kind(lambda ctx: st.just(_train_result(ctx))),
-                                         "tol": Kind(_const(0.0, 0.1))}),  # fmt: skip
+    "TrainResult.satisfied": Spec(
+        "TrainResult.satisfied",
+        ("result", "model"),
+        optional=("tol",),
+        kinds={
+            "result": Kind(lambda ctx: st.just(_train_result(ctx))),
+            "tol": Kind(_const(0.0, 0.1)),
+        },
+    ),  # fmt: skip
     "hoeffding_budget": Spec("hoeffding_budget", ("counts", "delta")),
-    "worst_case_l1": Spec("worst_case_l1", ("pbar", "z", "budget"),
-                          kinds={"support": Kind(_const(None, np.ones(3, bool)), odd(
-                              np.ones(2, bool), [True] * 3, np.array([True, True, False])))}),
+    "worst_case_l1": Spec(
+        "worst_case_l1",
+        ("pbar", "z", "budget"),
+        kinds={
+            "support": Kind(
+                _const(None, np.ones(3, bool)),
+                odd(np.ones(2, bool), [True] * 3, np.array([True, True, False])),
+            )
+        },
+    ),
     "set_num_threads": Spec("set_num_threads", ("n",), names=("threads",)),
     "get_num_threads": Spec("get_num_threads"),
     "lyapunov.shape": Spec("lyapunov.shape", ("model", "V")),
     "lyapunov.stability_constraint": Spec("lyapunov.stability_constraint", ("model", "V")),
-    "lyapunov.goal_lyapunov": Spec("lyapunov.goal_lyapunov", ("model", "goal"),
-                                   kinds={"gamma": Kind(_const(0.0, 0.5, 0.99),
-                                                        odd(1.0, 1.0 + 1e-9))}),  # fmt: skip
-    "lyapunov.descent_check": Spec("lyapunov.descent_check", ("model", "V", "policy"),
-                                   kinds={"tol": Kind(_const(0.0, 1e-9))}),  # fmt: skip
+    "lyapunov.goal_lyapunov": Spec(
+        "lyapunov.goal_lyapunov",
+        ("model", "goal"),
+        kinds={"gamma": Kind(_const(0.0, 0.5, 0.99), odd(1.0, 1.0 + 1e-9))},
+    ),  # fmt: skip
+    "lyapunov.descent_check": Spec(
+        "lyapunov.descent_check", ("model", "V", "policy"), kinds={"tol": Kind(_const(0.0, 1e-9))}
+    ),  # fmt: skip
     "lyapunov.DescentReport": _dataclass("lyapunov.DescentReport", rcmdp.lyapunov.DescentReport),
     "Sampler": Spec("Sampler", ("model",), optional=("kernel",)),
-    "Sampler.episodes": _method("Sampler", "episodes", ("policy", "horizon", "n_episodes", "seed"),
-                                ),  # fmt: skip
+    "Sampler.episodes": _method(
+        "Sampler",
+        "episodes",
+        ("policy", "horizon", "n_episodes", "seed"),
+    ),  # fmt: skip
     "Sampler.step": _method("Sampler", "step", ("states", "actions", "seed")),
     "Sampler.transitions": _method("Sampler", "transitions", ("states", "actions", "seed")),
     **{f"train[{alg}]": _train(alg) for alg in algorithms.ALGORITHMS},
@@ -500,7 +582,9 @@ def _resolve(target):
 
 def test_every_public_callable_is_registered():
     missing = sorted(set(public_callables()) - set(REGISTRY))
-    assert not missing, f"public callables without a random-call strategy (add to REGISTRY): {missing}"
+    assert not missing, (
+        f"public callables without a random-call strategy (add to REGISTRY): {missing}"
+    )
     stale = sorted(set(REGISTRY) - set(public_callables()))
     assert not stale, f"REGISTRY entries for names that are no longer public: {stale}"
 

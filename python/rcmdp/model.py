@@ -360,10 +360,10 @@ class RCMDP:
             )
 
     def _solve_horizon(self, lam, horizon, terminal, threads) -> FiniteHorizonSolution:
-        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or not (
-            0 <= horizon < 2**63
-        ):
-            raise ValueError(f"horizon: expected an integer in [0, 2**63), got {horizon!r}")
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 0:
+            raise ValueError(f"horizon: expected an integer >= 0, got {horizon!r}")
+        if horizon >= 2**63:
+            raise ValueError(f"horizon: expected an integer < 2**63, got {horizon}")
         w_r, w_d = self._weights(lam)
         if terminal is not None:
             terminal = float_array(terminal, "terminal", shape=(self.n_states,))

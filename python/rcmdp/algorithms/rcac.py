@@ -97,9 +97,21 @@ def rcac(
     walkers = check_count(walkers, "walkers")
     kernel_every = check_count(kernel_every, "kernel_every")
     horizon = default_horizon(model.gamma) if horizon is None else check_count(horizon, "horizon")
-    check_options(model, lam0=lam0, lam_max=lam_max, normalize=normalize, constrained=constrained,
-                  robust=robust, theta0=theta0, terminal=terminal, record_every=record_every,
-                  callback=callback, progress=progress, report_on=report_on, label=label)
+    check_options(
+        model,
+        lam0=lam0,
+        lam_max=lam_max,
+        normalize=normalize,
+        constrained=constrained,
+        robust=robust,
+        theta0=theta0,
+        terminal=terminal,
+        record_every=record_every,
+        callback=callback,
+        progress=progress,
+        report_on=report_on,
+        label=label,
+    )
     if constrained and model.d is None:
         raise ValueError("constrained: the model has no constraint reward d")
     zeta_w, zeta_theta = schedule(zeta_w, "zeta_w"), schedule(zeta_theta, "zeta_theta")

@@ -801,3 +801,119 @@ def test_worker_reports_a_crash(worker):
     outcome = worker.call("abort", (), {})
     assert outcome[0] == "crashed" and outcome[1] != 0, outcome
     assert worker.call("get_num_threads", (), {})[0] == "ok"
+
+
+# ---------------------------------------------------------------------------------------------
+# The bad-input rows these random calls found (docs/RELIABILITY.md), one parametrised test per
+# row, each case run in the child process (two of them aborted the process before the fix).
+# ---------------------------------------------------------------------------------------------
+
+
+def _cmdp(gamma=0.9, S=2, A=2):
+    P = np.full((S, A, S), 1.0 / S)
+    return rcmdp.RCMDP(P, np.eye(S, A), gamma, 0.1, d=-np.eye(S, A), beta=-5.0)
+
+
+M, PI = _cmdp(), np.full((2, 2), 0.5)
+TE, VE = "TypeError", "ValueError"
+
+
+def _expect_in_child(worker, target, args, kwargs, exc, name):
+    outcome = worker.call(target, tuple(args), kwargs)
+    assert outcome[0] == "raised", outcome
+    assert outcome[1] == exc, outcome
+    assert _first_name(outcome[2]) == name, outcome
+
+
+def _train_case(alg, exc, name, model=None, **kw):
+    extra = {"lyapunov": np.array([1.0, 0.0])} if alg == "lrcpg" and "goal" not in kw else {}
+    kwargs = dict(iterations=1, seed=0, **extra)
+    kwargs.update(kw)
+    return (f"train[{alg}]", (model or M, alg), kwargs, exc, name)
+
+
+TRAINING_CASES = {
+    **{
+        f"gamma_one_{alg}": _train_case(alg, VE, "gamma", _cmdp(1.0))
+        for alg in algorithms.ALGORITHMS
+    },
+    "seed_negative": _train_case("cpg", VE, "seed", seed=-1),
+    "seed_float": _train_case("rcpg", TE, "seed", seed=1.5),
+    "iterations_huge": _train_case("cpg", VE, "iterations", iterations=2**64),
+    "episodes_zero": _train_case("rcpg", VE, "episodes", episodes=0),
+    "horizon_float": _train_case("rcac", VE, "horizon", horizon=2.0),
+    "record_every_str": _train_case("pg", VE, "record_every", record_every="a"),
+    "lam0_nan": _train_case("cpg", VE, "lam0", lam0=NAN),
+    "lam0_negative_rcac": _train_case("rcac", VE, "lam0", lam0=-1.0),  # was ZeroDivisionError
+    "lam0_str": _train_case("rcpg", TE, "lam0", lam0="x"),
+    "lam_max_negative": _train_case("rcpg", VE, "lam_max", lam_max=-1.0),
+    "lam_kp_inf": _train_case("rcpg", VE, "lam_kp", lam_kp=INF),
+    "normalize_str": _train_case("cpg", TE, "normalize", normalize="no"),
+    "robust_array": _train_case("rcac", TE, "robust", robust=np.array([True])),
+    "callback_int": _train_case("pg", TE, "callback", callback=3),
+    "zeta_theta_negative": _train_case("rcpg", VE, "zeta_theta", zeta_theta=-0.1),
+    "zeta_lam_class": _train_case("rcpg", TE, "zeta_lam", zeta_lam=object),
+    "theta0_nan": _train_case("rcac", VE, "theta0", theta0=np.full((2, 2), NAN)),
+    "theta0_str": _train_case("rcpg", TE, "theta0", theta0="ab"),
+    "terminal_float": _train_case("rcac", VE, "terminal", terminal=np.zeros(2)),
+    "report_on_int": _train_case("cpg", TE, "report_on", report_on=3),
+    "report_on_other_shape": _train_case("cpg", VE, "report_on", report_on=_cmdp(S=3)),
+    "worst_case_array": _train_case("rcpg", VE, "worst_case", worst_case=np.array(["r"])),
+    "fixed_option": _train_case("pg", TE, "constrained", constrained=True),
+    "unknown_option": _train_case("rcac", TE, "lam_kp", lam_kp=0.5),
+    "shaping_one_tuple": _train_case("cpg", TE, "shaping", shaping=(np.zeros(2),)),
+    "shaping_scalar": _train_case("rcpg", VE, "shaping", shaping=True),
+    "lyapunov_shape": _train_case("lrcpg", VE, "lyapunov", lyapunov=np.zeros(3)),
+    "goal_out_of_range": _train_case("lrcpg", VE, "goal", goal=[5]),
+    "goal_float": _train_case("lrcpg", TE, "goal", goal=[0.5]),
+    "walkers_too_many": _train_case("rcac", VE, "walkers", walkers=10**15),
+}
+
+LYAPUNOV_SAMPLER_FILE_CASES = {
+    "shape_model_none": ("lyapunov.shape", (None, np.zeros(2)), {}, TE, "model"),
+    "goal_lyapunov_2d_mask": ("lyapunov.goal_lyapunov", (M, np.ones((2, 2), bool)), {}, VE, "goal"),
+    "goal_lyapunov_robust_array": (
+        "lyapunov.goal_lyapunov",
+        (M, [0]),
+        {"robust": np.array([])},
+        TE,
+        "robust",
+    ),  # fmt: skip
+    "descent_exclude_out_of_range": (
+        "lyapunov.descent_check",
+        (M, [0.0, 1.0], [0, 1]),
+        {"exclude": [5]},
+        VE,
+        "exclude",
+    ),  # fmt: skip
+    "descent_tol_nan": ("lyapunov.descent_check", (M, [0.0, 1.0], [0, 1]), {"tol": NAN}, VE, "tol"),
+    "sampler_model_none": ("Sampler", (None,), {}, TE, "model"),
+    "sampler_kernel_str": ("Sampler", (M, "x"), {}, TE, "kernel"),
+    "episodes_too_many": ("Sampler#episodes", (M, PI, 1, 10**12, 0), {}, VE, "n_episodes"),
+    "episodes_horizon_2_64": ("Sampler#episodes", (M, PI, 2**64, 1, 0), {}, VE, "horizon"),
+    "solve_horizon_too_long": ("RCMDP#solve", (M,), {"horizon": 10**12}, VE, "horizon"),
+    "solve_horizon_2_64": ("RCMDP#solve", (M,), {"horizon": 2**64}, VE, "horizon"),
+    "save_path_none": ("RCMDP#save", (M, None), {}, TE, "path"),
+    "load_path_none": ("RCMDP.load", (None,), {}, TE, "path"),
+    "satisfied_model_none": ("TrainResult.satisfied", (None, None), {}, TE, "model"),
+    "satisfied_without_d": (
+        "TrainResult.satisfied",
+        (None, rcmdp.RCMDP(np.full((2, 2, 2), 0.5), np.eye(2), 0.9, 0.1)),
+        {},
+        VE,
+        "model",
+    ),  # fmt: skip
+}
+
+
+@pytest.mark.parametrize("case", sorted(TRAINING_CASES))
+def test_bad_training_arguments(case, worker):
+    _expect_in_child(worker, *TRAINING_CASES[case])
+
+
+@pytest.mark.parametrize("case", sorted(LYAPUNOV_SAMPLER_FILE_CASES))
+def test_bad_lyapunov_sampler_and_file_arguments(case, worker):
+    target, args, kwargs, exc, name = LYAPUNOV_SAMPLER_FILE_CASES[case]
+    if target == "TrainResult.satisfied":
+        args = (rcmdp.TrainResult("cpg", PI, np.zeros((2, 2)), 0.0, {}, {}), *args[1:])
+    _expect_in_child(worker, target, args, kwargs, exc, name)

@@ -189,7 +189,9 @@ pub fn sample_episodes(
     let pi_cum: Vec<f64> = policy.chunks_exact(a_n).flat_map(cumulative).collect();
     let p0_cum = cumulative(p0);
     let t_n = horizon;
-    let steps = n_episodes.checked_mul(t_n);
+    // At least one slot per episode, so that the zipped chunks below are never empty (with
+    // horizon 0 they are trimmed back afterwards).
+    let steps = n_episodes.checked_mul(t_n.max(1));
     let cells = t_n.checked_add(1).and_then(|t| t.checked_mul(n_episodes));
     let mut out = Episodes {
         n_episodes,

@@ -1,0 +1,526 @@
+//! Tests written to kill the mutants that cargo-mutants left alive in the oracle, the sampler
+//! and value iteration (docs/RELIABILITY.md, "Mutation testing"). Every expected value is a
+//! hand computation or a closed form, never the function under test.
+use rcmdp_core::oracle::{moved_mass, take_from_top, worst_case_l1};
+use rcmdp_core::sample::{sample_episodes, sample_steps, Rng, RowSampler};
+use rcmdp_core::{
+    solve, Budget, Error, Exec, Kernel, Method, Model, Options, Reward, Support, Weights,
+};
+
+fn assert_close(got: &[f64], want: &[f64]) {
+    assert_eq!(got.len(), want.len());
+    for (g, w) in got.iter().zip(want) {
+        assert!((g - w).abs() < 1e-15, "{got:?} != {want:?}");
+    }
+}
+
+fn arg_of(e: Error) -> &'static str {
+    match e {
+        Error::InvalidArgument { arg, .. } => arg,
+        Error::Interrupted => "interrupted",
+    }
+}
+
+#[test]
+fn moved_mass_is_half_the_budget_capped_by_what_the_destination_lacks() {
+    assert_eq!(moved_mass(0.4, 0.1), 0.2);
+    assert_eq!(moved_mass(2.0, 0.75), 0.25);
+    assert_eq!(moved_mass(0.4, 1.0), 0.0);
+    // pbar_dest slightly above 1 by rounding: never a negative move
+    assert_eq!(moved_mass(0.4, 1.0 + 1e-15), 0.0);
+}
+
+#[test]
+fn take_from_top_takes_greedily_and_stops_when_done() {
+    let mut calls = vec![];
+    // order: state 2 (0.3), the destination 1 (0.4, skipped), an empty state 3, then 0 (0.6)
+    let order = vec![(2, 0.3), (1, 0.4), (3, 0.0), (0, 0.6), (4, 0.5)];
+    take_from_top(0.5, 1, order.into_iter(), |j, m| calls.push((j, m)));
+    assert_eq!(calls.len(), 2);
+    assert_eq!(calls[0], (2, 0.3));
+    assert_eq!(calls[1].0, 0);
+    assert!((calls[1].1 - 0.2).abs() < 1e-15);
+    // nothing to move: no call at all
+    let mut none = 0;
+    take_from_top(0.0, 0, vec![(1, 0.5)].into_iter(), |_, _| none += 1);
+    assert_eq!(none, 0);
+}
+
+#[test]
+fn oracle_hand_cases_ties_and_masks() {
+    // pbar (0.5, 0.5, 0), z (1, 0, 0): the cheapest state is 1 (tie with 2, lower index first)
+    let (p, v) = worst_case_l1(&[0.5, 0.5, 0.0], &[1.0, 0.0, 0.0], 0.4, None).unwrap();
+    assert_close(&p, &[0.3, 0.7, 0.0]);
+    assert!((v - 0.3).abs() < 1e-15);
+    // state 1 is the cheapest but outside the mask: the cheapest allowed is 2
+    let (p, _) = worst_case_l1(
+        &[0.5, 0.0, 0.5],
+        &[1.0, -1.0, 0.0],
+        0.4,
+        Some(&[true, false, true]),
+    )
+    .unwrap(); // fmt
+    assert_close(&p, &[0.3, 0.0, 0.7]);
+    // budget above 2: everything moves to the cheapest state
+    let (p, v) = worst_case_l1(&[0.2, 0.3, 0.5], &[3.0, 1.0, 2.0], 5.0, None).unwrap();
+    assert_close(&p, &[0.0, 1.0, 0.0]);
+    assert!((v - 1.0).abs() < 1e-15);
+    // mass comes from the largest z first: (z = 3, then z = 2)
+    let (p, _) = worst_case_l1(&[0.2, 0.3, 0.5], &[3.0, 1.0, 2.0], 0.6, None).unwrap();
+    assert!((p[0] - 0.0).abs() < 1e-15 && (p[1] - 0.6).abs() < 1e-15);
+    assert!((p[2] - 0.4).abs() < 1e-15);
+}
+
+#[test]
+fn oracle_errors_name_the_argument() {
+    let e = |r: rcmdp_core::Result<(Vec<f64>, f64)>| arg_of(r.unwrap_err());
+    assert_eq!(e(worst_case_l1(&[], &[], 0.1, None)), "pbar");
+    assert_eq!(e(worst_case_l1(&[1.0], &[0.0, 1.0], 0.1, None)), "z");
+    assert_eq!(e(worst_case_l1(&[1.0], &[f64::NAN], 0.1, None)), "z");
+    assert_eq!(e(worst_case_l1(&[1.0], &[0.0], -1e-300, None)), "budget");
+    assert_eq!(
+        e(worst_case_l1(&[1.0], &[0.0], f64::INFINITY, None)),
+        "budget"
+    );
+    assert_eq!(
+        e(worst_case_l1(&[0.5, 0.5], &[0.0, 1.0], 0.1, Some(&[true]))),
+        "support"
+    );
+    assert_eq!(
+        e(worst_case_l1(
+            &[0.5, 0.5],
+            &[0.0, 1.0],
+            0.1,
+            Some(&[true, false])
+        )),
+        "support"
+    );
+    assert_eq!(
+        e(worst_case_l1(&[0.5, 0.6], &[0.0, 1.0], 0.1, None)),
+        "pbar"
+    );
+    // a mask that excludes only zero-mass states is fine
+    assert!(worst_case_l1(&[1.0, 0.0], &[1.0, 0.0], 0.1, Some(&[true, false])).is_ok());
+}
+
+#[test]
+fn rng_is_uniform_and_streams_differ() {
+    let mut a = Rng::new(7, 0);
+    let mut b = Rng::new(7, 1);
+    let mut c = Rng::new(8, 0);
+    let (mut sum, mut sq, n) = (0.0, 0.0, 200_000);
+    let mut bins = [0usize; 16];
+    for _ in 0..n {
+        let u = a.uniform();
+        assert!((0.0..1.0).contains(&u));
+        sum += u;
+        sq += u * u;
+        bins[(u * 16.0) as usize] += 1;
+    }
+    let mean = sum / n as f64;
+    assert!((mean - 0.5).abs() < 0.005, "mean {mean}");
+    assert!((sq / n as f64 - 1.0 / 3.0).abs() < 0.005);
+    // chi-square, 15 degrees of freedom: 99.9% quantile 37.7
+    let e = n as f64 / 16.0;
+    let chi: f64 = bins.iter().map(|&k| (k as f64 - e).powi(2) / e).sum();
+    assert!(chi < 37.7, "chi-square {chi}");
+    let xs: Vec<u64> = (0..4).map(|_| Rng::new(7, 0).next_u64()).collect();
+    assert!(
+        xs.iter().all(|&x| x == xs[0]),
+        "same seed, same stream: same output"
+    );
+    let first = Rng::new(7, 0).next_u64();
+    assert_ne!(first, b.next_u64());
+    assert_ne!(first, c.next_u64());
+    // consecutive outputs differ and use the high bits too
+    let mut r = Rng::new(1, 2);
+    let ys: Vec<u64> = (0..64).map(|_| r.next_u64()).collect();
+    assert!(ys.windows(2).all(|w| w[0] != w[1]));
+    assert!(ys.iter().any(|&y| y >> 63 == 1) && ys.iter().any(|&y| y >> 63 == 0));
+    // successive pairs are not correlated (lag-1 correlation of uniforms)
+    let mut r = Rng::new(3, 4);
+    let us: Vec<f64> = (0..100_000).map(|_| r.uniform()).collect();
+    let m = us.iter().sum::<f64>() / us.len() as f64;
+    let cov: f64 = us.windows(2).map(|w| (w[0] - m) * (w[1] - m)).sum::<f64>() / us.len() as f64;
+    assert!(
+        (cov / (1.0 / 12.0)).abs() < 0.02,
+        "lag-1 correlation {}",
+        cov * 12.0
+    );
+}
+
+/// A 3-state, 2-action model whose nominal rows are known.
+fn chain() -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    #[rustfmt::skip]
+    let p = vec![
+        0.2, 0.0, 0.8,   1.0, 0.0, 0.0,
+        0.0, 0.5, 0.5,   0.0, 0.0, 1.0,
+        0.0, 0.0, 1.0,   0.25, 0.75, 0.0,
+    ];
+    let r = vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+    let d = vec![-1.0, -2.0, -3.0, -4.0, -5.0, -6.0];
+    (p, r, d)
+}
+
+fn model<'a>(p: &'a [f64], r: &'a [f64], d: Option<&'a [f64]>, gamma: f64) -> Model<'a> {
+    Model::new(
+        3,
+        2,
+        Kernel::Dense(p),
+        Reward::StateAction(r),
+        d.map(Reward::StateAction),
+        Budget::Uniform(0.0),
+        gamma,
+        Support::Simplex,
+    )
+    .unwrap() // fmt
+}
+
+#[test]
+fn row_sampler_inverts_the_cumulative_sums() {
+    let (p, r, _) = chain();
+    let m = model(&p, &r, None, 0.9);
+    let k = RowSampler::from_model(&m);
+    assert_eq!(k.n_rows(), 6);
+    // row 0: states 0 (0.2) and 2 (0.8): zeros are skipped
+    assert_eq!(k.sample(0, 0.0), 0);
+    assert_eq!(k.sample(0, 0.1999), 0);
+    assert_eq!(k.sample(0, 0.2), 2);
+    assert_eq!(k.sample(0, 0.999_999), 2);
+    // row 5: states 0 (0.25) and 1 (0.75)
+    assert_eq!(k.sample(5, 0.24), 0);
+    assert_eq!(k.sample(5, 0.26), 1);
+    assert_eq!(k.sample(1, 0.7), 0);
+    assert_eq!(k.sample(3, 0.0), 2);
+}
+
+#[test]
+fn episodes_follow_the_kernel_policy_and_terminal_states() {
+    let (p, r, d) = chain();
+    let m = model(&p, &r, Some(&d), 0.9);
+    let k = RowSampler::from_model(&m);
+    let exec = Exec::default();
+    // deterministic policy: action 1 everywhere (as probabilities)
+    let pi = [0.0, 1.0, 0.0, 1.0, 0.0, 1.0];
+    let p0 = [0.0, 1.0, 0.0];
+    let e = sample_episodes(&m, &k, &pi, &p0, 4, 3, None, 11, &exec).unwrap();
+    assert_eq!((e.n_episodes, e.horizon), (3, 4));
+    assert_eq!(e.states.len(), 15);
+    assert_eq!(e.actions.len(), 12);
+    for ep in 0..3 {
+        let st = &e.states[ep * 5..ep * 5 + 5];
+        // 1 -a1-> 2 -a1-> {0 w.p. 1/4, 1 w.p. 3/4} ...
+        assert_eq!(st[0], 1);
+        assert_eq!(st[1], 2);
+        assert!(st[2] == 0 || st[2] == 1);
+        assert_eq!(e.lengths[ep], 4);
+        for t in 0..4 {
+            let s = st[t] as usize;
+            assert_eq!(e.actions[ep * 4 + t], 1);
+            assert_eq!(e.rewards[ep * 4 + t], r[s * 2 + 1]);
+            assert_eq!(e.constraint[ep * 4 + t], d[s * 2 + 1]);
+            assert!(p[(s * 2 + 1) * 3 + st[t + 1] as usize] > 0.0);
+        }
+    }
+    // state 2 terminal: every episode stops after one step, padded with state 2
+    let term = [false, false, true];
+    let e = sample_episodes(&m, &k, &pi, &p0, 4, 2, Some(&term), 11, &exec).unwrap();
+    assert_eq!(e.lengths, vec![1, 1]);
+    assert_eq!(&e.states[..5], &[1, 2, 2, 2, 2]);
+    assert_eq!(&e.rewards[..4], &[r[3], 0.0, 0.0, 0.0]);
+    assert_eq!(&e.actions[..4], &[1, 0, 0, 0]);
+    // a terminal start state: length 0, all padding
+    let e = sample_episodes(&m, &k, &pi, &[0.0, 0.0, 1.0], 3, 1, Some(&term), 1, &exec).unwrap();
+    assert_eq!(e.lengths, vec![0]);
+    assert_eq!(e.states, vec![2, 2, 2, 2]);
+    // horizon 0: only start states
+    let e = sample_episodes(&m, &k, &pi, &p0, 0, 2, None, 1, &exec).unwrap();
+    assert_eq!(e.states, vec![1, 1]);
+    assert!(e.actions.is_empty() && e.rewards.is_empty() && e.constraint.is_empty());
+    // without d the constraint rewards are zeros
+    let m0 = model(&p, &r, None, 0.9);
+    let e = sample_episodes(&m0, &k, &pi, &p0, 3, 2, None, 5, &exec).unwrap();
+    assert!(e.constraint.iter().all(|&x| x == 0.0));
+}
+
+#[test]
+fn episode_frequencies_match_the_policy_p0_and_kernel() {
+    let (p, r, _) = chain();
+    let m = model(&p, &r, None, 0.9);
+    let k = RowSampler::from_model(&m);
+    let exec = Exec::default();
+    let pi = [0.3, 0.7, 0.5, 0.5, 0.9, 0.1];
+    let p0 = [0.6, 0.4, 0.0];
+    let n = 40_000;
+    let e = sample_episodes(&m, &k, &pi, &p0, 1, n, None, 3, &exec).unwrap();
+    let mut start = [0.0; 3];
+    let mut act0 = [0.0; 2];
+    let mut from0 = [0.0; 3];
+    for i in 0..n {
+        let s = e.states[2 * i] as usize;
+        start[s] += 1.0;
+        if s == 0 {
+            let a = e.actions[i] as usize;
+            act0[a] += 1.0;
+            if a == 0 {
+                from0[e.states[2 * i + 1] as usize] += 1.0;
+            }
+        }
+    }
+    let close =
+        |x: f64, p: f64, m: f64| (x / m - p).abs() < 4.5 * (p * (1.0 - p) / m).sqrt() + 1e-12;
+    for s in 0..3 {
+        assert!(close(start[s], p0[s], n as f64), "p0 {start:?}");
+    }
+    assert!(close(act0[0], 0.3, start[0]), "pi {act0:?}");
+    assert!(
+        close(from0[0], 0.2, act0[0]) && from0[1] == 0.0,
+        "kernel {from0:?}"
+    );
+}
+
+#[test]
+fn episodes_and_steps_do_not_depend_on_the_thread_count() {
+    let (p, r, d) = chain();
+    let m = model(&p, &r, Some(&d), 0.9);
+    let k = RowSampler::from_model(&m);
+    let pi = [0.3, 0.7, 0.5, 0.5, 0.9, 0.1];
+    let p0 = [0.2, 0.3, 0.5];
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let three = rayon::ThreadPoolBuilder::new()
+        .num_threads(3)
+        .build()
+        .unwrap();
+    let run = |pool: &rayon::ThreadPool| {
+        let exec = Exec::new(Some(pool), None);
+        let e = sample_episodes(&m, &k, &pi, &p0, 7, 50, None, 99, &exec).unwrap();
+        let s = sample_steps(&m, &k, &[0, 1, 2, 2], &[1, 0, 1, 0], 5, &exec).unwrap();
+        (e.states, e.actions, e.rewards, s)
+    };
+    assert_eq!(run(&one), run(&three));
+    // the seed matters
+    let exec = Exec::default();
+    let a = sample_episodes(&m, &k, &pi, &p0, 7, 50, None, 1, &exec).unwrap();
+    let b = sample_episodes(&m, &k, &pi, &p0, 7, 50, None, 2, &exec).unwrap();
+    assert_ne!(a.states, b.states);
+}
+
+#[test]
+fn steps_draw_from_the_rows_and_report_rewards() {
+    let (p, r, d) = chain();
+    let m = model(&p, &r, Some(&d), 0.9);
+    let k = RowSampler::from_model(&m);
+    let exec = Exec::default();
+    let (next, rr, dd) = sample_steps(&m, &k, &[0, 1, 2], &[1, 1, 0], 3, &exec).unwrap();
+    assert_eq!(next, vec![0, 2, 2]); // rows with one next state
+    assert_eq!(rr, vec![2.0, 4.0, 5.0]);
+    assert_eq!(dd, vec![-2.0, -4.0, -5.0]);
+    let m0 = model(&p, &r, None, 0.9);
+    let (_, _, dd) = sample_steps(&m0, &k, &[0], &[1], 3, &exec).unwrap();
+    assert_eq!(dd, vec![0.0]);
+    let e = |x: rcmdp_core::Result<(Vec<u32>, Vec<f64>, Vec<f64>)>| arg_of(x.unwrap_err());
+    assert_eq!(e(sample_steps(&m, &k, &[0, 1], &[0], 3, &exec)), "actions");
+    assert_eq!(e(sample_steps(&m, &k, &[3], &[0], 3, &exec)), "states");
+    assert_eq!(e(sample_steps(&m, &k, &[0], &[2], 3, &exec)), "actions");
+    assert!(sample_steps(&m, &k, &[2], &[1], 3, &exec).is_ok());
+}
+
+#[test]
+fn episode_arguments_are_checked() {
+    let (p, r, _) = chain();
+    let m = model(&p, &r, None, 0.9);
+    let k = RowSampler::from_model(&m);
+    let exec = Exec::default();
+    let pi = [0.5; 6];
+    let e = |x: rcmdp_core::Result<rcmdp_core::sample::Episodes>| arg_of(x.unwrap_err());
+    assert_eq!(
+        e(sample_episodes(
+            &m,
+            &k,
+            &pi[..4],
+            &[1.0, 0.0, 0.0],
+            2,
+            1,
+            None,
+            0,
+            &exec
+        )),
+        "policy"
+    );
+    assert_eq!(
+        e(sample_episodes(
+            &m,
+            &k,
+            &pi,
+            &[1.0, 0.0],
+            2,
+            1,
+            None,
+            0,
+            &exec
+        )),
+        "p0"
+    );
+    assert_eq!(
+        e(sample_episodes(
+            &m,
+            &k,
+            &pi,
+            &[0.5, 0.0, 0.0],
+            2,
+            1,
+            None,
+            0,
+            &exec
+        )),
+        "p0"
+    );
+    assert_eq!(
+        e(sample_episodes(
+            &m,
+            &k,
+            &pi,
+            &[1.0, 0.0, 0.0],
+            2,
+            1,
+            Some(&[true]),
+            0,
+            &exec
+        )),
+        "terminal"
+    );
+    assert_eq!(
+        e(sample_episodes(
+            &m,
+            &k,
+            &pi,
+            &[1.0, 0.0, 0.0],
+            1 << 40,
+            1 << 40,
+            None,
+            0,
+            &exec
+        )),
+        "n_episodes"
+    );
+    assert_eq!(
+        e(sample_episodes(
+            &m,
+            &k,
+            &pi,
+            &[1.0, 0.0, 0.0],
+            usize::MAX,
+            2,
+            None,
+            0,
+            &exec
+        )),
+        "n_episodes"
+    );
+    let small = [0.0, 1.0, 1.0, 0.0];
+    let m2 = Model::new(
+        2,
+        1,
+        Kernel::Dense(&small),
+        Reward::StateAction(&[0.0, 0.0]),
+        None,
+        Budget::Uniform(0.0),
+        0.9,
+        Support::Simplex,
+    )
+    .unwrap(); // fmt
+    let k2 = RowSampler::from_model(&m2);
+    assert_eq!(
+        e(sample_episodes(
+            &m,
+            &k2,
+            &pi,
+            &[1.0, 0.0, 0.0],
+            2,
+            1,
+            None,
+            0,
+            &exec
+        )),
+        "kernel"
+    );
+}
+
+#[test]
+fn value_iteration_certificate_and_caps() {
+    // Two states, one action, both rows (0, 1), rewards (1, 2), budget 0.5: nature moves
+    // 0.25 onto state 0 (the lower value) in both rows, so with m = 0.25 v0 + 0.75 v1,
+    // v0 = 1 + 0.9 m, v1 = 2 + 0.9 m: v1 = v0 + 1, 0.1 v0 = 1 + 0.9 * 0.75, v = (16.75, 17.75).
+    let p = [0.0, 1.0, 0.0, 1.0];
+    let r = [1.0, 2.0];
+    let gamma = 0.9;
+    let m = Model::new(
+        2,
+        1,
+        Kernel::Dense(&p),
+        Reward::StateAction(&r),
+        None,
+        Budget::Uniform(0.5),
+        gamma,
+        Support::Simplex,
+    )
+    .unwrap(); // fmt
+    let exact = [16.75, 17.75];
+    let exec = Exec::default();
+    let w = Weights::reward();
+    let full = solve(&m, w, Method::ValueIteration, Options::default(), &exec).unwrap();
+    assert!(full.converged && full.residual <= 1e-8);
+    for s in 0..2 {
+        assert!(
+            (full.v[s] - exact[s]).abs() <= full.residual,
+            "{:?}",
+            full.v
+        );
+    }
+    // capped at one sweep: T 0 = (1, 2), bracket width 0.9 / 0.1 * 1 / 2 = 4.5, not converged
+    let capped = |cap| {
+        let opts = Options {
+            tol: 1e-12,
+            max_iter: Some(cap),
+        };
+        solve(&m, w, Method::ValueIteration, opts, &exec).unwrap()
+    };
+    let one = capped(1);
+    assert_eq!(one.iterations, 1);
+    assert!(!one.converged);
+    assert!((one.residual - 4.5).abs() < 1e-9, "{}", one.residual);
+    for s in 0..2 {
+        assert!((one.v[s] - exact[s]).abs() <= one.residual * (1.0 + 1e-12));
+    }
+    // from the second sweep on, T v - v is constant (v1 - v0 = 1 after every sweep), so the
+    // MacQueen bracket is a point: converged at sweep 2 with the exact value
+    let two = capped(5);
+    assert_eq!(two.iterations, 2);
+    assert!(two.converged);
+    for s in 0..2 {
+        assert!((two.v[s] - exact[s]).abs() <= 1e-12);
+    }
+    // a loose tolerance stops at the first sweep whose bound (4.5) is within it
+    let opts = Options {
+        tol: 5.0,
+        max_iter: None,
+    };
+    let sol = solve(&m, w, Method::ValueIteration, opts, &exec).unwrap();
+    assert!(sol.converged && sol.iterations == 1 && sol.residual <= 5.0);
+    assert!((sol.v[0] - exact[0]).abs() <= sol.residual);
+    // a tolerance below float64 resolution stops at the floor, not at the default cap
+    let opts = Options {
+        tol: 1e-300,
+        max_iter: None,
+    };
+    let sol = solve(&m, w, Method::ValueIteration, opts, &exec).unwrap();
+    assert!(
+        !sol.converged && sol.iterations < 10_000,
+        "{} sweeps",
+        sol.iterations
+    );
+    assert!((sol.v[1] - exact[1]).abs() <= sol.residual);
+}

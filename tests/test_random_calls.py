@@ -917,3 +917,26 @@ def test_bad_lyapunov_sampler_and_file_arguments(case, worker):
     if target == "TrainResult.satisfied":
         args = (rcmdp.TrainResult("cpg", PI, np.zeros((2, 2)), 0.0, {}, {}), *args[1:])
     _expect_in_child(worker, target, args, kwargs, exc, name)
+
+
+def test_validation_boundaries():
+    """Edges of the shared checks in _validate.py (written against the mutants cosmic-ray left
+    alive): the largest thread count is accepted and the next refused, max_iter far above 126
+    is accepted, a p0 summing to 2 is refused (not taken modulo 1), gamma 1 builds."""
+    model = _cmdp()
+    from rcmdp._validate import MAX_THREADS, threads_value
+
+    # 1024 itself through the validator only: a real pool of 1024 threads is not worth a test
+    assert model.solve(threads=1).converged and threads_value(MAX_THREADS) == 1024
+    with pytest.raises(ValueError, match="^threads"):
+        model.solve(threads=1025)
+    assert model.solve(max_iter=1000, tol=1e-12).converged
+    assert model.solve(max_iter=2**63 - 1).converged
+    with pytest.raises(ValueError, match="^max_iter"):
+        model.solve(max_iter=2**63)
+    for p0 in (np.array([1.0, 1.0]), np.array([2.0, 0.0])):
+        with pytest.raises(ValueError, match="^p0"):
+            rcmdp.RCMDP(model.P, model.r, 0.9, 0.1, p0=p0)
+    assert _cmdp(gamma=1.0).gamma == 1.0 and _cmdp(gamma=0.0).solve().converged
+    with pytest.raises(ValueError, match="^gamma"):
+        _cmdp(gamma=1.0 + 1e-12)

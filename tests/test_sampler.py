@@ -125,3 +125,13 @@ def test_bad_sampler_input():
     bad = np.full((model.n_states, model.n_actions, model.n_states), 0.5)
     with pytest.raises(ValueError, match="kernel"):
         Sampler(model, bad)
+
+
+def test_horizon_zero_episodes_start_from_p0():
+    """Regression (found by rust/core/tests/mutants.rs): with horizon 0 no episode was
+    sampled at all and every start state read 0, whatever p0."""
+    P = np.full((2, 1, 2), 0.5)
+    model = rcmdp.RCMDP(P, np.zeros((2, 1)), 0.9, 0.0, p0=np.array([0.0, 1.0]))
+    ep = Sampler(model).episodes(np.zeros(2, dtype=np.int64), 0, 5, seed=3)
+    assert ep.states.shape == (5, 1) and np.all(ep.states == 1)
+    assert ep.actions.shape == (5, 0) and np.all(ep.lengths == 0)

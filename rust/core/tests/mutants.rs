@@ -1,6 +1,8 @@
-//! Tests written to kill the mutants that cargo-mutants left alive in the oracle, the sampler
-//! and value iteration (docs/RELIABILITY.md, "Mutation testing"). Every expected value is a
-//! hand computation or a closed form, never the function under test.
+//! Tests aimed at the mutants of the oracle, the sampler and value iteration that the older
+//! tests leave alive by reading (docs/RELIABILITY.md, "Mutation testing": the bounded
+//! cargo-mutants run here was too short to list survivors). Every expected value is a hand
+//! computation or a closed form, never the function under test.
+#![allow(clippy::needless_range_loop)]
 use rcmdp_core::oracle::{moved_mass, take_from_top, worst_case_l1};
 use rcmdp_core::sample::{sample_episodes, sample_steps, Rng, RowSampler};
 use rcmdp_core::{

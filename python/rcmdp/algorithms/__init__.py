@@ -57,6 +57,8 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
     function (:func:`rcpg`, :func:`rcac`, :func:`lrcpg`); ``callback(k, record)`` is called at
     every record (return True to stop), ``progress`` shows a progress line (default: only on a
     terminal). Ctrl-C interrupts between (and inside) core calls with KeyboardInterrupt.
+    The model needs ``gamma < 1`` (training reports discounted returns); an option the
+    algorithm does not take, or fixes (``constrained`` for ``"pg"``), raises TypeError naming it.
     """
     if not isinstance(algorithm, str) or algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm: expected one of {', '.join(ALGORITHMS)}, got {algorithm!r}")

@@ -116,8 +116,15 @@ def save(model, path) -> None:
     if model._set_weights is not None:
         w = model._set_weights
         out["weights"] = w.reshape(S, A, S) if model._csr is None else w
-    with open(os.fspath(path), "wb") as f:
+    with open(_path(path), "wb") as f:
         np.savez_compressed(f, **out)
+
+
+def _path(path):
+    try:
+        return os.fspath(path)
+    except TypeError:
+        raise TypeError(f"path: expected a file path (str or os.PathLike), got {path!r}") from None
 
 
 def _read(path) -> dict:
@@ -204,7 +211,7 @@ def load(path):
     """Read the :class:`rcmdp.RCMDP` that :func:`save` wrote to ``path`` (format above)."""
     from .model import RCMDP
 
-    path = os.fspath(path)
+    path = _path(path)
     data = _read(path)
     if "rcmdp_format" not in data:
         raise ValueError(f"{path}: not an rcmdp model file (no 'rcmdp_format' key)")

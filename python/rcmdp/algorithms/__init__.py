@@ -19,15 +19,35 @@ the original model.
 
 from __future__ import annotations
 
+import inspect
+
+from .._validate import check_finite, float_array
 from ..lyapunov import shape
 from ..model import RCMDP
-from ._common import Schedule, TrainResult, Units, check_seed
+from ._common import Schedule, TrainResult, Units, check_discounted, check_seed
 from .epirc import epirc
 from .lrcpg import lrcpg
 from .rcac import rcac
 from .rcpg import rcpg
 
 ALGORITHMS = ("pg", "rpg", "cpg", "rcpg", "rcac", "lrcpg", "epirc")
+#: The options each name fixes (pg is rcpg with worst_case="nominal", constrained=False, ...).
+FIXED = {"pg": ("worst_case", "constrained"), "rpg": ("worst_case", "constrained"),
+         "cpg": ("worst_case",)}  # fmt: skip
+
+
+def _check_hyperparameters(algorithm: str, hyperparameters: dict) -> None:
+    """Unknown or fixed options raise naming the option (not the inner function's TypeError)."""
+    fn = {"rcac": rcac, "lrcpg": lrcpg, "epirc": epirc}.get(algorithm, rcpg)
+    accepted = set(inspect.signature(fn).parameters) | (
+        set(inspect.signature(rcpg).parameters) if algorithm == "lrcpg" else set()
+    )
+    accepted -= {"model", "iterations", "seed", "hyperparameters", *FIXED.get(algorithm, ())}
+    for key in hyperparameters:
+        if key in FIXED.get(algorithm, ()):
+            raise TypeError(f"{key}: fixed by algorithm {algorithm!r}")
+        if key not in accepted:
+            raise TypeError(f"{key}: not an option of algorithm {algorithm!r}")
 
 
 def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=None,
@@ -39,15 +59,23 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
     function (:func:`rcpg`, :func:`rcac`, :func:`lrcpg`); ``callback(k, record)`` is called at
     every record (return True to stop), ``progress`` shows a tqdm progress bar (default: only on a
     terminal or in a notebook; ``False`` silences it). Ctrl-C interrupts between (and inside) core calls with KeyboardInterrupt.
+    The model needs ``gamma < 1`` (training reports discounted returns); an option the
+    algorithm does not take, or fixes (``constrained`` for ``"pg"``), raises TypeError naming it.
     """
-    if algorithm not in ALGORITHMS:
+    if not isinstance(algorithm, str) or algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm: expected one of {', '.join(ALGORITHMS)}, got {algorithm!r}")
     if not isinstance(model, RCMDP):
         raise TypeError(f"model: expected an rcmdp.RCMDP, got {type(model).__name__}")
     check_seed(seed)
+    check_discounted(model.gamma)
+    _check_hyperparameters(algorithm, hyperparameters)
     target = model
     if shaping is not None:
+        if isinstance(shaping, tuple) and len(shaping) != 2:
+            raise TypeError("shaping: expected V (S,) or a pair (V, form)")
         V, form = shaping if isinstance(shaping, tuple) else (shaping, "potential")
+        V = float_array(V, "shaping", shape=(model.n_states,))
+        check_finite(V, "shaping")
         target = shape(model, V, form=form)
     hp = dict(hyperparameters)
     hp.setdefault("label", algorithm)

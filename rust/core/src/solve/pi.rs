@@ -6,7 +6,7 @@
 //! Nature's values decrease monotonically and the MacQueen certificate of `T_pi` decides the
 //! stop. The outer loop improves the policy greedily and evaluates it to an accuracy that
 //! tightens with the optimality certificate, as partial policy iteration prescribes.
-use super::linear::solve_evaluation;
+use super::linear::LinearSolver;
 use super::{certificate, Evaluation, Options};
 use crate::bellman::{Policy, Sweep};
 use crate::error::Result;
@@ -48,6 +48,23 @@ pub fn evaluate_policy(
     max_iter: usize,
     exec: &Exec<'_>,
 ) -> Result<Evaluation> {
+    let mut solver = LinearSolver::default();
+    evaluate_policy_with(model, w, policy, u0, tol, max_iter, &mut solver, exec)
+}
+
+/// [`evaluate_policy`] with the caller's [`LinearSolver`] (which remembers across calls how
+/// the model's systems are best solved).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn evaluate_policy_with(
+    model: &Model<'_>,
+    w: Weights,
+    policy: &Policy<'_>,
+    u0: &[f64],
+    tol: f64,
+    max_iter: usize,
+    solver: &mut LinearSolver,
+    exec: &Exec<'_>,
+) -> Result<Evaluation> {
     let gamma = model.gamma;
     let mut u = u0.to_vec();
     let mut previous: Option<crate::bellman::Csr> = None;
@@ -75,7 +92,7 @@ pub fn evaluate_policy(
         let mut ku = vec![0.0; u.len()];
         exec.run(|| k.matvec(&u, &mut ku));
         let r_k: Vec<f64> = tu.iter().zip(&ku).map(|(t, x)| t - gamma * x).collect();
-        u = solve_evaluation(&k, gamma, &r_k, tu, 0.01 * tol.min(bound), exec)?;
+        u = solver.solve(&k, gamma, &r_k, tu, 0.01 * tol.min(bound), None, exec)?;
         previous = Some(k);
     }
     unreachable!("max_iter >= 1 was validated")
@@ -92,6 +109,7 @@ pub(crate) fn policy_iteration(
     let a_n = model.n_actions;
     let mut v = vec![0.0; model.n_states];
     let mut policy: Option<Vec<u32>> = None;
+    let mut solver = LinearSolver::default();
     for it in 1..=max_iter {
         exec.check()?;
         let sweep = Sweep::new(*model, w, &v, exec)?;
@@ -121,13 +139,14 @@ pub(crate) fn policy_iteration(
                 .collect()
         });
         let eval_tol = (0.1 * bound).max(0.5 * opts.tol);
-        let eval = evaluate_policy(
+        let eval = evaluate_policy_with(
             model,
             w,
             &Policy::Deterministic(&improved),
             &tv,
             eval_tol,
             DEFAULT_MAX_ITER,
+            &mut solver,
             exec,
         )?;
         v = eval.v;

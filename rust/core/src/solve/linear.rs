@@ -13,7 +13,8 @@
 //! already solved, so the sweep solves the dominant, nearly acyclic part of the chain exactly
 //! and its backward half and GMRES mop up the slip that flows back (tens of products instead of
 //! hundreds). The sweep is sequential (so it does not depend on the thread count either); it
-//! is only switched on once plain GMRES has needed more than one restart cycle, so that fast
+//! is only switched on when a short plain probe converges too slowly to finish within one
+//! restart cycle (or a later system of the same sequence needs a restart), so that fast
 //! mixing models keep the parallel, unpreconditioned iteration. Right preconditioning keeps
 //! the true residual in GMRES's least-squares problem, so the stopping rule and its bound are
 //! unchanged.
@@ -26,6 +27,13 @@ use rayon::prelude::*;
 
 pub(crate) const DENSE_LU_MAX: usize = 2048;
 const RESTART: usize = 30;
+/// Vector operations shorter than this stay on one thread (splitting costs more).
+const MIN_LEN: usize = 4096;
+/// A probe whose residual shrinks by less than this per product switches the preconditioner
+/// on (on the 316 x 316 grid the probe's rate is 0.92-0.97; on random sparse rows far below).
+const SLOW_RATE: f64 = 0.7;
+/// Length of the plain GMRES cycle that probes how fast the system converges.
+const PROBE: usize = 10;
 const MAX_MATVECS: usize = 20_000;
 
 /// Solves `(I - gamma K) x = b`, starting from `x0`, to sup-norm accuracy `tol`; a fresh
@@ -53,11 +61,23 @@ enum Mode {
 
 /// A sequence of related solves (the evaluations of one policy iteration): remembers whether
 /// plain GMRES was fast enough, so that a slowly mixing model pays the plain attempt once.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub(crate) struct LinearSolver {
     mode: Mode,
-    /// Products used so far (for tests and benchmarks).
+    /// Systems up to this size are factorised densely.
+    dense_max: usize,
+    /// Products used so far (tests count them).
     pub(crate) matvecs: usize,
+}
+
+impl Default for LinearSolver {
+    fn default() -> Self {
+        LinearSolver {
+            mode: Mode::Undecided,
+            dense_max: DENSE_LU_MAX,
+            matvecs: 0,
+        }
+    }
 }
 
 impl LinearSolver {
@@ -74,7 +94,7 @@ impl LinearSolver {
         priority: Option<&[f64]>,
         exec: &Exec<'_>,
     ) -> Result<Vec<f64>> {
-        if k.n_rows <= DENSE_LU_MAX {
+        if k.n_rows <= self.dense_max {
             return Ok(dense_lu(k, gamma, b));
         }
         // Each restart cycle runs in the pool; between cycles the caller's thread polls for an
@@ -82,25 +102,35 @@ impl LinearSolver {
         let atol = (1.0 - gamma) * tol;
         let mut x = x0;
         let mut precond = None;
-        let mut cycles = 0;
         let mut matvecs = 0;
         while matvecs < MAX_MATVECS {
             exec.check()?;
-            if (cycles >= 1 || self.mode == Mode::Preconditioned) && precond.is_none() {
-                self.mode = Mode::Preconditioned;
+            if self.mode == Mode::Preconditioned && precond.is_none() {
                 let by = priority.unwrap_or(&x);
                 precond = Some(exec.run(|| GaussSeidel::new(k, gamma, by)));
             }
-            let (done, used) =
-                exec.run(|| gmres_cycle(k, gamma, b, &mut x, atol, precond.as_ref()));
-            matvecs += used;
-            cycles += 1;
-            if done {
+            // Undecided: a short plain probe whose rate of convergence decides.
+            let length = if self.mode == Mode::Undecided {
+                PROBE
+            } else {
+                RESTART
+            };
+            let cycle =
+                exec.run(|| gmres_cycle(k, gamma, b, &mut x, atol, length, precond.as_ref()));
+            matvecs += cycle.used;
+            if cycle.converged {
                 break;
             }
-        }
-        if self.mode == Mode::Undecided {
-            self.mode = Mode::Plain;
+            if self.mode == Mode::Undecided {
+                self.mode = if cycle.rate() > SLOW_RATE {
+                    Mode::Preconditioned
+                } else {
+                    Mode::Plain
+                };
+            } else if self.mode == Mode::Plain {
+                // A later system of the sequence mixes more slowly.
+                self.mode = Mode::Preconditioned;
+            }
         }
         self.matvecs += matvecs;
         Ok(x)
@@ -229,6 +259,7 @@ fn ordered_bits(x: f64) -> u64 {
 fn apply(k: &Csr, gamma: f64, x: &[f64], y: &mut [f64]) {
     k.matvec(x, y);
     y.par_iter_mut()
+        .with_min_len(MIN_LEN)
         .zip(x)
         .for_each(|(yi, &xi)| *yi = xi - gamma * *yi);
 }
@@ -238,33 +269,43 @@ fn norm(x: &[f64]) -> f64 {
 }
 
 /// One GMRES(m) cycle (modified Gram-Schmidt, Givens rotations) from `x`, updated in place,
-/// right-preconditioned by `precond` when given. Returns (converged, products used).
+/// right-preconditioned by `precond` when given, at most `length` products long.
 fn gmres_cycle(
     k: &Csr,
     gamma: f64,
     b: &[f64],
     x: &mut [f64],
     atol: f64,
+    length: usize,
     precond: Option<&GaussSeidel>,
-) -> (bool, usize) {
+) -> Cycle {
     let n = b.len();
     let mut r = vec![0.0; n];
     apply(k, gamma, x, &mut r);
-    r.par_iter_mut().zip(b).for_each(|(ri, &bi)| *ri = bi - *ri);
+    r.par_iter_mut()
+        .with_min_len(MIN_LEN)
+        .zip(b)
+        .for_each(|(ri, &bi)| *ri = bi - *ri);
     let beta = norm(&r);
     if beta <= atol || !beta.is_finite() {
-        return (true, 1);
+        return Cycle {
+            converged: true,
+            used: 1,
+            start: beta,
+            end: beta,
+            steps: 0,
+        };
     }
     let mut w = vec![0.0; n];
     let mut t = vec![0.0; if precond.is_some() { n } else { 0 }];
     let mut basis: Vec<Vec<f64>> = vec![r.iter().map(|x| x / beta).collect()];
-    let mut h = vec![vec![0.0; RESTART]; RESTART + 1];
-    let (mut cs, mut sn) = (vec![0.0; RESTART], vec![0.0; RESTART]);
-    let mut g = vec![0.0; RESTART + 1];
+    let mut h = vec![vec![0.0; length]; length + 1];
+    let (mut cs, mut sn) = (vec![0.0; length], vec![0.0; length]);
+    let mut g = vec![0.0; length + 1];
     g[0] = beta;
     let mut used = 0;
     let mut converged = false;
-    for j in 0..RESTART {
+    for j in 0..length {
         match precond {
             Some(m) => {
                 m.apply(&basis[j], &mut t);
@@ -276,6 +317,7 @@ fn gmres_cycle(
             let hij = det_dot(&w, vi);
             h[i][j] = hij;
             w.par_iter_mut()
+                .with_min_len(MIN_LEN)
                 .zip(vi)
                 .for_each(|(wk, &vk)| *wk -= hij * vk);
         }
@@ -307,15 +349,280 @@ fn gmres_cycle(
         y[i] = (g[i] - s) / h[i][i];
     }
     let mut step = vec![0.0; n];
-    step.par_iter_mut().enumerate().for_each(|(idx, si)| {
-        for (l, yl) in y.iter().enumerate() {
-            *si += yl * basis[l][idx];
-        }
-    });
+    step.par_iter_mut()
+        .with_min_len(MIN_LEN)
+        .enumerate()
+        .for_each(|(idx, si)| {
+            for (l, yl) in y.iter().enumerate() {
+                *si += yl * basis[l][idx];
+            }
+        });
     if let Some(m) = precond {
         m.apply(&step, &mut w);
         std::mem::swap(&mut step, &mut w);
     }
-    x.par_iter_mut().zip(&step).for_each(|(xi, si)| *xi += si);
-    (converged, used + 1)
+    x.par_iter_mut()
+        .with_min_len(MIN_LEN)
+        .zip(&step)
+        .for_each(|(xi, si)| *xi += si);
+    Cycle {
+        converged,
+        used: used + 1,
+        start: beta,
+        end: g[used].abs(),
+        steps: used,
+    }
+}
+
+/// What one GMRES cycle did.
+struct Cycle {
+    converged: bool,
+    /// Products, the residual's included.
+    used: usize,
+    /// Residual norms at the start and the end of the cycle.
+    start: f64,
+    end: f64,
+    /// Krylov steps taken.
+    steps: usize,
+}
+
+impl Cycle {
+    /// The average factor by which one product shrank the residual.
+    fn rate(&self) -> f64 {
+        (self.end / self.start).powf(1.0 / self.steps.max(1) as f64)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A conveyor of `n` states towards the absorbing state `n - 1`: forward with 0.8, stay
+    /// with 0.1, back with 0.1 (state 0 stays instead). Slowly mixing for gamma near 1.
+    fn conveyor(n: usize) -> Csr {
+        let rows = (0..n)
+            .map(|s| match s {
+                0 => vec![(0, 0.2), (1, 0.8)],
+                s if s == n - 1 => vec![(s as u32, 1.0)],
+                s => vec![(s as u32 - 1, 0.1), (s as u32, 0.1), (s as u32 + 1, 0.8)],
+            })
+            .collect();
+        Csr::from_rows(n, rows)
+    }
+
+    /// The Thomas algorithm for the tridiagonal `(I - gamma K) x = b`: an independent direct
+    /// solve.
+    fn thomas(k: &Csr, gamma: f64, b: &[f64]) -> Vec<f64> {
+        let n = b.len();
+        let (mut lo, mut di, mut up) = (vec![0.0; n], vec![1.0; n], vec![0.0; n]);
+        for i in 0..n {
+            let (a, z) = (k.indptr[i] as usize, k.indptr[i + 1] as usize);
+            for (&c, &p) in k.indices[a..z].iter().zip(&k.data[a..z]) {
+                match c as usize {
+                    j if j == i => di[i] -= gamma * p,
+                    j if j + 1 == i => lo[i] = -gamma * p,
+                    _ => up[i] = -gamma * p,
+                }
+            }
+        }
+        let (mut c, mut d) = (vec![0.0; n], vec![0.0; n]);
+        for i in 0..n {
+            let m = di[i] - if i > 0 { lo[i] * c[i - 1] } else { 0.0 };
+            c[i] = up[i] / m;
+            d[i] = (b[i] - if i > 0 { lo[i] * d[i - 1] } else { 0.0 }) / m;
+        }
+        let mut x = vec![0.0; n];
+        for i in (0..n).rev() {
+            x[i] = d[i] - if i + 1 < n { c[i] * x[i + 1] } else { 0.0 };
+        }
+        x
+    }
+
+    fn sup_gap(a: &[f64], b: &[f64]) -> f64 {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
+    }
+
+    /// Rewards -1 except at the absorbing end; a guess of the right shape but off by a lot.
+    fn problem(n: usize) -> (Vec<f64>, Vec<f64>) {
+        let b: Vec<f64> = (0..n)
+            .map(|s| if s == n - 1 { 0.0 } else { -1.0 })
+            .collect();
+        let guess: Vec<f64> = (0..n).map(|s| -((n - 1 - s) as f64).min(500.0)).collect();
+        (b, guess)
+    }
+
+    /// A policy on an `m x m` grid that walks right, then down, to the absorbing corner, and
+    /// slips to each of the three other moves with `0.1 / 3` (a wall keeps the state): the
+    /// navigation domain's slowly mixing structure.
+    fn walk(m: usize) -> Csr {
+        let cell = |i: usize, j: usize| (i * m + j) as u32;
+        let rows = (0..m * m)
+            .map(|s| {
+                let (i, j) = (s / m, s % m);
+                if s == m * m - 1 {
+                    return vec![(s as u32, 1.0)];
+                }
+                let moves = [
+                    cell(i, (j + 1).min(m - 1)),
+                    cell((i + 1).min(m - 1), j),
+                    cell(i, j.saturating_sub(1)),
+                    cell(i.saturating_sub(1), j),
+                ];
+                let intended = if j + 1 < m { 0 } else { 1 };
+                let mut row: Vec<(u32, f64)> = moves
+                    .iter()
+                    .enumerate()
+                    .map(|(b, &c)| (c, if b == intended { 0.9 } else { 0.1 / 3.0 }))
+                    .collect();
+                row.sort_by_key(|e| e.0);
+                row.dedup_by(|later, kept| {
+                    let same = later.0 == kept.0;
+                    if same {
+                        kept.1 += later.1;
+                    }
+                    same
+                });
+                row
+            })
+            .collect();
+        Csr::from_rows(m * m, rows)
+    }
+
+    /// `||b - (I - gamma K) x||_inf / (1 - gamma)`: a bound on the error of `x`.
+    fn error_bound(k: &Csr, gamma: f64, b: &[f64], x: &[f64]) -> f64 {
+        let mut kx = vec![0.0; x.len()];
+        k.matvec(x, &mut kx);
+        let res = (0..x.len())
+            .map(|i| (b[i] - x[i] + gamma * kx[i]).abs())
+            .fold(0.0, f64::max);
+        res / (1.0 - gamma)
+    }
+
+    #[test]
+    fn slow_mixing_grid_is_preconditioned_and_needs_few_products() {
+        // The pathology of issue 12 at a size the suite affords: the probe sees plain GMRES
+        // converge slowly and switches the preconditioner on, which needs fewer products (on
+        // the 316 x 316 navigation grid: about 50 against 430 for one evaluation).
+        let (m, gamma, tol) = (80, 0.999, 1e-8);
+        let k = walk(m);
+        let n = m * m;
+        let b: Vec<f64> = (0..n)
+            .map(|s| if s == n - 1 { 0.0 } else { -1.0 })
+            .collect();
+        // A guess of the right shape (minus the distance to the corner), as policy iteration's.
+        let guess: Vec<f64> = (0..n)
+            .map(|s| -((2 * m - 2 - s / m - s % m) as f64))
+            .collect();
+        let exec = Exec::default();
+        let mut adaptive = LinearSolver::default();
+        let x = adaptive
+            .solve(&k, gamma, &b, guess.clone(), tol, None, &exec)
+            .unwrap();
+        assert_eq!(adaptive.mode, Mode::Preconditioned);
+        assert!(error_bound(&k, gamma, &b, &x) <= tol);
+        let mut plain = LinearSolver {
+            mode: Mode::Plain,
+            ..LinearSolver::default()
+        };
+        let y = plain.solve(&k, gamma, &b, guess, tol, None, &exec).unwrap();
+        assert!(error_bound(&k, gamma, &b, &y) <= tol);
+        assert!(sup_gap(&x, &y) <= 2.0 * tol);
+        assert!(
+            3 * adaptive.matvecs < 2 * plain.matvecs,
+            "preconditioned {} vs plain {} products",
+            adaptive.matvecs,
+            plain.matvecs
+        );
+    }
+
+    #[test]
+    fn both_modes_match_the_tridiagonal_direct_solve() {
+        let (n, gamma, tol) = (3000, 0.999, 1e-9);
+        let k = conveyor(n);
+        let (b, guess) = problem(n);
+        let exact = thomas(&k, gamma, &b);
+        for mode in [Mode::Plain, Mode::Preconditioned] {
+            let mut solver = LinearSolver {
+                mode,
+                ..LinearSolver::default()
+            };
+            let x = solver.solve(&k, gamma, &b, guess.clone(), tol, None, &Exec::default());
+            let gap = sup_gap(&x.unwrap(), &exact);
+            assert!(gap <= tol, "{mode:?}: gap {gap}");
+        }
+    }
+
+    #[test]
+    fn fast_mixing_system_stays_plain() {
+        // Every row spreads over ten pseudo-random states: mixes in a few steps.
+        let n = 3000;
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as usize
+        };
+        let rows = (0..n)
+            .map(|_| {
+                let mut cols: Vec<u32> = (0..10).map(|_| (next() % n) as u32).collect();
+                cols.sort_unstable();
+                cols.dedup();
+                let p = 1.0 / cols.len() as f64;
+                cols.into_iter().map(|c| (c, p)).collect()
+            })
+            .collect();
+        let k = Csr::from_rows(n, rows);
+        let b: Vec<f64> = (0..n).map(|s| (s % 7) as f64).collect();
+        let gamma = 0.99;
+        let mut solver = LinearSolver::default();
+        let x = solver
+            .solve(&k, gamma, &b, vec![0.0; n], 1e-9, None, &Exec::default())
+            .unwrap();
+        assert_eq!(solver.mode, Mode::Plain);
+        assert!(error_bound(&k, gamma, &b, &x) <= 1e-9);
+    }
+
+    #[test]
+    fn preconditioned_solve_does_not_depend_on_the_thread_count() {
+        let gamma = 0.99;
+        let k = walk(64);
+        let b: Vec<f64> = (0..k.n_rows).map(|s| -((s % 5) as f64)).collect();
+        let guess = b.clone();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let exec = Exec::new(Some(&pool), None);
+            let mut solver = LinearSolver::default();
+            let x = solver.solve(&k, gamma, &b, guess.clone(), 1e-10, None, &exec);
+            (x.unwrap(), solver.mode)
+        };
+        let (one, mode) = run(1);
+        assert_eq!(mode, Mode::Preconditioned);
+        let two = run(2);
+        assert_eq!(one, two.0);
+        assert!(error_bound(&k, gamma, &b, &one) <= 1e-10);
+    }
+
+    #[test]
+    fn small_systems_through_gmres_match_the_dense_lu() {
+        // The sparse path forced on a small system, against the dense LU of the same system.
+        let n = 300;
+        let k = conveyor(n);
+        let (b, guess) = problem(n);
+        let mut solver = LinearSolver {
+            dense_max: 0,
+            ..LinearSolver::default()
+        };
+        let x = solver
+            .solve(&k, 0.95, &b, guess, 1e-10, None, &Exec::default())
+            .unwrap();
+        assert!(solver.matvecs > 0);
+        assert!(sup_gap(&x, &dense_lu(&k, 0.95, &b)) <= 1e-10);
+    }
 }

@@ -97,8 +97,6 @@ impl LinearSolver {
         if k.n_rows <= self.dense_max {
             return Ok(dense_lu(k, gamma, b));
         }
-        // Each restart cycle runs in the pool; between cycles the caller's thread polls for an
-        // interrupt.
         let atol = (1.0 - gamma) * tol;
         let mut x = x0;
         let mut precond = None;
@@ -115,8 +113,7 @@ impl LinearSolver {
             } else {
                 RESTART
             };
-            let cycle =
-                exec.run(|| gmres_cycle(k, gamma, b, &mut x, atol, length, precond.as_ref()));
+            let cycle = gmres_cycle(k, gamma, b, &mut x, atol, length, precond.as_ref(), exec)?;
             matvecs += cycle.used;
             if cycle.converged {
                 break;
@@ -270,6 +267,7 @@ fn norm(x: &[f64]) -> f64 {
 
 /// One GMRES(m) cycle (modified Gram-Schmidt, Givens rotations) from `x`, updated in place,
 /// right-preconditioned by `precond` when given, at most `length` products long.
+#[allow(clippy::too_many_arguments)]
 fn gmres_cycle(
     k: &Csr,
     gamma: f64,
@@ -278,23 +276,24 @@ fn gmres_cycle(
     atol: f64,
     length: usize,
     precond: Option<&GaussSeidel>,
-) -> Cycle {
+    exec: &Exec<'_>,
+) -> Result<Cycle> {
     let n = b.len();
     let mut r = vec![0.0; n];
-    apply(k, gamma, x, &mut r);
+    exec.run(|| apply(k, gamma, x, &mut r));
     r.par_iter_mut()
         .with_min_len(MIN_LEN)
         .zip(b)
         .for_each(|(ri, &bi)| *ri = bi - *ri);
-    let beta = norm(&r);
+    let beta = exec.run(|| norm(&r));
     if beta <= atol || !beta.is_finite() {
-        return Cycle {
+        return Ok(Cycle {
             converged: true,
             used: 1,
             start: beta,
             end: beta,
             steps: 0,
-        };
+        });
     }
     let mut w = vec![0.0; n];
     let mut t = vec![0.0; if precond.is_some() { n } else { 0 }];
@@ -306,22 +305,27 @@ fn gmres_cycle(
     let mut used = 0;
     let mut converged = false;
     for j in 0..length {
-        match precond {
-            Some(m) => {
-                m.apply(&basis[j], &mut t);
-                apply(k, gamma, &t, &mut w);
+        // Between products the caller's thread polls for an interrupt: one cycle on 10^7
+        // states takes seconds.
+        exec.check()?;
+        let hnext = exec.run(|| {
+            match precond {
+                Some(m) => {
+                    m.apply(&basis[j], &mut t);
+                    apply(k, gamma, &t, &mut w);
+                }
+                None => apply(k, gamma, &basis[j], &mut w),
             }
-            None => apply(k, gamma, &basis[j], &mut w),
-        }
-        for (i, vi) in basis.iter().enumerate() {
-            let hij = det_dot(&w, vi);
-            h[i][j] = hij;
-            w.par_iter_mut()
-                .with_min_len(MIN_LEN)
-                .zip(vi)
-                .for_each(|(wk, &vk)| *wk -= hij * vk);
-        }
-        let hnext = norm(&w);
+            for (i, vi) in basis.iter().enumerate() {
+                let hij = det_dot(&w, vi);
+                h[i][j] = hij;
+                w.par_iter_mut()
+                    .with_min_len(MIN_LEN)
+                    .zip(vi)
+                    .for_each(|(wk, &vk)| *wk -= hij * vk);
+            }
+            norm(&w)
+        });
         h[j + 1][j] = hnext;
         for i in 0..j {
             let t = cs[i] * h[i][j] + sn[i] * h[i + 1][j];
@@ -349,6 +353,25 @@ fn gmres_cycle(
         y[i] = (g[i] - s) / h[i][i];
     }
     let mut step = vec![0.0; n];
+    exec.run(|| update(&basis, &y, precond, &mut step, &mut w, x));
+    Ok(Cycle {
+        converged,
+        used: used + 1,
+        start: beta,
+        end: g[used].abs(),
+        steps: used,
+    })
+}
+
+/// `x += M^{-1} V y` (`M = I` without a preconditioner); `w` is scratch.
+fn update(
+    basis: &[Vec<f64>],
+    y: &[f64],
+    precond: Option<&GaussSeidel>,
+    step: &mut Vec<f64>,
+    w: &mut Vec<f64>,
+    x: &mut [f64],
+) {
     step.par_iter_mut()
         .with_min_len(MIN_LEN)
         .enumerate()
@@ -358,20 +381,13 @@ fn gmres_cycle(
             }
         });
     if let Some(m) = precond {
-        m.apply(&step, &mut w);
-        std::mem::swap(&mut step, &mut w);
+        m.apply(step, w);
+        std::mem::swap(step, w);
     }
     x.par_iter_mut()
         .with_min_len(MIN_LEN)
-        .zip(&step)
+        .zip(step.par_iter())
         .for_each(|(xi, si)| *xi += si);
-    Cycle {
-        converged,
-        used: used + 1,
-        start: beta,
-        end: g[used].abs(),
-        steps: used,
-    }
 }
 
 /// What one GMRES cycle did.

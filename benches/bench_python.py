@@ -94,23 +94,16 @@ def _mdpsolver_inputs(model):
     return probs, cols, np.asarray(model.r).tolist()
 
 
-def bench_grid(results, n):
-    import mdpsolver
-    import mdptoolbox.mdp as mdp
-
-    # pymdptoolbox's input check turns each sparse matrix into a dense S x S temporary (75 GiB
-    # here); we skip that check, which does not change its solvers.
-    mdp._util.check = lambda P, R: None
-    # Its ValueIteration also precomputes an iteration bound with a loop over states that costs
-    # O(S^2) (over 10 minutes here before the first iteration); we skip it and pass max_iter.
-    mdp.ValueIteration._boundIter = lambda self, epsilon: None
+def bench_grid(results, n, peers=True):
     robust = navigation(n=n, gamma=0.99, budget=0.1)
     nominal = robust.with_budget(0.0)
+    robust_ns = rcmdp.RCMDP(robust.P, robust.r, 0.99, 0.1, support="nominal")
     S = nominal.n_states
     out = dict(states=S, actions=4, gamma=0.99, nnz=int(nominal.P.nnz))
     ref_nom = nominal.solve(method="pi", tol=1e-10)
     ref_rob = robust.solve(method="pi", tol=1e-10)
-    assert ref_nom.converged and ref_rob.converged
+    ref_ns = robust_ns.solve(method="pi", tol=1e-10)
+    assert ref_nom.converged and ref_rob.converged and ref_ns.converged
 
     def err(v, ref):
         return float(np.max(np.abs(np.asarray(v) - ref.v)))
@@ -122,13 +115,30 @@ def bench_grid(results, n):
         rows.append(dict(solver=name, seconds=seconds, error=e, ok=e <= ACCURACY, note=note))
         print(f"[grid] {name:<40} {seconds:8.2f} s   err {e:.1e} {note}", flush=True)
 
-    for method in ("vi", "pi"):
-        t, sol = timed(lambda m=method: nominal.solve(method=m, tol=ACCURACY))
-        record(f"rcmdp nominal {method}", t, sol.v, ref_nom)
-    for method in ("vi", "pi"):
-        t, sol = timed(lambda m=method: robust.solve(method=m, tol=ACCURACY))
-        record(f"rcmdp robust(0.1) {method}", t, sol.v, ref_rob)
+    for label, model, ref in (
+        ("nominal", nominal, ref_nom),
+        ("robust(0.1)", robust, ref_rob),
+        ("robust(0.1, nominal support)", robust_ns, ref_ns),
+    ):
+        for method in ("vi", "pi"):
+            t, sol = timed(lambda m=method, model=model: model.solve(method=m, tol=ACCURACY))
+            record(f"rcmdp {label} {method}", t, sol.v, ref, f"({sol.iterations} it)")
+    out["rows"] = rows
+    results["grid"] = out
+    if peers:
+        bench_grid_peers(out, nominal, ref_nom, err, record)
 
+
+def bench_grid_peers(out, nominal, ref_nom, err, record):
+    import mdpsolver
+    import mdptoolbox.mdp as mdp
+
+    # pymdptoolbox's input check turns each sparse matrix into a dense S x S temporary (75 GiB
+    # here); we skip that check, which does not change its solvers.
+    mdp._util.check = lambda P, R: None
+    # Its ValueIteration also precomputes an iteration bound with a loop over states that costs
+    # O(S^2) (over 10 minutes here before the first iteration); we skip it and pass max_iter.
+    mdp.ValueIteration._boundIter = lambda self, epsilon: None
     P_tb, R_tb = _mdptoolbox_inputs(nominal)
     # pymdptoolbox VI stops on the span of successive differences; epsilon is chosen small
     # enough that its value reaches 1e-6 of v* on this problem (checked below).
@@ -153,7 +163,7 @@ def bench_grid(results, n):
         t, pim = timed(run_pim)
         record("pymdptoolbox PolicyIterationModified", t, pim.V, ref_nom, f"({pim.iter} it)")
     except MemoryError as exc:  # it builds a dense S x S policy matrix
-        rows.append(dict(solver="pymdptoolbox PolicyIterationModified", seconds=None,
+        out["rows"].append(dict(solver="pymdptoolbox PolicyIterationModified", seconds=None,
                          error=None, ok=False, note=f"fails: {exc}"))  # fmt: skip
         print(f"[grid] pymdptoolbox PolicyIterationModified fails: {exc}", flush=True)
 
@@ -171,8 +181,6 @@ def bench_grid(results, n):
                m.getValueVector(), ref_nom, f"(conversion {t_conv:.2f} s)")  # fmt: skip
         if err(m.getValueVector(), ref_nom) <= ACCURACY:
             break
-    out["rows"] = rows
-    results["grid"] = out
 
 
 # -- 3. large random sparse: time and peak memory, in a fresh process ------------------------
@@ -263,6 +271,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--only", default="sweep,grid,sparse,threads")
     parser.add_argument("--grid-n", type=int, default=316, help="grid side (316: ~1e5 states)")
+    parser.add_argument("--no-peers", action="store_true", help="grid: rcmdp's solvers only")
     parser.add_argument("--json", default="benches/out/bench_python.json")
     parser.add_argument("--child-sparse", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -276,7 +285,7 @@ def main():
     if "sweep" in sections:
         bench_sweep(results)
     if "grid" in sections:
-        bench_grid(results, args.grid_n)
+        bench_grid(results, args.grid_n, peers=not args.no_peers)
     if "sparse" in sections:
         bench_sparse(results)
     if "threads" in sections:

@@ -325,7 +325,8 @@ class RCMDP:
         (valid for the robust operator, which is monotone and shift-equivariant), so that
         ``||v - v*||_inf <= tol``. ``method="pi"``: partial policy iteration (Ho, Petrik &
         Wiesemann 2021) with exact robust evaluation by policy iteration for nature and linear
-        solves (faer LU for S <= 2048, GMRES above), under the same certificate.
+        solves (faer LU for S <= 2048, GMRES above, preconditioned by an upwind symmetric
+        Gauss-Seidel sweep when a plain probe converges slowly), under the same certificate.
         ``max_iter`` caps sweeps (VI) or improvements (PI); when it is hit, ``converged`` is
         False and ``residual`` says how far the certificate got. Ctrl-C stops between sweeps.
 

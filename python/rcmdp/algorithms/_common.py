@@ -118,7 +118,10 @@ def check_options(model: RCMDP, **options) -> None:
     error names its argument). Options not given (or None where allowed) are skipped."""
     S, A = model.n_states, model.n_actions
     for name, x in options.items():
-        if name in ("lam0", "lam_kp"):
+        if name == "lam0" and np.ndim(x) == 1:  # one multiplier per constraint
+            for value in x:
+                _nonnegative(value, name)
+        elif name in ("lam0", "lam_kp"):
             _nonnegative(x, name)
         elif name == "lam_max":
             _nonnegative(x, name, optional=True)

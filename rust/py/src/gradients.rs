@@ -6,6 +6,19 @@ use pyo3::prelude::*;
 use rcmdp_core as core;
 use rcmdp_core::Weights;
 
+/// `(grad, v, q, occupancy, (indptr, indices, data) of nature's kernel)`.
+pub(crate) type GradientArrays<'py> = (
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    (
+        Bound<'py, PyArray1<u64>>,
+        Bound<'py, PyArray1<u32>>,
+        Bound<'py, PyArray1<f64>>,
+    ),
+);
+
 impl Model {
     /// The body of `Model.gradient` (see its docstring in solves.rs).
     #[allow(clippy::too_many_arguments)]
@@ -19,17 +32,7 @@ impl Model {
         nature: Option<(f64, f64)>,
         tol: f64,
         threads: Option<usize>,
-    ) -> PyResult<(
-        Bound<'py, PyArray1<f64>>,
-        Bound<'py, PyArray1<f64>>,
-        Bound<'py, PyArray1<f64>>,
-        Bound<'py, PyArray1<f64>>,
-        (
-            Bound<'py, PyArray1<u64>>,
-            Bound<'py, PyArray1<u32>>,
-            Bound<'py, PyArray1<f64>>,
-        ),
-    )> {
+    ) -> PyResult<GradientArrays<'py>> {
         let views = self.views(py);
         let m = self.core(&views)?;
         let (pi, p0) = (slice(&pi, "policy")?, slice(&p0, "p0")?);

@@ -2,6 +2,7 @@
 //! evaluation, and the policy gradient (gradients.rs). PyO3 allows one `#[pymethods]` block
 //! per class, so it lives here and delegates.
 use crate::detach::run_detached;
+use crate::gradients::GradientArrays;
 use crate::model::{parse_method, slice, Model};
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1};
 use pyo3::exceptions::PyTypeError;
@@ -220,17 +221,7 @@ impl Model {
         nature: Option<(f64, f64)>,
         tol: f64,
         threads: Option<usize>,
-    ) -> PyResult<(
-        Bound<'py, PyArray1<f64>>,
-        Bound<'py, PyArray1<f64>>,
-        Bound<'py, PyArray1<f64>>,
-        Bound<'py, PyArray1<f64>>,
-        (
-            Bound<'py, PyArray1<u64>>,
-            Bound<'py, PyArray1<u32>>,
-            Bound<'py, PyArray1<f64>>,
-        ),
-    )> {
+    ) -> PyResult<GradientArrays<'py>> {
         self.softmax_gradient(py, pi, p0, w_r, w_d, nature, tol, threads)
     }
 }

@@ -81,8 +81,10 @@ def test_experiment_quick_writes_every_file(tmp_path, name):
     folder = tmp_path / name
     for f in ("results.csv", "summary.csv", "summary.md", "learning_curves.png",
               "learning_curves.csv", "lambda.png", "lambda.csv", "satisfaction.png",
-              "satisfaction.csv", "shaping.png", "shaping.csv"):  # fmt: skip
+              "satisfaction.csv", "shaping.png", "shaping.csv", "sets.csv",
+              "sets.md"):  # fmt: skip
         assert (folder / f).stat().st_size > 0, f
+    _check_set_rows(list(csv.DictReader(open(folder / "sets.csv"))), seeds=2)
     rows = list(csv.DictReader(open(folder / "results.csv")))
     assert len(rows) == 2 * 9  # seeds x algorithms
     for r in rows:
@@ -93,3 +95,45 @@ def test_experiment_quick_writes_every_file(tmp_path, name):
         assert 0.0 <= float(r["plausible_satisfied"]) <= 1.0
         # Worst case is a lower bound on the estimate's nominal return.
         assert float(r["robust_r"]) <= float(r["nominal_r"]) + 1e-7
+
+
+def _check_set_rows(rows, seeds):
+    """The rows of one data set and threshold agree with what they claim."""
+    assert len(rows) == 2 * 3 * seeds
+    for key in {(r["seed"], r["threshold"]) for r in rows}:
+        by = {r["method"]: r for r in rows if (r["seed"], r["threshold"]) == key}
+        assert set(by) == {"hoeffding", "bayes", "nominal"}
+        assert len({r["beta"] for r in by.values()}) == 1  # one threshold per data set
+        assert float(by["nominal"]["mean_budget"]) == 0.0
+        assert 0.0 < float(by["bayes"]["mean_budget"]) < float(by["hoeffding"]["mean_budget"])
+        if key[1] == "loose":  # active on the Hoeffding estimate: every set certifies a policy
+            assert all(r["solved"] == "True" for r in by.values())
+        if by["hoeffding"]["solved"] == "True":
+            # Same kernel, larger set: the Hoeffding policy is feasible for the nominal
+            # estimate, so its promised (worst-case) return cannot beat the nominal optimum.
+            nominal = float(by["nominal"]["robust_r"])
+            assert float(by["hoeffding"]["robust_r"]) <= nominal + 1e-3 * abs(nominal)
+        for r in by.values():
+            assert (float(r["true_d"]) >= float(r["beta"]) - 1e-9) == (r["true_satisfied"] == "True")
+            if r["solved"] == "True":  # a certified policy meets beta on its own estimate
+                assert float(r["robust_d"]) >= float(r["beta"]) - 1e-6 * abs(float(r["beta"]))
+
+
+def test_experiment_parts_runs_only_the_set_comparison(tmp_path):
+    _run("experiment", "navigation", "--quick", "--seeds", "1", "--parts", "sets",
+         "--out", str(tmp_path))  # fmt: skip
+    folder = tmp_path / "navigation"
+    assert sorted(f.name for f in folder.iterdir()) == ["sets.csv", "sets.md"]
+    _check_set_rows(list(csv.DictReader(open(folder / "sets.csv"))), seeds=1)
+    assert "| bayes |" in (folder / "sets.md").read_text()
+    bad = _run("experiment", "navigation", "--parts", "everything", check=False)
+    assert bad.returncode != 0 and "parts" in bad.stderr
+
+
+def test_experiment_run_rejects_unknown_parts(tmp_path):
+    from rcmdp.experiments import run
+
+    with pytest.raises(ValueError, match="^parts"):
+        run("navigation", out=tmp_path, parts=["comparison", "plots"])
+    with pytest.raises(ValueError, match="^parts"):
+        run("navigation", out=tmp_path, parts=[])

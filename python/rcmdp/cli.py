@@ -159,7 +159,8 @@ def experiment(args) -> int:
     """One of the paper's experiments (see rcmdp.experiments)."""
     from .experiments import run
 
-    run(args.name, out=args.out, seeds=args.seeds, quick=args.quick, progress=args.progress)
+    run(args.name, out=args.out, seeds=args.seeds, quick=args.quick, progress=args.progress,
+        parts=args.parts)
     return 0
 
 
@@ -170,7 +171,7 @@ def _progress_flag(p) -> None:
 
 def main(argv=None) -> int:
     from .algorithms import ALGORITHMS
-    from .experiments import EXPERIMENTS
+    from .experiments import EXPERIMENTS, PARTS
 
     parser = argparse.ArgumentParser(prog="rcmdp", description=DESCRIPTIONS["rcmdp"])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -217,6 +218,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="rcmdp-results", help="output directory (a folder per name)")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--quick", action="store_true", help="a few iterations only (smoke test)")
+    p.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS),
+                   help="which parts to run (default: all)")  # fmt: skip
     _progress_flag(p)
     p.set_defaults(func=experiment)
 

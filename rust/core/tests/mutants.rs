@@ -526,3 +526,63 @@ fn value_iteration_certificate_and_caps() {
     );
     assert!((sol.v[1] - exact[1]).abs() <= sol.residual);
 }
+
+/// Solves the 3 x 3 system `a x = b` by Gaussian elimination with partial pivoting (the
+/// reference for the evaluation below: independent of the library's solvers).
+fn solve3(mut a: [[f64; 3]; 3], mut b: [f64; 3]) -> [f64; 3] {
+    for c in 0..3 {
+        let piv = (c..3)
+            .max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs()))
+            .unwrap();
+        a.swap(c, piv);
+        b.swap(c, piv);
+        for i in c + 1..3 {
+            let f = a[i][c] / a[c][c];
+            for j in c..3 {
+                a[i][j] -= f * a[c][j];
+            }
+            b[i] -= f * b[c];
+        }
+    }
+    let mut x = [0.0; 3];
+    for i in (0..3).rev() {
+        let tail: f64 = (i + 1..3).map(|j| a[i][j] * x[j]).sum();
+        x[i] = (b[i] - tail) / a[i][i];
+    }
+    x
+}
+
+#[test]
+fn randomized_policies_weigh_each_state_by_its_own_row() {
+    // budget 0: v = (I - gamma P_pi)^-1 r_pi with P_pi, r_pi mixed per state by pi(s, .)
+    let (p, r, d) = chain();
+    let gamma = 0.9;
+    let m = model(&p, &r, Some(&d), gamma);
+    let pi = [0.3, 0.7, 0.6, 0.4, 0.9, 0.1];
+    let mut a = [[0.0; 3]; 3];
+    let (mut br, mut bd) = ([0.0; 3], [0.0; 3]);
+    for s in 0..3 {
+        a[s][s] += 1.0;
+        for act in 0..2 {
+            let w = pi[s * 2 + act];
+            br[s] += w * r[s * 2 + act];
+            bd[s] += w * d[s * 2 + act];
+            for t in 0..3 {
+                a[s][t] -= gamma * w * p[(s * 2 + act) * 3 + t];
+            }
+        }
+    }
+    let exec = Exec::default();
+    let policy = rcmdp_core::Policy::Randomized(&pi);
+    let opts = Options {
+        tol: 1e-12,
+        max_iter: None,
+    };
+    for (w, b) in [(Weights::reward(), br), (Weights::constraint(), bd)] {
+        let want = solve3(a, b);
+        let got = rcmdp_core::evaluate(&m, w, &policy, opts, &exec).unwrap();
+        for s in 0..3 {
+            assert!((got.v[s] - want[s]).abs() < 1e-9, "{:?} != {want:?}", got.v);
+        }
+    }
+}

@@ -1,0 +1,146 @@
+//! Helpers shared by the integration tests: a seeded generator and brute-force references
+//! (vertex enumeration of polytopes inside the simplex).
+#![allow(dead_code, clippy::needless_range_loop)]
+
+pub struct Rng(pub u64);
+impl Rng {
+    pub fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    pub fn distribution(&mut self, n: usize, zero_prob: f64) -> Vec<f64> {
+        let mut p: Vec<f64> = (0..n)
+            .map(|_| {
+                if self.next() < zero_prob {
+                    0.0
+                } else {
+                    self.next()
+                }
+            })
+            .collect();
+        if p.iter().all(|&x| x == 0.0) {
+            p[(self.next() * n as f64) as usize % n] = 1.0;
+        }
+        let s: f64 = p.iter().sum();
+        p.iter_mut().for_each(|x| *x /= s);
+        p
+    }
+    /// Values on a coarse grid, so that ties are common.
+    pub fn z(&mut self, n: usize) -> Vec<f64> {
+        (0..n).map(|_| (self.next() * 4.0).floor() - 1.0).collect()
+    }
+}
+
+/// Solves the square system `m x = b` (Gauss-Jordan, partial pivoting); None if singular.
+pub fn solve_linear(mut m: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
+    let n = b.len();
+    for c in 0..n {
+        let piv = (c..n).max_by(|&i, &j| m[i][c].abs().total_cmp(&m[j][c].abs()))?;
+        if m[piv][c].abs() < 1e-12 {
+            return None;
+        }
+        m.swap(c, piv);
+        b.swap(c, piv);
+        for r in 0..n {
+            if r != c {
+                let f = m[r][c] / m[c][c];
+                for k in c..n {
+                    m[r][k] -= f * m[c][k];
+                }
+                b[r] -= f * b[c];
+            }
+        }
+    }
+    Some((0..n).map(|i| b[i] / m[i][i]).collect())
+}
+
+/// `min c.x` over `{ a x <= b, sum x = 1 }` (bounded), by enumerating vertices.
+pub fn vertex_min(c: &[f64], a: &[Vec<f64>], b: &[f64]) -> f64 {
+    let n = c.len();
+    let mut best = f64::INFINITY;
+    let m = a.len();
+    let mut pick = vec![0usize; n - 1];
+    fn next_combo(pick: &mut [usize], m: usize) -> bool {
+        let k = pick.len();
+        for i in (0..k).rev() {
+            if pick[i] < m - k + i {
+                pick[i] += 1;
+                for j in i + 1..k {
+                    pick[j] = pick[j - 1] + 1;
+                }
+                return true;
+            }
+        }
+        false
+    }
+    for (i, x) in pick.iter_mut().enumerate() {
+        *x = i;
+    }
+    loop {
+        let mut rows: Vec<Vec<f64>> = pick.iter().map(|&i| a[i].clone()).collect();
+        let mut rhs: Vec<f64> = pick.iter().map(|&i| b[i]).collect();
+        rows.push(vec![1.0; n]);
+        rhs.push(1.0);
+        if let Some(x) = solve_linear(rows, rhs) {
+            let feasible = a
+                .iter()
+                .zip(b)
+                .all(|(ai, bi)| ai.iter().zip(&x).map(|(p, q)| p * q).sum::<f64>() <= bi + 1e-9);
+            if feasible {
+                best = best.min(c.iter().zip(&x).map(|(p, q)| p * q).sum());
+            }
+        }
+        if !next_combo(&mut pick, m) {
+            return best;
+        }
+    }
+}
+
+/// The weighted-L1 ball split into orthants (sign patterns of `p - pbar`): each is a polytope.
+pub fn weighted_l1_min(pbar: &[f64], z: &[f64], w: &[f64], psi: f64, allowed: &[bool]) -> f64 {
+    let n = pbar.len();
+    let mut best = f64::INFINITY;
+    for signs in 0..(1u32 << n) {
+        let sigma = |j: usize| if signs >> j & 1 == 1 { 1.0 } else { -1.0 };
+        let mut a = Vec::new();
+        let mut b = Vec::new();
+        for j in 0..n {
+            let mut row = vec![0.0; n];
+            row[j] = -1.0; // p_j >= 0
+            a.push(row.clone());
+            b.push(0.0);
+            if !allowed[j] {
+                row[j] = 1.0;
+                a.push(row);
+                b.push(0.0);
+                continue;
+            }
+            row[j] = -sigma(j); // sigma_j (p_j - pbar_j) >= 0
+            a.push(row);
+            b.push(-sigma(j) * pbar[j]);
+        }
+        a.push((0..n).map(|j| w[j] * sigma(j)).collect());
+        b.push(psi + (0..n).map(|j| w[j] * sigma(j) * pbar[j]).sum::<f64>());
+        best = best.min(vertex_min(z, &a, &b));
+    }
+    best
+}
+
+pub fn interval_min(z: &[f64], lower: &[f64], upper: &[f64]) -> f64 {
+    let n = z.len();
+    let mut a = Vec::new();
+    let mut b = Vec::new();
+    for j in 0..n {
+        let mut row = vec![0.0; n];
+        row[j] = -1.0;
+        a.push(row.clone());
+        b.push(-lower[j]);
+        row[j] = 1.0;
+        a.push(row);
+        b.push(upper[j]);
+    }
+    vertex_min(z, &a, &b)
+}

@@ -199,3 +199,63 @@ pub fn greedy(q: &[f64], n_actions: usize) -> Vec<u32> {
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn certificate_is_macqueens_bracket_plus_the_rounding_floor() {
+        // gamma 0.5: k = 1; T v - v = (1, 3): bracket [tv + 1, tv + 3], midpoint shift 2,
+        // half-width 1; scale max(|v|, |tv|) = 4
+        let c = certificate(0.5, &[0.0, 1.0], &[1.0, 4.0]);
+        let floor = 4.0 * f64::EPSILON * 4.0 / 0.5;
+        assert_eq!(c.shift, 2.0);
+        assert_eq!(c.bound, 1.0 + floor);
+        assert!(!c.at_floor);
+        // gamma 0.9: k = 9; differences (-1, 0.5): shift 9 * -0.25, half-width 9 * 0.75
+        let c = certificate(0.9, &[2.0, -3.0], &[1.0, -2.5]);
+        let floor = 4.0 * f64::EPSILON * 3.0 / (1.0 - 0.9);
+        assert!((c.shift + 2.25).abs() < 1e-12, "{}", c.shift);
+        assert!((c.bound - (6.75 + floor)).abs() < 1e-12, "{}", c.bound);
+        // a constant difference is a point bracket: only the floor is left, and it is reached
+        let c = certificate(0.9, &[1.0, 2.0], &[1.5, 2.5]);
+        assert!((c.shift - 4.5).abs() < 1e-12);
+        assert_eq!(c.bound, 4.0 * f64::EPSILON * 2.5 / (1.0 - 0.9));
+        assert!(c.at_floor);
+        // gamma 0: T v is v* itself, whatever v
+        let c = certificate(0.0, &[5.0, -5.0], &[1.0, 2.0]);
+        assert_eq!((c.shift, c.bound), (0.0, 4.0 * f64::EPSILON * 5.0));
+    }
+
+    #[test]
+    fn greedy_takes_the_first_maximiser() {
+        assert_eq!(greedy(&[1.0, 3.0, 3.0, 0.0, -1.0, -2.0], 3), vec![1, 0]);
+        assert_eq!(greedy(&[2.0, 2.0], 1), vec![0, 0]);
+        assert_eq!(greedy(&[-1.0, 5.0, 5.0, 7.0], 4), vec![3]);
+    }
+
+    #[test]
+    fn options_are_checked_by_name() {
+        let bad = |tol, max_iter| Options { tol, max_iter }.validate().unwrap_err();
+        for tol in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert!(matches!(
+                bad(tol, None),
+                Error::InvalidArgument { arg: "tol", .. }
+            ));
+        }
+        assert!(matches!(
+            bad(1e-8, Some(0)),
+            Error::InvalidArgument {
+                arg: "max_iter",
+                ..
+            }
+        ));
+        assert!(Options {
+            tol: 1e-300,
+            max_iter: Some(1)
+        }
+        .validate()
+        .is_ok());
+    }
+}

@@ -536,3 +536,98 @@ def kl_dual_value(pbar, z, psi):
 def kl_divergence(p, q):
     on = p > 0
     return float(np.sum(p[on] * np.log(p[on] / q[on])))
+
+
+# ---------------------------------------------------------------------------
+# Finite scenario sets (non-rectangular): numpy values, SLSQP and LP bounds
+# ---------------------------------------------------------------------------
+
+
+def scenario_returns(Ps, R, gamma, p0, policy):
+    """``p0 . v_k`` on every kernel of ``Ps``, each by its own linear solve: (K,)."""
+    return np.array([p0 @ numpy_policy_value(P, R, gamma, policy) for P in Ps])
+
+
+def _returns_and_direct_gradients(Ps, Rs, gamma, p0, pi):
+    """``(F, G)``: ``F[i, k] = p0 . v`` of reward ``Rs[i]`` on kernel ``Ps[k]`` for the direct
+    tabular policy ``pi`` (S, A) and ``G[i, k]`` its gradient ``x_k(s) q(s, a)``, ``x_k = p0
+    (I - gamma P_k,pi)^{-1}`` (one linear solve per kernel for every reward at once)."""
+    S, A = pi.shape
+    F, G = np.empty((len(Rs), len(Ps))), np.empty((len(Rs), len(Ps), S, A))
+    for k, P in enumerate(Ps):
+        R = np.stack([_expected_reward(P, x) for x in Rs])  # (n, S, A)
+        M = np.eye(S) - gamma * np.einsum("sa,sat->st", pi, P)
+        V = np.linalg.solve(M, np.einsum("sa,nsa->sn", pi, R))  # (S, n)
+        x = np.linalg.solve(M.T, p0)
+        F[:, k] = p0 @ V
+        G[:, k] = x[None, :, None] * (R + gamma * np.einsum("sat,tn->nsa", P, V))
+    return F, G
+
+
+def slsqp_scenario_cmdp(Ps, r, ds, beta, gamma, p0, starts=4, seed=0, max_iter=300):
+    """The best robustly feasible policy SLSQP finds for ``max_pi min_k rho_k(pi, r)`` s.t.
+    ``min_k rho_k(pi, d_j) >= beta_j``, written as the smooth epigraph programme over the direct
+    policy and a level ``t``: ``max t`` s.t. ``rho_k(pi, r) >= t`` and ``rho_k(pi, d_j) >=
+    beta_j`` for every scenario ``k``, rows of ``pi`` on the simplex. Local solutions only: the
+    best of ``starts`` runs (uniform, then Dirichlet(1) starts). Returns ``(value, pi)``, value
+    by :func:`scenario_returns` (None if no run was feasible to 1e-7 relative)."""
+    from scipy.optimize import minimize
+
+    S, A = Ps[0].shape[:2]
+    rng = np.random.default_rng(seed)
+    Rs, beta = [r, *ds], np.asarray(beta, dtype=float)
+    n_vars = S * A + 1
+
+    def cons(z):
+        F, _ = _returns_and_direct_gradients(Ps, Rs, gamma, p0, z[:-1].reshape(S, A))
+        return np.concatenate([F[0] - z[-1], (F[1:] - beta[:, None]).ravel()])
+
+    def cons_jac(z):
+        _, G = _returns_and_direct_gradients(Ps, Rs, gamma, p0, z[:-1].reshape(S, A))
+        G = G.reshape(len(Rs) * len(Ps), S * A)
+        level = np.zeros((G.shape[0], 1))
+        level[: len(Ps)] = -1.0
+        return np.hstack([G, level])
+
+    rows_sum = np.zeros((S, n_vars))
+    for s in range(S):
+        rows_sum[s, s * A:(s + 1) * A] = 1.0
+    best = (None, None)
+    for i in range(starts):
+        pi0 = np.full((S, A), 1.0 / A) if i == 0 else rng.dirichlet(np.ones(A), size=S)
+        t0 = scenario_returns(Ps, r, gamma, p0, pi0).min()
+        res = minimize(
+            lambda z: -z[-1], np.concatenate([pi0.ravel(), [t0]]),
+            jac=lambda z: np.concatenate([np.zeros(S * A), [-1.0]]), method="SLSQP",
+            bounds=[(0.0, 1.0)] * (S * A) + [(None, None)],
+            constraints=[dict(type="ineq", fun=cons, jac=cons_jac),
+                         dict(type="eq", fun=lambda z: rows_sum @ z - 1.0,
+                              jac=lambda z: rows_sum)],
+            options=dict(maxiter=max_iter, ftol=1e-10),
+        )  # fmt: skip
+        pi = np.maximum(res.x[:-1].reshape(S, A), 0.0)
+        pi /= pi.sum(axis=1, keepdims=True)
+        value = scenario_returns(Ps, r, gamma, p0, pi).min()
+        feasible = all(scenario_returns(Ps, d, gamma, p0, pi).min()
+                       >= b - 1e-7 * max(1.0, abs(b)) for d, b in zip(ds, beta))  # fmt: skip
+        if feasible and (best[0] is None or value > best[0]):
+            best = (value, pi)
+    return best
+
+
+def scenario_lp_upper_bound(Ps, r, ds, beta, gamma, p0):
+    """``min_k`` of the occupancy-LP optimum of the CMDP on kernel ``k`` alone (Altman 1999):
+    every robustly feasible policy is feasible on each kernel and its robust return is at most
+    its return there, so no policy beats this bound."""
+    bounds = []
+    for P in Ps:
+        S, A = P.shape[:2]
+        E = np.zeros((S, S * A))
+        for s in range(S):
+            E[s, s * A:(s + 1) * A] = 1.0
+        E -= gamma * P.reshape(S * A, S).T
+        D = np.array([_expected_reward(P, d).ravel() for d in ds])
+        res = _linprog(-_expected_reward(P, r).ravel(), A_ub=-D, b_ub=-np.asarray(beta),
+                       A_eq=E, b_eq=p0, bounds=(0, None))  # fmt: skip
+        bounds.append(-res.fun)
+    return min(bounds)

@@ -17,10 +17,12 @@ from .algorithms import TrainResult, train
 from .ambiguity import bayesian_budget, hoeffding_budget
 from .constrained import ConstrainedSolution, InfeasibleError
 from .model import RCMDP, FiniteHorizonSolution, PolicyGradient, Solution
+from .scenario import ScenarioRCMDP
 from .transitions import counts_from_samples
 
 __all__ = [
     "RCMDP",
+    "ScenarioRCMDP",
     "Solution",
     "FiniteHorizonSolution",
     "PolicyGradient",

@@ -147,8 +147,30 @@ def best_constraint_values(model, threads=None) -> np.ndarray:
     return np.array(best)
 
 
+def _scenario_constraint_bounds(model, threads=None) -> np.ndarray:
+    """``min_k max_pi rho_k(pi, d_j)`` for every j on a scenario set: each constraint solved
+    exactly on each scenario, the smallest; an upper bound on its robust maximum."""
+    return np.min([best_constraint_values(m, threads) for m in model.scenarios], axis=0)
+
+
 def raise_infeasible(model, threads=None, found=None, deterministic=False):
+    from .scenario import ScenarioRCMDP
+
     beta = betas(model)
+    if isinstance(model, ScenarioRCMDP):
+        best = _scenario_constraint_bounds(model, threads)
+        found_text = "" if found is None else (
+            f"; the least violating policy found has constraint values "
+            f"{np.array2string(found, precision=6, separator=', ')}")  # fmt: skip
+        bounds = ", ".join(f"d[{k}]: {b:.6g} (beta {t:.6g})" for k, (b, t) in enumerate(zip(best, beta)))
+        reason = ("some constraint cannot be met by any policy" if np.any(best < beta) else
+                  "no policy found meets every constraint")  # fmt: skip
+        raise InfeasibleError(
+            f"beta: the robust constrained problem is infeasible ({reason}); upper bounds on "
+            f"each constraint's robust value (min over scenarios of its maximum): "
+            f"{bounds}{found_text}",
+            best,
+        )
     best = best_constraint_values(model, threads)
     alone = ", ".join(f"d[{k}]: {b:.6g} (beta {t:.6g})" for k, (b, t) in enumerate(zip(best, beta)))
     detail = ""
@@ -328,6 +350,13 @@ def solve_constrained(model, method="epigraph", *, tol=1e-6, threads=None, **opt
     if model.n_constraints == 0:
         raise ValueError("d: solve_constrained needs a model with a constraint reward d")
     model._check_discounted()
+    from .scenario import ScenarioRCMDP
+
+    if isinstance(model, ScenarioRCMDP) and method != "epigraph":
+        raise ValueError(
+            f"method: {method!r} needs dynamic programming (an s,a-rectangular rcmdp.RCMDP); a "
+            f"ScenarioRCMDP is solved by method='epigraph'"
+        )
     if method == "lp":
         if options:
             raise TypeError(f"solve_constrained: unknown option(s) {sorted(options)} for 'lp'")

@@ -24,6 +24,7 @@ import inspect
 from .._validate import check_finite, float_array
 from ..lyapunov import shape
 from ..model import RCMDP
+from ..scenario import ScenarioRCMDP
 from ._common import Schedule, TrainResult, Units, check_discounted, check_seed
 from .epirc import epirc
 from .lrcpg import lrcpg
@@ -50,6 +51,22 @@ def _check_hyperparameters(algorithm: str, hyperparameters: dict) -> None:
             raise TypeError(f"{key}: not an option of algorithm {algorithm!r}")
 
 
+#: The algorithms that need rectangular machinery: RCAC's critic and its sampled worst-case
+#: kernels come from the robust Bellman operator, L-RCPG's stability cost from a robust
+#: expected-time solve; neither exists for a scenario set.
+RECTANGULAR_ONLY = ("rcac", "lrcpg")
+
+
+def _check_scenario(model, algorithm: str, shaping) -> None:
+    if algorithm in RECTANGULAR_ONLY:
+        raise TypeError(
+            f"model: algorithm {algorithm!r} needs dynamic programming on an s,a-rectangular "
+            f"rcmdp.RCMDP; a ScenarioRCMDP trains with 'rcpg', 'epirc', 'pg', 'rpg' or 'cpg'"
+        )
+    if shaping is not None:
+        raise ValueError("shaping: Lyapunov shaping needs an rcmdp.RCMDP, not a ScenarioRCMDP")
+
+
 def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=None,
           **hyperparameters) -> TrainResult:  # fmt: skip
     """Train a tabular softmax policy on ``model`` with ``algorithm`` (see the table above).
@@ -59,13 +76,20 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
     function (:func:`rcpg`, :func:`rcac`, :func:`lrcpg`); ``callback(k, record)`` is called at
     every record (return True to stop), ``progress`` shows a tqdm progress bar (default: only on a
     terminal or in a notebook; ``False`` silences it). Ctrl-C interrupts between (and inside) core calls with KeyboardInterrupt.
+    ``model`` may be a :class:`rcmdp.ScenarioRCMDP` (finite scenario set) for every algorithm
+    but ``"rcac"`` and ``"lrcpg"`` (they need the robust Bellman operator; TypeError), with
+    exact gradients only and without ``shaping``.
     The model needs ``gamma < 1`` (training reports discounted returns); an option the
     algorithm does not take, or fixes (``constrained`` for ``"pg"``), raises TypeError naming it.
     """
     if not isinstance(algorithm, str) or algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm: expected one of {', '.join(ALGORITHMS)}, got {algorithm!r}")
-    if not isinstance(model, RCMDP):
-        raise TypeError(f"model: expected an rcmdp.RCMDP, got {type(model).__name__}")
+    if not isinstance(model, (RCMDP, ScenarioRCMDP)):
+        raise TypeError(
+            f"model: expected an rcmdp.RCMDP or rcmdp.ScenarioRCMDP, got {type(model).__name__}"
+        )
+    if isinstance(model, ScenarioRCMDP):
+        _check_scenario(model, algorithm, shaping)
     check_seed(seed)
     check_discounted(model.gamma)
     _check_hyperparameters(algorithm, hyperparameters)

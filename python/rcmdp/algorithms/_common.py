@@ -270,8 +270,13 @@ class TrainResult:
     def satisfied(self, model: RCMDP, tol: float = 0.0) -> bool:
         """Whether the final policy meets every robust constraint ``rho_hat(pi, d_k) >=
         beta_k - tol``."""
-        if not isinstance(model, RCMDP):
-            raise TypeError(f"model: expected an rcmdp.RCMDP, got {type(model).__name__}")
+        from ..scenario import ScenarioRCMDP
+
+        if not isinstance(model, (RCMDP, ScenarioRCMDP)):
+            raise TypeError(
+                f"model: expected an rcmdp.RCMDP or rcmdp.ScenarioRCMDP, got "
+                f"{type(model).__name__}"
+            )
         tol = _nonnegative(tol, "tol")
         if model.n_constraints == 0:
             raise ValueError("model: has no constraint reward d, so no constraint to satisfy")

@@ -52,6 +52,7 @@ from ..constrained import (
     solve_lagrangian,
 )
 from ..model import RCMDP
+from ..scenario import ScenarioRCMDP
 from ._common import TrainResult, check_count, check_seed
 
 STEPS = ("auto", "bundle", "gradient", "pmd")
@@ -179,7 +180,11 @@ def _bundle_step(pi, funcs, vals, b, beta, target):
 
 
 def _upper_level(model, threads) -> float:
-    """The robust optimum of ``r`` alone: no constrained policy's return is above it."""
+    """The robust optimum of ``r`` alone: no constrained policy's return is above it. On a
+    scenario set (no dynamic programming) ``min_k max_pi rho_k(pi, r)``, each scenario solved
+    exactly: an upper bound, since ``max_pi min_k <= min_k max_pi``."""
+    if isinstance(model, ScenarioRCMDP):
+        return min(_upper_level(m, threads) for m in model.scenarios)
     sol = model.solve(lam=np.zeros(model.n_constraints) if model._d_vector else 0.0,
                       method="pi", tol=CERT_TOL, threads=threads)  # fmt: skip
     return float(model.p0 @ sol.v) + CERT_TOL
@@ -202,6 +207,8 @@ def _warm_start(model, warm_start, threads):
     if isinstance(warm_start, str):
         if warm_start != "lagrangian":
             raise ValueError(f"warm_start: expected 'lagrangian', None or a policy, got {warm_start!r}")
+        if isinstance(model, ScenarioRCMDP):  # the multiplier search needs robust solves
+            return np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
         try:
             return solve_lagrangian(model, threads=threads).policy
         except ValueError:  # infeasible for deterministic policies: start uniform

@@ -44,6 +44,7 @@ import numpy as np
 from ..model import RCMDP
 from ..policy import score_sum, softmax
 from ..sampler import Sampler
+from ..scenario import ScenarioRCMDP
 from ._common import (
     Recorder,
     Schedule,
@@ -220,6 +221,11 @@ def rcpg(
             raise ValueError(f"{name}: expected one of {allowed}, got {value!r}")
     if constrained and model.n_constraints == 0:
         raise ValueError("constrained: the model has no constraint reward d (use 'pg' / 'rpg')")
+    if gradient == "mc" and isinstance(model, ScenarioRCMDP):
+        raise ValueError(
+            "gradient: 'mc' samples episodes from the worst-case kernel of a value, which a "
+            "scenario set does not have (its worst case depends on the policy); use 'exact'"
+        )
     if gradient == "mc" and direction == "natural":
         direction = "vanilla"  # the preconditioner needs the occupancies of exact gradients
     if zeta_theta is None:
@@ -252,7 +258,7 @@ def rcpg(
         part_nature = ["separate"] * (K + 1)
     else:
         part_nature = [keys[0] if worst_case == "d" else worst_case] * (K + 1)
-    nominal_sampler = Sampler(model) if "nominal" in part_nature else None
+    nominal_sampler = Sampler(model) if "nominal" in part_nature and gradient == "mc" else None
     v_hat = {}  # nature's exact values, kept to warm-start the next evaluation
     recorder = Recorder(report_on or model, iterations, record_every, callback, progress, label,
                         objective="nominal" if worst_case == "nominal" else "robust",

@@ -1,5 +1,6 @@
 """Random constrained MDPs ("garnets"): dense or sparse kernels, one or several constraints whose
-thresholds are active and robustly feasible by construction. Used to choose and check the
+thresholds are active and robustly feasible by construction, and Kitamura et al.'s finite
+scenario-set garnet (:func:`kitamura_garnet`). Used to choose and check the
 learning algorithms' defaults (``benches/bench_algorithms.py --only defaults``) and in tests."""
 
 from __future__ import annotations
@@ -8,6 +9,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..model import RCMDP
+from ..scenario import ScenarioRCMDP
 
 
 def random_cmdp(
@@ -60,3 +62,39 @@ def random_cmdp(
     if n_constraints == 1:
         return RCMDP(kernel, r, gamma, budget, d=d[0], beta=float(beta[0]), p0=p0)
     return RCMDP(kernel, r, gamma, budget, d=list(d), beta=beta, p0=p0)
+
+
+def kitamura_garnet(
+    n_states: int = 7,
+    n_actions: int = 4,
+    *,
+    n_constraints: int = 5,
+    n_models: int = 5,
+    gamma: float = 0.995,
+    slack: float = 1.01,
+    seed: int = 0,
+) -> ScenarioRCMDP:
+    """The finite-scenario garnet benchmark of Kitamura et al. (ICLR 2025, "Near-Optimal Policy
+    Identification in Robust Constrained MDPs via Epigraph Form", section 7), in rewards form.
+
+    ``n_constraints + 1`` cost functions ``c_0 .. c_J`` (S, A) whose entries are 1 with
+    probability 0.9 and 0 otherwise; ``r = -c_0`` and ``d_j = -c_j``; ``p0 ~ Dirichlet(0.5)``;
+    ``n_models`` kernels whose rows are ``Dirichlet(0.1)``; thresholds ``beta_j = slack *
+    rho_hat(pi_0, d_j)``, ``pi_0`` a random policy with ``Dirichlet(0.2)`` rows and ``rho_hat``
+    the minimum over the scenarios (the authors' "1.01 times the worst-case cost" of ``pi_0``):
+    ``pi_0`` meets every constraint strictly (where its cost is positive), so the problem is
+    feasible. The authors draw with JAX's generator: this matches their construction and
+    statistics, not their instances. Returns a :class:`rcmdp.ScenarioRCMDP` (``beta`` (J,)).
+    """
+    rng = np.random.default_rng(seed)
+    S, A, J = n_states, n_actions, n_constraints
+    costs = (rng.random((J + 1, S, A)) < 0.9).astype(np.float64)
+    p0 = rng.dirichlet(np.full(S, 0.5))
+    kernels = [rng.dirichlet(np.full(S, 0.1), size=(S, A)) for _ in range(n_models)]
+    for P in kernels:  # Dirichlet(0.1) rows can underflow to exact zeros: renormalise
+        P /= P.sum(axis=2, keepdims=True)
+    pi0 = rng.dirichlet(np.full(A, 0.2), size=S)
+    d = list(-costs[1:])
+    probe = ScenarioRCMDP(kernels, -costs[0], gamma, d=d, beta=np.zeros(J), p0=p0)
+    beta = slack * probe.robust_return(pi0, reward="d")
+    return ScenarioRCMDP(kernels, -costs[0], gamma, d=d, beta=beta, p0=p0)

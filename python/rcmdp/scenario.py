@@ -229,6 +229,7 @@ class ScenarioRCMDP:
         pi = self._policy(policy)
         if pi.dtype == np.uint32:
             raise TypeError("policy: a softmax gradient needs (S, A) probabilities")
+        self._models[0]._reward_key(reward)  # one function: "d" needs ("d", j) with several
         target = self._nature(nature, reward)
         if target == "nominal":
             model = self.nominal

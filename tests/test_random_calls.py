@@ -69,6 +69,18 @@ class Ctx:
     def A(self):
         return self.model.n_actions
 
+    @property
+    def kernels(self):
+        """Two kernels for a scenario set: the model's and its mixture with the uniform one."""
+        P = self.model.P
+        dense = P.toarray().reshape(self.S, self.A, self.S) if sp.issparse(P) else P
+        return [P, 0.5 * dense + 0.5 / self.S]
+
+    @property
+    def scenario(self):
+        m = self.model
+        return rcmdp.ScenarioRCMDP(self.kernels, m.r, m.gamma, d=m.d, beta=m.beta, p0=m.p0)
+
 
 def _kernel(rng, S, A, sparse):
     P = rng.dirichlet(np.ones(S), size=(S, A))
@@ -277,6 +289,13 @@ KINDS: dict[str, Kind] = {
                                        np.zeros((2, ctx.S + 1, ctx.A))]),
     ),  # fmt: skip
     "R": Kind(lambda ctx: st.just(np.ones((ctx.S, ctx.A))), arrays_odd(SHAPE_SA)),
+    "Ps": Kind(
+        lambda ctx: st.sampled_from([ctx.kernels, ctx.kernels[:1], tuple(ctx.kernels)]),
+        lambda ctx: st.sampled_from(GENERIC_ODD + _odd_arrays((ctx.S, ctx.A, ctx.S)) + [
+            [ctx.model.P, np.ones((ctx.S + 1, ctx.A, ctx.S + 1)) / (ctx.S + 1)],
+            [ctx.model.P, np.full((ctx.S, ctx.A, ctx.S), 0.7)], [ctx.model.P, "x"], [None],
+            np.stack([np.full((ctx.S, ctx.A, ctx.S), 1.0 / ctx.S)] * 2)[:0]]),
+    ),  # fmt: skip
     "gamma": Kind(_const(0.0, 0.5, 0.9, 1.0), odd(1.0 + 1e-9, -1e-300, 2)),
     "discount": Kind(_const(0.0, 0.5, 0.9), odd(1.0 + 1e-9, 1.0)),
     "budget": Kind(
@@ -481,14 +500,22 @@ class Spec:
     names: tuple = ()
     also: tuple = ()
     keyword: tuple = ()  # required keyword-only parameters
+    refuses: bool = False  # documented to refuse every call (TypeError naming the method)
 
 
 MODEL_NAMES = tuple(inspect.signature(rcmdp.RCMDP).parameters)
 
 
+RECEIVERS = {"RCMDP": "model", "ScenarioRCMDP": "scenario", "Sampler": "sampler"}
+
+
 def _method(cls_name, name, required=(), **kw):
-    return Spec(f"{cls_name}#{name}", required, receiver="model" if cls_name == "RCMDP"
-                else "sampler", **kw)  # fmt: skip
+    return Spec(f"{cls_name}#{name}", required, receiver=RECEIVERS[cls_name], **kw)
+
+
+def _refused(name):
+    """A ScenarioRCMDP method that is dynamic programming: every call raises TypeError."""
+    return _method("ScenarioRCMDP", name, refuses=True, names=(name,))
 
 
 def _dataclass(name, cls):
@@ -578,6 +605,30 @@ REGISTRY: dict[str, Spec] = {
         optional=("lam", "reward", "tol", "max_iter", "threads"),
         also=(RuntimeError,),
     ),  # fmt: skip
+    "ScenarioRCMDP": Spec("ScenarioRCMDP", ("Ps", "r", "gamma")),
+    "ScenarioRCMDP.with_budget": _method(
+        "ScenarioRCMDP", "with_budget", ("budget",),
+        kinds={"budget": Kind(_const(0.0, 0, np.float64(0.0)), arrays_odd(SHAPE_SA))},
+    ),  # fmt: skip
+    "ScenarioRCMDP.evaluate": _method("ScenarioRCMDP", "evaluate", ("policy",),
+                                      also=(RuntimeError,)),  # fmt: skip
+    "ScenarioRCMDP.robust_return": _method(
+        "ScenarioRCMDP", "robust_return", ("policy",),
+        optional=("lam", "reward", "tol", "max_iter", "threads"), also=(RuntimeError,),
+    ),  # fmt: skip
+    "ScenarioRCMDP.worst_scenario": _method("ScenarioRCMDP", "worst_scenario", ("policy",),
+                                            also=(RuntimeError,)),  # fmt: skip
+    "ScenarioRCMDP.policy_gradient": _method(
+        "ScenarioRCMDP", "policy_gradient", ("policy",),
+        kinds={"policy": Kind(_randomized_policy, KINDS["policy"].odd)}, also=(RuntimeError,),
+    ),  # fmt: skip
+    "ScenarioRCMDP.solve_constrained": _method(
+        "ScenarioRCMDP", "solve_constrained", optional=("method", "tol", "threads", "inner"),
+        keyword=("iterations",), names=("beta", "d"),
+        kinds={"method": Kind(_const("epigraph"), odd("Epigraph", "LP", "lp", "lagrangian")),
+               "iterations": SOLVE_STEPS},
+    ),  # fmt: skip
+    **{f"ScenarioRCMDP.{name}": _refused(name) for name in ("solve", "q", "bellman", "worst_case")},
     "Solution": _dataclass("Solution", rcmdp.Solution),
     "FiniteHorizonSolution": _dataclass("FiniteHorizonSolution", rcmdp.FiniteHorizonSolution),
     "PolicyGradient": _dataclass("PolicyGradient", rcmdp.PolicyGradient),
@@ -718,7 +769,7 @@ def _parameters(name, spec):
 def _resolve(target):
     if "#" in target:
         cls, method = target.split("#")
-        return getattr(rcmdp.RCMDP if cls == "RCMDP" else Sampler, method)
+        return getattr(Sampler if cls == "Sampler" else getattr(rcmdp, cls), method)
     if target == "TrainResult.satisfied":
         return rcmdp.TrainResult.satisfied
     head, *rest = target.split(".")
@@ -821,6 +872,8 @@ def worker():
 def _receiver(spec, ctx, draw):
     if spec.receiver == "model":
         return ctx.model
+    if spec.receiver == "scenario":
+        return ctx.scenario
     if spec.receiver == "sampler":  # the worker builds Sampler(model)
         return ctx.model
     return None
@@ -903,7 +956,7 @@ def _check(name, spec, allowed, call, outcome, paths=()):
 
 def _describe(args, kwargs):
     def short(x):
-        if isinstance(x, rcmdp.RCMDP):
+        if isinstance(x, (rcmdp.RCMDP, rcmdp.ScenarioRCMDP)):
             return repr(x)
         if isinstance(x, np.ndarray):
             return f"array({x.tolist() if x.size <= 8 else x.shape}, dtype={x.dtype})"
@@ -934,6 +987,9 @@ def test_random_calls(name, worker, tmp_path):
     run()
     counts = OUTCOMES.get(name, {"ok": 0, "error": 0})
     # Both outcomes must occur: a contract test that only ever sees errors tests nothing.
+    if spec.refuses:  # documented to refuse: no call may return a result
+        assert counts["ok"] == 0, f"{name}: a refused method returned a result ({counts})"
+        return
     assert counts["ok"] > 0, f"{name}: no call returned a result ({counts})"
 
 

@@ -193,8 +193,8 @@ class ScenarioRCMDP:
         ``reward`` (``"lagrangian"`` ``r + lam . d``, ``"r"``, ``"d"``, ``("d", j)``): not a
         state-wise minimum. ``reward="d"`` on a model given several constraints gives (J, S),
         each constraint on its own minimising scenario. Arguments as in
-        :meth:`RCMDP.evaluate` (``start`` is accepted and only validated: each scenario's value
-        is one exact linear solve)."""
+        :meth:`RCMDP.evaluate` (``start`` warm-starts every scenario's evaluation; at budget 0
+        each is one exact policy evaluation)."""
         values = self._scenario_values(policy, lam, reward, tol, max_iter, threads, start)
         returns = values @ self.p0  # (K,) or (K, J)
         worst = np.argmin(returns, axis=0)

@@ -294,6 +294,11 @@ def epirc(
     ``delta`` and the usual ``robust_r``, ``robust_d``, ``nominal_r``, ``nominal_d``, ``lam``
     (NaN: no multiplier), ``time``, ``record_time``) and ``hyperparameters["levels"]`` the bisection (level,
     inner steps, best ``Delta_b``, reached, bracket).
+
+    On a :class:`rcmdp.ScenarioRCMDP` (finite scenario set) every value is the minimum over the
+    scenarios and every gradient the minimising scenario's; the upper level is ``min_k max_pi
+    rho_k(pi, r)`` and ``warm_start="lagrangian"`` starts from the uniform policy (the
+    multiplier search needs dynamic programming).
     """
     iterations = check_count(iterations, "iterations")
     check_seed(seed)

@@ -228,7 +228,10 @@ def solve_lp(model, threads=None) -> ConstrainedSolution:
     if res.status == 2:
         raise_infeasible(model, threads)
     if res.status != 0:
-        raise RuntimeError(f"solve_constrained: HiGHS failed ({res.message})")
+        raise RuntimeError(
+            f"solve_constrained: HiGHS did not solve the occupancy LP ({res.message}); on large "
+            "models (S * A of 10^5 and more) use method='lagrangian' or method='epigraph'"
+        )
     x = np.maximum(res.x.reshape(S, A), 0.0)
     mass = x.sum(axis=1, keepdims=True)
     pi = np.where(mass > 0, x / np.where(mass > 0, mass, 1.0), 1.0 / A)

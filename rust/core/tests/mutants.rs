@@ -586,3 +586,40 @@ fn randomized_policies_weigh_each_state_by_its_own_row() {
         }
     }
 }
+
+#[test]
+fn csr_transpose_and_matvec_by_hand() {
+    // [[1, 0, 2],
+    //  [0, 0, 3],   (an empty column 1, rows of 2, 1 and 2 entries)
+    //  [4, 0, 5]]
+    let m = rcmdp_core::Csr {
+        n_rows: 3,
+        n_cols: 3,
+        indptr: vec![0, 2, 3, 5],
+        indices: vec![0, 2, 2, 0, 2],
+        data: vec![1.0, 2.0, 3.0, 4.0, 5.0],
+    };
+    let t = m.transpose();
+    assert_eq!((t.n_rows, t.n_cols), (3, 3));
+    assert_eq!(t.indptr, vec![0, 2, 2, 5]);
+    assert_eq!(t.indices, vec![0, 2, 0, 1, 2]);
+    assert_eq!(t.data, vec![1.0, 4.0, 2.0, 3.0, 5.0]);
+    let mut y = vec![0.0; 3];
+    m.matvec(&[1.0, 10.0, 100.0], &mut y);
+    assert_eq!(y, vec![201.0, 300.0, 504.0]);
+    t.matvec(&[1.0, 10.0, 100.0], &mut y);
+    assert_eq!(y, vec![401.0, 0.0, 532.0]);
+    // a rectangular one: 2 x 3 -> 3 x 2
+    let r = rcmdp_core::Csr {
+        n_rows: 2,
+        n_cols: 3,
+        indptr: vec![0, 1, 3],
+        indices: vec![1, 0, 1],
+        data: vec![7.0, 8.0, 9.0],
+    };
+    let rt = r.transpose();
+    assert_eq!((rt.n_rows, rt.n_cols), (3, 2));
+    assert_eq!(rt.indptr, vec![0, 1, 3, 3]);
+    assert_eq!(rt.indices, vec![1, 0, 1]);
+    assert_eq!(rt.data, vec![8.0, 7.0, 9.0]);
+}

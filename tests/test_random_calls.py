@@ -132,25 +132,6 @@ def odd(*specific):
                                                       for f in specific])  # fmt: skip
 
 
-#: Sizes no machine holds: callables that allocate from a size before checking it raise
-#: MemoryError (known defects, KNOWN_DEFECT_CASES); their random calls leave these out.
-HUGE = (10**15, 2**64)
-
-
-def odd_sizes(*specific):
-    """``odd`` without the sizes of ``HUGE`` (each such call is a known-defect case)."""
-    values = [x for x in GENERIC_ODD if not (type(x) is int and x in HUGE)]
-    return lambda ctx: st.sampled_from(values + list(specific))
-
-
-def odd_choice(*specific):
-    """``odd`` without the arrays that have no single truth value (size != 1): the string
-    options below compare with ``not in``, which turns those into numpy's own ValueError (a
-    known defect, KNOWN_DEFECT_CASES)."""
-    values = [x for x in GENERIC_ODD if not (isinstance(x, np.ndarray) and x.size != 1)]
-    return lambda ctx: st.sampled_from(values + list(specific))
-
-
 def arrays_odd(shape_of):
     return lambda ctx: st.sampled_from(GENERIC_ODD + _odd_arrays(shape_of(ctx)))
 
@@ -421,30 +402,30 @@ KINDS: dict[str, Kind] = {
     # "s" is documented as not implemented yet (NotImplementedError, RCMDP's `also`)
     "rectangular": Kind(_const("sa"), odd("s", "SA", np.array(["sa"]))),
     # constrained solves (RCMDP.solve_constrained; epigraph options)
-    "inner": Kind(_const(1, 3), odd_sizes(1.5)),
+    "inner": Kind(_const(1, 3), odd(1.5)),
     # transition tables and samples (rcmdp.transitions)
     "table": Kind(_table, _odd_table),
-    "n_states": Kind(lambda ctx: st.sampled_from([None, ctx.S, ctx.S + 1]), odd_sizes(1.5)),
-    "n_actions": Kind(lambda ctx: st.sampled_from([None, ctx.A]), odd_sizes(1.5)),
+    "n_states": Kind(lambda ctx: st.sampled_from([None, ctx.S, ctx.S + 1]), odd(1.5)),
+    "n_actions": Kind(lambda ctx: st.sampled_from([None, ctx.A]), odd(1.5)),
     "sparse": Kind(_const(None, True, False), odd(np.bool_(True), "yes")),
     "columns": Kind(
         _const(None, {"s": "s"}, {"p": "p", "r": "r"}),
         odd({"x": "s"}, {"s": "missing"}, {"d": "d"}, ["s"]),
     ),  # fmt: skip
-    "reward_kind": Kind(_const("auto", "sa", "transition"), odd_choice("SA", "per-transition")),
-    "as_frame": Kind(_const(False, True), odd_choice()),
+    "reward_kind": Kind(_const("auto", "sa", "transition"), odd("SA", "per-transition")),
+    "as_frame": Kind(_const(False, True), odd()),
     "next_states": Kind(lambda ctx: _int_array(ctx, ctx.S), lambda ctx: st.sampled_from(
         GENERIC_ODD + [np.array([ctx.S]), np.array([0.0]), np.array([-1])])),  # fmt: skip
-    "S": Kind(lambda ctx: st.just(ctx.S), odd_sizes(1.5, 2.0)),
-    "A": Kind(lambda ctx: st.just(ctx.A), odd_sizes(1.5, 2.0)),
+    "S": Kind(lambda ctx: st.just(ctx.S), odd(1.5, 2.0)),
+    "A": Kind(lambda ctx: st.just(ctx.A), odd(1.5, 2.0)),
     # Bayesian budgets
     "prior": Kind(lambda ctx: _floats(1e-3, 10.0), odd(1e-320)),
-    "samples": Kind(_const(1, 10, 200), odd_sizes(1.5, 2.0)),
+    "samples": Kind(_const(1, 10, 200), odd(1.5, 2.0)),
     # training options (rcpg, rcac, epirc)
-    "direction": Kind(_const("natural", "vanilla"), odd_choice("Natural", "adam")),
-    "select": Kind(_const("best", "last"), odd_choice("first", "Best")),
-    "critic": Kind(_const("exact", "td"), odd_choice("TD", "mc")),
-    "step": Kind(_const("auto", "bundle", "gradient", "pmd"), odd_choice("Auto", "sgd")),
+    "direction": Kind(_const("natural", "vanilla"), odd("Natural", "adam")),
+    "select": Kind(_const("best", "last"), odd("first", "Best")),
+    "critic": Kind(_const("exact", "td"), odd("TD", "mc")),
+    "step": Kind(_const("auto", "bundle", "gradient", "pmd"), odd("Auto", "sgd")),
     "eta": Kind(_const(0.5, 1.0, 3.0), odd(1e-320)),
     "relax": Kind(_const(0.5, 1.0, 1.5)),
     "warm_start": Kind(
@@ -519,7 +500,7 @@ def _samples(hi):
 #: Where a transition table's error may point: its columns (``transitions.COLUMNS``).
 TABLE_NAMES = ("table", "s", "a", "s_next", "p", "r", "d", "columns")
 #: solve_constrained runs EpiRC: a few steps keep the calls short (the default runs to tol).
-SOLVE_STEPS = Kind(_const(1, 2, 5), odd_sizes(1.5))
+SOLVE_STEPS = Kind(_const(1, 2, 5), odd(1.5))
 
 REGISTRY: dict[str, Spec] = {
     "RCMDP": Spec(
@@ -540,9 +521,10 @@ REGISTRY: dict[str, Spec] = {
     "RCMDP.solve_constrained": _method(
         "RCMDP", "solve_constrained", optional=("method", "tol", "threads", "inner"),
         keyword=("iterations",), names=("beta", "d"),
-        # "lp" and "lagrangian" take no iterations= (KNOWN_DEFECT_CASES): epigraph only here,
-        # the other methods in SOLVE_CONSTRAINED_CASES
-        kinds={"method": Kind(_const("epigraph"), odd("Epigraph", "LP", np.array(["lp"]))),
+        # "lp" and "lagrangian" take no iterations=: their calls here are refused naming it
+        # (their results: SOLVE_CONSTRAINED_CASES)
+        kinds={"method": Kind(_const("epigraph", "epigraph", "lp", "lagrangian"),
+                              odd("Epigraph", "LP", np.array(["lp"]))),
                "iterations": SOLVE_STEPS},
     ),  # fmt: skip
     "RCMDP.from_mdptoolbox": Spec(
@@ -1112,19 +1094,25 @@ def test_solve_constrained_methods(case, worker):
         _expect_in_child(worker, target, args, kwargs, outcome, name)
 
 
-# Defects these random calls found and that are not fixed yet: each is the exact call, with the
-# outcome the contract asks for; strict xfail, so the fix turns it into a failure to remove here.
-# Their random calls leave the triggering values out (HUGE, SOLVE_STEPS' methods).
-KNOWN_DEFECT_CASES = {
-    # the exact critic (rcac's default) allocates the walkers unchecked: MemoryError
+# Defects these random calls found (they were strict xfails until fixed; docs/RELIABILITY.md,
+# fixed defect 12): each exact call, with its outcome now.
+SIZE_AND_OPTION_CASES = {
+    # the exact critic (rcac's default) allocated the walkers unchecked: MemoryError
     "rcac_walkers_too_many": _train_case("rcac", VE, "walkers", walkers=10**15),
-    # "lp" refuses every option with a message naming solve_constrained, not the option
+    "rcac_td_walkers_too_many": _train_case("rcac", VE, "walkers", walkers=10**15, critic="td"),
+    # "lp" refused every option with a message naming solve_constrained, not the option
     "solve_constrained_lp_iterations": (
         "RCMDP#solve_constrained", (M.with_budget(0.0), "lp"), {"iterations": 1}, TE, "iterations"
     ),  # fmt: skip
-    # "lagrangian" passes options on: Python's own "solve_lagrangian() got an unexpected ..."
+    # "lagrangian" passed options on: Python's own "solve_lagrangian() got an unexpected ..."
     "solve_constrained_lagrangian_iterations": (
         "RCMDP#solve_constrained", (M, "lagrangian"), {"iterations": 1}, TE, "iterations"
+    ),  # fmt: skip
+    "solve_constrained_lagrangian_steps_zero": (
+        "RCMDP#solve_constrained", (M, "lagrangian"), {"steps": 0}, VE, "steps"
+    ),  # fmt: skip
+    "solve_constrained_epigraph_unknown": (
+        "RCMDP#solve_constrained", (M,), {"iterations": 1, "foo": 1}, TE, "foo"
     ),  # fmt: skip
     # sizes used before any bound: MemoryError (10**15) or numpy's ValueError / OverflowError
     "bayesian_budget_samples_huge": (
@@ -1135,36 +1123,73 @@ KNOWN_DEFECT_CASES = {
     ),  # fmt: skip
     "counts_from_samples_S_huge": ("counts_from_samples", ([0], [0], [0], 10**15, 1), {}, VE, "S"),
     "counts_from_samples_S_2_64": ("counts_from_samples", ([0], [0], [0], 2**64, 1), {}, VE, "S"),
-    # as_frame is used as a truth value unchecked: numpy's "The truth value of an empty array"
-    "to_transitions_as_frame_empty_array": (
-        "RCMDP#to_transitions", (M,), {"as_frame": np.array([])}, TE, "as_frame"
+    "counts_from_samples_A_huge": ("counts_from_samples", ([0], [0], [0], 1, 10**15), {}, VE, "A"),
+    "counts_from_samples_dense_S_huge": (
+        "counts_from_samples", ([0], [0], [0], 10**8, 1), {"sparse": False}, VE, "S"
     ),  # fmt: skip
-    # string options checked by `not in (...)`: an array without one truth value gives numpy's
-    # "The truth value of an empty array is ambiguous" (ValueError not naming the option)
-    "from_transitions_reward_kind_empty_array": (
-        "RCMDP.from_transitions", (M.to_transitions(), 0.9, 0.1), {"reward_kind": np.array([])},
-        TE, "reward_kind",
-    ),  # fmt: skip
-    "epirc_step_empty_array": _train_case("epirc", TE, "step", step=np.array([])),
-    "rcpg_direction_empty_array": _train_case("rcpg", TE, "direction", direction=np.array([])),
-    "rcpg_select_array": _train_case("rcpg", TE, "select", select=np.zeros((2, 2, 2))),
-    "rcac_select_empty_array": _train_case("rcac", TE, "select", select=np.array([])),
-    "rcac_critic_empty_array": _train_case("rcac", TE, "critic", critic=np.array([])),
     "from_transitions_n_states_huge": (
         "RCMDP.from_transitions", (M.to_transitions(), 0.9, 0.1), {"n_states": 10**15}, VE,
         "n_states",
     ),  # fmt: skip
+    "from_transitions_n_states_2_64": (
+        "RCMDP.from_transitions", (M.to_transitions(), 0.9, 0.1), {"n_states": 2**64}, VE,
+        "n_states",
+    ),  # fmt: skip
+    "from_transitions_n_actions_huge": (
+        "RCMDP.from_transitions", (M.to_transitions(), 0.9, 0.1), {"n_actions": 10**15}, VE,
+        "n_actions",
+    ),  # fmt: skip
+    # as_frame was used as a truth value unchecked: numpy's "The truth value of an empty array"
+    "to_transitions_as_frame_empty_array": (
+        "RCMDP#to_transitions", (M,), {"as_frame": np.array([])}, TE, "as_frame"
+    ),  # fmt: skip
+    "to_transitions_as_frame_int": ("RCMDP#to_transitions", (M,), {"as_frame": 1}, TE, "as_frame"),
+    # string options checked by `not in (...)`: an array without one truth value gave numpy's
+    # "The truth value of an empty array is ambiguous" (a ValueError not naming the option).
+    # Like every string option (method, reward, support), a non-string is a ValueError.
+    "from_transitions_reward_kind_empty_array": (
+        "RCMDP.from_transitions", (M.to_transitions(), 0.9, 0.1), {"reward_kind": np.array([])},
+        VE, "reward_kind",
+    ),  # fmt: skip
+    "epirc_step_empty_array": _train_case("epirc", VE, "step", step=np.array([])),
+    "rcpg_direction_empty_array": _train_case("rcpg", VE, "direction", direction=np.array([])),
+    "rcpg_select_array": _train_case("rcpg", VE, "select", select=np.zeros((2, 2, 2))),
+    "rcpg_gradient_array": _train_case("rcpg", VE, "gradient", gradient=np.array(["mc", "mc"])),
+    "rcac_select_empty_array": _train_case("rcac", VE, "select", select=np.array([])),
+    "rcac_critic_empty_array": _train_case("rcac", VE, "critic", critic=np.array([])),
+    # EpiRC's tol / eta / relax / record_every: a float32 was refused, relax and record_every
+    # were not checked (NaN accepted; "x" gave int()'s "invalid literal")
+    "epirc_eta_str": _train_case("epirc", TE, "eta", eta="x"),
+    "epirc_tol_zero": _train_case("epirc", VE, "tol", tol=np.float32(0.0)),
+    "epirc_relax_nan": _train_case("epirc", VE, "relax", relax=NAN),
+    "epirc_record_every_str": _train_case("epirc", VE, "record_every", record_every="x"),
+    "epirc_callback_int": _train_case("epirc", TE, "callback", callback=3),
 }
 
 
-@pytest.mark.xfail(strict=True, reason="known defect (see KNOWN_DEFECT_CASES)")
-@pytest.mark.parametrize("case", sorted(KNOWN_DEFECT_CASES))
-def test_known_defects(case, worker):
-    """The contract for each: a ValueError or TypeError (either fix will do) naming the argument."""
-    target, args, kwargs, _, name = KNOWN_DEFECT_CASES[case]
-    outcome = worker.call(target, tuple(args), kwargs)
-    assert outcome[0] == "raised" and outcome[1] in (VE, TE), outcome
-    assert _first_name(outcome[2]) == name, outcome
+@pytest.mark.parametrize("case", sorted(SIZE_AND_OPTION_CASES))
+def test_bad_sizes_and_options(case, worker):
+    _expect_in_child(worker, *SIZE_AND_OPTION_CASES[case])
+
+
+def test_epirc_takes_numpy_scalars(worker):
+    """EpiRC's tol / eta / relax given numpy floats (float32, 0-d arrays) train like floats."""
+    kwargs = dict(iterations=2, seed=0, tol=np.float32(1e-3), eta=np.array(0.5),
+                  relax=np.float32(1.5))  # fmt: skip
+    assert worker.call("train[epirc]", (M, "epirc"), kwargs) == ("ok", "TrainResult")
+    res = rcmdp.train(M, "epirc", **kwargs)
+    ref = rcmdp.train(M, "epirc", iterations=2, seed=0, tol=1e-3, eta=0.5, relax=1.5)
+    assert np.array_equal(res.policy, ref.policy)
+
+
+def test_sizes_that_fit_are_accepted():
+    """The memory check refuses only what cannot exist: counts of 10**6 states (a dense
+    array would take 16 TB) are sparse, with the one sample where it belongs; a table with
+    n_states above its largest index is refused for its missing rows, not for its size."""
+    with pytest.raises(ValueError, match="^p: no rows"):
+        rcmdp.RCMDP.from_transitions(M.to_transitions(), 0.9, 0.1, n_states=10**5)
+    counts = rcmdp.counts_from_samples([0], [0], [1], 10**6, 2)
+    assert counts.shape == (2 * 10**6, 10**6) and counts.sum() == 1 and counts[0, 1] == 1
 
 
 def test_validation_boundaries():

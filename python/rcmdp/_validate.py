@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numbers
+import os
 
 import numpy as np
 
@@ -66,9 +67,39 @@ def gamma_value(gamma) -> float:
 
 
 def choice(x, name: str, options: tuple) -> str:
+    """``x`` if it is one of the strings ``options``. Anything else (a non-string included: a
+    numpy array compared with ``in`` would raise numpy's own truth-value error) is a ValueError."""
     if not isinstance(x, str) or x not in options:
         raise ValueError(f"{name}: expected one of {', '.join(map(repr, options))}, got {x!r}")
     return x
+
+
+def flag(x, name: str) -> bool:
+    """True or False (Python or numpy booleans); a 0/1 integer or an array is a TypeError."""
+    if not isinstance(x, (bool, np.bool_)):
+        raise TypeError(f"{name}: expected True or False, got {x!r}")
+    return bool(x)
+
+
+def memory_bytes() -> int:
+    """This machine's physical memory in bytes (2**63 - 1 where the OS does not say)."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, OSError, ValueError):
+        return 2**63 - 1
+
+
+def fits_in_memory(value, name: str, n_items: int, itemsize: int = 8) -> None:
+    """Refuse a size ``value`` of argument ``name`` whose array of ``n_items`` entries of
+    ``itemsize`` bytes this machine cannot hold: checked before allocating, because numpy
+    raises MemoryError (or, beyond int64, OverflowError), and an over-committing OS may hand
+    out a lazily zeroed array that is killed only once touched."""
+    n_bytes, available = int(n_items) * itemsize, memory_bytes()
+    if n_bytes > available:
+        raise ValueError(
+            f"{name}: {value} needs an array of {n_bytes:.3g} bytes, more than this "
+            f"machine's memory ({available:.3g} bytes)"
+        )
 
 
 def distribution(x, name: str, n: int) -> np.ndarray:

@@ -14,6 +14,8 @@ import warnings
 import numpy as np
 import scipy.sparse as sp
 
+from ._validate import fits_in_memory
+
 #: An L1 radius of 2 covers the whole simplex: the data tell nothing about the row.
 MAX_BUDGET = 2.0
 
@@ -139,6 +141,7 @@ def _bayes(counts, delta, prior, samples, seed, weights):
     """(posterior-mean rows, psi (S, A))."""
     _bayes_options(delta, prior, samples, seed)
     n, n_states, n_actions = _visit_counts(counts)
+    fits_in_memory(samples, "samples", samples * n_states)  # one row's draws
     rows, _, _ = _posterior_rows(counts, float(prior))
     w_all = np.ones(n_states)
     if weights is not None:

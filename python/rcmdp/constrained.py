@@ -21,6 +21,7 @@ constraint values found.
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass
 
 import numpy as np
@@ -328,12 +329,40 @@ def solve_constrained(model, method="epigraph", *, tol=1e-6, threads=None, **opt
     if model.n_constraints == 0:
         raise ValueError("d: solve_constrained needs a model with a constraint reward d")
     model._check_discounted()
+    _check_method_options(method, options)
     if method == "lp":
-        if options:
-            raise TypeError(f"solve_constrained: unknown option(s) {sorted(options)} for 'lp'")
         return solve_lp(model, threads)
     if method == "lagrangian":
         return solve_lagrangian(model, threads=threads, **options)
     from .algorithms.epirc import epigraph_solve
 
     return epigraph_solve(model, tol=tol, threads=threads, **options)
+
+
+def _method_options(method: str) -> tuple:
+    """The keyword options ``method`` takes besides ``tol`` and ``threads``."""
+    if method == "lp":
+        return ()
+    if method == "lagrangian":
+        return ("steps",)
+    from .algorithms.epirc import epigraph_solve, epirc
+
+    fixed = {"model", "seed", "tol", "threads", "options"}  # given by solve_constrained
+    names = [*inspect.signature(epigraph_solve).parameters, *inspect.signature(epirc).parameters]
+    return tuple(n for n in dict.fromkeys(names) if n not in fixed)
+
+
+def _check_method_options(method: str, options: dict) -> None:
+    """An option ``method`` does not take is a TypeError naming it (not Python's own
+    "got an unexpected keyword argument"); ``steps`` of the multiplier search is a count."""
+    accepted = _method_options(method)
+    for key in options:
+        if key not in accepted:
+            raise TypeError(
+                f"{key}: not an option of method={method!r} "
+                f"(its options: {', '.join(accepted) or 'none besides tol and threads'})"
+            )
+    if "steps" in options:
+        from .algorithms._common import check_count
+
+        check_count(options["steps"], "steps")

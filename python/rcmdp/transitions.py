@@ -37,6 +37,8 @@ from collections.abc import Mapping
 import numpy as np
 import scipy.sparse as sp
 
+from ._validate import choice, fits_in_memory, flag
+
 COLUMNS = ("s", "a", "s_next", "p", "r", "d")
 #: Other names accepted for each column (CRAAM's, and common spellings).
 ALIASES = {
@@ -197,6 +199,16 @@ def _check_rows_sum_to_one(pair, p_sum, S, A, pair_of_row, where):
         )
 
 
+def _check_sizes(S: int, A: int, s_name: str, a_name: str, dense: bool = False) -> None:
+    """Refuse, naming the dominant size, a kernel whose flat keys ``(s A + a) S + s'`` overflow
+    int64 or whose arrays do not fit in memory: ``(S*A + 1)`` CSR row pointers, and the
+    ``(S, A, S)`` array itself when ``dense``."""
+    name, value = (s_name, S) if S * S >= A else (a_name, A)
+    if S * A * S >= 2**63:
+        raise ValueError(f"{name}: {value} gives more than 2**63 transitions (S={S}, A={A})")
+    fits_in_memory(value, name, S * A * S if dense else S * A + 1)
+
+
 def _sparse_is_smaller(S: int, A: int, nnz: int, n_arrays: int) -> bool:
     """Whether CSR (values + int32/int64 indices + indptr) takes less memory than dense."""
     idx = 4 if max(nnz, S) < 2**31 else 8
@@ -241,11 +253,11 @@ def _kind(name, raw, pair_of_row, A, reward_kind, where) -> str:
 def kernel_from_transitions(table, *, n_states=None, n_actions=None, sparse=None, columns=None,
                             reward_kind="auto"):  # fmt: skip
     """``(P, r, d or None)`` of a transition table (see the module docstring)."""
-    if reward_kind not in REWARD_KINDS:
-        raise ValueError(f"reward_kind: expected one of {REWARD_KINDS}, got {reward_kind!r}")
+    choice(reward_kind, "reward_kind", REWARD_KINDS)
     if sparse is not None and not isinstance(sparse, bool):
         raise TypeError(f"sparse: expected None, True or False, got {sparse!r}")
     s, a, s_next, p, r, d, S, A, where = _read(table, n_states, n_actions, columns)
+    _check_sizes(S, A, "n_states", "n_actions")
     pair_of_row = s * A + a
     raw = [r] + ([] if d is None else [d])
     uniq, p_sum, merged = _merge(pair_of_row * S + s_next, p, raw)
@@ -255,6 +267,8 @@ def kernel_from_transitions(table, *, n_states=None, n_actions=None, sparse=None
     if sparse is None:
         sparse = _sparse_is_smaller(S, A, uniq.size, 1 + kinds.count("transition"))
     csr = None
+    if not sparse:
+        _check_sizes(S, A, "n_states", "n_actions", dense=True)
     if sparse:
         indptr = np.zeros(S * A + 1, dtype=np.int64)
         np.cumsum(np.bincount(pair, minlength=S * A), out=indptr[1:])
@@ -302,6 +316,7 @@ def to_transitions(model, as_frame: bool = False):
     A float64 array of columns ``s, a, s_next, p, r`` (and ``d`` when the model has one), or,
     with ``as_frame=True``, a pandas DataFrame with those column names (integer indices).
     """
+    flag(as_frame, "as_frame")
     S, A = model.n_states, model.n_actions
     P, rewards = model.P, {"r": model.r, "d": model.d}
     if sp.issparse(P):  # every stored entry, explicit zeros included
@@ -358,6 +373,7 @@ def counts_from_samples(states, actions, next_states, S, A, sparse=None):
     S, A = _count(S, "S"), _count(A, "A")
     if sparse is not None and not isinstance(sparse, bool):
         raise TypeError(f"sparse: expected None, True or False, got {sparse!r}")
+    _check_sizes(S, A, "S", "A")
     s = _sample_indices(states, "states", S, "state")
     a = _sample_indices(actions, "actions", A, "action")
     s_next = _sample_indices(next_states, "next_states", S, "state")
@@ -371,6 +387,7 @@ def counts_from_samples(states, actions, next_states, S, A, sparse=None):
     if sparse is None:
         sparse = _sparse_is_smaller(S, A, uniq.size, 1)
     if not sparse:
+        _check_sizes(S, A, "S", "A", dense=True)
         out = np.zeros(S * A * S, dtype=np.int64)
         out[uniq] = counts
         return out.reshape(S, A, S)

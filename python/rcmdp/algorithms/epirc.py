@@ -51,8 +51,9 @@ from ..constrained import (
     constraint_keys,
     solve_lagrangian,
 )
+from .._validate import choice, real_scalar
 from ..model import RCMDP
-from ._common import TrainResult, check_count, check_seed
+from ._common import TrainResult, check_count, check_options, check_seed
 
 STEPS = ("auto", "bundle", "gradient", "pmd")
 #: Functions whose gap is within this fraction of the largest take part in a bundle step.
@@ -262,6 +263,14 @@ def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step,
     return final, levels, steps, funcs.evaluations
 
 
+def _positive(x, name: str, expected: str) -> float:
+    """A finite real number > 0 (numpy floats and 0-d arrays included), as a float."""
+    value = real_scalar(x, name)
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"{name}: expected {expected}, got {x!r}")
+    return value
+
+
 def epirc(
     model: RCMDP,
     *,
@@ -291,19 +300,19 @@ def epirc(
     iterations = check_count(iterations, "iterations")
     check_seed(seed)
     inner = check_count(inner, "inner")
-    if step not in STEPS:
-        raise ValueError(f"step: expected one of {STEPS}, got {step!r}")
+    choice(step, "step", STEPS)
     if step == "auto":  # measured: the single-active step wins with one constraint, not more
         step = "gradient" if model.n_constraints == 1 else "bundle"
-    if not (isinstance(eta, (int, float)) and np.isfinite(eta) and eta > 0):
-        raise ValueError(f"eta: expected a finite step cap > 0, got {eta!r}")
-    if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
-        raise ValueError(f"tol: expected a relative tolerance > 0, got {tol!r}")
+    eta = _positive(eta, "eta", "a finite step cap > 0")
+    tol = _positive(tol, "tol", "a relative tolerance > 0")
+    relax = _positive(relax, "relax", "a finite step factor > 0")
     if model.n_constraints == 0:
         raise ValueError("model: EpiRC needs a model with a constraint reward d")
     model._check_discounted()
+    check_options(model, record_every=record_every, callback=callback, progress=progress,
+                  report_on=report_on, label=label)  # fmt: skip
     rows, t0, spent = [], time.perf_counter(), [0.0]
-    every = max(1, int(record_every))
+    every = int(record_every)
     nominal = (report_on or model).with_budget(0.0)
     reported = report_on or model
     keys = ["r"] + constraint_keys(model)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._validate import choice, fits_in_memory
 from ..model import RCMDP
 from ..policy import score_sum, softmax
 from ..sampler import Sampler
@@ -113,10 +114,8 @@ def rcac(
     iterations = check_count(iterations, "iterations")
     walkers = check_count(walkers, "walkers")
     kernel_every = check_count(kernel_every, "kernel_every")
-    if select not in ("best", "last"):
-        raise ValueError(f"select: expected 'best' or 'last', got {select!r}")
-    if critic not in ("exact", "td"):
-        raise ValueError(f"critic: expected 'exact' or 'td', got {critic!r}")
+    choice(select, "select", ("best", "last"))
+    choice(critic, "critic", ("exact", "td"))
     horizon = default_horizon(model.gamma) if horizon is None else check_count(horizon, "horizon")
     check_options(
         model,
@@ -133,6 +132,9 @@ def rcac(
         report_on=report_on,
         label=label,
     )
+    # Each walker (one group per part r, d_1..d_K) draws its next state from a row of S
+    # cumulative probabilities: beyond memory, refuse by name before the first allocation.
+    fits_in_memory(walkers, "walkers", (1 + model.n_constraints) * walkers * model.n_states)
     if critic == "exact":
         return _rcac_exact(model, iterations=iterations, seed=seed, walkers=walkers,
                            horizon=horizon, zeta_theta=zeta_theta, zeta_lam=zeta_lam, lam0=lam0,

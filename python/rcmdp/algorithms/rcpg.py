@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._validate import choice
 from ..model import RCMDP
 from ..policy import score_sum, softmax
 from ..sampler import Sampler
@@ -211,13 +212,10 @@ def rcpg(
                   theta0=theta0, terminal=terminal, record_every=record_every, callback=callback,
                   progress=progress, report_on=report_on, label=label, worst_case=worst_case,
                   gradient=gradient)  # fmt: skip
-    if worst_case not in NATURES:
-        raise ValueError(f"worst_case: expected one of {NATURES}, got {worst_case!r}")
-    for name, value, allowed in (("gradient", gradient, ("mc", "exact")),
-                                 ("direction", direction, ("natural", "vanilla")),
-                                 ("select", select, ("best", "last"))):  # fmt: skip
-        if value not in allowed:
-            raise ValueError(f"{name}: expected one of {allowed}, got {value!r}")
+    choice(worst_case, "worst_case", NATURES)
+    choice(gradient, "gradient", ("mc", "exact"))
+    choice(direction, "direction", ("natural", "vanilla"))
+    choice(select, "select", ("best", "last"))
     if constrained and model.n_constraints == 0:
         raise ValueError("constrained: the model has no constraint reward d (use 'pg' / 'rpg')")
     if gradient == "mc" and direction == "natural":

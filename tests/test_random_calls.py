@@ -1182,6 +1182,36 @@ def test_epirc_takes_numpy_scalars(worker):
     assert np.array_equal(res.policy, ref.policy)
 
 
+def test_simplex_projection_of_huge_rows():
+    """Found by the 80-call campaign: EpiRC near gamma = 1 (steps of 1e16) projected the row
+    (y, y), y = -8.7e15, to (1, 1), and its next evaluation refused the policy. Against the
+    closed form for two actions, p_0 = clip((1 + y_0 - y_1) / 2, 0, 1), at every scale."""
+    epirc_module = importlib.import_module("rcmdp.algorithms.epirc")
+    rng = np.random.default_rng(3)
+    for shift in (0.0, -8.73594562e15, 2.0**60, -1e300):
+        offsets = np.round(rng.uniform(-3, 3, (50, 2)))  # exact at every shift's ulp below 2**60
+        if abs(shift) > 2.0**60:
+            offsets[:] = 0.0  # beyond: only equal entries stay exact
+        y = shift + offsets
+        p = epirc_module.project_simplex(y)
+        p0 = np.clip((1.0 + (y[:, 0] - y[:, 1])) / 2.0, 0.0, 1.0)
+        assert np.allclose(p.sum(axis=1), 1.0, atol=1e-12), shift
+        assert np.allclose(p[:, 0], p0, atol=1e-12), shift
+
+
+def test_epigraph_near_gamma_one_returns(worker):
+    """The campaign's failing call: a model with gamma = nextafter(1, 0) and one EpiRC step
+    raised "policy: row 0 sums to 2.0" (from the projection above); now a result or the
+    documented InfeasibleError."""
+    rng = np.random.default_rng(2)
+    P = rng.dirichlet(np.ones(3), size=(3, 2))
+    rng.uniform(0, 2.5, (3, 2))  # the draw of the model the search found
+    model = rcmdp.RCMDP(P, rng.uniform(-1, 1, (3, 2)), float(np.nextafter(1.0, 0.0)), 2.0,
+                        d=rng.uniform(-1, 1, (3, 2)), beta=-1.0, p0=rng.dirichlet(np.ones(3)))
+    outcome = worker.call("RCMDP#solve_constrained", (model,), {"iterations": 1})
+    assert outcome == ("ok", "ConstrainedSolution") or outcome[1] == "InfeasibleError", outcome
+
+
 def test_sizes_that_fit_are_accepted():
     """The memory check refuses only what cannot exist: counts of 10**6 states (a dense
     array would take 16 TB) are sparse, with the one sample where it belongs; a table with

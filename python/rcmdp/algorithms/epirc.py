@@ -67,8 +67,13 @@ VALUE_TOL = 1e-9
 
 def project_simplex(y: np.ndarray) -> np.ndarray:
     """Euclidean projection of every row of ``y`` (S, A) on the probability simplex
-    (sort-based, O(A log A) a row; Held, Wolfe & Crowder 1974)."""
+    (sort-based, O(A log A) a row; Held, Wolfe & Crowder 1974).
+
+    Each row is first shifted by its maximum (the projection does not change when a row moves
+    along ``(1, ..., 1)``): near gamma = 1 the steps reach 1e16, where ``tau`` computed from the
+    raw row loses the 0.5 that separates two equal entries (rows summing to 2 came back)."""
     n = y.shape[1]
+    y = y - y.max(axis=1, keepdims=True)
     u = -np.sort(-y, axis=1)
     css = np.cumsum(u, axis=1) - 1.0
     k = np.arange(1, n + 1)

@@ -1243,3 +1243,39 @@ def test_validation_boundaries():
     assert _cmdp(gamma=1.0).gamma == 1.0 and _cmdp(gamma=0.0).solve().converged
     with pytest.raises(ValueError, match="^gamma"):
         _cmdp(gamma=1.0 + 1e-12)
+
+
+def test_memory_check_edges(monkeypatch):
+    """``fits_in_memory`` (written against the mutants cosmic-ray left alive): the bytes are
+    items times itemsize and exactly the machine's memory still fits; the memory is the
+    kernel's MemTotal (/proc/meminfo, an independent reading), or 2**63 - 1 where the OS does
+    not say."""
+    import rcmdp._validate as validate
+
+    page = os.sysconf("SC_PAGE_SIZE")
+    if os.path.exists("/proc/meminfo"):
+        with open("/proc/meminfo") as f:
+            total_kb = next(int(line.split()[1]) for line in f if line.startswith("MemTotal:"))
+        assert abs(validate.memory_bytes() - total_kb * 1024) < page
+    monkeypatch.setattr(validate, "memory_bytes", lambda: 1000)
+    validate.fits_in_memory(125, "n", 125)  # 1000 bytes: fits
+    validate.fits_in_memory(1000, "n", 1000, itemsize=1)
+    for n_items, itemsize in ((126, 8), (1001, 1), (63, 16)):
+        with pytest.raises(ValueError, match=r"^n: \d+ needs .* memory \(1e\+03 bytes\)"):
+            validate.fits_in_memory(n_items, "n", n_items, itemsize=itemsize)
+    monkeypatch.undo()
+
+    def unknown(name):
+        raise ValueError(f"unrecognized configuration name {name}")
+
+    monkeypatch.setattr(os, "sysconf", unknown)
+    assert validate.memory_bytes() == 2**63 - 1
+
+
+def test_non_finite_entry_named_is_the_first():
+    """The message points at the first non-finite entry (row-major), with its value."""
+    P = np.full((2, 2, 2), 0.5)
+    r = np.zeros((2, 2))
+    r[0, 1], r[1, 0] = INF, NAN
+    with pytest.raises(ValueError, match=r"^r: entry \(0, 1\) is not finite \(inf\)"):
+        rcmdp.RCMDP(P, r, 0.9, 0.1)

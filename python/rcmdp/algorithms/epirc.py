@@ -43,6 +43,7 @@ import time
 
 import numpy as np
 
+from .._validate import choice, real_scalar
 from ..constrained import (
     CERT_TOL,
     as_probabilities,
@@ -51,7 +52,6 @@ from ..constrained import (
     constraint_keys,
     solve_lagrangian,
 )
-from .._validate import choice, real_scalar
 from ..model import RCMDP
 from ._common import TrainResult, check_count, check_options, check_seed
 

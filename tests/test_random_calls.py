@@ -1166,6 +1166,51 @@ SIZE_AND_OPTION_CASES = {
     "epirc_callback_int": _train_case("epirc", TE, "callback", callback=3),
 }
 
+# Found by the boundary sweep (every parameter of every registered callable at each odd value
+# of its kind, the others valid; docs/RELIABILITY.md, fixed defect 14).
+SWEEP_CASES = {
+    "solve_lam_overflow": ("RCMDP#solve", (M,), {"lam": 1e308}, VE, "lam"),
+    "evaluate_lam_overflow": ("RCMDP#evaluate", (M, PI), {"lam": 1e308}, VE, "lam"),
+    "robust_return_lam_overflow": ("RCMDP#robust_return", (M, PI), {"lam": 1e308}, VE, "lam"),
+    "solve_values_overflow": (
+        "RCMDP#solve", (rcmdp.RCMDP(M.P, np.full((2, 2), 1e307), 0.99, 0.1),), {}, VE, "gamma"
+    ),  # fmt: skip
+    "solve_horizon_values_overflow": (
+        "RCMDP#solve", (rcmdp.RCMDP(M.P, np.full((2, 2), 1e307), 1.0, 0.1),), {"horizon": 100},
+        VE, "gamma",
+    ),  # fmt: skip
+    "episodes_horizon_2_62_no_episode": (
+        "Sampler#episodes", (M, PI, 2**62, 0, 0), {}, VE, "horizon"
+    ),  # fmt: skip
+    "bayesian_budget_empty_counts": ("bayesian_budget", (np.zeros((0, 0, 0)), 0.5), {}, VE, "counts"),
+    "bayesian_budget_seed_negative": (
+        "bayesian_budget", (np.ones((2, 1, 2)), 0.5), {"seed": -1}, VE, "seed"
+    ),  # fmt: skip
+    "counts_from_samples_S_none": ("counts_from_samples", ([0], [0], [0], None, 2), {}, TE, "S"),
+    "counts_from_samples_A_none": ("counts_from_samples", ([0], [0], [0], 2, None), {}, TE, "A"),
+    "shaping_unknown_form": _train_case("cpg", VE, "shaping", shaping=(np.zeros(2), "x")),
+    "zeta_theta_overflow": _train_case("cpg", VE, "zeta_theta", zeta_theta=1e308),
+    "lam0_empty": _train_case("cpg", VE, "lam0", lam0=[]),
+    "lam_max_2_64": _train_case("rcpg", "ok", None, lam_max=2**64),
+    "lam_kp_2_64": _train_case("rcpg", "ok", None, lam_kp=2**64),
+    "callback_class": _train_case("cpg", TE, "callback", callback=object),
+    "epirc_callback_class": _train_case("epirc", TE, "callback", callback=object),
+    "epirc_warm_start_flag": _train_case("epirc", VE, "warm_start", warm_start=True),
+    "epirc_warm_start_zeros": _train_case("epirc", VE, "warm_start", warm_start=np.zeros((2, 2))),
+    "epirc_warm_start_float_actions": _train_case(
+        "epirc", TE, "warm_start", warm_start=np.full(2, 0.5)
+    ),  # fmt: skip
+}
+
+
+@pytest.mark.parametrize("case", sorted(SWEEP_CASES))
+def test_boundary_sweep_cases(case, worker):
+    target, args, kwargs, exc, name = SWEEP_CASES[case]
+    if exc == "ok":  # a huge but finite option is a valid one
+        assert worker.call(target, args, kwargs) == ("ok", "TrainResult")
+    else:
+        _expect_in_child(worker, target, args, kwargs, exc, name)
+
 
 @pytest.mark.parametrize("case", sorted(SIZE_AND_OPTION_CASES))
 def test_bad_sizes_and_options(case, worker):

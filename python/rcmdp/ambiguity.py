@@ -38,6 +38,8 @@ def _visit_counts(counts) -> tuple[np.ndarray, int, int]:
         raise TypeError(f"counts: expected integer or float counts, got dtype {c.dtype}")
     if c.size and (not np.all(np.isfinite(c)) or c.min() < 0):
         raise ValueError("counts: entries must be finite and >= 0")
+    if c.shape[0] == 0 or c.shape[1] == 0:
+        raise ValueError(f"counts: expected S >= 1 states and A >= 1 actions, got shape {c.shape}")
     return c.sum(axis=2, dtype=np.float64), c.shape[0], c.shape[1]
 
 
@@ -88,6 +90,8 @@ def _bayes_options(delta, prior, samples, seed):
         raise ValueError(f"samples: expected a positive integer, got {samples!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise TypeError(f"seed: expected an integer, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed: expected an integer >= 0, got {seed}")
 
 
 def _posterior_rows(counts, prior):

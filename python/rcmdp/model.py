@@ -402,6 +402,33 @@ class RCMDP:
             self._lagrangian_core = (key, self._make_core(flat, kind))
         return self._lagrangian_core[1], 1.0
 
+    def _check_value_scale(self, name, k, lam, steps) -> None:
+        """Refuse rewards whose values overflow float64 (the core would stop at an infinite
+        value and name its own internal vector): ``r + lam . d`` itself (a huge ``lam``), or
+        ``steps`` of it (``1 / (1 - gamma)`` for discounted values, ``T`` for a horizon)."""
+        if "_reward_max" not in self.__dict__:
+            self._reward_max = [float(np.max(np.abs(self._r), initial=0.0))] + [
+                float(np.max(np.abs(flat), initial=0.0)) for flat, _ in self._ds
+            ]  # fmt: skip
+        big = self._reward_max
+        if name == "r":
+            scale = big[0]
+        elif name == "d":
+            scale = big[1 + k]
+        else:
+            with np.errstate(over="ignore"):
+                scale = big[0] + float(np.sum(np.abs(np.atleast_1d(lam)) * big[1:]))
+            if not np.isfinite(scale):
+                raise ValueError(f"lam: r + lam . d overflows float64 (lam = {lam})")
+        if not np.isfinite(scale * steps):
+            if name == "lagrangian" and np.isfinite(big[0] * steps):
+                raise ValueError(f"lam: r + lam . d over {steps:.3g} steps overflows float64 "
+                                 f"(lam = {lam})")  # fmt: skip
+            raise ValueError(
+                f"gamma: rewards up to {scale:.3g} summed over {steps:.3g} steps "
+                f"(gamma = {self.gamma}) give values beyond float64"
+            )
+
     def _combined_d(self, lam):
         """``sum_k lam_k d_k`` in one layout ('sa' if every d_k is, else per transition)."""
         if all(kind == "sa" for _, kind in self._ds):
@@ -416,10 +443,12 @@ class RCMDP:
             total = total + w * (np.repeat(flat, repeats) if kind == "sa" else flat)
         return np.ascontiguousarray(total, dtype=np.float64), "transition"
 
-    def _target(self, lam, reward="lagrangian"):
-        """``(core model, w_r, w_d)``: the reward ``w_r r + w_d d`` of one core model."""
+    def _target(self, lam, reward="lagrangian", steps=1.0):
+        """``(core model, w_r, w_d)``: the reward ``w_r r + w_d d`` of one core model, whose
+        values (sums of ``steps`` rewards) are checked to fit in float64."""
         name, k = self._reward_key(reward)
         lam = self._lam(lam)
+        self._check_value_scale(name, k, lam, steps)
         if name == "r":
             return self._model, 1.0, 0.0
         if name == "d":
@@ -534,7 +563,7 @@ class RCMDP:
             raise ValueError("terminal: only meaningful with a finite horizon")
         self._check_discounted()
         choice(method, "method", METHODS)
-        core, w_r, w_d = self._target(lam)
+        core, w_r, w_d = self._target(lam, steps=self._discounted_steps())
         v, policy, q, iterations, residual, converged = core.solve(
             w_r, w_d, tol_value(tol), method, max_iter_value(max_iter), threads_value(threads)
         )
@@ -564,6 +593,10 @@ class RCMDP:
 
         return solve_constrained(self, method, tol=tol, threads=threads, **options)
 
+    def _discounted_steps(self) -> float:
+        """``1 / (1 - gamma)``: how many rewards a discounted value sums, at most."""
+        return 1.0 / (1.0 - self.gamma)
+
     def _check_discounted(self) -> None:
         if self.gamma >= 1.0:
             raise ValueError(
@@ -576,7 +609,7 @@ class RCMDP:
             raise ValueError(f"horizon: expected an integer >= 0, got {horizon!r}")
         if horizon >= 2**63:
             raise ValueError(f"horizon: expected an integer < 2**63, got {horizon}")
-        core, w_r, w_d = self._target(lam)
+        core, w_r, w_d = self._target(lam, steps=float(horizon))
         if terminal is not None:
             terminal = float_array(terminal, "terminal", shape=(self.n_states,))
             check_finite(terminal, "terminal")
@@ -609,7 +642,7 @@ class RCMDP:
         pi = self._policy(policy)
         if pi.dtype == np.uint32:
             raise TypeError("policy: a softmax gradient needs (S, A) probabilities")
-        core, w_r, w_d = self._target(lam, reward)
+        core, w_r, w_d = self._target(lam, reward, steps=self._discounted_steps())
         if nature == "same":
             nat = (w_r, w_d)
         elif nature == "nominal":
@@ -665,7 +698,7 @@ class RCMDP:
         return self._evaluate(pol, lam, reward, tol, max_iter, threads, start)
 
     def _evaluate(self, pol, lam, reward, tol, max_iter, threads, start) -> np.ndarray:
-        core, w_r, w_d = self._target(lam, reward)
+        core, w_r, w_d = self._target(lam, reward, steps=self._discounted_steps())
         if start is not None:
             start = float_array(start, "start", shape=(self.n_states,))
             check_finite(start, "start")

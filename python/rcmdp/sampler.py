@@ -14,7 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import _core
-from ._validate import distribution, float_array, threads_value
+from ._validate import distribution, fits_in_memory, float_array, threads_value
 
 
 @dataclass(frozen=True)
@@ -90,6 +90,8 @@ class Sampler:
         for name, x in (("horizon", horizon), ("n_episodes", n_episodes)):
             if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or not 0 <= x < 2**63:
                 raise ValueError(f"{name}: expected an integer in [0, 2**63), got {x!r}")
+        # one episode's states: numpy refuses such a shape even for zero episodes
+        fits_in_memory(horizon, "horizon", int(horizon) + 1)
         mask = None
         if terminal is not None:
             mask = np.ascontiguousarray(terminal)

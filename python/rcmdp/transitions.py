@@ -370,6 +370,9 @@ def counts_from_samples(states, actions, next_states, S, A, sparse=None):
     ``S``, few samples per pair): the ``counts`` of :meth:`RCMDP.from_counts` and
     :func:`rcmdp.hoeffding_budget`.
     """
+    for name, x in (("S", S), ("A", A)):
+        if x is None:
+            raise TypeError(f"{name}: expected an integer >= 1, got None")
     S, A = _count(S, "S"), _count(A, "A")
     if sparse is not None and not isinstance(sparse, bool):
         raise TypeError(f"sparse: expected None, True or False, got {sparse!r}")

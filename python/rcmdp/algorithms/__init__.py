@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import inspect
 
-from .._validate import check_finite, float_array
-from ..lyapunov import shape
+from .._validate import check_finite, choice, float_array
+from ..lyapunov import FORMS, shape
 from ..model import RCMDP
 from ._common import Schedule, TrainResult, Units, check_discounted, check_seed
 from .epirc import epirc
@@ -74,6 +74,7 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
         if isinstance(shaping, tuple) and len(shaping) != 2:
             raise TypeError("shaping: expected V (S,) or a pair (V, form)")
         V, form = shaping if isinstance(shaping, tuple) else (shaping, "potential")
+        choice(form, "shaping", FORMS)
         V = float_array(V, "shaping", shape=(model.n_states,))
         check_finite(V, "shaping")
         target = shape(model, V, form=form)

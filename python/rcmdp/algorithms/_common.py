@@ -3,6 +3,7 @@ record of exact returns, seeds, progress and callbacks."""
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from collections.abc import Callable
@@ -75,9 +76,21 @@ def check_count(x, name: str, minimum: int = 1) -> int:
 def finite_nonnegative(x, name: str) -> float:
     if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
         raise TypeError(f"{name}: expected a number >= 0, got {x!r}")
-    if not (np.isfinite(x) and x >= 0):
+    value = float(x)  # an int beyond 2**64 is a valid (huge) number; np.isfinite refuses it
+    if not (np.isfinite(value) and value >= 0):
         raise ValueError(f"{name}: expected a finite number >= 0, got {x}")
-    return float(x)
+    return value
+
+
+def check_actor(theta: np.ndarray, k: int) -> np.ndarray:
+    """``theta`` after the actor step of iteration ``k``, refused when a step size too large
+    for the rewards (``zeta_theta=1e308``) overflowed it (the policy would be NaN)."""
+    if not np.all(np.isfinite(theta)):
+        raise ValueError(
+            f"zeta_theta: the actor step of iteration {k} made theta non-finite "
+            f"(a step size too large for these rewards)"
+        )
+    return theta
 
 
 def default_horizon(gamma: float) -> int:
@@ -113,12 +126,30 @@ def _flag(x, name: str, optional: bool = False):
     raise TypeError(f"{name}: expected True or False, got {x!r}")
 
 
+def _check_callback(x) -> None:
+    """A callable that takes ``(k, record)``: checked on its signature, before any iteration
+    (``callback=object`` is callable, yet fails at its first call)."""
+    if not callable(x):
+        raise TypeError(f"callback: expected a callable (k, record) or None, got {x!r}")
+    try:
+        inspect.signature(x).bind(0, {})
+    except TypeError:
+        raise TypeError(f"callback: expected a callable of (k, record), got {x!r}") from None
+    except ValueError:  # no signature to read (some builtins): it is tried at the first record
+        pass
+
+
 def check_options(model: RCMDP, **options) -> None:
     """The arguments every learning algorithm shares, checked before the first iteration (each
     error names its argument). Options not given (or None where allowed) are skipped."""
     S, A = model.n_states, model.n_actions
     for name, x in options.items():
         if name == "lam0" and np.ndim(x) == 1:  # one multiplier per constraint
+            if len(x) != model.n_constraints:
+                raise ValueError(
+                    f"lam0: expected one multiplier per constraint, shape "
+                    f"({model.n_constraints},), got length {len(x)}"
+                )
             for value in x:
                 _nonnegative(value, name)
         elif name in ("lam0", "lam_kp"):
@@ -131,8 +162,8 @@ def check_options(model: RCMDP, **options) -> None:
             _flag(x, name, optional=True)
         elif name == "record_every":
             check_count(x, name)
-        elif name == "callback" and x is not None and not callable(x):
-            raise TypeError(f"callback: expected a callable (k, record) or None, got {x!r}")
+        elif name == "callback" and x is not None:
+            _check_callback(x)
         elif name in ("worst_case", "gradient") and not isinstance(x, str):
             raise ValueError(f"{name}: expected a string option, got {x!r}")
         elif name == "label" and not isinstance(x, str):

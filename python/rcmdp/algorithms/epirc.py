@@ -212,7 +212,10 @@ def _warm_start(model, warm_start, threads):
             return solve_lagrangian(model, threads=threads).policy
         except ValueError:  # infeasible for deterministic policies: start uniform
             return np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
-    model._policy(warm_start)  # validates
+    try:
+        model._policy(warm_start)  # validates
+    except (TypeError, ValueError) as exc:  # the model names it "policy"; here it is warm_start
+        raise type(exc)(f"warm_start: {str(exc).removeprefix('policy: ')}") from None
     return as_probabilities(model, warm_start).astype(np.float64)
 
 

@@ -49,6 +49,7 @@ from ._common import (
     Schedule,
     TrainResult,
     Units,
+    check_actor,
     check_count,
     check_options,
     default_horizon,
@@ -189,7 +190,7 @@ def rcac(
         w[visited] += zeta_w(k) * _state_mean(s, delta, S)[visited]
         u[visited] += zeta_w(k) * _state_mean(s, delta_d, S)[visited]
         step = zeta_theta(k) / (walkers * units.theta_divisor(lam))
-        theta = theta + step * score_sum(pi, s, a, delta)
+        theta = check_actor(theta + step * score_sum(pi, s, a, delta), k)
         if constrained:  # step 6: slowest time scale
             lam = lam - zeta_lam(k) * units.lam_factor() * (model.p0 @ u - model.beta)
             lam = float(np.clip(lam, 0.0, lam_max))
@@ -284,7 +285,7 @@ def _rcac_exact(model, *, iterations, seed, walkers, horizon, zeta_theta, zeta_l
             share = np.bincount(s[i], minlength=S) / walkers
             step += weights[i] * share[:, None] * pi * (p.q - p.v[:, None])
         scale = units.theta_divisor(float(np.sum(lam_theta)) if K else 0.0) * (1.0 - gamma)
-        theta = theta + zeta_theta(k) * step / scale
+        theta = check_actor(theta + zeta_theta(k) * step / scale, k)
         if constrained:
             lam = np.clip(lam - zeta_lam(k) * units.lam_factor() * (g_d - beta), 0.0, lam_max)
         # Walkers: one step under their part's worst case, restarts from p0.

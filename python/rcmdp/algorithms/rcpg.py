@@ -50,6 +50,7 @@ from ._common import (
     Schedule,
     TrainResult,
     Units,
+    check_actor,
     check_count,
     check_options,
     default_horizon,
@@ -283,7 +284,7 @@ def rcpg(
         else:
             step = sum(w * g for w, g in zip(weights, [dir_r, *dir_d]))
         scale = units.theta_divisor(float(np.sum(lam_theta)) if K else 0.0)
-        theta = theta + zeta_theta(k) * step / scale
+        theta = check_actor(theta + zeta_theta(k) * step / scale, k)
         if constrained:
             lam = np.clip(lam - zeta_lam(k) * units.lam_factor() * (g_d - beta), 0.0, lam_max)
         if recorder(k, theta, model_lam(lam)):

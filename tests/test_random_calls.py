@@ -1188,6 +1188,13 @@ SWEEP_CASES = {
     ),  # fmt: skip
     "counts_from_samples_S_none": ("counts_from_samples", ([0], [0], [0], None, 2), {}, TE, "S"),
     "counts_from_samples_A_none": ("counts_from_samples", ([0], [0], [0], 2, None), {}, TE, "A"),
+    "iterations_history_beyond_memory": _train_case("pg", VE, "iterations", iterations=10**15),
+    "rcac_iterations_history_beyond_memory": _train_case(
+        "rcac", VE, "iterations", iterations=10**15
+    ),  # fmt: skip
+    "iterations_recorded_rarely": _train_case(
+        "pg", "ok", None, iterations=3, record_every=10**15
+    ),  # fmt: skip
     "shaping_unknown_form": _train_case("cpg", VE, "shaping", shaping=(np.zeros(2), "x")),
     "zeta_theta_overflow": _train_case("cpg", VE, "zeta_theta", zeta_theta=1e308),
     "lam0_empty": _train_case("cpg", VE, "lam0", lam0=[]),

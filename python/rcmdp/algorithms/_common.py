@@ -13,7 +13,7 @@ import numpy as np
 
 from .. import _progress
 from .._repr import fields_repr, summarize
-from .._validate import finite_scalar
+from .._validate import finite_scalar, fits_in_memory
 from ..model import RCMDP
 from ..policy import softmax
 
@@ -324,6 +324,10 @@ class Recorder:
         self.objective, self.constrained = objective, constrained and model.n_constraints > 0
         self.best_theta, self.best_iteration, self._best_value = None, None, -np.inf
         self.iterations, self.every, self.callback = iterations, max(1, int(every)), callback
+        # The history keeps a row of at least len(KEYS) + 2 K floats per record: a run whose
+        # history no machine holds (iterations=10**15) is refused now, not after days.
+        row = len(self.KEYS) + 2 * model.n_constraints
+        fits_in_memory(iterations, "iterations", -(-iterations // self.every) * row)
         self.rows: list[dict] = []
         self.label = label
         self.bar = _progress.bar(iterations, label, progress)

@@ -1195,6 +1195,9 @@ SWEEP_CASES = {
     "iterations_recorded_rarely": _train_case(
         "pg", "ok", None, iterations=3, record_every=10**15
     ),  # fmt: skip
+    "lyapunov_overflows_once_shaped": _train_case(
+        "lrcpg", VE, "lyapunov", lyapunov=np.array([1e308, 0.5])
+    ),  # fmt: skip
     "shaping_unknown_form": _train_case("cpg", VE, "shaping", shaping=(np.zeros(2), "x")),
     "zeta_theta_overflow": _train_case("cpg", VE, "zeta_theta", zeta_theta=1e308),
     "lam0_empty": _train_case("cpg", VE, "lam0", lam0=[]),
@@ -1317,10 +1320,14 @@ def test_memory_check_edges(monkeypatch):
             validate.fits_in_memory(n_items, "n", n_items, itemsize=itemsize)
     monkeypatch.undo()
 
-    def unknown(name):
-        raise ValueError(f"unrecognized configuration name {name}")
+    for error in (ValueError, OSError):  # an unknown name; a failing query
 
-    monkeypatch.setattr(os, "sysconf", unknown)
+        def unknown(name, error=error):
+            raise error(f"sysconf({name}) unavailable")
+
+        monkeypatch.setattr(os, "sysconf", unknown)
+        assert validate.memory_bytes() == 2**63 - 1
+    monkeypatch.delattr(os, "sysconf")  # no sysconf at all (Windows)
     assert validate.memory_bytes() == 2**63 - 1
 
 

@@ -13,6 +13,8 @@ multiplier); ``hyperparameters["lyapunov"]`` holds ``V``.
 
 from __future__ import annotations
 
+import numpy as np
+
 from .._validate import check_finite, float_array
 from ..lyapunov import goal_lyapunov, stability_constraint
 from ..model import RCMDP
@@ -34,6 +36,10 @@ def lrcpg(
     if lyapunov is not None:
         lyapunov = float_array(lyapunov, "lyapunov", shape=(model.n_states,))
         check_finite(lyapunov, "lyapunov")
+        # shaped, its differences gamma V(s') - V(s) are summed over 1 / (1 - gamma) steps
+        big = float(np.max(np.abs(lyapunov), initial=0.0))
+        if model.gamma < 1.0 and not np.isfinite(big * 2.0 / (1.0 - model.gamma)):
+            raise ValueError(f"lyapunov: values up to {big:.3g} overflow float64 once shaped")
     V = goal_lyapunov(model, goal) if lyapunov is None else lyapunov
     stable = stability_constraint(model, V, beta)
     hyperparameters.setdefault("label", "lrcpg")

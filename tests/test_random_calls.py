@@ -1288,6 +1288,7 @@ def test_validation_boundaries():
     assert model.solve(threads=1).converged and threads_value(MAX_THREADS) == 1024
     with pytest.raises(ValueError, match="^threads"):
         model.solve(threads=1025)
+    assert model.solve(max_iter=1).iterations == 1  # the smallest cap is a valid one
     assert model.solve(max_iter=1000, tol=1e-12).converged
     assert model.solve(max_iter=2**63 - 1).converged
     with pytest.raises(ValueError, match="^max_iter"):
@@ -1315,7 +1316,9 @@ def test_memory_check_edges(monkeypatch):
     monkeypatch.setattr(validate, "memory_bytes", lambda: 1000)
     validate.fits_in_memory(125, "n", 125)  # 1000 bytes: fits
     validate.fits_in_memory(1000, "n", 1000, itemsize=1)
-    for n_items, itemsize in ((126, 8), (1001, 1), (63, 16)):
+    with pytest.raises(ValueError, match=r"^n: 126 needs .* memory \(1e\+03 bytes\)"):
+        validate.fits_in_memory(126, "n", 126)  # float64 by default: 1008 bytes
+    for n_items, itemsize in ((1001, 1), (63, 16)):
         with pytest.raises(ValueError, match=r"^n: \d+ needs .* memory \(1e\+03 bytes\)"):
             validate.fits_in_memory(n_items, "n", n_items, itemsize=itemsize)
     monkeypatch.undo()

@@ -588,6 +588,9 @@ class RCMDP:
         (:mod:`rcmdp.algorithms.epirc`). The result's ``value`` and ``constraints`` are exact
         robust evaluations of its policy (the certificate). An infeasible problem raises
         :class:`rcmdp.InfeasibleError` (a ValueError) with the largest constraint values found.
+        Further keyword ``options``: ``steps`` for ``"lagrangian"``, EpiRC's for ``"epigraph"``
+        (``iterations``, ``inner``, ``step``, ...), none for ``"lp"``; any other raises a
+        TypeError naming it.
         """
         from .constrained import solve_constrained
 

@@ -24,9 +24,11 @@ import os
 import pickle
 import re
 import select
+import shutil
 import struct
 import subprocess
 import sys
+import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -737,12 +739,15 @@ class Worker:
 
     def __init__(self):
         self.proc = None
+        # Odd paths ("x", b"r") are relative: the child writes them here, not in the checkout.
+        self.cwd = tempfile.mkdtemp(prefix="rcmdp-random-calls-")
 
     def start(self):
         env = dict(os.environ, RAYON_NUM_THREADS="1", RUST_BACKTRACE="0")
+        os.makedirs(self.cwd, exist_ok=True)  # stop() removes it; a hang restarts the child
         self.proc = subprocess.Popen(
             [sys.executable, WORKER], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE, env=env,
+            stderr=subprocess.PIPE, env=env, cwd=self.cwd,
         )  # fmt: skip
 
     def call(self, target, args, kwargs):
@@ -786,6 +791,7 @@ class Worker:
             self.proc.stdout.close()
             self.proc.stderr.close()
             self.proc = None
+        shutil.rmtree(self.cwd, ignore_errors=True)
 
 
 @pytest.fixture(scope="module")

@@ -14,6 +14,8 @@ import warnings
 import numpy as np
 import scipy.sparse as sp
 
+from ._validate import fits_in_memory
+
 #: An L1 radius of 2 covers the whole simplex: the data tell nothing about the row.
 MAX_BUDGET = 2.0
 
@@ -36,6 +38,8 @@ def _visit_counts(counts) -> tuple[np.ndarray, int, int]:
         raise TypeError(f"counts: expected integer or float counts, got dtype {c.dtype}")
     if c.size and (not np.all(np.isfinite(c)) or c.min() < 0):
         raise ValueError("counts: entries must be finite and >= 0")
+    if c.shape[0] == 0 or c.shape[1] == 0:
+        raise ValueError(f"counts: expected S >= 1 states and A >= 1 actions, got shape {c.shape}")
     return c.sum(axis=2, dtype=np.float64), c.shape[0], c.shape[1]
 
 
@@ -86,6 +90,8 @@ def _bayes_options(delta, prior, samples, seed):
         raise ValueError(f"samples: expected a positive integer, got {samples!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise TypeError(f"seed: expected an integer, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed: expected an integer >= 0, got {seed}")
 
 
 def _posterior_rows(counts, prior):
@@ -139,6 +145,7 @@ def _bayes(counts, delta, prior, samples, seed, weights):
     """(posterior-mean rows, psi (S, A))."""
     _bayes_options(delta, prior, samples, seed)
     n, n_states, n_actions = _visit_counts(counts)
+    fits_in_memory(samples, "samples", samples * n_states)  # one row's draws
     rows, _, _ = _posterior_rows(counts, float(prior))
     w_all = np.ones(n_states)
     if weights is not None:

@@ -43,6 +43,7 @@ import time
 
 import numpy as np
 
+from .._validate import choice, real_scalar
 from ..constrained import (
     CERT_TOL,
     as_probabilities,
@@ -53,7 +54,7 @@ from ..constrained import (
 )
 from ..model import RCMDP
 from ..scenario import ScenarioRCMDP
-from ._common import TrainResult, check_count, check_seed
+from ._common import TrainResult, check_count, check_options, check_seed
 
 STEPS = ("auto", "bundle", "gradient", "pmd")
 #: Functions whose gap is within this fraction of the largest take part in a bundle step.
@@ -67,8 +68,13 @@ VALUE_TOL = 1e-9
 
 def project_simplex(y: np.ndarray) -> np.ndarray:
     """Euclidean projection of every row of ``y`` (S, A) on the probability simplex
-    (sort-based, O(A log A) a row; Held, Wolfe & Crowder 1974)."""
+    (sort-based, O(A log A) a row; Held, Wolfe & Crowder 1974).
+
+    Each row is first shifted by its maximum (the projection does not change when a row moves
+    along ``(1, ..., 1)``): near gamma = 1 the steps reach 1e16, where ``tau`` computed from the
+    raw row loses the 0.5 that separates two equal entries (rows summing to 2 came back)."""
     n = y.shape[1]
+    y = y - y.max(axis=1, keepdims=True)
     u = -np.sort(-y, axis=1)
     css = np.cumsum(u, axis=1) - 1.0
     k = np.arange(1, n + 1)
@@ -213,7 +219,10 @@ def _warm_start(model, warm_start, threads):
             return solve_lagrangian(model, threads=threads).policy
         except ValueError:  # infeasible for deterministic policies: start uniform
             return np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
-    model._policy(warm_start)  # validates
+    try:
+        model._policy(warm_start)  # validates
+    except (TypeError, ValueError) as exc:  # the model names it "policy"; here it is warm_start
+        raise type(exc)(f"warm_start: {str(exc).removeprefix('policy: ')}") from None
     return as_probabilities(model, warm_start).astype(np.float64)
 
 
@@ -269,6 +278,14 @@ def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step,
     return final, levels, steps, funcs.evaluations
 
 
+def _positive(x, name: str, expected: str) -> float:
+    """A finite real number > 0 (numpy floats and 0-d arrays included), as a float."""
+    value = real_scalar(x, name)
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"{name}: expected {expected}, got {x!r}")
+    return value
+
+
 def epirc(
     model: RCMDP,
     *,
@@ -303,19 +320,19 @@ def epirc(
     iterations = check_count(iterations, "iterations")
     check_seed(seed)
     inner = check_count(inner, "inner")
-    if step not in STEPS:
-        raise ValueError(f"step: expected one of {STEPS}, got {step!r}")
+    choice(step, "step", STEPS)
     if step == "auto":  # measured: the single-active step wins with one constraint, not more
         step = "gradient" if model.n_constraints == 1 else "bundle"
-    if not (isinstance(eta, (int, float)) and np.isfinite(eta) and eta > 0):
-        raise ValueError(f"eta: expected a finite step cap > 0, got {eta!r}")
-    if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
-        raise ValueError(f"tol: expected a relative tolerance > 0, got {tol!r}")
+    eta = _positive(eta, "eta", "a finite step cap > 0")
+    tol = _positive(tol, "tol", "a relative tolerance > 0")
+    relax = _positive(relax, "relax", "a finite step factor > 0")
     if model.n_constraints == 0:
         raise ValueError("model: EpiRC needs a model with a constraint reward d")
     model._check_discounted()
+    check_options(model, record_every=record_every, callback=callback, progress=progress,
+                  report_on=report_on, label=label)  # fmt: skip
     rows, t0, spent = [], time.perf_counter(), [0.0]
-    every = max(1, int(record_every))
+    every = int(record_every)
     nominal = (report_on or model).with_budget(0.0)
     reported = report_on or model
     keys = ["r"] + constraint_keys(model)

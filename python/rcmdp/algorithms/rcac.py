@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._validate import choice, fits_in_memory
 from ..model import RCMDP
 from ..policy import score_sum, softmax
 from ..sampler import Sampler
@@ -48,6 +49,7 @@ from ._common import (
     Schedule,
     TrainResult,
     Units,
+    check_actor,
     check_count,
     check_options,
     default_horizon,
@@ -113,10 +115,8 @@ def rcac(
     iterations = check_count(iterations, "iterations")
     walkers = check_count(walkers, "walkers")
     kernel_every = check_count(kernel_every, "kernel_every")
-    if select not in ("best", "last"):
-        raise ValueError(f"select: expected 'best' or 'last', got {select!r}")
-    if critic not in ("exact", "td"):
-        raise ValueError(f"critic: expected 'exact' or 'td', got {critic!r}")
+    choice(select, "select", ("best", "last"))
+    choice(critic, "critic", ("exact", "td"))
     horizon = default_horizon(model.gamma) if horizon is None else check_count(horizon, "horizon")
     check_options(
         model,
@@ -133,6 +133,9 @@ def rcac(
         report_on=report_on,
         label=label,
     )
+    # Each walker (one group per part r, d_1..d_K) draws its next state from a row of S
+    # cumulative probabilities: beyond memory, refuse by name before the first allocation.
+    fits_in_memory(walkers, "walkers", (1 + model.n_constraints) * walkers * model.n_states)
     if critic == "exact":
         return _rcac_exact(model, iterations=iterations, seed=seed, walkers=walkers,
                            horizon=horizon, zeta_theta=zeta_theta, zeta_lam=zeta_lam, lam0=lam0,
@@ -187,7 +190,7 @@ def rcac(
         w[visited] += zeta_w(k) * _state_mean(s, delta, S)[visited]
         u[visited] += zeta_w(k) * _state_mean(s, delta_d, S)[visited]
         step = zeta_theta(k) / (walkers * units.theta_divisor(lam))
-        theta = theta + step * score_sum(pi, s, a, delta)
+        theta = check_actor(theta + step * score_sum(pi, s, a, delta), k)
         if constrained:  # step 6: slowest time scale
             lam = lam - zeta_lam(k) * units.lam_factor() * (model.p0 @ u - model.beta)
             lam = float(np.clip(lam, 0.0, lam_max))
@@ -282,7 +285,7 @@ def _rcac_exact(model, *, iterations, seed, walkers, horizon, zeta_theta, zeta_l
             share = np.bincount(s[i], minlength=S) / walkers
             step += weights[i] * share[:, None] * pi * (p.q - p.v[:, None])
         scale = units.theta_divisor(float(np.sum(lam_theta)) if K else 0.0) * (1.0 - gamma)
-        theta = theta + zeta_theta(k) * step / scale
+        theta = check_actor(theta + zeta_theta(k) * step / scale, k)
         if constrained:
             lam = np.clip(lam - zeta_lam(k) * units.lam_factor() * (g_d - beta), 0.0, lam_max)
         # Walkers: one step under their part's worst case, restarts from p0.

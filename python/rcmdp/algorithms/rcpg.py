@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._validate import choice
 from ..model import RCMDP
 from ..policy import score_sum, softmax
 from ..sampler import Sampler
@@ -50,6 +51,7 @@ from ._common import (
     Schedule,
     TrainResult,
     Units,
+    check_actor,
     check_count,
     check_options,
     default_horizon,
@@ -212,13 +214,10 @@ def rcpg(
                   theta0=theta0, terminal=terminal, record_every=record_every, callback=callback,
                   progress=progress, report_on=report_on, label=label, worst_case=worst_case,
                   gradient=gradient)  # fmt: skip
-    if worst_case not in NATURES:
-        raise ValueError(f"worst_case: expected one of {NATURES}, got {worst_case!r}")
-    for name, value, allowed in (("gradient", gradient, ("mc", "exact")),
-                                 ("direction", direction, ("natural", "vanilla")),
-                                 ("select", select, ("best", "last"))):  # fmt: skip
-        if value not in allowed:
-            raise ValueError(f"{name}: expected one of {allowed}, got {value!r}")
+    choice(worst_case, "worst_case", NATURES)
+    choice(gradient, "gradient", ("mc", "exact"))
+    choice(direction, "direction", ("natural", "vanilla"))
+    choice(select, "select", ("best", "last"))
     if constrained and model.n_constraints == 0:
         raise ValueError("constrained: the model has no constraint reward d (use 'pg' / 'rpg')")
     if gradient == "mc" and isinstance(model, ScenarioRCMDP):
@@ -291,7 +290,7 @@ def rcpg(
         else:
             step = sum(w * g for w, g in zip(weights, [dir_r, *dir_d]))
         scale = units.theta_divisor(float(np.sum(lam_theta)) if K else 0.0)
-        theta = theta + zeta_theta(k) * step / scale
+        theta = check_actor(theta + zeta_theta(k) * step / scale, k)
         if constrained:
             lam = np.clip(lam - zeta_lam(k) * units.lam_factor() * (g_d - beta), 0.0, lam_max)
         if recorder(k, theta, model_lam(lam)):

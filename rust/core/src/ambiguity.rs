@@ -78,7 +78,7 @@ enum Event {
 
 /// Lower envelope of the lines `z_j + lam w_j`, `lam >= 0`: `(line positions, breakpoints)`,
 /// line `k` minimal on `[t_k, t_{k+1})` with `t_0 = 0`.
-fn lower_envelope(z: &[f64], w: &[f64], order: &[u32]) -> (Vec<usize>, Vec<f64>) {
+pub(crate) fn lower_envelope(z: &[f64], w: &[f64], order: &[u32]) -> (Vec<usize>, Vec<f64>) {
     let mut lines: Vec<usize> = Vec::new();
     let mut starts: Vec<f64> = Vec::new();
     for &j in order {
@@ -115,7 +115,7 @@ fn lower_envelope(z: &[f64], w: &[f64], order: &[u32]) -> (Vec<usize>, Vec<f64>)
 
 impl WeightedL1<'_> {
     /// The multiplier below which candidate `i` donates (0: never).
-    fn threshold(&self, z: &[f64], lines: &[usize], starts: &[f64], i: usize) -> f64 {
+    pub(crate) fn threshold(&self, z: &[f64], lines: &[usize], starts: &[f64], i: usize) -> f64 {
         let w = self.w;
         let gap = |k: usize, lam: f64| {
             let j = lines[k];

@@ -15,6 +15,8 @@ use crate::oracle::{moved_mass, take_from_top};
 use rayon::prelude::*;
 use std::borrow::Cow;
 
+mod srows;
+
 /// A policy: one action per state, or a distribution over actions per state.
 #[derive(Clone, Copy, Debug)]
 pub enum Policy<'a> {
@@ -169,6 +171,8 @@ pub struct Scratch {
     cand: Candidates,
     /// Filled when recording a set other than L1: the minimiser's entries (state, p).
     minimiser: Vec<(u32, f64)>,
+    /// s-rectangular models: the responses, policy and allocation of one state.
+    state: srows::StateScratch,
 }
 
 #[derive(Default)]
@@ -351,7 +355,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 }
             }
         }
-        let other_set = robust && !matches!(model.ambiguity, Ambiguity::L1);
+        let other_set =
+            robust && (!matches!(model.ambiguity, Ambiguity::L1) || model.is_s_rectangular());
         let dense = matches!(model.kernel, Kernel::Dense(_));
         let gz = if other_set && dense && !trans {
             v.iter().map(|x| model.gamma * x).collect()
@@ -375,6 +380,11 @@ impl<'m, 'v> Sweep<'m, 'v> {
     /// The robust q-value of row `row = s*A + a`: `r'_sa + min_p p . (r'_sas' + gamma v)`.
     /// With `record`, `scr.dest` and `scr.removed` describe the minimiser's change to `pbar`.
     pub fn row(&self, row: usize, scr: &mut Scratch, record: bool) -> f64 {
+        self.row_at(row, self.model.psi(row), scr, record)
+    }
+
+    /// [`Sweep::row`] with the budget `psi` (s-rectangular rows take their allocated share).
+    fn row_at(&self, row: usize, psi: f64, scr: &mut Scratch, record: bool) -> f64 {
         // Cleared first: callers that record read these even on the nominal fast path.
         scr.removed.clear();
         scr.dest = (0, 0.0);
@@ -395,11 +405,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     .sum::<f64>(),
             };
         }
-        let psi = if self.robust {
-            self.model.psi(row)
-        } else {
-            0.0
-        };
+        let psi = if self.robust { psi } else { 0.0 };
         if !matches!(self.model.ambiguity, Ambiguity::L1) && psi > 0.0 {
             return c + self.set_row(view, row, psi, scr, record);
         }
@@ -759,16 +765,14 @@ impl<'m, 'v> Sweep<'m, 'v> {
     fn push_row_kernel(
         &self,
         row: usize,
+        psi: f64,
         weight: f64,
         scr: &mut Scratch,
         out: &mut Vec<(u32, f64)>,
     ) -> f64 {
-        let q = self.row(row, scr, true);
+        let q = self.row_at(row, psi, scr, true);
         let start = out.len();
-        if !matches!(self.model.ambiguity, Ambiguity::L1)
-            && self.robust
-            && self.model.psi(row) > 0.0
-        {
+        if !matches!(self.model.ambiguity, Ambiguity::L1) && self.robust && psi > 0.0 {
             out.extend(scr.minimiser.iter().map(|&(j, x)| (j, weight * x)));
             return q;
         }
@@ -800,8 +804,14 @@ impl<'m, 'v> Sweep<'m, 'v> {
     }
 
     /// `(T v)(s) = max_a q(s, a)` and the greedy action (the first maximiser).
+    /// s-rectangular models: the optimal value and the most likely action of the optimal
+    /// randomised policy ([`Sweep::s_optimality`] gives the policy).
     pub fn optimality(&self, exec: &Exec<'_>) -> (Vec<f64>, Vec<u32>) {
         let a_n = self.model.n_actions;
+        if self.model.is_s_rectangular() {
+            let (tv, pi) = self.s_optimality(exec);
+            return (tv, crate::solve::greedy(&pi, a_n));
+        }
         exec.run(|| {
             (0..self.model.n_states)
                 .into_par_iter()
@@ -819,8 +829,12 @@ impl<'m, 'v> Sweep<'m, 'v> {
         })
     }
 
-    /// All robust q-values, `(S, A)` row-major.
+    /// All robust q-values, `(S, A)` row-major. s-rectangular models: the q-values under
+    /// nature's answer to the optimal randomised policy ([`Sweep::s_greedy`]).
     pub fn q_values(&self, exec: &Exec<'_>) -> Vec<f64> {
+        if self.model.is_s_rectangular() {
+            return self.s_greedy(exec).1;
+        }
         exec.run(|| {
             (0..self.model.n_rows())
                 .into_par_iter()
@@ -831,6 +845,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
 
     /// `(T_pi v)(s) = sum_a pi(a|s) q(s, a)`: the robust policy-evaluation operator.
     pub fn evaluation(&self, policy: &Policy<'_>, exec: &Exec<'_>) -> Vec<f64> {
+        if self.model.is_s_rectangular() {
+            return self.s_evaluation(policy, exec);
+        }
         let a_n = self.model.n_actions;
         exec.run(|| {
             (0..self.model.n_states)
@@ -847,13 +864,17 @@ impl<'m, 'v> Sweep<'m, 'v> {
     }
 
     /// The worst-case kernel of every row `(s, a)`: an `(S*A) x S` CSR (sorted indices).
+    /// s-rectangular models: nature's answer to the optimal randomised policy.
     pub fn worst_case_kernel(&self, exec: &Exec<'_>) -> Csr {
+        if self.model.is_s_rectangular() {
+            return self.s_greedy(exec).2;
+        }
         let rows = exec.run(|| {
             (0..self.model.n_rows())
                 .into_par_iter()
                 .map_init(Scratch::default, |scr, row| {
                     let mut out = Vec::new();
-                    self.push_row_kernel(row, 1.0, scr, &mut out);
+                    self.push_row_kernel(row, self.model.psi(row), 1.0, scr, &mut out);
                     out
                 })
                 .collect()
@@ -864,6 +885,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
     /// The worst-case kernel of `policy` (`S x S`, rows mixed over the policy's actions) and
     /// `T_pi v`.
     pub fn policy_kernel(&self, policy: &Policy<'_>, exec: &Exec<'_>) -> (Csr, Vec<f64>) {
+        if self.model.is_s_rectangular() {
+            return self.s_policy_kernel(policy, exec);
+        }
         let a_n = self.model.n_actions;
         let (rows, tv): (Vec<Vec<(u32, f64)>>, Vec<f64>) = exec.run(|| {
             (0..self.model.n_states)
@@ -873,7 +897,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     let mut total = 0.0;
                     let mut n_played = 0;
                     policy.for_actions(s, a_n, |a, w| {
-                        total += w * self.push_row_kernel(s * a_n + a, w, scr, &mut out);
+                        let row = s * a_n + a;
+                        let psi = self.model.psi(row);
+                        total += w * self.push_row_kernel(row, psi, w, scr, &mut out);
                         n_played += 1;
                     });
                     if n_played > 1 {

@@ -137,7 +137,13 @@ pub fn softmax_gradient(
             model.check_weights(w)?;
             let zeros = vec![0.0; n];
             let ev = evaluate_policy(model, w, &policy, &zeros, tol, DEFAULT_MAX_ITER, exec)?;
-            Sweep::new(*model, w, &ev.v, exec)?.worst_case_kernel(exec)
+            let sweep = Sweep::new(*model, w, &ev.v, exec)?;
+            if model.is_s_rectangular() {
+                // Nature's answer depends on the policy: the rows of its allocation.
+                sweep.s_policy_rows(&policy, exec).0
+            } else {
+                sweep.worst_case_kernel(exec)
+            }
         }
     };
     let gamma = model.gamma;

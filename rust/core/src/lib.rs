@@ -21,6 +21,7 @@ pub mod model;
 pub mod oracle;
 pub mod sample;
 pub mod solve;
+pub mod srect;
 
 pub use bellman::{Csr, Policy, Sweep};
 pub use error::{Error, Result};

@@ -35,12 +35,24 @@ pub enum Reward<'a> {
     Transition(&'a [f64]),
 }
 
-/// The L1 budget `psi`.
+/// The L1 budget `psi` (s,a-rectangular sets) or `kappa` (s-rectangular sets).
 #[derive(Clone, Copy, Debug)]
 pub enum Budget<'a> {
     Uniform(f64),
     /// `(S, A)`, row-major.
     PerStateAction(&'a [f64]),
+    /// `(S,)`: one budget per state (shared by its actions when the sets are s-rectangular).
+    PerState(&'a [f64]),
+}
+
+/// How the budgets couple the rows of a state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Rectangular {
+    /// One set per row `(s, a)`: nature answers each action on its own.
+    StateAction,
+    /// One budget per state shared by its actions, `sum_a ||p_a - pbar_a|| <= kappa_s` (see
+    /// [`crate::srect`]); optimal policies are randomised. L1, weighted L1 and L-infinity.
+    State,
 }
 
 /// The s,a-rectangular set around each nominal row (its budget is the model's [`Budget`]).
@@ -92,6 +104,7 @@ pub struct Model<'a> {
     pub gamma: f64,
     pub support: Support,
     pub ambiguity: Ambiguity<'a>,
+    pub rectangular: Rectangular,
     /// Potential-based shaping of `r`, if any (see [`Shaping`]).
     pub shaping_r: Option<Shaping<'a>>,
     /// The same for `d` (the paper's Lyapunov stability cost `d_s = -(V(s') - V(s))` is the
@@ -219,6 +232,7 @@ impl<'a> Model<'a> {
             gamma,
             support,
             ambiguity: Ambiguity::L1,
+            rectangular: Rectangular::StateAction,
             shaping_r: None,
             shaping_d: None,
         };
@@ -248,6 +262,13 @@ impl<'a> Model<'a> {
                             j % n_actions
                         ),
                     ));
+                }
+            }
+            Budget::PerState(psi) => {
+                check_len("budget", psi.len(), n_states, "one per state")?;
+                check_finite("budget", psi)?;
+                if let Some(s) = psi.iter().position(|&x| x < 0.0) {
+                    return Err(Error::invalid("budget", format!("entry {s} is negative")));
                 }
             }
         }
@@ -343,6 +364,45 @@ impl<'a> Model<'a> {
             }
         }
         Ok(Model { ambiguity, ..self })
+    }
+
+    /// The same model with s-rectangular (or s,a-rectangular) sets. s-rectangular sets take
+    /// one budget per state (uniform or [`Budget::PerState`]) and the L1, weighted-L1 or
+    /// L-infinity norm; call after [`Model::with_ambiguity`].
+    pub fn with_rectangular(self, rectangular: Rectangular) -> Result<Self> {
+        if rectangular == Rectangular::State {
+            if matches!(self.ambiguity, Ambiguity::Kl) {
+                return Err(Error::invalid(
+                    "rectangular",
+                    "s-rectangular sets (rectangular='s') are implemented for ambiguity 'l1', 'l1w' and 'linf', not 'kl'",
+                ));
+            }
+            if let Budget::PerStateAction(_) = self.budget {
+                return Err(Error::invalid(
+                    "budget",
+                    "s-rectangular sets take one budget per state: a float or shape (S,), not (S, A)",
+                ));
+            }
+        }
+        Ok(Model {
+            rectangular,
+            ..self
+        })
+    }
+
+    /// True when the sets are s-rectangular and some budget is positive.
+    pub fn is_s_rectangular(&self) -> bool {
+        self.rectangular == Rectangular::State && !self.is_nominal()
+    }
+
+    /// The budget `kappa_s` shared by the actions of state `s` (s-rectangular sets).
+    #[inline]
+    pub fn kappa(&self, s: usize) -> f64 {
+        match self.budget {
+            Budget::Uniform(k) => k,
+            Budget::PerState(k) => k[s],
+            Budget::PerStateAction(psi) => psi[s * self.n_actions],
+        }
     }
 
     /// The same model with `r` or `d` shaped by the potential `phi` (see [`Shaping`]).
@@ -475,6 +535,7 @@ impl<'a> Model<'a> {
         match self.budget {
             Budget::Uniform(psi) => psi,
             Budget::PerStateAction(psi) => psi[row],
+            Budget::PerState(psi) => psi[row / self.n_actions],
         }
     }
 
@@ -482,7 +543,7 @@ impl<'a> Model<'a> {
     pub fn is_nominal(&self) -> bool {
         match self.budget {
             Budget::Uniform(psi) => psi == 0.0,
-            Budget::PerStateAction(psi) => psi.iter().all(|&x| x == 0.0),
+            Budget::PerStateAction(psi) | Budget::PerState(psi) => psi.iter().all(|&x| x == 0.0),
         }
     }
 

@@ -26,6 +26,12 @@ pub fn finite_horizon(
     exec: &Exec<'_>,
 ) -> Result<FiniteHorizon> {
     model.check_weights(w)?;
+    if model.is_s_rectangular() {
+        return Err(Error::invalid(
+            "horizon",
+            "finite-horizon solves of s-rectangular models (rectangular='s') are not implemented: their optimal policies are randomised at every stage",
+        ));
+    }
     let n = model.n_states;
     let last = match terminal {
         Some(t) if t.len() != n => {

@@ -68,9 +68,13 @@ impl Options {
 pub struct Solution {
     /// Robust value, within `residual` of the fixed point (sup norm) when `converged`.
     pub v: Vec<f64>,
-    /// Greedy action of the returned `v` in every state.
+    /// Greedy action of the returned `v` in every state (s-rectangular models: the most
+    /// likely action of `randomized`).
     pub policy: Vec<u32>,
-    /// Robust q-values at the returned `v`, `(S, A)` row-major.
+    /// s-rectangular models: the optimal randomised policy of the returned `v`, `(S, A)`.
+    pub randomized: Option<Vec<f64>>,
+    /// Robust q-values at the returned `v`, `(S, A)` row-major (s-rectangular models: under
+    /// nature's answer to `randomized`, so that `sum_a pi(a|s) q(s, a) = (T v)(s)`).
     pub q: Vec<f64>,
     pub iterations: usize,
     /// Certified bound on `||v - v*||_inf`.
@@ -134,11 +138,18 @@ pub fn solve(
         Method::ValueIteration => vi::value_iteration(model, w, opts, exec)?,
         Method::PolicyIteration => pi::policy_iteration(model, w, opts, exec)?,
     };
-    let q = Sweep::new(*model, w, &v, exec)?.q_values(exec);
-    let policy = greedy(&q, model.n_actions);
+    let sweep = Sweep::new(*model, w, &v, exec)?;
+    let (policy, randomized, q) = if model.is_s_rectangular() {
+        let (pi, q, _) = sweep.s_greedy(exec);
+        (greedy(&pi, model.n_actions), Some(pi), q)
+    } else {
+        let q = sweep.q_values(exec);
+        (greedy(&q, model.n_actions), None, q)
+    };
     Ok(Solution {
         v,
         policy,
+        randomized,
         q,
         iterations,
         residual,

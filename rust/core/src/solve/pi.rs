@@ -105,6 +105,9 @@ pub(crate) fn policy_iteration(
     opts: Options,
     exec: &Exec<'_>,
 ) -> Result<(Vec<f64>, usize, f64, bool)> {
+    if model.is_s_rectangular() {
+        return s_policy_iteration(model, w, opts, exec);
+    }
     let max_iter = opts.max_iter.unwrap_or(DEFAULT_MAX_ITER);
     let a_n = model.n_actions;
     let mut v = vec![0.0; model.n_states];
@@ -151,6 +154,42 @@ pub(crate) fn policy_iteration(
         )?;
         v = eval.v;
         policy = Some(improved);
+    }
+    unreachable!("max_iter >= 1 was validated")
+}
+
+/// Partial policy iteration for s-rectangular models: the improvement is the optimal
+/// randomised policy of the s-rectangular update, evaluated robustly like any policy.
+fn s_policy_iteration(
+    model: &Model<'_>,
+    w: Weights,
+    opts: Options,
+    exec: &Exec<'_>,
+) -> Result<(Vec<f64>, usize, f64, bool)> {
+    let max_iter = opts.max_iter.unwrap_or(DEFAULT_MAX_ITER);
+    let mut v = vec![0.0; model.n_states];
+    let mut solver = LinearSolver::default();
+    for it in 1..=max_iter {
+        exec.check()?;
+        let (tv, pi) = Sweep::new(*model, w, &v, exec)?.s_optimality(exec);
+        let c = certificate(model.gamma, &v, &tv);
+        let bound = c.bound;
+        if bound <= opts.tol || c.at_floor || it == max_iter {
+            let v = tv.iter().map(|x| x + c.shift).collect();
+            return Ok((v, it, bound, bound <= opts.tol));
+        }
+        let eval_tol = (0.1 * bound).max(0.5 * opts.tol);
+        let eval = evaluate_policy_with(
+            model,
+            w,
+            &Policy::Randomized(&pi),
+            &tv,
+            eval_tol,
+            DEFAULT_MAX_ITER,
+            &mut solver,
+            exec,
+        )?;
+        v = eval.v;
     }
     unreachable!("max_iter >= 1 was validated")
 }

@@ -1,0 +1,233 @@
+//! The Bellman operators of s-rectangular models: each state's actions share one budget, so a
+//! state is solved as a whole (see [`crate::srect`]): the responses of its rows, then the
+//! optimal randomised policy or nature's allocation against a given one, then (for kernels)
+//! each row's minimiser at its allocated budget from the set's own inner problem.
+use super::{merge_duplicates, Csr, Policy, Scratch, Sweep};
+use crate::exec::Exec;
+use crate::model::{Ambiguity, RowView, Support};
+use crate::srect::{allocate, optimal_policy, Knots, Norm};
+use rayon::prelude::*;
+
+/// Per-thread scratch of one state.
+#[derive(Default)]
+pub(super) struct StateScratch {
+    knots: Vec<Knots>,
+    pi: Vec<f64>,
+    xi: Vec<f64>,
+}
+
+impl Sweep<'_, '_> {
+    /// The responses `q_a(xi)` of the rows of state `s`, each built up to the state's budget.
+    fn responses(&self, s: usize, scr: &mut Scratch) {
+        let a_n = self.model.n_actions;
+        let kappa = self.model.kappa(s);
+        let Scratch { cand, state, .. } = scr;
+        state.knots.resize_with(a_n, Knots::default);
+        for a in 0..a_n {
+            let row = s * a_n + a;
+            let mut c = self.model.reward_sa(self.w, row);
+            if !self.offset.is_empty() {
+                c += self.offset[s];
+            }
+            let view = self.model.row_view(row);
+            let knots = &mut state.knots[a];
+            let in_place = !self.gz.is_empty() && self.model.support == Support::Simplex;
+            match view {
+                RowView::Dense(p) if in_place => {
+                    let n = self.model.n_states;
+                    let norm = match self.model.ambiguity {
+                        Ambiguity::WeightedL1(w) => Norm::WeightedL1(&w[row * n..(row + 1) * n]),
+                        Ambiguity::Linf => Norm::Linf,
+                        _ => Norm::L1,
+                    };
+                    norm.response(p, &self.gz, &self.order, kappa, knots);
+                }
+                _ => {
+                    // L-infinity lets each off-pattern state take up to kappa; L1 needs only
+                    // the cheapest one.
+                    let reach = match self.model.ambiguity {
+                        Ambiguity::Linf => kappa,
+                        _ => 1.0,
+                    };
+                    self.gather(view, row, reach, true, cand);
+                    if self.per_row_sort {
+                        cand.sort_by_z();
+                    }
+                    let n = cand.states.len();
+                    if cand.iota.len() < n {
+                        cand.iota = (0..n as u32).collect();
+                    }
+                    let norm = match self.model.ambiguity {
+                        Ambiguity::WeightedL1(_) => Norm::WeightedL1(&cand.w),
+                        Ambiguity::Linf => Norm::Linf,
+                        _ => Norm::L1,
+                    };
+                    norm.response(&cand.pbar, &cand.z, &cand.iota[..n], kappa, knots);
+                }
+            }
+            knots.shift(c);
+        }
+    }
+
+    /// `(T v)(s)` of state `s`; its optimal policy is left in `scr.state.pi`.
+    fn state_optimal(&self, s: usize, scr: &mut Scratch) -> f64 {
+        self.responses(s, scr);
+        let st = &mut scr.state;
+        st.pi.resize(self.model.n_actions, 0.0);
+        optimal_policy(&st.knots, self.model.kappa(s), &mut st.pi)
+    }
+
+    /// Nature's allocation against the policy's row `pi` in state `s` (into `scr.state.xi`);
+    /// returns `(T_pi v)(s)`.
+    fn state_allocation(&self, s: usize, pi: &[f64], scr: &mut Scratch) -> f64 {
+        self.responses(s, scr);
+        let st = &mut scr.state;
+        st.xi.resize(self.model.n_actions, 0.0);
+        allocate(&st.knots, pi, self.model.kappa(s), &mut st.xi)
+    }
+
+    /// Appends the rows of state `s` at the allocated budgets `scr.state.xi`, each scaled by
+    /// `weight(a)` (rows of weight 0 skipped), to `out`; returns their q-values in `q` (0 for skipped rows).
+    fn allocated_rows(
+        &self,
+        s: usize,
+        weight: impl Fn(usize) -> f64,
+        scr: &mut Scratch,
+        out: &mut Vec<(u32, f64)>,
+        q: &mut Vec<f64>,
+    ) {
+        let a_n = self.model.n_actions;
+        let xi = std::mem::take(&mut scr.state.xi);
+        q.clear();
+        for (a, &x) in xi.iter().enumerate().take(a_n) {
+            let w = weight(a);
+            if w == 0.0 {
+                q.push(0.0);
+            } else {
+                q.push(self.push_row_kernel(s * a_n + a, x, w, scr, out));
+            }
+        }
+        scr.state.xi = xi;
+    }
+
+    /// s-rectangular `T v`, with the optimal randomised policy `(S, A)`.
+    pub fn s_optimality(&self, exec: &Exec<'_>) -> (Vec<f64>, Vec<f64>) {
+        let a_n = self.model.n_actions;
+        let (tv, pi): (Vec<f64>, Vec<Vec<f64>>) = exec.run(|| {
+            (0..self.model.n_states)
+                .into_par_iter()
+                .map_init(Scratch::default, |scr, s| {
+                    let u = self.state_optimal(s, scr);
+                    (u, scr.state.pi[..a_n].to_vec())
+                })
+                .unzip()
+        });
+        (tv, pi.concat())
+    }
+
+    /// The optimal randomised policy of `v` `(S, A)` with nature's answer to it: the q-values
+    /// of every row under that answer `(S, A)` and its kernel `(S*A) x S`.
+    pub fn s_greedy(&self, exec: &Exec<'_>) -> (Vec<f64>, Vec<f64>, Csr) {
+        let a_n = self.model.n_actions;
+        let parts: Vec<(Vec<f64>, Vec<f64>, Vec<Vec<(u32, f64)>>)> = exec.run(|| {
+            (0..self.model.n_states)
+                .into_par_iter()
+                .map_init(Scratch::default, |scr, s| {
+                    self.state_optimal(s, scr);
+                    let pi = scr.state.pi[..a_n].to_vec();
+                    self.state_allocation(s, &pi, scr);
+                    let (mut rows, mut q) = (Vec::with_capacity(a_n), Vec::new());
+                    let a_n = self.model.n_actions;
+                    let xi = scr.state.xi.clone();
+                    for (a, &x) in xi.iter().enumerate().take(a_n) {
+                        let mut out = Vec::new();
+                        q.push(self.push_row_kernel(s * a_n + a, x, 1.0, scr, &mut out));
+                        rows.push(out);
+                    }
+                    (pi, q, rows)
+                })
+                .collect()
+        });
+        let mut pi = Vec::with_capacity(self.model.n_rows());
+        let mut q = Vec::with_capacity(self.model.n_rows());
+        let mut rows = Vec::with_capacity(self.model.n_rows());
+        for (p, qs, r) in parts {
+            pi.extend(p);
+            q.extend(qs);
+            rows.extend(r);
+        }
+        (pi, q, Csr::from_rows(self.model.n_states, rows))
+    }
+
+    /// s-rectangular `T_pi v`.
+    pub(super) fn s_evaluation(&self, policy: &Policy<'_>, exec: &Exec<'_>) -> Vec<f64> {
+        let a_n = self.model.n_actions;
+        exec.run(|| {
+            (0..self.model.n_states)
+                .into_par_iter()
+                .map_init(Scratch::default, |scr, s| {
+                    let pi = policy_row(policy, s, a_n);
+                    self.state_allocation(s, &pi, scr)
+                })
+                .collect()
+        })
+    }
+
+    /// Nature's answer to `policy`, row by row: the `(S*A) x S` kernel (rows the policy does
+    /// not play keep their nominal distribution) and every row's q-value under it.
+    pub fn s_policy_rows(&self, policy: &Policy<'_>, exec: &Exec<'_>) -> (Csr, Vec<f64>) {
+        let a_n = self.model.n_actions;
+        let parts: Vec<(Vec<Vec<(u32, f64)>>, Vec<f64>)> = exec.run(|| {
+            (0..self.model.n_states)
+                .into_par_iter()
+                .map_init(Scratch::default, |scr, s| {
+                    let pi = policy_row(policy, s, a_n);
+                    self.state_allocation(s, &pi, scr);
+                    let xi = scr.state.xi.clone();
+                    let mut rows = Vec::with_capacity(a_n);
+                    let mut q = Vec::with_capacity(a_n);
+                    for (a, &x) in xi.iter().enumerate().take(a_n) {
+                        let mut out = Vec::new();
+                        q.push(self.push_row_kernel(s * a_n + a, x, 1.0, scr, &mut out));
+                        rows.push(out);
+                    }
+                    (rows, q)
+                })
+                .collect()
+        });
+        let mut rows = Vec::with_capacity(self.model.n_rows());
+        let mut q = Vec::with_capacity(self.model.n_rows());
+        for (r, qs) in parts {
+            rows.extend(r);
+            q.extend(qs);
+        }
+        (Csr::from_rows(self.model.n_states, rows), q)
+    }
+
+    /// s-rectangular [`Sweep::policy_kernel`]: nature's `S x S` answer to `policy` and `T_pi v`.
+    pub(super) fn s_policy_kernel(&self, policy: &Policy<'_>, exec: &Exec<'_>) -> (Csr, Vec<f64>) {
+        let a_n = self.model.n_actions;
+        let (rows, tv): (Vec<Vec<(u32, f64)>>, Vec<f64>) = exec.run(|| {
+            (0..self.model.n_states)
+                .into_par_iter()
+                .map_init(Scratch::default, |scr, s| {
+                    let pi = policy_row(policy, s, a_n);
+                    self.state_allocation(s, &pi, scr);
+                    let (mut out, mut q) = (Vec::new(), Vec::new());
+                    self.allocated_rows(s, |a| pi[a], scr, &mut out, &mut q);
+                    merge_duplicates(&mut out);
+                    let total: f64 = pi.iter().zip(&q).map(|(w, x)| w * x).sum();
+                    (out, total)
+                })
+                .unzip()
+        });
+        (Csr::from_rows(self.model.n_states, rows), tv)
+    }
+}
+
+/// The policy's distribution over actions in state `s`.
+fn policy_row(policy: &Policy<'_>, s: usize, a_n: usize) -> Vec<f64> {
+    let mut pi = vec![0.0; a_n];
+    policy.for_actions(s, a_n, |a, w| pi[a] = w);
+    pi
+}

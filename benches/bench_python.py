@@ -1,7 +1,7 @@
 """End-to-end benchmarks of rcmdp against numpy, pymdptoolbox and mdpsolver, side by side.
 
     pip install ".[bench]"          # pymdptoolbox 4.0b3, mdpsolver 0.10.2
-    python benches/bench_python.py  # all sections; --only sweep,sets,grid,sparse,threads,calls
+    python benches/bench_python.py  # all sections; --only sweep,sets,srect,grid,sparse,threads,calls
 
 Every comparison runs in this one process, back to back, so that ratios are meaningful on a
 noisy shared machine; each timing is the median of several repeats (one for long solves).
@@ -118,6 +118,48 @@ def bench_sets(results):
     P, R = random_sparse(S, A, nnz, seed=0)
     # Weighted L1 on a sparse P lives on its pattern: support="nominal" for every set here.
     _bench_sets_on("sparse_1e5", P, R, gamma, 0.1, S, "nominal", 10, results)
+
+
+def _bench_srect_on(label, P, R, gamma, psi, S, A, support, repeat, results):
+    """One s,a-rectangular sweep against s-rectangular sweeps of every norm, back to back, at
+    kappa = psi (the same number) and kappa = A psi (the s,a set of budget psi is inside it)."""
+    v = np.random.default_rng(2).random(S)
+    w = np.random.default_rng(5).choice([0.5, 1.0, 2.0], size=S)
+    row = {}
+    for amb in ("l1", "l1w", "linf"):
+        weights = w if amb == "l1w" else None
+        sa = rcmdp.RCMDP(P, R, gamma, psi, support=support, ambiguity=amb, weights=weights)
+        sa.bellman(v)
+        row[f"{amb}_sa_s"], _ = timed(lambda m=sa: m.bellman(v), repeat)
+        for tag, kappa in (("kappa_psi", psi), ("kappa_A_psi", A * psi)):
+            m = rcmdp.RCMDP(P, R, gamma, kappa, support=support, ambiguity=amb, weights=weights,
+                            rectangular="s")  # fmt: skip
+            m.bellman(v)
+            row[f"{amb}_s_{tag}_s"], _ = timed(lambda m=m: m.bellman(v), repeat)
+    results[f"srect_{label}"] = row
+    for amb in ("l1", "l1w", "linf"):
+        base = row[f"{amb}_sa_s"]
+        cells = ", ".join(
+            f"s-rect {tag} {row[f'{amb}_s_{tag}_s'] * 1e3:.1f} ms "
+            f"({row[f'{amb}_s_{tag}_s'] / base:.2f}x)"
+            for tag in ("kappa_psi", "kappa_A_psi")
+        )
+        print(f"[srect] {label} {amb}: s,a {base * 1e3:.1f} ms; {cells}")
+
+
+def bench_srect(results):
+    """Sweep cost of s-rectangular sets against the s,a-rectangular sweep of the same norm,
+    dense S = 2000 and sparse 10^5 states (the layouts of ``bench_sets``)."""
+    S, A, gamma = 2000, 8, 0.95
+    rng = np.random.default_rng(1)
+    P = rng.random((S, A, S))
+    P /= P.sum(axis=2, keepdims=True)
+    R = rng.random((S, A))
+    _bench_srect_on("dense_S2000", P, R, gamma, 0.1, S, A, "simplex", 10, results)
+    del P
+    S, A, nnz = 100_000, 4, 10
+    P, R = random_sparse(S, A, nnz, seed=0)
+    _bench_srect_on("sparse_1e5", P, R, gamma, 0.1, S, A, "nominal", 10, results)
 
 
 # -- 2. end to end on a slow-mixing grid ------------------------------------------------------
@@ -331,7 +373,7 @@ def bench_calls(results, calls=2000, repeat=7):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--only", default="sweep,sets,grid,sparse,threads,calls")
+    parser.add_argument("--only", default="sweep,sets,srect,grid,sparse,threads,calls")
     parser.add_argument("--grid-n", type=int, default=316, help="grid side (316: ~1e5 states)")
     parser.add_argument("--no-peers", action="store_true", help="grid: rcmdp's solvers only")
     parser.add_argument("--json", default="benches/out/bench_python.json")
@@ -348,6 +390,8 @@ def main():
         bench_sweep(results)
     if "sets" in sections:
         bench_sets(results)
+    if "srect" in sections:
+        bench_srect(results)
     if "grid" in sections:
         bench_grid(results, args.grid_n, peers=not args.no_peers)
     if "sparse" in sections:

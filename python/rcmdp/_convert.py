@@ -80,21 +80,22 @@ def _reward(x, name: str, n_states: int, n_actions: int, csr):
     )
 
 
-def _budget(budget, n_states: int, n_actions: int):
+def _budget(budget, n_states: int, n_actions: int, rectangular: str = "sa"):
+    """A float, or a flat array: (S*A,) for s,a-rectangular sets, (S,) for s-rectangular ones."""
     if np.ndim(budget) == 0:
         psi = real_scalar(budget, "budget")
         if not (psi >= 0 and np.isfinite(psi)):
             raise ValueError(f"budget: expected a finite number >= 0, got {psi}")
         return psi
     arr = float_array(budget, "budget")
-    if arr.shape != (n_states, n_actions):
-        raise ValueError(
-            f"budget: expected a float or shape ({n_states}, {n_actions}), got {arr.shape}"
-        )
+    want = (n_states,) if rectangular == "s" else (n_states, n_actions)
+    if arr.shape != want:
+        per = "one per state, rectangular='s'" if rectangular == "s" else "one per pair"
+        raise ValueError(f"budget: expected a float or shape {want} ({per}), got {arr.shape}")
     check_finite(arr, "budget")
     if np.any(arr < 0):
-        s, a = np.argwhere(arr < 0)[0]
-        raise ValueError(f"budget: entry ({s}, {a}) is negative ({arr[s, a]})")
+        idx = tuple(int(i) for i in np.argwhere(arr < 0)[0])
+        raise ValueError(f"budget: entry {idx if len(idx) > 1 else idx[0]} is negative ({arr[idx]})")
     return arr.reshape(-1)
 
 

@@ -54,6 +54,7 @@ class Model:
         shaping_d: tuple[npt.NDArray[np.float64], float] | None = None,
         ambiguity: str = "l1",
         weights: npt.NDArray[np.float64] | None = None,
+        rectangular: str = "sa",
     ) -> Model: ...
     def q(
         self, v: npt.NDArray[np.float64], w_r: float, w_d: float, threads: int | None = None
@@ -62,8 +63,18 @@ class Model:
         self, v: npt.NDArray[np.float64], w_r: float, w_d: float, threads: int | None = None
     ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.uint32]]: ...
     def worst_case(
-        self, v: npt.NDArray[np.float64], w_r: float, w_d: float, threads: int | None = None
-    ) -> tuple[npt.NDArray[np.uint64], npt.NDArray[np.uint32], npt.NDArray[np.float64]]: ...
+        self,
+        v: npt.NDArray[np.float64],
+        w_r: float,
+        w_d: float,
+        threads: int | None = None,
+        policy: npt.NDArray[np.float64] | None = None,
+    ) -> tuple[
+        npt.NDArray[np.uint64],
+        npt.NDArray[np.uint32],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64] | None,
+    ]: ...
     def solve(
         self,
         w_r: float,
@@ -73,7 +84,13 @@ class Model:
         max_iter: int | None = None,
         threads: int | None = None,
     ) -> tuple[
-        npt.NDArray[np.float64], npt.NDArray[np.uint32], npt.NDArray[np.float64], int, float, bool
+        npt.NDArray[np.float64],
+        npt.NDArray[np.uint32],
+        npt.NDArray[np.float64],
+        int,
+        float,
+        bool,
+        npt.NDArray[np.float64] | None,
     ]: ...
     def evaluate(
         self,

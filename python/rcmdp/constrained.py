@@ -327,6 +327,11 @@ def solve_constrained(model, method="epigraph", *, tol=1e-6, threads=None, **opt
     threads = threads_value(threads)
     if model.n_constraints == 0:
         raise ValueError("d: solve_constrained needs a model with a constraint reward d")
+    if model.rectangular == "s":
+        raise ValueError(
+            "model: solve_constrained does not support s-rectangular models (rectangular='s') "
+            "yet; use rectangular='sa'"
+        )
     model._check_discounted()
     if method == "lp":
         if options:

@@ -37,6 +37,8 @@ key                dtype      shape               meaning
 ``shaping_d_phi``, ``shaping_d_next``             the same for ``d``
 ``ambiguity``      str        ()                  optional: the set (absent: ``"l1"``)
 ``weights``        float64    (S, A, S) or (nnz,) optional: weighted-L1 weights in P's layout
+``rectangular``    str        ()                  optional: ``"s"`` for s-rectangular sets (then
+                                                  ``budget`` is () or (S,); absent: ``"sa"``)
 =================  =========  ==================  ============================================
 
 Arrays are the model's own float64 data, so a loaded model has bit-identical ``P``, ``r``,
@@ -88,7 +90,7 @@ def save(model, path) -> None:
         "budget": (
             np.float64(model.budget)
             if np.ndim(model.budget) == 0
-            else np.asarray(model.budget).reshape(S, A)
+            else np.asarray(model.budget_array())
         ),
     }
     nnz = model._p_flat.size
@@ -113,6 +115,8 @@ def save(model, path) -> None:
             out[f"{name}_next"] = np.float64(spec[1])
     if model.ambiguity != "l1":
         out["ambiguity"] = np.array(model.ambiguity)
+    if model.rectangular != "sa":
+        out["rectangular"] = np.array(model.rectangular)
     if model._set_weights is not None:
         w = model._set_weights
         out["weights"] = w.reshape(S, A, S) if model._csr is None else w
@@ -197,7 +201,7 @@ def _kernel(path, data, S, A):
 KNOWN_KEYS = frozenset(
     "rcmdp_format layout n_states n_actions gamma beta support p0 budget P P_data P_indices "
     "P_indptr r r_kind d d_kind shaping_r_phi shaping_r_next shaping_d_phi shaping_d_next "
-    "n_constraints ambiguity weights".split()
+    "n_constraints ambiguity weights rectangular".split()
 )
 
 
@@ -228,7 +232,9 @@ def load(path):
     if S < 1 or A < 1:
         raise ValueError(f"{path}: n_states = {S} and n_actions = {A}, expected >= 1")
     P, csr, nnz = _kernel(path, data, S, A)
-    budget = _check(path, data, "budget", np.float64, [(), (S, A)])
+    rectangular = _scalar(path, data, "rectangular", str) if "rectangular" in data else "sa"
+    budget_shape = (S,) if rectangular == "s" else (S, A)
+    budget = _check(path, data, "budget", np.float64, [(), budget_shape])
     if "n_constraints" in data:
         K = _scalar(path, data, "n_constraints", np.int64)
         if K < 1:
@@ -250,6 +256,7 @@ def load(path):
             kwargs[name] = (phi, _scalar(path, data, f"{name}_next", np.float64))
     if "ambiguity" in data:
         kwargs["ambiguity"] = _scalar(path, data, "ambiguity", str)
+    kwargs["rectangular"] = rectangular
     if "weights" in data:
         shape = (S, A, S) if csr is None else (nnz,)
         w = _check(path, data, "weights", np.float64, [shape])

@@ -9,7 +9,8 @@ Conventions (see README):
   matrix with ``P``'s pattern). ``d = -cost`` as in the paper: the constraint is
   ``rho(pi, d) >= beta``.
 * ``budget`` is the L1 radius ``psi`` of the s,a-rectangular set
-  ``{p in simplex : ||p - pbar[s, a]||_1 <= psi[s, a]}``.
+  ``{p in simplex : ||p - pbar[s, a]||_1 <= psi[s, a]}``; with ``rectangular="s"`` it is the
+  budget ``kappa[s]`` that the actions of ``s`` share: ``sum_a ||p_a - pbar[s, a]|| <= kappa[s]``.
 * ``support="simplex"``: the paper's set, nature may move mass to any state.
   ``support="nominal"``: only to states in the nominal support (nonzero entries of dense ``P``;
   stored entries, even explicit zeros, of sparse ``P``), the convention of CRAAM.
@@ -116,8 +117,8 @@ class RCMDP:
         Rewards.
     gamma : float in [0, 1]
         Discount factor; ``gamma = 1`` only with a finite horizon (``solve(horizon=T)``).
-    budget : float or (S, A) float64 array
-        L1 radius ``psi`` of every ambiguity ball.
+    budget : float or (S, A) float64 array; with ``rectangular="s"``, float or (S,)
+        Radius ``psi`` of every ambiguity ball (or each state's shared budget ``kappa``).
     d : like ``r``, optional
         Constraint rewards, ``d = -cost``; the constraint is ``rho(pi, d) >= beta``.
     beta : float
@@ -132,8 +133,13 @@ class RCMDP:
         budget`` (KL keeps ``pbar``'s support whatever ``support`` says).
     weights : with ``ambiguity="l1w"``, (S,) (per next state), (S, A, S) (dense P) or a sparse
         matrix with P's pattern; finite and > 0. A sparse P needs ``support="nominal"``.
-    rectangular : "sa"
-        s,a-rectangular sets (one budget per pair). ``"s"`` is not implemented yet.
+    rectangular : "sa" or "s"
+        ``"sa"``: s,a-rectangular sets (one budget per pair). ``"s"``: s-rectangular sets, one
+        budget per state shared by its actions, ``sum_a ||p_a - pbar[s, a]|| <= kappa[s]``
+        (``ambiguity`` "l1", "l1w" or "linf"; exact, after Ho, Petrik & Wiesemann 2021). Their
+        optimal policies are randomised: ``solve`` returns (S, A) probabilities,
+        ``worst_case`` the kernel together with the policy it answers. Finite horizons,
+        ``train`` and ``solve_constrained`` refuse them.
     shaping_r, shaping_d : (phi, next), optional
         Potential shaping of ``r`` (or ``d``): every transition earns
         ``phi[s] - next * phi[s']`` on top (paper, eq. "shape_reward", with ``next = 1``;
@@ -148,9 +154,12 @@ class RCMDP:
     ):  # fmt: skip
         self.support = choice(support, "support", SUPPORTS)
         self.ambiguity = choice(ambiguity, "ambiguity", AMBIGUITIES)
-        if choice(rectangular, "rectangular", RECTANGULARITIES) == "s":
-            raise NotImplementedError("rectangular: s-rectangular sets are not implemented yet")
-        self.rectangular = rectangular
+        self.rectangular = choice(rectangular, "rectangular", RECTANGULARITIES)
+        if self.rectangular == "s" and self.ambiguity == "kl":
+            raise ValueError(
+                "rectangular: s-rectangular sets (rectangular='s') are implemented for ambiguity "
+                "'l1', 'l1w' and 'linf', not 'kl'"
+            )
         self.gamma = gamma_value(gamma)
         n_states, n_actions, data, indptr, indices, csr = _kernel(P)
         self.n_states, self.n_actions = n_states, n_actions
@@ -161,7 +170,8 @@ class RCMDP:
         self.n_constraints = len(self._ds)
         d_flat, d_kind = self._ds[0] if self._ds else (None, "sa")
         self._r, self._r_kind, self._d, self._d_kind = r_flat, r_kind, d_flat, d_kind
-        self._budget = _budget(budget, n_states, n_actions)  # float, or flat (S*A,)
+        # float, or flat (S*A,) ("sa") or (S,) ("s")
+        self._budget = _budget(budget, n_states, n_actions, self.rectangular)
         self.beta = _beta(beta, self.n_constraints, self._d_vector)
         self.p0 = (
             np.full(n_states, 1.0 / n_states) if p0 is None else distribution(p0, "p0", n_states)
@@ -183,7 +193,7 @@ class RCMDP:
         """A core model over this model's arrays with the constraint reward ``d_flat``."""
         return _core.Model(
             *self._core_args, d_flat, d_kind, self._budget, self.gamma, self.support,
-            self.shaping_r, self.shaping_d, self.ambiguity, self._set_weights,
+            self.shaping_r, self.shaping_d, self.ambiguity, self._set_weights, self.rectangular,
         )  # fmt: skip
 
     # -- construction helpers -------------------------------------------------------------
@@ -318,17 +328,19 @@ class RCMDP:
         return self.n_constraints > 0
 
     def budget_array(self) -> np.ndarray:
-        """The budget as an (S, A) array."""
+        """The budget as an (S, A) array (an (S,) array for ``rectangular="s"``)."""
+        shape = (self.n_states,) if self.rectangular == "s" else (self.n_states, self.n_actions)
         if isinstance(self._budget, float):
-            return np.full((self.n_states, self.n_actions), self._budget)
-        return self._budget.reshape(self.n_states, self.n_actions)
+            return np.full(shape, self._budget)
+        return self._budget.reshape(shape)
 
     @property
     def budget(self):
-        """The L1 budget as given: a float, or an (S, A) array (a view; do not modify)."""
+        """The budget as given: a float, or an (S, A) array ((S,) for ``rectangular="s"``; a
+        view, do not modify)."""
         if isinstance(self._budget, float):
             return self._budget
-        return self._budget.reshape(self.n_states, self.n_actions)
+        return self.budget_array()
 
     def __repr__(self) -> str:
         kind = f"sparse, nnz={self._p_flat.size}" if self.is_sparse else "dense"
@@ -497,17 +509,42 @@ class RCMDP:
         tv, policy = core.bellman(self._value(v), w_r, w_d, threads_value(threads))
         return tv, policy.astype(np.int64)
 
-    def worst_case(self, v, lam=0.0, reward="lagrangian", threads=None):
+    def worst_case(self, v, lam=0.0, reward="lagrangian", threads=None, policy=None):
         """The worst-case kernel against ``v`` for ``r + lam * d``, in P's layout.
 
         Dense models give an (S, A, S) array; sparse ones an (S*A, S) CSR array whose pattern is
         P's plus, in simplex support, the state that receives mass.
+
+        s-rectangular models (``rectangular="s"``), whose nature answers a policy rather than
+        each action, return ``(kernel, policy)``: nature's answer to ``policy`` ((S, A)
+        probabilities or (S,) actions), by default to the optimal randomised policy of ``v``,
+        which is returned (S, A). Rows the policy does not play keep ``pbar``.
         """
         core, w_r, w_d = self._target(lam, reward)
-        indptr, indices, data = core.worst_case(
-            self._value(v), w_r, w_d, threads_value(threads)
+        pi = None
+        if policy is not None:
+            if self.rectangular != "s":
+                raise ValueError(
+                    "policy: only s-rectangular models (rectangular='s') answer a policy; the "
+                    "s,a-rectangular worst case does not depend on it"
+                )
+            pi = self._policy_probabilities(policy)
+        indptr, indices, data, answered = core.worst_case(
+            self._value(v), w_r, w_d, threads_value(threads), pi
         )
-        return self._kernel_from_csr(indptr, indices, data)
+        kernel = self._kernel_from_csr(indptr, indices, data)
+        if answered is None:
+            return kernel
+        return kernel, answered.reshape(self.n_states, self.n_actions)
+
+    def _policy_probabilities(self, policy) -> np.ndarray:
+        """A validated policy as flat (S*A,) probabilities (actions become one-hot rows)."""
+        pol = self._policy(policy)
+        if pol.dtype == np.uint32:
+            onehot = np.zeros((self.n_states, self.n_actions))
+            onehot[np.arange(self.n_states), pol] = 1.0
+            return onehot.reshape(-1)
+        return np.ascontiguousarray(pol)
 
     def solve(
         self, lam=0.0, tol=1e-8, method="vi", max_iter=None, threads=None, horizon=None,
@@ -524,6 +561,10 @@ class RCMDP:
         ``max_iter`` caps sweeps (VI) or improvements (PI); when it is hit, ``converged`` is
         False and ``residual`` says how far the certificate got. Ctrl-C stops between sweeps.
 
+        s-rectangular models (``rectangular="s"``): ``policy`` is the optimal randomised policy,
+        (S, A) probabilities, and ``q[s, a]`` the q-values under nature's answer to it
+        (``sum_a policy[s, a] q[s, a] = v[s]`` at the fixed point).
+
         ``horizon=T`` solves the ``T``-stage problem instead, by robust backward induction from
         the terminal value ``terminal`` (S,) (zeros by default); ``gamma`` may then be 1.
         Returns a :class:`FiniteHorizonSolution` (``tol``, ``method`` and ``max_iter`` unused).
@@ -535,12 +576,20 @@ class RCMDP:
         self._check_discounted()
         choice(method, "method", METHODS)
         core, w_r, w_d = self._target(lam)
-        v, policy, q, iterations, residual, converged = core.solve(
+        v, policy, q, iterations, residual, converged, randomized = core.solve(
             w_r, w_d, tol_value(tol), method, max_iter_value(max_iter), threads_value(threads)
         )
+        if self.rectangular == "s":
+            # Budget 0 is the nominal MDP: its greedy policy, as one-hot probabilities.
+            pi = randomized
+            if pi is None:
+                pi = self._policy_probabilities(policy.astype(np.int64))
+            policy = pi.reshape(self.n_states, self.n_actions)
+        else:
+            policy = policy.astype(np.int64)
         return Solution(
             v=v,
-            policy=policy.astype(np.int64),
+            policy=policy,
             q=q.reshape(self.n_states, self.n_actions),
             iterations=int(iterations),
             residual=float(residual),

@@ -66,6 +66,12 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
         raise ValueError(f"algorithm: expected one of {', '.join(ALGORITHMS)}, got {algorithm!r}")
     if not isinstance(model, RCMDP):
         raise TypeError(f"model: expected an rcmdp.RCMDP, got {type(model).__name__}")
+    if model.rectangular == "s":
+        raise ValueError(
+            "model: train does not support s-rectangular models (rectangular='s'): the "
+            "algorithms sample from per-action worst cases; use model.solve (randomised optimal "
+            "policy) or model.policy_gradient"
+        )
     check_seed(seed)
     check_discounted(model.gamma)
     _check_hyperparameters(algorithm, hyperparameters)

@@ -5,6 +5,7 @@ use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use rcmdp_core as core;
+use rcmdp_core::model::Rectangular;
 use rcmdp_core::{Budget, Exec, Kernel, Reward, Support, Weights};
 
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -43,6 +44,7 @@ pub(crate) struct Model {
     ambiguity: AmbiguityKind,
     /// Weighted-L1 weights in the kernel's layout.
     weights: Option<Py<PyArray1<f64>>>,
+    pub(crate) rectangular: Rectangular,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -51,6 +53,16 @@ pub(crate) enum AmbiguityKind {
     WeightedL1,
     Linf,
     Kl,
+}
+
+pub(crate) fn parse_rectangular(s: &str) -> PyResult<Rectangular> {
+    match s {
+        "sa" => Ok(Rectangular::StateAction),
+        "s" => Ok(Rectangular::State),
+        _ => Err(PyValueError::new_err(format!(
+            "rectangular: expected 'sa' or 's', got {s:?}"
+        ))),
+    }
 }
 
 pub(crate) fn parse_ambiguity(s: &str) -> PyResult<AmbiguityKind> {
@@ -138,9 +150,10 @@ impl Model {
             },
             _ => Kernel::Dense(p),
         };
-        let budget = match &v.budget {
-            Some(b) => Budget::PerStateAction(slice(b, "budget")?),
-            None => Budget::Uniform(self.budget_scalar),
+        let budget = match (&v.budget, self.rectangular) {
+            (Some(b), Rectangular::State) => Budget::PerState(slice(b, "budget")?),
+            (Some(b), Rectangular::StateAction) => Budget::PerStateAction(slice(b, "budget")?),
+            (None, _) => Budget::Uniform(self.budget_scalar),
         };
         Ok(core::Model {
             n_states: self.n_states,
@@ -167,6 +180,7 @@ impl Model {
                 (AmbiguityKind::Linf, _) => core::Ambiguity::Linf,
                 (AmbiguityKind::Kl, _) => core::Ambiguity::Kl,
             },
+            rectangular: self.rectangular,
             shaping_r: shaping(&v.phi_r, &self.shaping_r)?,
             shaping_d: shaping(&v.phi_d, &self.shaping_d)?,
         })
@@ -237,6 +251,7 @@ impl Model {
         shaping_d: Option<(Py<PyArray1<f64>>, f64)>,
         ambiguity: &str,
         weights: Option<Py<PyArray1<f64>>>,
+        rectangular: &str,
     ) -> PyResult<Self> {
         let (budget_scalar, budget) = match budget.extract::<f64>() {
             Ok(x) => (x, None),
@@ -244,7 +259,7 @@ impl Model {
                 0.0,
                 Some(budget.extract::<Py<PyArray1<f64>>>().map_err(|_| {
                     PyTypeError::new_err(
-                        "budget: expected a float or a float64 array of shape (S, A)",
+                        "budget: expected a float or a float64 array of shape (S, A) (rectangular='sa') or (S,) (rectangular='s')",
                     )
                 })?),
             ),
@@ -268,6 +283,7 @@ impl Model {
             shaping_d,
             ambiguity: parse_ambiguity(ambiguity)?,
             weights,
+            rectangular: parse_rectangular(rectangular)?,
         };
         let views = model.views(py);
         let m = model.core(&views)?;
@@ -283,7 +299,8 @@ impl Model {
                 m.gamma,
                 m.support,
             )?
-            .with_ambiguity(m.ambiguity)?;
+            .with_ambiguity(m.ambiguity)?
+            .with_rectangular(m.rectangular)?;
             let checked = match m.shaping_r {
                 Some(sh) => checked.with_shaping(core::model::Target::Reward, sh.phi, sh.next)?,
                 None => checked,

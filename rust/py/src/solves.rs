@@ -3,6 +3,7 @@
 //! per class, so it lives here and delegates.
 use crate::detach::run_detached;
 use crate::gradients::GradientArrays;
+use crate::detach::to_py_err;
 use crate::model::{parse_method, slice, Model};
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1};
 use pyo3::exceptions::PyTypeError;
@@ -13,7 +14,7 @@ use rcmdp_core::Weights;
 #[pymethods]
 impl Model {
     #[new]
-    #[pyo3(signature = (n_states, n_actions, p, indptr, indices, r, r_kind, d, d_kind, budget, gamma, support, shaping_r=None, shaping_d=None, ambiguity="l1", weights=None))]
+    #[pyo3(signature = (n_states, n_actions, p, indptr, indices, r, r_kind, d, d_kind, budget, gamma, support, shaping_r=None, shaping_d=None, ambiguity="l1", weights=None, rectangular="sa"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -33,10 +34,11 @@ impl Model {
         shaping_d: Option<(Py<PyArray1<f64>>, f64)>,
         ambiguity: &str,
         weights: Option<Py<PyArray1<f64>>>,
+        rectangular: &str,
     ) -> PyResult<Self> {
         Model::build(
             py, n_states, n_actions, p, indptr, indices, r, r_kind, d, d_kind, budget, gamma,
-            support, shaping_r, shaping_d, ambiguity, weights,
+            support, shaping_r, shaping_d, ambiguity, weights, rectangular,
         )
     }
 
@@ -72,8 +74,11 @@ impl Model {
         Ok((tv.into_pyarray(py), policy.into_pyarray(py)))
     }
 
-    /// Worst-case kernel against `v`: CSR `(indptr, indices, data)` of shape `(S*A, S)`.
-    #[pyo3(signature = (v, w_r, w_d, threads=None))]
+    /// Worst-case kernel against `v`: CSR `(indptr, indices, data)` of shape `(S*A, S)` and,
+    /// for s-rectangular models, the flat `(S*A,)` policy it answers: `policy` (flat
+    /// probabilities) when given, else the optimal randomised policy of `v` (None otherwise).
+    #[pyo3(signature = (v, w_r, w_d, threads=None, policy=None))]
+    #[allow(clippy::type_complexity)]
     fn worst_case<'py>(
         &self,
         py: Python<'py>,
@@ -81,22 +86,46 @@ impl Model {
         w_r: f64,
         w_d: f64,
         threads: Option<usize>,
+        policy: Option<PyReadonlyArray1<'py, f64>>,
     ) -> PyResult<(
         Bound<'py, PyArray1<u64>>,
         Bound<'py, PyArray1<u32>>,
         Bound<'py, PyArray1<f64>>,
+        Option<Bound<'py, PyArray1<f64>>>,
     )> {
-        let k = self.with_sweep(py, &v, Weights { w_r, w_d }, threads, |sw, ex| {
-            sw.worst_case_kernel(ex)
-        })?;
+        let w = Weights { w_r, w_d };
+        let given = match &policy {
+            Some(p) => Some(slice(p, "policy")?),
+            None => None,
+        };
+        let (n, a_n) = (self.n_states, self.n_actions);
+        let (k, pi) = self.with_sweep(py, &v, w, threads, |sw, ex| {
+            if !sw.model.is_s_rectangular() {
+                return Ok((sw.worst_case_kernel(ex), None));
+            }
+            match given {
+                Some(pi) => {
+                    let policy = core::Policy::Randomized(pi);
+                    policy.validate(n, a_n)?;
+                    Ok((sw.s_policy_rows(&policy, ex).0, Some(pi.to_vec())))
+                }
+                None => {
+                    let (pi, _, k) = sw.s_greedy(ex);
+                    Ok((k, Some(pi)))
+                }
+            }
+        })?
+        .map_err(to_py_err)?;
         Ok((
             k.indptr.into_pyarray(py),
             k.indices.into_pyarray(py),
             k.data.into_pyarray(py),
+            pi.map(|p| p.into_pyarray(py)),
         ))
     }
 
-    /// Robust optimal solution: `(v, policy, q, iterations, residual, converged)`.
+    /// Robust optimal solution: `(v, policy, q, iterations, residual, converged, randomized)`;
+    /// `randomized` is the flat `(S*A,)` optimal policy of s-rectangular models (else None).
     #[pyo3(signature = (w_r, w_d, tol, method, max_iter=None, threads=None))]
     #[allow(clippy::too_many_arguments)]
     fn solve<'py>(
@@ -115,6 +144,7 @@ impl Model {
         usize,
         f64,
         bool,
+        Option<Bound<'py, PyArray1<f64>>>,
     )> {
         let method = parse_method(method)?;
         let views = self.views(py);
@@ -130,6 +160,7 @@ impl Model {
             sol.iterations,
             sol.residual,
             sol.converged,
+            sol.randomized.map(|p| p.into_pyarray(py)),
         ))
     }
 

@@ -176,8 +176,9 @@ def test_bad_kl_budget_and_sparse_weighted_simplex():
     with pytest.raises(ValueError, match="^support"):
         rcmdp.RCMDP(sp.csr_array(P.reshape(2, 2)), np.zeros((2, 1)), 0.9, 0.1, ambiguity="l1w",
                     weights=np.ones(2))  # fmt: skip
-    with pytest.raises(NotImplementedError, match="^rectangular"):
-        _bad(rectangular="s")
+    # s-rectangular KL is refused (tests/test_srect.py covers the s-rectangular sets).
+    with pytest.raises(ValueError, match="^rectangular: .*'kl'"):
+        rcmdp.RCMDP(P, np.zeros((2, 1)), 0.9, 0.1, ambiguity="kl", rectangular="s")
 
 
 @pytest.mark.parametrize("ambiguity", ["l1w", "linf", "kl"])

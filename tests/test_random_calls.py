@@ -280,7 +280,9 @@ KINDS: dict[str, Kind] = {
     "gamma": Kind(_const(0.0, 0.5, 0.9, 1.0), odd(1.0 + 1e-9, -1e-300, 2)),
     "discount": Kind(_const(0.0, 0.5, 0.9), odd(1.0 + 1e-9, 1.0)),
     "budget": Kind(
-        lambda ctx: st.one_of(_floats(0.0, 3.0), st.just(np.full((ctx.S, ctx.A), 0.2))),
+        lambda ctx: st.one_of(
+            _floats(0.0, 3.0), st.just(np.full((ctx.S, ctx.A), 0.2)), st.just(np.full(ctx.S, 0.2))
+        ),
         arrays_odd(SHAPE_SA),
     ),  # fmt: skip
     "beta": Kind(
@@ -418,8 +420,7 @@ KINDS: dict[str, Kind] = {
         lambda ctx: st.sampled_from([None, np.ones(ctx.S), np.full(ctx.S, 2.5)]),
         arrays_odd(SHAPE_S),
     ),  # fmt: skip
-    # "s" is documented as not implemented yet (NotImplementedError, RCMDP's `also`)
-    "rectangular": Kind(_const("sa"), odd("s", "SA", np.array(["sa"]))),
+    "rectangular": Kind(_const("sa", "s"), odd("S", "SA", np.array(["sa"]))),
     # constrained solves (RCMDP.solve_constrained; epigraph options)
     "inner": Kind(_const(1, 3), odd_sizes(1.5)),
     # transition tables and samples (rcmdp.transitions)
@@ -524,7 +525,6 @@ SOLVE_STEPS = Kind(_const(1, 2, 5), odd_sizes(1.5))
 REGISTRY: dict[str, Spec] = {
     "RCMDP": Spec(
         "RCMDP", ("P", "r", "gamma", "budget"), names=("shaping_r", "shaping_d"),
-        also=(NotImplementedError,),  # documented: rectangular="s" is not implemented yet
     ),  # fmt: skip
     "RCMDP.from_counts": Spec(
         "RCMDP.from_counts", ("counts", "r", "gamma", "delta"), names=MODEL_NAMES,

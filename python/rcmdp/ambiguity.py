@@ -30,8 +30,8 @@ def _visit_counts(counts) -> tuple[np.ndarray, int, int]:
         n = np.asarray(counts.sum(axis=1), dtype=np.float64).ravel()
         return n.reshape(n_states, n_rows // n_states), n_states, n_rows // n_states
     c = np.asarray(counts)
-    if c.ndim != 3 or c.shape[0] != c.shape[2]:
-        raise ValueError(f"counts: expected shape (S, A, S), got {c.shape}")
+    if c.ndim != 3 or c.shape[0] != c.shape[2] or c.size == 0:
+        raise ValueError(f"counts: expected shape (S, A, S) with S, A >= 1, got {c.shape}")
     if not (np.issubdtype(c.dtype, np.integer) or np.issubdtype(c.dtype, np.floating)):
         raise TypeError(f"counts: expected integer or float counts, got dtype {c.dtype}")
     if c.size and (not np.all(np.isfinite(c)) or c.min() < 0):

@@ -329,8 +329,8 @@ def solve_constrained(model, method="epigraph", *, tol=1e-6, threads=None, **opt
         raise ValueError("d: solve_constrained needs a model with a constraint reward d")
     if model.rectangular == "s":
         raise ValueError(
-            "model: solve_constrained does not support s-rectangular models (rectangular='s') "
-            "yet; use rectangular='sa'"
+            "method: no method of solve_constrained supports s-rectangular models "
+            "(rectangular='s') yet; use rectangular='sa'"
         )
     model._check_discounted()
     if method == "lp":

@@ -36,6 +36,15 @@ def _check_model(model) -> None:
         raise TypeError(f"model: expected an rcmdp.RCMDP, got {type(model).__name__}")
 
 
+def _check_sa(model) -> None:
+    """goal_lyapunov and descent_check reason per action (s,a-rectangular worst cases)."""
+    if model.rectangular == "s":
+        raise ValueError(
+            "model: goal_lyapunov and descent_check take s,a-rectangular models; this one has "
+            "rectangular='s' (its sets lie inside rectangular='sa' with budget kappa per pair)"
+        )
+
+
 def _state_mask(x, name: str, n_states: int) -> np.ndarray:
     """A boolean (S,) mask from a mask or from state indices (each error names ``name``)."""
     idx = np.asarray(x)
@@ -117,6 +126,7 @@ def goal_lyapunov(model: RCMDP, goal, gamma: float = 0.999, robust: bool = True)
     set). States that cannot reach the goal get ``V`` close to ``1 / (1 - gamma)``.
     """
     _check_model(model)
+    _check_sa(model)
     robust = _flag(robust, "robust")
     mask = _state_mask(goal, "goal", model.n_states)
     if not mask.any():
@@ -155,6 +165,7 @@ def descent_check(
     leaves states out of the verdict (e.g. the goal, where ``V`` is 0 and cannot descend).
     """
     V = _potential(model, V)
+    _check_sa(model)
     tol = finite_scalar(tol, "tol")
     robust, strict = _flag(robust, "robust"), _flag(strict, "strict")
     pi = model._policy(policy)

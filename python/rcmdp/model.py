@@ -346,7 +346,8 @@ class RCMDP:
         kind = f"sparse, nnz={self._p_flat.size}" if self.is_sparse else "dense"
         return (
             f"RCMDP(S={self.n_states}, A={self.n_actions}, gamma={self.gamma}, {kind}, "
-            f"support={self.support!r}, constraints={self.n_constraints})"
+            f"support={self.support!r}, constraints={self.n_constraints}"
+            + (", rectangular='s')" if self.rectangular == "s" else ")")
         )
 
     # -- internals ----------------------------------------------------------------------------

@@ -155,11 +155,11 @@ def bench_srect(results):
     P = rng.random((S, A, S))
     P /= P.sum(axis=2, keepdims=True)
     R = rng.random((S, A))
-    _bench_srect_on("dense_S2000", P, R, gamma, 0.1, S, A, "simplex", 10, results)
+    _bench_srect_on("dense_S2000", P, R, gamma, 0.1, S, A, "simplex", 5, results)
     del P
     S, A, nnz = 100_000, 4, 10
     P, R = random_sparse(S, A, nnz, seed=0)
-    _bench_srect_on("sparse_1e5", P, R, gamma, 0.1, S, A, "nominal", 10, results)
+    _bench_srect_on("sparse_1e5", P, R, gamma, 0.1, S, A, "nominal", 5, results)
 
 
 # -- 2. end to end on a slow-mixing grid ------------------------------------------------------

@@ -126,7 +126,7 @@ impl Norm<'_> {
 }
 
 fn nominal_value(pbar: &[f64], z: &[f64]) -> f64 {
-    pbar.iter().zip(z).map(|(p, z)| p * z).sum()
+    crate::bellman::dot(pbar, z)
 }
 
 /// L1: budget `xi` moves `xi / 2` to the smallest `z`, taken from the largest `z` down, so
@@ -345,21 +345,7 @@ pub fn optimal_policy(resp: &[Knots], kappa: f64, pi: &mut [f64]) -> f64 {
             return u_lo;
         }
     }
-    let mut levels: Vec<f64> = resp
-        .iter()
-        .flat_map(|k| k.q.iter().copied())
-        .filter(|&u| u >= u_lo && u <= u_hi)
-        .chain([u_lo, u_hi])
-        .collect();
-    levels.sort_by(f64::total_cmp);
-    levels.dedup();
-    // The last level whose budget still reaches kappa (`needed` decreases in u).
-    let i = levels.partition_point(|&u| needed(u) >= kappa).max(1) - 1;
-    if i + 1 >= levels.len() {
-        pi[top] = 1.0;
-        return u_hi;
-    }
-    let (ul, ur) = (levels[i], levels[i + 1]);
+    let (ul, ur) = level_segment(resp, kappa, u_lo, u_hi, &needed);
     let (gl, gr) = (needed(ul), needed(ur));
     let u = if gl <= kappa {
         ul
@@ -379,6 +365,39 @@ pub fn optimal_policy(resp: &[Knots], kappa: f64, pi: &mut [f64]) -> f64 {
         pi[top] = 1.0;
     }
     u
+}
+
+/// The segment `[ul, ur]` of consecutive knot values (over all actions) on which the budget
+/// `needed(u)` falls through `kappa`: bisection over the knots, each step halving the knots
+/// of the action with the most of them strictly inside the bracket (`needed` is linear
+/// between consecutive knot values). `O(A^2 log^2 K)` per state, with no sort of the knots.
+fn level_segment(
+    resp: &[Knots],
+    kappa: f64,
+    mut lo: f64,
+    mut hi: f64,
+    needed: &dyn Fn(f64) -> f64,
+) -> (f64, f64) {
+    loop {
+        let mut widest: Option<(usize, usize, usize)> = None;
+        for (a, k) in resp.iter().enumerate() {
+            // q decreases: the knots strictly inside (lo, hi) are q[first..end].
+            let first = k.q.partition_point(|&x| x >= hi);
+            let end = k.q.partition_point(|&x| x > lo);
+            if end > first && widest.is_none_or(|(_, f, e)| end - first > e - f) {
+                widest = Some((a, first, end));
+            }
+        }
+        let Some((a, first, end)) = widest else {
+            return (lo, hi);
+        };
+        let mid = resp[a].q[first + (end - first) / 2];
+        if needed(mid) >= kappa {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
 }
 
 /// Nature's allocation against a fixed policy: `min_{sum xi_a <= kappa} sum_a pi_a q_a(xi_a)`,

@@ -2,8 +2,8 @@
 //! evaluation, and the policy gradient (gradients.rs). PyO3 allows one `#[pymethods]` block
 //! per class, so it lives here and delegates.
 use crate::detach::run_detached;
-use crate::gradients::GradientArrays;
 use crate::detach::to_py_err;
+use crate::gradients::GradientArrays;
 use crate::model::{parse_method, slice, Model};
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1};
 use pyo3::exceptions::PyTypeError;
@@ -37,8 +37,24 @@ impl Model {
         rectangular: &str,
     ) -> PyResult<Self> {
         Model::build(
-            py, n_states, n_actions, p, indptr, indices, r, r_kind, d, d_kind, budget, gamma,
-            support, shaping_r, shaping_d, ambiguity, weights, rectangular,
+            py,
+            n_states,
+            n_actions,
+            p,
+            indptr,
+            indices,
+            r,
+            r_kind,
+            d,
+            d_kind,
+            budget,
+            gamma,
+            support,
+            shaping_r,
+            shaping_d,
+            ambiguity,
+            weights,
+            rectangular,
         )
     }
 
@@ -99,23 +115,24 @@ impl Model {
             None => None,
         };
         let (n, a_n) = (self.n_states, self.n_actions);
-        let (k, pi) = self.with_sweep(py, &v, w, threads, |sw, ex| {
-            if !sw.model.is_s_rectangular() {
-                return Ok((sw.worst_case_kernel(ex), None));
-            }
-            match given {
-                Some(pi) => {
-                    let policy = core::Policy::Randomized(pi);
-                    policy.validate(n, a_n)?;
-                    Ok((sw.s_policy_rows(&policy, ex).0, Some(pi.to_vec())))
+        let (k, pi) = self
+            .with_sweep(py, &v, w, threads, |sw, ex| {
+                if !sw.model.is_s_rectangular() {
+                    return Ok((sw.worst_case_kernel(ex), None));
                 }
-                None => {
-                    let (pi, _, k) = sw.s_greedy(ex);
-                    Ok((k, Some(pi)))
+                match given {
+                    Some(pi) => {
+                        let policy = core::Policy::Randomized(pi);
+                        policy.validate(n, a_n)?;
+                        Ok((sw.s_policy_rows(&policy, ex).0, Some(pi.to_vec())))
+                    }
+                    None => {
+                        let (pi, _, k) = sw.s_greedy(ex);
+                        Ok((k, Some(pi)))
+                    }
                 }
-            }
-        })?
-        .map_err(to_py_err)?;
+            })?
+            .map_err(to_py_err)?;
         Ok((
             k.indptr.into_pyarray(py),
             k.indices.into_pyarray(py),

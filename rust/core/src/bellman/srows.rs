@@ -8,6 +8,13 @@ use crate::model::{Ambiguity, RowView, Support};
 use crate::srect::{allocate, optimal_policy, Knots, Norm};
 use rayon::prelude::*;
 
+/// Nature's answer in one state: each row's distribution (sorted by state) and q-value.
+#[derive(Default)]
+struct Answer {
+    rows: Vec<Vec<(u32, f64)>>,
+    q: Vec<f64>,
+}
+
 /// Per-thread scratch of one state.
 #[derive(Default)]
 pub(super) struct StateScratch {
@@ -125,38 +132,66 @@ impl Sweep<'_, '_> {
         (tv, pi.concat())
     }
 
+    /// Nature's answer to the policy row `pi` of state `s`: every row at its allocated budget
+    /// (weight 1) and its q-value.
+    fn answered(&self, s: usize, pi: &[f64], scr: &mut Scratch) -> Answer {
+        let a_n = self.model.n_actions;
+        self.state_allocation(s, pi, scr);
+        let xi = scr.state.xi.clone();
+        let mut answer = Answer::default();
+        for (a, &x) in xi.iter().enumerate().take(a_n) {
+            let mut out = Vec::new();
+            answer
+                .q
+                .push(self.push_row_kernel(s * a_n + a, x, 1.0, scr, &mut out));
+            answer.rows.push(out);
+        }
+        answer
+    }
+
     /// The optimal randomised policy of `v` `(S, A)` with nature's answer to it: the q-values
     /// of every row under that answer `(S, A)` and its kernel `(S*A) x S`.
     pub fn s_greedy(&self, exec: &Exec<'_>) -> (Vec<f64>, Vec<f64>, Csr) {
         let a_n = self.model.n_actions;
-        let parts: Vec<(Vec<f64>, Vec<f64>, Vec<Vec<(u32, f64)>>)> = exec.run(|| {
+        let parts: Vec<(Vec<f64>, Answer)> = exec.run(|| {
             (0..self.model.n_states)
                 .into_par_iter()
                 .map_init(Scratch::default, |scr, s| {
                     self.state_optimal(s, scr);
                     let pi = scr.state.pi[..a_n].to_vec();
-                    self.state_allocation(s, &pi, scr);
-                    let (mut rows, mut q) = (Vec::with_capacity(a_n), Vec::new());
-                    let a_n = self.model.n_actions;
-                    let xi = scr.state.xi.clone();
-                    for (a, &x) in xi.iter().enumerate().take(a_n) {
-                        let mut out = Vec::new();
-                        q.push(self.push_row_kernel(s * a_n + a, x, 1.0, scr, &mut out));
-                        rows.push(out);
-                    }
-                    (pi, q, rows)
+                    let answer = self.answered(s, &pi, scr);
+                    (pi, answer)
                 })
                 .collect()
         });
-        let mut pi = Vec::with_capacity(self.model.n_rows());
-        let mut q = Vec::with_capacity(self.model.n_rows());
+        let (pi, answers): (Vec<Vec<f64>>, Vec<Answer>) = parts.into_iter().unzip();
+        let (kernel, q) = self.collect(answers);
+        (pi.concat(), q, kernel)
+    }
+
+    /// Nature's answer to `policy`, row by row: the `(S*A) x S` kernel (rows the policy does
+    /// not play keep their nominal distribution) and every row's q-value under it.
+    pub fn s_policy_rows(&self, policy: &Policy<'_>, exec: &Exec<'_>) -> (Csr, Vec<f64>) {
+        let a_n = self.model.n_actions;
+        let answers: Vec<Answer> = exec.run(|| {
+            (0..self.model.n_states)
+                .into_par_iter()
+                .map_init(Scratch::default, |scr, s| {
+                    self.answered(s, &policy_row(policy, s, a_n), scr)
+                })
+                .collect()
+        });
+        self.collect(answers)
+    }
+
+    fn collect(&self, answers: Vec<Answer>) -> (Csr, Vec<f64>) {
         let mut rows = Vec::with_capacity(self.model.n_rows());
-        for (p, qs, r) in parts {
-            pi.extend(p);
-            q.extend(qs);
-            rows.extend(r);
+        let mut q = Vec::with_capacity(self.model.n_rows());
+        for answer in answers {
+            rows.extend(answer.rows);
+            q.extend(answer.q);
         }
-        (pi, q, Csr::from_rows(self.model.n_states, rows))
+        (Csr::from_rows(self.model.n_states, rows), q)
     }
 
     /// s-rectangular `T_pi v`.
@@ -171,37 +206,6 @@ impl Sweep<'_, '_> {
                 })
                 .collect()
         })
-    }
-
-    /// Nature's answer to `policy`, row by row: the `(S*A) x S` kernel (rows the policy does
-    /// not play keep their nominal distribution) and every row's q-value under it.
-    pub fn s_policy_rows(&self, policy: &Policy<'_>, exec: &Exec<'_>) -> (Csr, Vec<f64>) {
-        let a_n = self.model.n_actions;
-        let parts: Vec<(Vec<Vec<(u32, f64)>>, Vec<f64>)> = exec.run(|| {
-            (0..self.model.n_states)
-                .into_par_iter()
-                .map_init(Scratch::default, |scr, s| {
-                    let pi = policy_row(policy, s, a_n);
-                    self.state_allocation(s, &pi, scr);
-                    let xi = scr.state.xi.clone();
-                    let mut rows = Vec::with_capacity(a_n);
-                    let mut q = Vec::with_capacity(a_n);
-                    for (a, &x) in xi.iter().enumerate().take(a_n) {
-                        let mut out = Vec::new();
-                        q.push(self.push_row_kernel(s * a_n + a, x, 1.0, scr, &mut out));
-                        rows.push(out);
-                    }
-                    (rows, q)
-                })
-                .collect()
-        });
-        let mut rows = Vec::with_capacity(self.model.n_rows());
-        let mut q = Vec::with_capacity(self.model.n_rows());
-        for (r, qs) in parts {
-            rows.extend(r);
-            q.extend(qs);
-        }
-        (Csr::from_rows(self.model.n_states, rows), q)
     }
 
     /// s-rectangular [`Sweep::policy_kernel`]: nature's `S x S` answer to `policy` and `T_pi v`.

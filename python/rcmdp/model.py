@@ -495,6 +495,8 @@ class RCMDP:
         """Robust q-values of ``v``, (S, A): ``r'(s,a) + min_{p in P_sa} p . (r'_sa + gamma v)``.
 
         ``r' = r + lam * d`` (paper, eq. "rcmdp_bellman_optimality"), or ``r`` / ``d`` alone.
+        s-rectangular models: the q-values under nature's answer to the optimal randomised
+        policy of ``v`` (see :meth:`worst_case`), so that ``sum_a pi[s, a] q[s, a] = (T v)(s)``.
         """
         core, w_r, w_d = self._target(lam, reward)
         q = core.q(self._value(v), w_r, w_d, threads_value(threads))
@@ -504,7 +506,9 @@ class RCMDP:
         """One robust Bellman optimality sweep: ``(T v, greedy policy)``, both (S,).
 
         ``(T v)(s) = max_a q(s, a)`` with :meth:`q`'s robust q-values (paper, eq.
-        "rcmdp_bellman_optimality"); the policy is the first maximiser.
+        "rcmdp_bellman_optimality"); the policy is the first maximiser. s-rectangular models:
+        ``T v`` is the s-rectangular update (randomised policies) and the policy the most likely
+        action of its optimal randomised policy (``worst_case(v)`` returns that policy).
         """
         core, w_r, w_d = self._target(lam, reward)
         tv, policy = core.bellman(self._value(v), w_r, w_d, threads_value(threads))

@@ -15,6 +15,8 @@ class Solution:
 
     ``v`` is within ``residual`` of the robust optimal value in the sup norm (when
     ``converged``); ``policy`` is greedy for ``v`` and ``q`` are the robust q-values of ``v``.
+    s-rectangular models (``rectangular="s"``): ``policy`` is the optimal randomised policy,
+    (S, A) probabilities, and ``q`` the q-values under nature's answer to it.
     """
 
     v: np.ndarray

@@ -6,6 +6,8 @@
 //!
 //! - [`oracle`]: the exact L1 worst case `min { p . z : p in simplex, ||p - pbar||_1 <= psi }`.
 //! - [`ambiguity`]: the inner problems of every set (L1, weighted L1, L-infinity, KL).
+//! - [`srect`]: s-rectangular sets (one budget per state): exact piecewise-linear responses,
+//!   the randomised optimal policy of a state, nature's allocation against a policy.
 //! - [`model`]: borrowed, validated views of a model (dense or CSR kernels).
 //! - [`bellman`]: robust / RCMDP Bellman operators, sharing one sort per sweep.
 //! - [`solve`]: certified value iteration, partial policy iteration, robust policy evaluation,

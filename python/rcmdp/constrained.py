@@ -353,6 +353,11 @@ def solve_constrained(model, method="epigraph", *, tol=1e-6, threads=None, **opt
     threads = threads_value(threads)
     if model.n_constraints == 0:
         raise ValueError("d: solve_constrained needs a model with a constraint reward d")
+    if model.rectangular == "s":
+        raise ValueError(
+            "method: no method of solve_constrained supports s-rectangular models "
+            "(rectangular='s') yet; use rectangular='sa'"
+        )
     model._check_discounted()
     from .scenario import ScenarioRCMDP
 

@@ -100,6 +100,9 @@ class ScenarioRCMDP:
     ``nominal_*`` records of training) is the uniform mixture of the kernels.
     """
 
+    #: Not rectangular: nature picks one kernel for the whole run (``RCMDP`` says "sa" or "s").
+    rectangular = None
+
     def __init__(self, Ps, r, gamma, *, d=None, beta=0.0, p0=None):
         kernels = _kernel_list(Ps)
         _check_shapes(kernels)

@@ -90,6 +90,12 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
         )
     if isinstance(model, ScenarioRCMDP):
         _check_scenario(model, algorithm, shaping)
+    elif model.rectangular == "s":
+        raise ValueError(
+            "model: train does not support s-rectangular models (rectangular='s'): the "
+            "algorithms sample from per-action worst cases; use model.solve (randomised optimal "
+            "policy) or model.policy_gradient"
+        )
     check_seed(seed)
     check_discounted(model.gamma)
     _check_hyperparameters(algorithm, hyperparameters)

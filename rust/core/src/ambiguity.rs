@@ -11,6 +11,9 @@
 //! Sets (see docs in each type): [`L1`], [`WeightedL1`] (Ho, Petrik & Wiesemann, ICML 2018,
 //! "Fast Bellman updates for robust MDPs": a homotopy in the budget), [`Interval`] (L-infinity
 //! or explicit bounds, greedy), [`Kl`] (Nilim & El Ghaoui 2005: exact one-dimensional dual).
+use std::cell::RefCell;
+
+use crate::bellman::dot;
 use crate::error::{Error, Result};
 use crate::oracle::{moved_mass, take_from_top};
 
@@ -20,10 +23,6 @@ pub trait InnerProblem {
     fn uses_order(&self) -> bool;
     /// Writes the minimiser into `p` (length of `pbar`) and returns `p . z`.
     fn solve(&self, pbar: &[f64], z: &[f64], order: &[u32], p: &mut [f64]) -> f64;
-}
-
-fn dot(p: &[f64], z: &[f64]) -> f64 {
-    p.iter().zip(z).map(|(a, b)| a * b).sum()
 }
 
 /// `||p - pbar||_1 <= psi`.
@@ -61,7 +60,15 @@ impl InnerProblem for L1 {
 /// grows as `lam` falls, so walking the thresholds and the envelope's breakpoints downwards
 /// finds the `lam*` where the budget is reached; the minimiser mixes the two Lagrangian
 /// solutions on either side of `lam*` to spend the budget exactly. This is the homotopy of
-/// Ho, Petrik & Wiesemann (2018) in dual form; `O(n log n)`.
+/// Ho, Petrik & Wiesemann (2018) in dual form.
+///
+/// Cost: one pass over the row (copy, `pbar . z`, the smallest weight `w_min`), then work only
+/// on the entries the homotopy meets. The envelope stops at its first line of weight `w_min`.
+/// Donors are scanned in decreasing `z` (the shared order backwards): every threshold is at
+/// most `(z_i - z_min) / (2 w_min)`, so once that bound for the next unscanned entry lies
+/// below the crossing found among the scanned ones, no other entry can join above it and the
+/// crossing is final. On a dense row at a small budget that is a few hundred entries of
+/// thousands; a budget that reaches the vertex scans the whole row.
 #[derive(Clone, Copy, Debug)]
 pub struct WeightedL1<'w> {
     pub psi: f64,
@@ -76,11 +83,33 @@ enum Event {
     Receiver(usize),
 }
 
-/// Lower envelope of the lines `z_j + lam w_j`, `lam >= 0`: `(line positions, breakpoints)`,
-/// line `k` minimal on `[t_k, t_{k+1})` with `t_0 = 0`.
-fn lower_envelope(z: &[f64], w: &[f64], order: &[u32]) -> (Vec<usize>, Vec<f64>) {
-    let mut lines: Vec<usize> = Vec::new();
-    let mut starts: Vec<f64> = Vec::new();
+/// Per-thread buffers of the homotopy (rows of ten entries would otherwise spend much of their
+/// time allocating). Only their capacity survives a call.
+#[derive(Default)]
+struct Homotopy {
+    /// Envelope line positions, and the multiplier from which each is minimal.
+    lines: Vec<usize>,
+    starts: Vec<f64>,
+    events: Vec<(f64, Event)>,
+}
+
+thread_local! {
+    static HOMOTOPY: RefCell<Homotopy> = RefCell::new(Homotopy::default());
+}
+
+/// Lower envelope of the lines `z_j + lam w_j`, `lam >= 0`, into `(lines, starts)`: line `k`
+/// minimal on `[t_k, t_{k+1})` with `t_0 = 0`. Stops at a line of weight `wmin` (the row's
+/// smallest): every later one has a larger `z` and no smaller slope.
+fn lower_envelope(
+    z: &[f64],
+    w: &[f64],
+    order: &[u32],
+    wmin: f64,
+    lines: &mut Vec<usize>,
+    starts: &mut Vec<f64>,
+) {
+    lines.clear();
+    starts.clear();
     for &j in order {
         let j = j as usize;
         // In increasing z, only strictly smaller slopes can become minimal later.
@@ -109,8 +138,10 @@ fn lower_envelope(z: &[f64], w: &[f64], order: &[u32]) -> (Vec<usize>, Vec<f64>)
             break;
         }
         lines.push(j);
+        if w[j] <= wmin {
+            break;
+        }
     }
-    (lines, starts)
 }
 
 impl WeightedL1<'_> {
@@ -145,107 +176,237 @@ impl InnerProblem for WeightedL1<'_> {
     }
 
     fn solve(&self, pbar: &[f64], z: &[f64], order: &[u32], p: &mut [f64]) -> f64 {
-        p.copy_from_slice(pbar);
+        let (nominal, wmin) = copy_dot_min(pbar, z, self.w, p);
         if self.psi == 0.0 {
-            return dot(p, z);
+            return nominal;
         }
-        let w = self.w;
-        let (lines, starts) = lower_envelope(z, w, order);
-        let mut events: Vec<(f64, Event)> = (0..pbar.len())
-            .filter(|&i| pbar[i] > 0.0)
-            .map(|i| (self.threshold(z, &lines, &starts, i), Event::Donor(i)))
-            .filter(|e| e.0 > 0.0)
-            .collect();
-        events.extend((1..lines.len()).map(|k| (starts[k], Event::Receiver(k))));
-        // Small budgets stop after the first few events: select the largest `k` multipliers,
-        // sort only those, and widen `k` when the budget is not reached within them.
-        let desc = |a: &(f64, Event), b: &(f64, Event)| b.0.total_cmp(&a.0);
-        let mut k = events.len().min(32);
-        loop {
-            if k < events.len() {
-                events.select_nth_unstable_by(k - 1, desc);
-            }
-            events[..k].sort_by(desc);
-            // A crossing is final only above every event left outside the prefix.
-            let floor = if k < events.len() {
-                events[k - 1].0
-            } else {
-                f64::NEG_INFINITY
-            };
-            if let Some(value) = self.walk(pbar, z, &lines, &events[..k], floor, p) {
-                return value;
-            }
-            if k == events.len() {
-                return dot(p, z);
-            }
-            k = (k * 8).min(events.len());
-        }
+        HOMOTOPY.with_borrow_mut(|h| self.homotopy(pbar, z, order, (nominal, wmin), p, h))
     }
 }
 
 impl WeightedL1<'_> {
-    /// Applies `events` (sorted by decreasing multiplier) until the budget is exceeded, at a
-    /// multiplier above `floor`: writes the minimiser, returns its value. Without a crossing
-    /// above `floor`: None, or (no events outside, `floor = -inf`) the vertex written to `p`.
-    fn walk(
+    /// The homotopy on a row already copied into `p`; `row = (pbar . z, min w)`.
+    fn homotopy(
         &self,
         pbar: &[f64],
         z: &[f64],
-        lines: &[usize],
-        events: &[(f64, Event)],
-        floor: f64,
+        order: &[u32],
+        (nominal, wmin): (f64, f64),
         p: &mut [f64],
-    ) -> Option<f64> {
+        h: &mut Homotopy,
+    ) -> f64 {
         let w = self.w;
-        // Above every event: the receiver is the last envelope line, nobody donates.
-        let (mut mass, mut mass_w) = (0.0, 0.0);
-        let mut recv = lines.len() - 1;
-        let budget = |mass: f64, mass_w: f64, recv: usize| mass_w + mass * w[lines[recv]];
-        let mut donors: Vec<usize> = Vec::new();
-        let mut k = 0;
-        while k < events.len() {
-            let (before, before_w, before_recv, n_before) = (mass, mass_w, recv, donors.len());
-            let lam = events[k].0;
-            while k < events.len() && events[k].0 == lam {
-                match events[k].1 {
-                    Event::Donor(i) => {
-                        mass += pbar[i];
-                        mass_w += pbar[i] * w[i];
-                        donors.push(i);
+        lower_envelope(z, w, order, wmin, &mut h.lines, &mut h.starts);
+        let (lines, starts) = (&h.lines[..], &h.starts[..]);
+        h.events.clear();
+        h.events
+            .extend((1..lines.len()).map(|k| (starts[k], Event::Receiver(k))));
+        let n = order.len();
+        let zmin = z[order[0] as usize];
+        // No entry from position `k` of `order` down can join above this multiplier.
+        let bound = |k: usize| (z[order[k] as usize] - zmin) / (2.0 * wmin);
+        // The first round scans just enough donors to spend the budget if all gave everything
+        // (a crossing needs that); each later one doubles the scan. Adding donors only raises
+        // the crossing, so one found below the bound caps the scan needed (the bound must fall
+        // below it) and makes every event under it irrelevant.
+        let (mut scanned, mut reach, mut target) = (0usize, 0.0, None);
+        loop {
+            let (first, goal) = (scanned == 0, (2 * scanned).min(n));
+            while scanned < n {
+                let go = match target {
+                    _ if first => reach <= self.psi,
+                    Some(lam) => scanned < goal && bound(n - 1 - scanned) >= lam,
+                    None => scanned < goal,
+                };
+                if !go {
+                    break;
+                }
+                let i = order[n - 1 - scanned] as usize;
+                scanned += 1;
+                if pbar[i] > 0.0 {
+                    let lam = self.threshold(z, lines, starts, i);
+                    if lam > 0.0 && target.is_none_or(|low| lam >= low) {
+                        h.events.push((lam, Event::Donor(i)));
+                        reach += pbar[i] * (w[i] + wmin);
                     }
-                    Event::Receiver(r) => recv = recv.min(r - 1),
                 }
-                k += 1;
             }
-            let used = budget(mass, mass_w, recv);
-            if used > self.psi && lam > floor {
-                // Mix: theta of the solution below lam*, the rest of the one above.
-                let spent = budget(before, before_w, before_recv);
-                let theta = ((self.psi - spent) / (used - spent)).clamp(0.0, 1.0);
-                for &i in &donors[..n_before] {
-                    p[i] = 0.0;
+            let floor = if scanned == n {
+                f64::NEG_INFINITY
+            } else {
+                bound(n - 1 - scanned)
+            };
+            let walk = Walk {
+                set: self,
+                pbar,
+                z,
+                lines,
+                floor,
+            };
+            match walk.run(&mut h.events, nominal, p) {
+                Outcome::Value(value) => return value,
+                Outcome::Below(lam) => {
+                    h.events.retain(|e| e.0 >= lam);
+                    target = Some(lam);
                 }
-                for &i in &donors[n_before..] {
-                    p[i] = (1.0 - theta) * pbar[i];
-                }
-                p[lines[before_recv]] += (1.0 - theta) * before;
-                p[lines[recv]] += theta * mass;
-                return Some(dot(p, z));
-            }
-            if lam <= floor {
-                return None;
+                Outcome::Short => target = None,
             }
         }
-        if floor > f64::NEG_INFINITY {
-            return None;
+    }
+}
+
+/// What a walk over the events found so far says.
+enum Outcome {
+    /// The crossing lies above every event left out: the minimiser is in `p`, this its value.
+    Value(f64),
+    /// The crossing among these events, not above the floor.
+    Below(f64),
+    /// These events do not spend the budget.
+    Short,
+}
+
+/// Donor mass, weighted donor mass and receiver (an envelope line) after some events.
+#[derive(Clone, Copy, Debug)]
+struct Spent {
+    mass: f64,
+    mass_w: f64,
+    recv: usize,
+}
+
+/// One walk of the homotopy over the events found so far.
+struct Walk<'a> {
+    set: &'a WeightedL1<'a>,
+    pbar: &'a [f64],
+    z: &'a [f64],
+    lines: &'a [usize],
+    /// No event left out of the walk has a multiplier above this.
+    floor: f64,
+}
+
+impl Walk<'_> {
+    fn add(&self, mut spent: Spent, events: &[(f64, Event)]) -> Spent {
+        for e in events {
+            match e.1 {
+                Event::Donor(i) => {
+                    spent.mass += self.pbar[i];
+                    spent.mass_w += self.pbar[i] * self.set.w[i];
+                }
+                Event::Receiver(r) => spent.recv = spent.recv.min(r - 1),
+            }
+        }
+        spent
+    }
+
+    fn budget(&self, s: Spent) -> f64 {
+        s.mass_w + s.mass * self.set.w[self.lines[s.recv]]
+    }
+
+    /// Finds the group of events (equal multipliers) at which the budget used first exceeds
+    /// `psi` as the multiplier falls, by quickselect-style partitioning of `events` (reordered
+    /// in place; expected linear time, where sorting them dominated the sweep). A crossing
+    /// above `floor`: writes the minimiser into `p` (a copy of `pbar`, with `pbar . z =
+    /// nominal`) and returns its value. Otherwise None (`p` untouched), or (nothing left out,
+    /// `floor = -inf`) the vertex, written to `p`.
+    fn run(&self, events: &mut [(f64, Event)], nominal: f64, p: &mut [f64]) -> Outcome {
+        // events[..a] lie above the search range events[a..b]; `above` totals them.
+        let mut above = Spent {
+            mass: 0.0,
+            mass_w: 0.0,
+            recv: self.lines.len() - 1,
+        };
+        let (mut a, mut b) = (0, events.len());
+        while a < b {
+            let pivot = median3(events[a].0, events[(a + b) / 2].0, events[b - 1].0);
+            let (gt, eq) = partition3(&mut events[a..b], pivot);
+            let with_gt = self.add(above, &events[a..a + gt]);
+            if self.budget(with_gt) > self.set.psi {
+                b = a + gt;
+                continue;
+            }
+            let with_eq = self.add(with_gt, &events[a + gt..a + gt + eq]);
+            if self.budget(with_eq) > self.set.psi {
+                if pivot <= self.floor {
+                    return Outcome::Below(pivot);
+                }
+                let (gone, group) = events[..a + gt + eq].split_at(a + gt);
+                return Outcome::Value(self.mix(gone, group, (with_gt, with_eq), nominal, p));
+            }
+            above = with_eq;
+            a += gt + eq;
+        }
+        if self.floor > f64::NEG_INFINITY {
+            return Outcome::Short;
         }
         // The budget reaches the vertex: all donors give to the smallest z.
-        for &i in &donors {
-            p[i] = 0.0;
-        }
-        p[lines[recv]] += mass;
-        Some(dot(p, z))
+        Outcome::Value(self.mix(events, &[], (above, above), nominal, p))
     }
+
+    /// The minimiser at the crossing: donors in `gone` give everything, those in `group` (at
+    /// the crossing's multiplier) give the share `theta` that spends the budget exactly; the
+    /// mass goes to the receivers before and after the group. Returns `p . z`.
+    fn mix(
+        &self,
+        gone: &[(f64, Event)],
+        group: &[(f64, Event)],
+        (before, after): (Spent, Spent),
+        nominal: f64,
+        p: &mut [f64],
+    ) -> f64 {
+        let (pbar, z) = (self.pbar, self.z);
+        let (spent, used) = (self.budget(before), self.budget(after));
+        let theta = if group.is_empty() {
+            0.0
+        } else {
+            ((self.set.psi - spent) / (used - spent)).clamp(0.0, 1.0)
+        };
+        let mut value = nominal;
+        // Sets p[i], keeping `value = p . z`.
+        let mut set = |p: &mut [f64], i: usize, x: f64| {
+            value += (x - p[i]) * z[i];
+            p[i] = x;
+        };
+        for i in donors(gone) {
+            set(p, i, 0.0);
+        }
+        for i in donors(group) {
+            set(p, i, (1.0 - theta) * pbar[i]);
+        }
+        let (r0, r1) = (self.lines[before.recv], self.lines[after.recv]);
+        set(p, r0, p[r0] + (1.0 - theta) * before.mass);
+        set(p, r1, p[r1] + theta * after.mass);
+        value
+    }
+}
+
+fn donors(events: &[(f64, Event)]) -> impl Iterator<Item = usize> + '_ {
+    events.iter().filter_map(|e| match e.1 {
+        Event::Donor(i) => Some(i),
+        Event::Receiver(_) => None,
+    })
+}
+
+fn median3(a: f64, b: f64, c: f64) -> f64 {
+    a.max(b).min(a.min(b).max(c))
+}
+
+/// Reorders `events` into multipliers `> pivot`, `== pivot`, `< pivot`; returns the first two
+/// counts.
+fn partition3(events: &mut [(f64, Event)], pivot: f64) -> (usize, usize) {
+    let (mut gt, mut i, mut lt) = (0, 0, events.len());
+    while i < lt {
+        let x = events[i].0;
+        if x > pivot {
+            events.swap(gt, i);
+            gt += 1;
+            i += 1;
+        } else if x < pivot {
+            lt -= 1;
+            events.swap(i, lt);
+        } else {
+            i += 1;
+        }
+    }
+    (gt, lt - gt)
 }
 
 /// `lower <= p <= upper` entrywise: the L-infinity ball `|p_j - pbar_j| <= psi` (bounds
@@ -271,13 +432,15 @@ impl InnerProblem for Interval<'_> {
         true
     }
 
-    /// Every entry at its lower bound, then the remaining mass to increasing `z`.
+    /// Every entry at its lower bound (one pass, which also sums the mass and the value),
+    /// then the remaining mass to increasing `z`: the greedy touches only the entries it
+    /// raises.
     fn solve(&self, pbar: &[f64], z: &[f64], order: &[u32], p: &mut [f64]) -> f64 {
-        let mut rest = 1.0;
-        for (j, pj) in p.iter_mut().enumerate() {
-            *pj = self.bounds(pbar, j).0;
-            rest -= *pj;
-        }
+        let (mass, mut value) = match *self {
+            Interval::Ball { psi } => floor(pbar, z, None, psi, p),
+            Interval::Bounds { lower, .. } => floor(pbar, z, Some(lower), 0.0, p),
+        };
+        let mut rest = 1.0 - mass;
         for &j in order {
             if rest <= 0.0 {
                 break;
@@ -286,41 +449,27 @@ impl InnerProblem for Interval<'_> {
             let (lo, hi) = self.bounds(pbar, j);
             let add = (hi - lo).min(rest);
             p[j] += add;
+            value += add * z[j];
             rest -= add;
         }
-        dot(p, z)
+        value
     }
 }
 
 /// `KL(p || pbar) <= psi`. The dual `max_{lam > 0} -lam psi - lam log sum pbar exp(-z / lam)`
 /// is solved in the inverse temperature `t = 1 / lam`: the tilted `q_t ~ pbar exp(-t z)` has
 /// `KL(q_t || pbar)` increasing in `t` (derivative `t Var_q(z)`), from 0 to `-log M`, `M` the
-/// mass of `pbar` on `argmin z`. Safeguarded Newton on `KL(q_t) = psi` inside a bracket; past
+/// mass of `pbar` on `argmin z`. Safeguarded Halley on `KL(q_t) = psi` inside a bracket; past
 /// `-log M` the answer is the vertex `pbar` restricted to `argmin z`. Zeros of `pbar` stay zero.
+///
+/// Cost: two passes without exponentials (range and moments of `z` under `pbar`, which give a
+/// start from the fourth-order expansion of `KL(q_t)` at `t = 0`), one pass of vectorised
+/// exponentials ([`exp_nonpositive`]) per Halley step (its sums give the second derivative
+/// too: cubic convergence, usually two steps), and a last pass without exponentials that moves
+/// the tilt by Halley's final tiny step and normalises it.
 #[derive(Clone, Copy, Debug)]
 pub struct Kl {
     pub psi: f64,
-}
-
-/// `q_t` into `p`; returns `(KL(q_t || pbar), E_q[y], Var_q[y])` for `y = z - min z`.
-fn tilt(pbar: &[f64], y: &[f64], t: f64, p: &mut [f64]) -> (f64, f64, f64) {
-    let mut mass = 0.0;
-    for j in 0..pbar.len() {
-        p[j] = if pbar[j] > 0.0 {
-            pbar[j] * (-t * y[j]).exp()
-        } else {
-            0.0
-        };
-        mass += p[j];
-    }
-    let (mut mean, mut second) = (0.0, 0.0);
-    for j in 0..pbar.len() {
-        p[j] /= mass;
-        mean += p[j] * y[j];
-        second += p[j] * y[j] * y[j];
-    }
-    let var = (second - mean * mean).max(0.0);
-    (-t * mean - mass.ln(), mean, var)
 }
 
 impl InnerProblem for Kl {
@@ -329,19 +478,12 @@ impl InnerProblem for Kl {
     }
 
     fn solve(&self, pbar: &[f64], z: &[f64], _order: &[u32], p: &mut [f64]) -> f64 {
-        let zmin = (0..pbar.len())
-            .filter(|&j| pbar[j] > 0.0)
-            .map(|j| z[j])
-            .fold(f64::INFINITY, f64::min);
-        let y: Vec<f64> = z.iter().map(|&x| x - zmin).collect();
-        let argmin_mass: f64 = (0..pbar.len())
-            .filter(|&j| pbar[j] > 0.0 && y[j] == 0.0)
-            .map(|j| pbar[j])
-            .sum();
-        let nominal_mass: f64 = pbar.iter().filter(|&&x| x > 0.0).sum();
+        let (zmin, zmax, nominal_mass) = support_range(pbar, z);
+        let m = moments(pbar, z, zmin);
+        let argmin_mass = m[4];
         if self.psi >= (nominal_mass / argmin_mass).ln() {
             for j in 0..pbar.len() {
-                p[j] = if pbar[j] > 0.0 && y[j] == 0.0 {
+                p[j] = if pbar[j] > 0.0 && z[j] == zmin {
                     pbar[j] / argmin_mass
                 } else {
                     0.0
@@ -353,53 +495,116 @@ impl InnerProblem for Kl {
             p.copy_from_slice(pbar);
             return dot(p, z);
         }
-        let t = kl_root(pbar, &y, self.psi, p);
-        tilt(pbar, &y, t, p);
-        zmin + dot(p, &y)
+        let start = series_start(nominal_mass, &m, self.psi);
+        let root = KlRoot {
+            pbar,
+            z,
+            zmin,
+            range: zmax - zmin,
+            psi: self.psi,
+        };
+        root.tilt_at_root(start, p)
     }
 }
 
-/// The `t > 0` with `KL(q_t || pbar) = psi` (`0 < psi < -log M`), to machine precision.
-fn kl_root(pbar: &[f64], y: &[f64], psi: f64, p: &mut [f64]) -> f64 {
-    // Start where KL(q_t) ~ t^2 Var_pbar(y) / 2 (its expansion at t = 0) meets psi: Newton then
-    // needs a handful of steps. The bracket [lo, hi] grows from [0, inf).
-    let mean: f64 = pbar.iter().zip(y).map(|(p, y)| p * y).sum();
-    let var0: f64 = pbar
-        .iter()
-        .zip(y)
-        .map(|(p, y)| p * (y - mean) * (y - mean))
-        .sum();
-    let mut t = (2.0 * psi / var0).sqrt();
-    let (mut lo, mut hi) = (0.0, f64::INFINITY);
-    for _ in 0..400 {
-        let (kl, _, var) = tilt(pbar, y, t, p);
-        if kl == psi {
-            break;
+/// A start for `t`: the root of `KL(q_t)`'s expansion at `t = 0` to fourth order,
+/// `k2 t^2 / 2 - k3 t^3 / 3 + k4 t^4 / 8` (`k` the cumulants of `y` under `pbar`, from the raw
+/// moments `m`), by scalar Newton from the quadratic's root; that root where the quartic
+/// misbehaves.
+fn series_start(mass: f64, m: &[f64; 5], psi: f64) -> f64 {
+    let [a, b, c, d] = [m[0] / mass, m[1] / mass, m[2] / mass, m[3] / mass];
+    let k2 = b - a * a;
+    let k3 = c - 3.0 * a * b + 2.0 * a * a * a;
+    let k4 = (d - 4.0 * a * c + 6.0 * a * a * b - 3.0 * a * a * a * a) - 3.0 * k2 * k2;
+    let quadratic = (2.0 * psi / k2).sqrt();
+    let g = |t: f64| t * t * (k2 / 2.0 - t * (k3 / 3.0 - t * k4 / 8.0)) - psi;
+    let slope = |t: f64| t * (k2 - t * (k3 - t * k4 / 2.0));
+    let mut t = quadratic;
+    for _ in 0..4 {
+        let s = slope(t);
+        if s.is_nan() || s <= 0.0 {
+            return quadratic;
         }
-        if kl < psi {
-            lo = t;
-        } else {
-            hi = t;
-        }
-        let slope = t * var;
-        let newton = t - (kl - psi) / slope;
-        // Without an upper end yet, a step grows t at most fourfold (flat KL would otherwise
-        // throw Newton far out, where bisection back would take a thousand steps).
-        let next = if slope > 0.0 && newton > lo && newton < hi.min(4.0 * t) {
-            newton
-        } else if hi.is_finite() {
-            0.5 * (lo + hi)
-        } else {
-            4.0 * t
-        };
-        // Newton converges from one side, so the bracket alone would not say when to stop.
-        let tight = hi.is_finite() && hi - lo <= 4.0 * f64::EPSILON * hi;
-        if tight || (next - t).abs() <= 2.0 * f64::EPSILON * t {
-            break;
-        }
-        t = next;
+        t -= g(t) / s;
     }
-    t
+    if t > 0.5 * quadratic && t < 2.0 * quadratic {
+        t
+    } else {
+        quadratic
+    }
+}
+
+/// The KL root problem of one row: `y = z - zmin`, `range = max y` over the support.
+struct KlRoot<'a> {
+    pbar: &'a [f64],
+    z: &'a [f64],
+    zmin: f64,
+    range: f64,
+    psi: f64,
+}
+
+impl KlRoot<'_> {
+    /// Writes `q_t` for the `t > 0` with `KL(q_t || pbar) = psi` (`0 < psi < -log M`, to
+    /// machine precision) into `p`; returns `q_t . z`.
+    fn tilt_at_root(&self, start: f64, p: &mut [f64]) -> f64 {
+        let (z, zmin, psi) = (self.z, self.zmin, self.psi);
+        let mut t = if start > 0.0 && start.is_finite() {
+            start
+        } else {
+            1.0 / self.range
+        };
+        // The bracket [lo, hi] grows from [0, inf); `mass` is the sum of the tilt in `p`.
+        let (mut lo, mut hi) = (0.0, f64::INFINITY);
+        let mut mass = 1.0;
+        for _ in 0..400 {
+            let s = tilt(self.pbar, z, zmin, t, p);
+            mass = s[0];
+            let mean = s[1] / mass;
+            let f = -t * mean - mass.ln() - psi;
+            if f == 0.0 {
+                break;
+            }
+            if f < 0.0 {
+                lo = t;
+            } else {
+                hi = t;
+            }
+            let (m2, m3) = (s[2] / mass, s[3] / mass);
+            let var = (m2 - mean * mean).max(0.0);
+            let skew = m3 - 3.0 * mean * m2 + 2.0 * mean * mean * mean;
+            // dKL/dt and d2KL/dt2.
+            let (d1, d2) = (t * var, var - t * skew);
+            // Without an upper end yet, a step grows t at most fourfold (flat KL would
+            // otherwise throw a step far out, where bisection back would take many steps).
+            let inside = |x: f64| x > lo && x < hi.min(4.0 * t);
+            let halley = t - 2.0 * f * d1 / (2.0 * d1 * d1 - f * d2);
+            let newton = t - f / d1;
+            let (next, cubic) = if d1 > 0.0 && inside(halley) {
+                (halley, true)
+            } else if d1 > 0.0 && inside(newton) {
+                (newton, false)
+            } else if hi.is_finite() {
+                (0.5 * (lo + hi), false)
+            } else {
+                (4.0 * t, false)
+            };
+            let step = next - t;
+            // The iterates converge from one side: the bracket alone would not say when to stop.
+            let tight = hi.is_finite() && hi - lo <= 4.0 * f64::EPSILON * hi;
+            if tight || step.abs() <= 2.0 * f64::EPSILON * t {
+                break;
+            }
+            if cubic && step.abs() <= 1e-8 * t.min(1.0 / self.range) {
+                // After a Halley step this small, `next` is the root to rounding (the error is
+                // of order step^3): move the tilt there by a Taylor step, not a pass of
+                // exponentials.
+                mass = retilt(z, zmin, step, p);
+                break;
+            }
+            t = next;
+        }
+        normalise_dot(z, mass, p)
+    }
 }
 
 /// Which set a one-row call uses (parameters validated by [`worst_case`]).
@@ -473,4 +678,495 @@ pub fn check_weights(w: &[f64], want: usize) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+// ---- Row kernels -------------------------------------------------------------------------
+//
+// The passes over a whole row are written lane by lane (`LANES` accumulators, fixed order) so
+// that they vectorise; on x86-64 CPUs with AVX2 the same code is compiled with 256-bit vectors.
+// Neither build fuses a multiply and an add, so both round every lane alike: bit-identical
+// results whichever runs, and the row's result never depends on the thread that computes it.
+
+const LANES: usize = 8;
+
+/// Defines `$name`, which runs `$portable` compiled for AVX2 when the CPU has it.
+macro_rules! avx2_dispatch {
+    ($(#[$m:meta])* fn $name:ident($($a:ident: $t:ty),* $(,)?) -> $r:ty => $portable:ident) => {
+        $(#[$m])*
+        fn $name($($a: $t),*) -> $r {
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                #[target_feature(enable = "avx2")]
+                unsafe fn avx2($($a: $t),*) -> $r {
+                    $portable($($a),*)
+                }
+                // SAFETY: the CPU supports AVX2, checked just above.
+                return unsafe { avx2($($a),*) };
+            }
+            $portable($($a),*)
+        }
+    };
+}
+
+/// `exp(x)` for `x <= 0` (larger `x` reads as 0), within about an ulp: Cody-Waite reduction
+/// `x = k ln 2 + r`, `|r| <= ln 2 / 2`, Taylor to degree 13 (remainder below 5e-18), and `2^k`
+/// built from its bits in two factors so that results down to the subnormals stay right.
+/// Plain arithmetic and bit operations only, so that a loop of it vectorises (libm's `exp`
+/// does not, and it dominated the KL sweep).
+#[inline(always)]
+fn exp_nonpositive(x: f64) -> f64 {
+    // Adding 1.5 * 2^52 rounds to an integer (round to nearest, no fast-math).
+    const ROUND: f64 = 6_755_399_441_055_744.0;
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    // ln 2 split so that `k * LN2_HI` is exact for |k| < 2^20 (fdlibm's constants).
+    const LN2_HI: f64 = 0.693_147_180_369_123_8;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    const C: [f64; 14] = [
+        1.605_904_383_682_161_3e-10,
+        2.087_675_698_786_81e-9,
+        2.505_210_838_544_172e-8,
+        2.755_731_922_398_589e-7,
+        2.755_731_922_398_589_3e-6,
+        2.480_158_730_158_73e-5,
+        1.984_126_984_126_984e-4,
+        1.388_888_888_888_889e-3,
+        8.333_333_333_333_333e-3,
+        4.166_666_666_666_666_4e-2,
+        1.666_666_666_666_666_6e-1,
+        0.5,
+        1.0,
+        1.0,
+    ];
+    let x = x.clamp(-746.0, 0.0);
+    let k = (x * LOG2E + ROUND) - ROUND;
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    let mut q = C[0];
+    for &c in &C[1..] {
+        q = q * r + c;
+    }
+    // k in [-1077, 0]: two factors 2^k1 2^k2 with both exponents in the normal range.
+    let k1 = (k * 0.5 + ROUND) - ROUND;
+    q * pow2(k1) * pow2(k - k1)
+}
+
+/// `2^k` for an integer-valued `k` in `[-1022, 1023]`.
+#[inline(always)]
+fn pow2(k: f64) -> f64 {
+    const TWO52: f64 = 4_503_599_627_370_496.0;
+    // k + 1023 + 2^52 carries the biased exponent in its low mantissa bits.
+    let biased = (k + 1023.0 + TWO52).to_bits() - TWO52.to_bits();
+    f64::from_bits(biased << 52)
+}
+
+#[inline(always)]
+fn lane_sum(acc: &[f64; LANES]) -> f64 {
+    acc.iter().sum()
+}
+
+#[inline(always)]
+fn lane_min(acc: &[f64; LANES]) -> f64 {
+    acc.iter()
+        .fold(f64::INFINITY, |a, &b| if b < a { b } else { a })
+}
+
+// Each kernel walks its slices in chunks of `LANES` and calls an `#[inline(always)]` lane
+// function with the lane index: `chunks_exact` lets the compiler drop the bounds checks, and
+// the forced inlining (closures were left as calls) lets it vectorise the chunk.
+
+#[inline(always)]
+fn copy_dot_min_lane(
+    pj: f64,
+    zj: f64,
+    wj: f64,
+    out: &mut f64,
+    acc: &mut [[f64; LANES]; 2],
+    k: usize,
+) {
+    *out = pj;
+    acc[0][k] += pj * zj;
+    acc[1][k] = if wj < acc[1][k] { wj } else { acc[1][k] };
+}
+
+/// `p = pbar`; returns `(pbar . z, min w)`.
+#[inline(always)]
+fn copy_dot_min_portable(pbar: &[f64], z: &[f64], w: &[f64], p: &mut [f64]) -> (f64, f64) {
+    let n = pbar.len();
+    let mut acc = [[0.0; LANES], [f64::INFINITY; LANES]];
+    let (mut pc, mut zc) = (pbar.chunks_exact(LANES), z[..n].chunks_exact(LANES));
+    let (mut wc, mut oc) = (w[..n].chunks_exact(LANES), p[..n].chunks_exact_mut(LANES));
+    for (((pb, zb), wb), ob) in (&mut pc).zip(&mut zc).zip(&mut wc).zip(&mut oc) {
+        for k in 0..LANES {
+            copy_dot_min_lane(pb[k], zb[k], wb[k], &mut ob[k], &mut acc, k);
+        }
+    }
+    let tail = pc
+        .remainder()
+        .iter()
+        .zip(zc.remainder())
+        .zip(wc.remainder());
+    for (k, (((&pj, &zj), &wj), out)) in tail.zip(oc.into_remainder()).enumerate() {
+        copy_dot_min_lane(pj, zj, wj, out, &mut acc, k);
+    }
+    (lane_sum(&acc[0]), lane_min(&acc[1]))
+}
+
+avx2_dispatch!(
+    fn copy_dot_min(pbar: &[f64], z: &[f64], w: &[f64], p: &mut [f64]) -> (f64, f64) => copy_dot_min_portable
+);
+
+#[inline(always)]
+fn clip_low(x: f64, shift: f64) -> f64 {
+    let d = x - shift;
+    if d > 0.0 {
+        d
+    } else {
+        0.0
+    }
+}
+
+#[inline(always)]
+fn floor_lane(lo: f64, zj: f64, out: &mut f64, acc: &mut [[f64; LANES]; 2], k: usize) {
+    *out = lo;
+    acc[0][k] += lo;
+    acc[1][k] += lo * zj;
+}
+
+/// `p_j = lower_j`, or `max(pbar_j - psi, 0)` without `lower`; returns `(sum p, p . z)`.
+#[inline(always)]
+fn floor_portable(
+    pbar: &[f64],
+    z: &[f64],
+    lower: Option<&[f64]>,
+    psi: f64,
+    p: &mut [f64],
+) -> (f64, f64) {
+    let n = pbar.len();
+    let mut acc = [[0.0; LANES]; 2];
+    // The ball's lower bound, or the explicit one (read in place of pbar).
+    let (base, shift) = match lower {
+        Some(lower) => (&lower[..n], 0.0),
+        None => (pbar, psi),
+    };
+    let (mut bc, mut zc) = (base.chunks_exact(LANES), z[..n].chunks_exact(LANES));
+    let mut oc = p[..n].chunks_exact_mut(LANES);
+    for ((bb, zb), ob) in (&mut bc).zip(&mut zc).zip(&mut oc) {
+        for k in 0..LANES {
+            floor_lane(clip_low(bb[k], shift), zb[k], &mut ob[k], &mut acc, k);
+        }
+    }
+    let tail = bc.remainder().iter().zip(zc.remainder());
+    for (k, ((&bj, &zj), out)) in tail.zip(oc.into_remainder()).enumerate() {
+        floor_lane(clip_low(bj, shift), zj, out, &mut acc, k);
+    }
+    (lane_sum(&acc[0]), lane_sum(&acc[1]))
+}
+
+avx2_dispatch!(
+    fn floor(pbar: &[f64], z: &[f64], lower: Option<&[f64]>, psi: f64, p: &mut [f64]) -> (f64, f64) => floor_portable
+);
+
+#[inline(always)]
+fn support_range_lane(pj: f64, zj: f64, acc: &mut [[f64; LANES]; 3], k: usize) {
+    let inside = pj > 0.0;
+    let (a, b) = if inside {
+        (zj, zj)
+    } else {
+        (f64::INFINITY, f64::NEG_INFINITY)
+    };
+    acc[0][k] = if a < acc[0][k] { a } else { acc[0][k] };
+    acc[1][k] = if b > acc[1][k] { b } else { acc[1][k] };
+    acc[2][k] += if inside { pj } else { 0.0 };
+}
+
+/// Over `pbar > 0`: `(min z, max z, sum pbar)`.
+#[inline(always)]
+fn support_range_portable(pbar: &[f64], z: &[f64]) -> (f64, f64, f64) {
+    let n = pbar.len();
+    let mut acc = [
+        [f64::INFINITY; LANES],
+        [f64::NEG_INFINITY; LANES],
+        [0.0; LANES],
+    ];
+    let (mut pc, mut zc) = (pbar.chunks_exact(LANES), z[..n].chunks_exact(LANES));
+    for (pb, zb) in (&mut pc).zip(&mut zc) {
+        for k in 0..LANES {
+            support_range_lane(pb[k], zb[k], &mut acc, k);
+        }
+    }
+    for (k, (&pj, &zj)) in pc.remainder().iter().zip(zc.remainder()).enumerate() {
+        support_range_lane(pj, zj, &mut acc, k);
+    }
+    let max = acc[1]
+        .iter()
+        .fold(f64::NEG_INFINITY, |a, &b| if b > a { b } else { a });
+    (lane_min(&acc[0]), max, lane_sum(&acc[2]))
+}
+
+avx2_dispatch!(
+    fn support_range(pbar: &[f64], z: &[f64]) -> (f64, f64, f64) => support_range_portable
+);
+
+#[inline(always)]
+fn moments_lane(pj: f64, zj: f64, zmin: f64, acc: &mut [[f64; LANES]; 5], k: usize) {
+    let y = zj - zmin;
+    let py = pj * y;
+    let py2 = py * y;
+    acc[0][k] += py;
+    acc[1][k] += py2;
+    acc[2][k] += py2 * y;
+    acc[3][k] += py2 * (y * y);
+    acc[4][k] += if y == 0.0 { pj } else { 0.0 };
+}
+
+/// For `y = z - zmin`: `[sum pbar y^k for k = 1..=4, pbar's mass on y = 0]`.
+#[inline(always)]
+fn moments_portable(pbar: &[f64], z: &[f64], zmin: f64) -> [f64; 5] {
+    let n = pbar.len();
+    let mut acc = [[0.0; LANES]; 5];
+    let (mut pc, mut zc) = (pbar.chunks_exact(LANES), z[..n].chunks_exact(LANES));
+    for (pb, zb) in (&mut pc).zip(&mut zc) {
+        for k in 0..LANES {
+            moments_lane(pb[k], zb[k], zmin, &mut acc, k);
+        }
+    }
+    for (k, (&pj, &zj)) in pc.remainder().iter().zip(zc.remainder()).enumerate() {
+        moments_lane(pj, zj, zmin, &mut acc, k);
+    }
+    acc.map(|a| lane_sum(&a))
+}
+
+avx2_dispatch!(
+    fn moments(pbar: &[f64], z: &[f64], zmin: f64) -> [f64; 5] => moments_portable
+);
+
+#[inline(always)]
+fn tilt_lane(
+    pj: f64,
+    zj: f64,
+    zmin: f64,
+    t: f64,
+    out: &mut f64,
+    acc: &mut [[f64; LANES]; 4],
+    k: usize,
+) {
+    let y = zj - zmin;
+    let e = pj * exp_nonpositive(-t * y);
+    *out = e;
+    let ey = e * y;
+    acc[0][k] += e;
+    acc[1][k] += ey;
+    acc[2][k] += ey * y;
+    acc[3][k] += ey * (y * y);
+}
+
+/// The unnormalised tilt `e = pbar exp(-t y)`, `y = z - zmin`, into `e`; returns
+/// `[sum e y^k for k = 0..=3]`. Entries with `pbar = 0` get 0.
+#[inline(always)]
+fn tilt_portable(pbar: &[f64], z: &[f64], zmin: f64, t: f64, e: &mut [f64]) -> [f64; 4] {
+    let n = pbar.len();
+    let mut acc = [[0.0; LANES]; 4];
+    let (mut pc, mut zc) = (pbar.chunks_exact(LANES), z[..n].chunks_exact(LANES));
+    let mut ec = e[..n].chunks_exact_mut(LANES);
+    for ((pb, zb), eb) in (&mut pc).zip(&mut zc).zip(&mut ec) {
+        for k in 0..LANES {
+            tilt_lane(pb[k], zb[k], zmin, t, &mut eb[k], &mut acc, k);
+        }
+    }
+    let tail = pc.remainder().iter().zip(zc.remainder());
+    for (k, ((&pj, &zj), out)) in tail.zip(ec.into_remainder()).enumerate() {
+        tilt_lane(pj, zj, zmin, t, out, &mut acc, k);
+    }
+    acc.map(|a| lane_sum(&a))
+}
+
+avx2_dispatch!(
+    fn tilt(pbar: &[f64], z: &[f64], zmin: f64, t: f64, e: &mut [f64]) -> [f64; 4] => tilt_portable
+);
+
+#[inline(always)]
+fn retilt_lane(zj: f64, zmin: f64, d: f64, ej: &mut f64, acc: &mut [f64; LANES], k: usize) {
+    let x = -d * (zj - zmin);
+    *ej *= 1.0 + x * (1.0 + 0.5 * x);
+    acc[k] += *ej;
+}
+
+/// Moves the tilt `e` from `t` to `t + d` for a step so small (`|d y| <= 1e-8`) that
+/// `exp(-d y) = 1 - d y + (d y)^2 / 2` to 2e-25; returns the new `sum e`.
+#[inline(always)]
+fn retilt_portable(z: &[f64], zmin: f64, d: f64, e: &mut [f64]) -> f64 {
+    let n = e.len();
+    let mut acc = [0.0; LANES];
+    let (mut zc, mut ec) = (z[..n].chunks_exact(LANES), e.chunks_exact_mut(LANES));
+    for (zb, eb) in (&mut zc).zip(&mut ec) {
+        for k in 0..LANES {
+            retilt_lane(zb[k], zmin, d, &mut eb[k], &mut acc, k);
+        }
+    }
+    for (k, (&zj, ej)) in zc.remainder().iter().zip(ec.into_remainder()).enumerate() {
+        retilt_lane(zj, zmin, d, ej, &mut acc, k);
+    }
+    lane_sum(&acc)
+}
+
+avx2_dispatch!(
+    fn retilt(z: &[f64], zmin: f64, d: f64, e: &mut [f64]) -> f64 => retilt_portable
+);
+
+#[inline(always)]
+fn normalise_dot_lane(zj: f64, mass: f64, pj: &mut f64, acc: &mut [f64; LANES], k: usize) {
+    *pj /= mass;
+    acc[k] += *pj * zj;
+}
+
+/// `p /= mass`; returns `p . z`.
+#[inline(always)]
+fn normalise_dot_portable(z: &[f64], mass: f64, p: &mut [f64]) -> f64 {
+    let n = p.len();
+    let mut acc = [0.0; LANES];
+    let (mut zc, mut pc) = (z[..n].chunks_exact(LANES), p.chunks_exact_mut(LANES));
+    for (zb, pb) in (&mut zc).zip(&mut pc) {
+        for k in 0..LANES {
+            normalise_dot_lane(zb[k], mass, &mut pb[k], &mut acc, k);
+        }
+    }
+    for (k, (&zj, pj)) in zc.remainder().iter().zip(pc.into_remainder()).enumerate() {
+        normalise_dot_lane(zj, mass, pj, &mut acc, k);
+    }
+    lane_sum(&acc)
+}
+
+avx2_dispatch!(
+    fn normalise_dot(z: &[f64], mass: f64, p: &mut [f64]) -> f64 => normalise_dot_portable
+);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_nonpositive_matches_libm_to_about_an_ulp() {
+        let mut worst: f64 = 0.0;
+        for k in 0..=400_000 {
+            // Dense near 0, reaching into the subnormals and past the underflow.
+            let x = -750.0 * (k as f64 / 400_000.0).powi(2);
+            let (got, want) = (exp_nonpositive(x), x.exp());
+            if want >= f64::MIN_POSITIVE {
+                worst = worst.max(((got - want) / want).abs() / f64::EPSILON);
+            } else {
+                // Subnormal results: within one step of the subnormal grid.
+                assert!((got - want).abs() <= 5e-324, "x = {x}: {got} vs {want}");
+            }
+        }
+        assert!(worst <= 2.0, "worst error {worst} ulp");
+        for (x, want) in [
+            (0.0, 1.0),
+            (-0.0, 1.0),
+            (-1e-300, 1.0),
+            (3.0, 1.0), // clamped: callers pass x <= 0
+            (-800.0, 0.0),
+            (f64::NEG_INFINITY, 0.0),
+        ] {
+            assert_eq!(exp_nonpositive(x), want, "x = {x}");
+        }
+    }
+
+    /// Random row data of length `n`, some probabilities zero.
+    fn row(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
+        let mut s = seed;
+        let mut next = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let pbar: Vec<f64> = (0..n)
+            .map(|_| if next() < 0.2 { 0.0 } else { next() })
+            .collect();
+        let z = (0..n).map(|_| next() * 3.0 - 1.0).collect();
+        (pbar, z)
+    }
+
+    #[test]
+    fn dispatched_kernels_equal_the_portable_ones_bit_for_bit() {
+        for n in [1, 7, 8, 9, 1003] {
+            let (pbar, z) = row(n, n as u64);
+            let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
+            let zmin = -1.0;
+            assert_eq!(
+                tilt(&pbar, &z, zmin, 1.7, &mut a),
+                tilt_portable(&pbar, &z, zmin, 1.7, &mut b)
+            );
+            assert_eq!(a, b);
+            assert_eq!(
+                retilt(&z, zmin, 1e-9, &mut a),
+                retilt_portable(&z, zmin, 1e-9, &mut b)
+            );
+            assert_eq!(a, b);
+            assert_eq!(
+                normalise_dot(&z, 3.0, &mut a),
+                normalise_dot_portable(&z, 3.0, &mut b)
+            );
+            assert_eq!(a, b);
+            assert_eq!(moments(&pbar, &z, zmin), moments_portable(&pbar, &z, zmin));
+            assert_eq!(support_range(&pbar, &z), support_range_portable(&pbar, &z));
+            assert_eq!(
+                copy_dot_min(&pbar, &z, &z, &mut a),
+                copy_dot_min_portable(&pbar, &z, &z, &mut b)
+            );
+            assert_eq!(a, b);
+            assert_eq!(
+                floor(&pbar, &z, None, 0.1, &mut a),
+                floor_portable(&pbar, &z, None, 0.1, &mut b)
+            );
+            assert_eq!(a, b);
+        }
+    }
+
+    #[test]
+    fn weighted_l1_scan_rounds_agree_with_a_full_scan() {
+        // Budgets whose crossing falls after the first, second and later scan rounds give the
+        // same answer as a walk over every event at once (floor = -inf): the early stop is
+        // exact.
+        let n = 500;
+        let (pbar, z) = row(n, 3);
+        let w: Vec<f64> = (0..n).map(|j| [0.5, 1.0, 2.0][j % 3]).collect();
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        order.sort_by(|&i, &j| z[i as usize].total_cmp(&z[j as usize]).then(i.cmp(&j)));
+        for psi in [1e-4, 0.01, 0.05, 0.2, 0.8, 1.5, 3.0] {
+            let set = WeightedL1 { psi, w: &w };
+            let mut p = vec![0.0; n];
+            let value = set.solve(&pbar, &z, &order, &mut p);
+            // Every event, one walk.
+            let (nominal, wmin) = copy_dot_min(&pbar, &z, &w, &mut vec![0.0; n]);
+            let (mut lines, mut starts) = (Vec::new(), Vec::new());
+            lower_envelope(&z, &w, &order, wmin, &mut lines, &mut starts);
+            let mut events: Vec<(f64, Event)> = (1..lines.len())
+                .map(|k| (starts[k], Event::Receiver(k)))
+                .collect();
+            for (i, &pi) in pbar.iter().enumerate() {
+                let lam = set.threshold(&z, &lines, &starts, i);
+                if pi > 0.0 && lam > 0.0 {
+                    events.push((lam, Event::Donor(i)));
+                }
+            }
+            let walk = Walk {
+                set: &set,
+                pbar: &pbar,
+                z: &z,
+                lines: &lines,
+                floor: f64::NEG_INFINITY,
+            };
+            let mut q = pbar.clone();
+            let Outcome::Value(full) = walk.run(&mut events, nominal, &mut q) else {
+                panic!("a walk over every event ends in a value");
+            };
+            assert!(
+                (value - full).abs() <= 1e-13,
+                "psi {psi}: {value} vs {full}"
+            );
+            for j in 0..n {
+                assert!((p[j] - q[j]).abs() <= 1e-15, "psi {psi}, entry {j}");
+            }
+        }
+    }
 }

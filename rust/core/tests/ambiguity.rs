@@ -347,3 +347,184 @@ fn bad_rows_are_rejected() {
     let err = worst_case(&pbar, &z, f64::INFINITY, RowSet::Kl, None).unwrap_err();
     assert!(err.to_string().starts_with("budget"), "{err}");
 }
+
+// ---- Long rows: the early-stopping scans of the fast kernels, checked by duality ----------
+//
+// Vertex enumeration is out of reach beyond a handful of entries, so long rows are checked by
+// weak duality instead: a feasible p (checked) has p . z >= OPT >= g(lam) for every dual point,
+// so `value` within 1e-9 of the best dual bound found is optimal.
+
+/// Long rows of every kind the sweeps meet: dense or with zeros, z with many ties or none.
+fn long_rows() -> Vec<(Vec<f64>, Vec<f64>)> {
+    let mut rng = Rng(21);
+    let mut rows = Vec::new();
+    for case in 0..24 {
+        let n = [1, 2, 37, 200, 1000, 2000][case % 6];
+        let pbar = rng.distribution(n, [0.0, 0.5, 0.9][case % 3]);
+        let z: Vec<f64> = if case % 4 == 1 {
+            rng.z(n) // coarse grid: ties everywhere
+        } else {
+            (0..n).map(|_| rng.next() * 20.0 - 5.0).collect()
+        };
+        rows.push((pbar, z));
+    }
+    rows
+}
+
+/// Budgets from none through small (early stop after a few entries) to vertex-reaching.
+const LONG_BUDGETS: [f64; 6] = [0.0, 1e-6, 0.01, 0.1, 0.7, 40.0];
+
+/// `max_lam g(lam)` for weighted L1 with `mu` eliminated:
+/// `g(lam) = -lam psi + e(lam) + sum_j pbar_j min(lam w_j, z_j - e(lam))`,
+/// `e(lam) = min_{allowed j} z_j + lam w_j` (concave: golden section on a bracket holding
+/// every donor threshold).
+fn weighted_l1_dual(pbar: &[f64], z: &[f64], w: &[f64], psi: f64, allowed: &[bool]) -> f64 {
+    let env = |lam: f64| {
+        (0..z.len())
+            .filter(|&j| allowed[j])
+            .map(|j| z[j] + lam * w[j])
+            .fold(f64::INFINITY, f64::min)
+    };
+    let g = |lam: f64| {
+        let e = env(lam);
+        let inner: f64 = (0..z.len())
+            .map(|j| pbar[j] * (lam * w[j]).min(z[j] - e))
+            .sum();
+        -lam * psi + e + inner
+    };
+    let spread = z.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b)) - env(0.0);
+    let wmin = w.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+    let (mut a, mut b) = (0.0, spread / (2.0 * wmin) + 1.0);
+    let r = 0.5 * (5f64.sqrt() - 1.0);
+    for _ in 0..200 {
+        let (c, d) = (b - r * (b - a), a + r * (b - a));
+        if g(c) > g(d) {
+            b = d;
+        } else {
+            a = c;
+        }
+    }
+    g(0.5 * (a + b)).max(g(0.0))
+}
+
+#[test]
+fn weighted_l1_on_long_rows_meets_its_dual_bound() {
+    let mut rng = Rng(5);
+    for (case, (pbar, z)) in long_rows().into_iter().enumerate() {
+        let n = pbar.len();
+        let nominal = case % 2 == 0;
+        let allowed: Vec<bool> = (0..n).map(|j| !nominal || pbar[j] > 0.0).collect();
+        let mask = nominal.then_some(allowed.as_slice());
+        let w: Vec<f64> = (0..n)
+            .map(|_| [0.5, 1.0, 2.0, 0.3 + rng.next()][(rng.next() * 4.0) as usize])
+            .collect();
+        for psi in LONG_BUDGETS {
+            let (p, value) = worst_case(&pbar, &z, psi, RowSet::WeightedL1(&w), mask).unwrap();
+            check_distribution(&p, &allowed);
+            assert!((dot(&p, &z) - value).abs() < 1e-11);
+            assert!(
+                l1_dist(&p, &pbar, &w) <= psi + 1e-9,
+                "case {case} psi {psi}"
+            );
+            let dual = weighted_l1_dual(&pbar, &z, &w, psi, &allowed);
+            assert!(
+                (value - dual).abs() < 1e-9,
+                "case {case} n {n} psi {psi}: {value} vs dual {dual}"
+            );
+        }
+    }
+}
+
+/// `max_mu mu + sum_j (z_j - mu) (lower_j if z_j >= mu else upper_j)`: concave and piecewise
+/// linear, so its maximum sits at some `mu = z_k`.
+fn interval_dual(z: &[f64], lower: &[f64], upper: &[f64]) -> f64 {
+    let g = |mu: f64| {
+        mu + (0..z.len())
+            .map(|j| (z[j] - mu) * if z[j] >= mu { lower[j] } else { upper[j] })
+            .sum::<f64>()
+    };
+    z.iter().map(|&mu| g(mu)).fold(f64::NEG_INFINITY, f64::max)
+}
+
+#[test]
+fn linf_on_long_rows_meets_its_dual_bound() {
+    for (case, (pbar, z)) in long_rows().into_iter().enumerate() {
+        let n = pbar.len();
+        let nominal = case % 2 == 1;
+        let allowed: Vec<bool> = (0..n).map(|j| !nominal || pbar[j] > 0.0).collect();
+        let mask = nominal.then_some(allowed.as_slice());
+        for psi in LONG_BUDGETS {
+            let (p, value) = worst_case(&pbar, &z, psi, RowSet::Linf, mask).unwrap();
+            check_distribution(&p, &allowed);
+            assert!((dot(&p, &z) - value).abs() < 1e-11);
+            let lower: Vec<f64> = pbar.iter().map(|&x| (x - psi).max(0.0)).collect();
+            let upper: Vec<f64> = (0..n)
+                .map(|j| {
+                    if allowed[j] {
+                        (pbar[j] + psi).min(1.0)
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            for j in 0..n {
+                assert!(p[j] >= lower[j] - 1e-15 && p[j] <= upper[j] + 1e-15);
+            }
+            let dual = interval_dual(&z, &lower, &upper);
+            assert!(
+                (value - dual).abs() < 1e-9,
+                "case {case} n {n} psi {psi}: {value} vs dual {dual}"
+            );
+        }
+    }
+}
+
+#[test]
+fn kl_on_long_rows_meets_its_dual_and_spends_the_budget() {
+    for (case, (pbar, z)) in long_rows().into_iter().enumerate() {
+        for psi in LONG_BUDGETS {
+            let (p, value) = worst_case(&pbar, &z, psi, RowSet::Kl, None).unwrap();
+            let support: Vec<bool> = pbar.iter().map(|&x| x > 0.0).collect();
+            check_distribution(&p, &support);
+            assert!((dot(&p, &z) - value).abs() < 1e-11);
+            let zmin = (0..z.len())
+                .filter(|&j| support[j])
+                .map(|j| z[j])
+                .fold(f64::INFINITY, f64::min);
+            let argmin: f64 = (0..z.len())
+                .filter(|&j| support[j] && z[j] == zmin)
+                .map(|j| pbar[j])
+                .sum();
+            let d = kl(&p, &pbar);
+            if psi < -argmin.ln() {
+                // Inside the simplex the constraint is active: the root is found to rounding.
+                assert!(
+                    (d - psi).abs() <= 1e-12 * psi.max(1.0),
+                    "case {case} psi {psi}: kl {d}"
+                );
+            } else {
+                assert!(d <= psi + 1e-12);
+            }
+            let dual = kl_dual_max(&pbar, &z, psi);
+            assert!(
+                (value - dual).abs() < 1e-8,
+                "case {case} psi {psi}: {value} vs dual {dual}"
+            );
+        }
+    }
+}
+
+#[test]
+fn one_state_rows_stay_put() {
+    for psi in [0.0, 0.3, 5.0] {
+        for set in [
+            RowSet::L1,
+            RowSet::WeightedL1(&[2.0]),
+            RowSet::Linf,
+            RowSet::Kl,
+        ] {
+            let (p, value) = worst_case(&[1.0], &[3.5], psi, set, None).unwrap();
+            assert_eq!((p, value), (vec![1.0], 3.5), "{set:?} psi {psi}");
+        }
+    }
+}

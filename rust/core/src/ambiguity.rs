@@ -62,13 +62,15 @@ impl InnerProblem for L1 {
 /// solutions on either side of `lam*` to spend the budget exactly. This is the homotopy of
 /// Ho, Petrik & Wiesemann (2018) in dual form.
 ///
-/// Cost: one pass over the row (copy, `pbar . z`, the smallest weight `w_min`), then work only
-/// on the entries the homotopy meets. The envelope stops at its first line of weight `w_min`.
-/// Donors are scanned in decreasing `z` (the shared order backwards): every threshold is at
-/// most `(z_i - z_min) / (2 w_min)`, so once that bound for the next unscanned entry lies
-/// below the crossing found among the scanned ones, no other entry can join above it and the
-/// crossing is final. On a dense row at a small budget that is a few hundred entries of
-/// thousands; a budget that reaches the vertex scans the whole row.
+/// Cost: one pass over the row from memory (copy; `pbar . z` and the smallest weight `w_min`
+/// follow in cache), then work only on the entries the homotopy meets, with the crossing found
+/// by partitioning the events (expected linear time) rather than sorting them. The envelope
+/// stops at its first line of weight `w_min`. Donors are scanned in decreasing `z` (the shared
+/// order backwards): every threshold is at most `(z_i - z_min) / (2 w_min)`, so once that bound
+/// for the next unscanned entry lies below the crossing found among the scanned ones, no other
+/// entry can join above it and the crossing is final. The bound is loose when the weights are
+/// spread (dense rows with weights 0.5 to 2 still scan a large part of the row, see
+/// benches/RESULTS.md 1b); a budget that reaches the vertex scans the whole row.
 #[derive(Clone, Copy, Debug)]
 pub struct WeightedL1<'w> {
     pub psi: f64,
@@ -432,9 +434,9 @@ impl InnerProblem for Interval<'_> {
         true
     }
 
-    /// Every entry at its lower bound (one pass, which also sums the mass and the value),
-    /// then the remaining mass to increasing `z`: the greedy touches only the entries it
-    /// raises.
+    /// Every entry at its lower bound (the one pass over the row from memory; mass and value
+    /// are then summed over `p` in cache), then the remaining mass to increasing `z`: the
+    /// greedy touches only the entries it raises.
     fn solve(&self, pbar: &[f64], z: &[f64], order: &[u32], p: &mut [f64]) -> f64 {
         let (mass, mut value) = match *self {
             Interval::Ball { psi } => floor(pbar, z, None, psi, p),
@@ -773,41 +775,61 @@ fn lane_min(acc: &[f64; LANES]) -> f64 {
 // function with the lane index: `chunks_exact` lets the compiler drop the bounds checks, and
 // the forced inlining (closures were left as calls) lets it vectorise the chunk.
 
+/// `sum x` with `LANES` accumulators (vectorises).
 #[inline(always)]
-fn copy_dot_min_lane(
-    pj: f64,
-    zj: f64,
-    wj: f64,
-    out: &mut f64,
-    acc: &mut [[f64; LANES]; 2],
-    k: usize,
-) {
-    *out = pj;
-    acc[0][k] += pj * zj;
-    acc[1][k] = if wj < acc[1][k] { wj } else { acc[1][k] };
+fn sum_lanes(x: &[f64]) -> f64 {
+    let mut acc = [0.0; LANES];
+    let mut c = x.chunks_exact(LANES);
+    for xb in &mut c {
+        for k in 0..LANES {
+            acc[k] += xb[k];
+        }
+    }
+    for (k, &xj) in c.remainder().iter().enumerate() {
+        acc[k] += xj;
+    }
+    lane_sum(&acc)
 }
 
-/// `p = pbar`; returns `(pbar . z, min w)`.
+/// `a . b` with `LANES` accumulators (vectorises).
+#[inline(always)]
+fn dot_lanes(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; LANES];
+    let (mut ac, mut bc) = (a.chunks_exact(LANES), b[..a.len()].chunks_exact(LANES));
+    for (ab, bb) in (&mut ac).zip(&mut bc) {
+        for k in 0..LANES {
+            acc[k] += ab[k] * bb[k];
+        }
+    }
+    for (k, (&x, &y)) in ac.remainder().iter().zip(bc.remainder()).enumerate() {
+        acc[k] += x * y;
+    }
+    lane_sum(&acc)
+}
+
+/// `min x` with `LANES` accumulators (vectorises).
+#[inline(always)]
+fn min_lanes(x: &[f64]) -> f64 {
+    let mut acc = [f64::INFINITY; LANES];
+    let mut c = x.chunks_exact(LANES);
+    for xb in &mut c {
+        for k in 0..LANES {
+            acc[k] = if xb[k] < acc[k] { xb[k] } else { acc[k] };
+        }
+    }
+    for (k, &xj) in c.remainder().iter().enumerate() {
+        acc[k] = if xj < acc[k] { xj } else { acc[k] };
+    }
+    lane_min(&acc)
+}
+
+/// `p = pbar`; returns `(pbar . z, min w)`. Separate simple loops: each vectorises cleanly, and
+/// only the first reads the row from memory.
 #[inline(always)]
 fn copy_dot_min_portable(pbar: &[f64], z: &[f64], w: &[f64], p: &mut [f64]) -> (f64, f64) {
     let n = pbar.len();
-    let mut acc = [[0.0; LANES], [f64::INFINITY; LANES]];
-    let (mut pc, mut zc) = (pbar.chunks_exact(LANES), z[..n].chunks_exact(LANES));
-    let (mut wc, mut oc) = (w[..n].chunks_exact(LANES), p[..n].chunks_exact_mut(LANES));
-    for (((pb, zb), wb), ob) in (&mut pc).zip(&mut zc).zip(&mut wc).zip(&mut oc) {
-        for k in 0..LANES {
-            copy_dot_min_lane(pb[k], zb[k], wb[k], &mut ob[k], &mut acc, k);
-        }
-    }
-    let tail = pc
-        .remainder()
-        .iter()
-        .zip(zc.remainder())
-        .zip(wc.remainder());
-    for (k, (((&pj, &zj), &wj), out)) in tail.zip(oc.into_remainder()).enumerate() {
-        copy_dot_min_lane(pj, zj, wj, out, &mut acc, k);
-    }
-    (lane_sum(&acc[0]), lane_min(&acc[1]))
+    p[..n].copy_from_slice(pbar);
+    (dot_lanes(pbar, z), min_lanes(&w[..n]))
 }
 
 avx2_dispatch!(
@@ -824,13 +846,6 @@ fn clip_low(x: f64, shift: f64) -> f64 {
     }
 }
 
-#[inline(always)]
-fn floor_lane(lo: f64, zj: f64, out: &mut f64, acc: &mut [[f64; LANES]; 2], k: usize) {
-    *out = lo;
-    acc[0][k] += lo;
-    acc[1][k] += lo * zj;
-}
-
 /// `p_j = lower_j`, or `max(pbar_j - psi, 0)` without `lower`; returns `(sum p, p . z)`.
 #[inline(always)]
 fn floor_portable(
@@ -841,24 +856,16 @@ fn floor_portable(
     p: &mut [f64],
 ) -> (f64, f64) {
     let n = pbar.len();
-    let mut acc = [[0.0; LANES]; 2];
-    // The ball's lower bound, or the explicit one (read in place of pbar).
-    let (base, shift) = match lower {
-        Some(lower) => (&lower[..n], 0.0),
-        None => (pbar, psi),
-    };
-    let (mut bc, mut zc) = (base.chunks_exact(LANES), z[..n].chunks_exact(LANES));
-    let mut oc = p[..n].chunks_exact_mut(LANES);
-    for ((bb, zb), ob) in (&mut bc).zip(&mut zc).zip(&mut oc) {
-        for k in 0..LANES {
-            floor_lane(clip_low(bb[k], shift), zb[k], &mut ob[k], &mut acc, k);
+    let p = &mut p[..n];
+    match lower {
+        Some(lower) => p.copy_from_slice(&lower[..n]),
+        None => {
+            for (pj, &b) in p.iter_mut().zip(pbar) {
+                *pj = clip_low(b, psi);
+            }
         }
     }
-    let tail = bc.remainder().iter().zip(zc.remainder());
-    for (k, ((&bj, &zj), out)) in tail.zip(oc.into_remainder()).enumerate() {
-        floor_lane(clip_low(bj, shift), zj, out, &mut acc, k);
-    }
-    (lane_sum(&acc[0]), lane_sum(&acc[1]))
+    (sum_lanes(p), dot_lanes(p, z))
 }
 
 avx2_dispatch!(

@@ -161,7 +161,13 @@ fn l1_response(pbar: &[f64], z: &[f64], order: &[u32], cap: f64, out: &mut Knots
 fn weighted_response(pbar: &[f64], z: &[f64], w: &[f64], order: &[u32], cap: f64, out: &mut Knots) {
     out.start(nominal_value(pbar, z));
     let set = WeightedL1 { psi: 0.0, w };
-    let (lines, starts) = lower_envelope(z, w, order);
+    // The envelope may stop at a line of the smallest weight among the lines it considers.
+    let wmin = order
+        .iter()
+        .map(|&j| w[j as usize])
+        .fold(f64::INFINITY, f64::min);
+    let (mut lines, mut starts) = (Vec::new(), Vec::new());
+    lower_envelope(z, w, order, wmin, &mut lines, &mut starts);
     // Some(i): donor i joins; None with k: the receiver becomes envelope line k - 1.
     let mut events: Vec<(f64, Option<usize>, usize)> = (0..pbar.len())
         .filter(|&i| pbar[i] > 0.0)

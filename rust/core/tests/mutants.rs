@@ -623,3 +623,46 @@ fn csr_transpose_and_matvec_by_hand() {
     assert_eq!(rt.indices, vec![1, 0, 1]);
     assert_eq!(rt.data, vec![8.0, 7.0, 9.0]);
 }
+
+#[test]
+fn policy_kernel_mixes_sparse_rows_of_different_patterns() {
+    // State 0 plays both actions half and half; its rows have different CSR patterns:
+    // a0 = {0: 0.2, 1: 0.3, 2: 0.5}, a1 = {0: 0.5, 3: 0.5}. With v = (3, 2, 1, 0), r = 0, budget
+    // 0.2 and nominal support, nature moves 0.1 from state 0 to each row's lowest stored state
+    // (2 for a0, 3 for a1): a0' = (0.1, 0.3, 0.6, 0), a1' = (0.4, 0, 0, 0.6), mixed
+    // (0.25, 0.15, 0.3, 0.3). States 1-3 loop on themselves.
+    let indptr: Vec<u64> = vec![0, 3, 5, 6, 7, 8, 9, 10, 11];
+    let indices: Vec<u32> = vec![0, 1, 2, 0, 3, 1, 1, 2, 2, 3, 3];
+    let data = vec![0.2, 0.3, 0.5, 0.5, 0.5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0];
+    let r = vec![0.0; 8];
+    let m = Model::new(
+        4,
+        2,
+        Kernel::Sparse {
+            indptr: &indptr,
+            indices: &indices,
+            data: &data,
+        },
+        Reward::StateAction(&r),
+        None,
+        Budget::Uniform(0.2),
+        0.9,
+        Support::Nominal,
+    )
+    .unwrap();
+    let pi = [0.5, 0.5, 1.0, 0.0, 0.0, 1.0, 1.0, 0.0];
+    let v = [3.0, 2.0, 1.0, 0.0];
+    let exec = Exec::default();
+    let sweep = rcmdp_core::Sweep::new(m, Weights::reward(), &v, &exec).unwrap();
+    let (k, tv) = sweep.policy_kernel(&rcmdp_core::Policy::Randomized(&pi), &exec);
+    let (lo, hi) = (k.indptr[0] as usize, k.indptr[1] as usize);
+    assert_eq!(&k.indices[lo..hi], &[0, 1, 2, 3]);
+    assert_close(&k.data[lo..hi], &[0.25, 0.15, 0.3, 0.3]);
+    // T_pi v at state 0: 0.9 * (0.25 * 3 + 0.15 * 2 + 0.3 * 1) = 1.215
+    assert!((tv[0] - 1.215).abs() < 1e-14, "{tv:?}");
+    let (lo, hi) = (k.indptr[1] as usize, k.indptr[2] as usize);
+    assert_eq!(
+        (&k.indices[lo..hi], &k.data[lo..hi]),
+        (&[1u32][..], &[1.0][..])
+    );
+}

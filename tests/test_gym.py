@@ -226,6 +226,22 @@ def test_worst_case_frequencies_match_model_worst_case(sparse):
     assert outside > 0
 
 
+def test_s_rectangular_worst_case_kernel_is_sampled():
+    model = _model(False, budget=0.6).replace(rectangular="s")
+    S, A = model.n_states, model.n_actions
+    v = model.solve(lam=0.5).v
+    K, policy = model.worst_case(v, lam=0.5)
+    assert policy.shape == (S, A)
+    K = _dense(K, S, A)
+    env = RCMDPEnv(model, lam=0.5, worst_case_v=v, seed=7)
+    moved = [(s, a) for s in range(S) for a in range(A)
+             if np.abs(K[s, a] - _dense(model.P, S, A)[s, a]).sum() > 0.2]  # fmt: skip
+    assert moved  # nature answers the policy somewhere
+    for s, a in moved[:2]:
+        counts, _ = _frequencies(env, s, a, 20_000)
+        _assert_matches(counts, K[s, a])
+
+
 def test_terminal_horizon_and_bad_calls():
     lake = from_gymnasium(_make("FrozenLake-v1", {"is_slippery": False}), 0.95)
     env = RCMDPEnv(lake, terminal=np.arange(17) == 16, horizon=20, seed=0)

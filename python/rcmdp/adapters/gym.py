@@ -168,7 +168,9 @@ class RCMDPEnv(gymnasium.Env):
         Lagrange multiplier: nature's worst case is for ``r + lam * d``, and
         ``info["lagrangian"]`` is ``r + lam * d`` of the step.
     worst_case_v : (S,) float array, optional
-        If given, next states are drawn from ``model.worst_case(worst_case_v, lam)`` (nature's
+        If given, next states are drawn from ``model.worst_case(worst_case_v, lam)`` (for an
+        s-rectangular model its kernel, nature's answer to the randomised policy optimal at
+        ``worst_case_v``; nature's
         kernel against this value, e.g. ``model.solve(lam).v``), else from the nominal ``P``.
     horizon : int >= 1, optional
         ``truncated`` is True at step ``horizon`` of an episode.
@@ -208,6 +210,8 @@ class RCMDPEnv(gymnasium.Env):
                 raise ValueError(f"terminal: expected a boolean mask of shape ({S},)")
         self.terminal = terminal
         kernel = model.P if worst_case_v is None else model.worst_case(worst_case_v, self.lam)
+        if worst_case_v is not None and model.rectangular == "s":
+            kernel = kernel[0]  # (kernel, policy): nature's answer to the policy greedy at v
         self.kernel = sp.csr_array(kernel if sp.issparse(kernel) else kernel.reshape(S * A, S))
         self.kernel.sum_duplicates()
         rows = np.repeat(np.arange(S * A), np.diff(self.kernel.indptr))

@@ -666,3 +666,46 @@ fn policy_kernel_mixes_sparse_rows_of_different_patterns() {
         (&[1u32][..], &[1.0][..])
     );
 }
+
+#[test]
+fn sparse_worst_case_kernels_keep_the_pattern_of_p_for_every_set() {
+    // One action; row 0 stores states {0: 0.1, 1: 0.9}, rows 1 and 2 loop. v = (5, 0, 1), so
+    // nature empties state 0 of row 0 (the set allows it: L-infinity radius 0.2, weighted L1
+    // budget 0.2 with unit weights). The kernel it returns must keep P's pattern (an explicit
+    // 0.0 included), because callers pass it back as a kernel in P's layout (the sampler, the
+    // gradients).
+    let indptr: Vec<u64> = vec![0, 2, 3, 4];
+    let indices: Vec<u32> = vec![0, 1, 1, 2];
+    let data = vec![0.1, 0.9, 1.0, 1.0];
+    let r = vec![0.0; 3];
+    let ones = vec![1.0; 4];
+    let v = [5.0, 0.0, 1.0];
+    let exec = Exec::default();
+    let base = Model::new(
+        3,
+        1,
+        Kernel::Sparse {
+            indptr: &indptr,
+            indices: &indices,
+            data: &data,
+        },
+        Reward::StateAction(&r),
+        None,
+        Budget::Uniform(0.2),
+        0.9,
+        Support::Nominal,
+    )
+    .unwrap();
+    for set in [
+        rcmdp_core::Ambiguity::Linf,
+        rcmdp_core::Ambiguity::WeightedL1(&ones),
+    ] {
+        let m = base.with_ambiguity(set).unwrap();
+        let sweep = rcmdp_core::Sweep::new(m, Weights::reward(), &v, &exec).unwrap();
+        let k = sweep.worst_case_kernel(&exec);
+        assert_eq!(k.indptr, vec![0, 2, 3, 4], "{set:?}");
+        assert_eq!(k.indices, vec![0, 1, 1, 2], "{set:?}");
+        // L-infinity: p0 falls to max(0.1 - 0.2, 0) = 0; weighted L1: 0.1 moved costs 0.2
+        assert_close(&k.data, &[0.0, 1.0, 1.0, 1.0]);
+    }
+}

@@ -505,6 +505,18 @@ def lp_worst_case_sets(rows, ambiguity):
     return np.array([res.x[s : s + n] @ rows[k][1] for k, (s, n) in enumerate(spans)])
 
 
+def lp_worst_case_bounds(rows):
+    """min{p.z : sum p = 1, lower <= p <= upper} for each row ``(lower, upper, z)``, one HiGHS LP
+    per row (explicit interval sets, the interval-MDP convention). Returns the values."""
+    values = []
+    for lower, upper, z in rows:
+        n = len(z)
+        res = _linprog(np.asarray(z, float), A_eq=np.ones((1, n)), b_eq=np.array([1.0]),
+                       bounds=list(zip(lower, upper)))  # fmt: skip
+        values.append(res.x @ z)
+    return np.array(values)
+
+
 def kl_dual_value(pbar, z, psi):
     """min{p.z : KL(p || pbar) <= psi} from its dual ``max_lam -lam psi - lam log E_pbar
     exp(-z/lam)`` maximised over log(lam) on a fine grid, refined by scipy's bounded scalar

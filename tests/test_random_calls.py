@@ -416,13 +416,20 @@ KINDS: dict[str, Kind] = {
     "report_on": Kind(lambda ctx: st.sampled_from([None, ctx.model]), _other_model),
     "label": Kind(_const("run", "")),
     "lyapunov": Kind(_vector, arrays_odd(SHAPE_S)),
-    # ambiguity sets (RCMDP(ambiguity=, weights=, rectangular=), worst_case)
+    # ambiguity sets (RCMDP(ambiguity=, weights=, rectangular=, bounds=), worst_case)
     "ambiguity": Kind(_const("l1", "l1w", "linf", "kl"), odd("L1", "l2", np.array(["l1"]))),
     "weights": Kind(
         lambda ctx: st.sampled_from([None, np.ones(ctx.S), np.full(ctx.S, 2.5)]),
         arrays_odd(SHAPE_S),
     ),  # fmt: skip
     "rectangular": Kind(_const("sa", "s"), odd("S", "SA", np.array(["sa"]))),
+    "bounds": Kind(
+        lambda ctx: st.sampled_from([None, (np.zeros(SHAPE_SAS(ctx)), np.ones(SHAPE_SAS(ctx)))]),
+        lambda ctx: st.sampled_from(GENERIC_ODD + [
+            (np.zeros(SHAPE_SAS(ctx)),), (np.zeros(SHAPE_SAS(ctx)), np.full(SHAPE_SAS(ctx), NAN)),
+            (np.ones(SHAPE_SAS(ctx)), np.zeros(SHAPE_SAS(ctx))), (np.zeros(3), np.ones(3)),
+            *[(x, np.ones(SHAPE_SAS(ctx))) for x in _odd_arrays(SHAPE_SAS(ctx))]]),
+    ),  # fmt: skip
     # constrained solves (RCMDP.solve_constrained; epigraph options)
     "inner": Kind(_const(1, 3), odd(1.5)),
     # transition tables and samples (rcmdp.transitions)

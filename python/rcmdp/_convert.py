@@ -164,3 +164,64 @@ def model_weights(weights, ambiguity: str, n_states: int, n_actions: int, csr):
     w = np.ascontiguousarray(w, dtype=np.float64)
     _positive_weights(w)
     return w
+
+
+def _bound_array(x, name: str, n_states: int, n_actions: int, csr) -> np.ndarray:
+    """One bound in the kernel's layout: (S, A, S) for a dense P; for a sparse P a sparse matrix
+    with P's pattern or the (nnz,) values on P's stored entries (in P's CSR order)."""
+    if csr is not None:
+        if sp.issparse(x):
+            return _reward(x, name, n_states, n_actions, csr)[0]
+        arr = float_array(x, name, shape=(csr.nnz,))
+    else:
+        arr = float_array(x, name, shape=(n_states, n_actions, n_states))
+    check_finite(arr, name)
+    return np.ascontiguousarray(arr.reshape(-1), dtype=np.float64)
+
+
+def _first_violation(p_flat, lower, upper):
+    """The flat index and reason of the first entry outside ``0 <= lower <= P <= upper <= 1``."""
+    for bad, why in (
+        (lower < 0, "lower < 0"),
+        (upper > 1, "upper > 1"),
+        (lower > p_flat, "lower > P (P must lie in its interval)"),
+        (p_flat > upper, "P > upper (P must lie in its interval)"),
+    ):
+        if np.any(bad):
+            return int(np.argmax(bad)), why
+    return None
+
+
+def model_bounds(bounds, ambiguity: str, rectangular: str, budget, p_flat, n_states, n_actions, csr):
+    """Explicit L-infinity bounds ``(lower, upper)`` in the kernel's layout, or None.
+
+    The bounds alone define the set, so the budget must be 0; they are s,a-rectangular."""
+    if bounds is None:
+        return None
+    if ambiguity != "linf":
+        raise ValueError(f"bounds: only ambiguity='linf' takes bounds, got ambiguity={ambiguity!r}")
+    if rectangular != "sa":
+        raise ValueError(
+            "bounds: explicit bounds define s,a-rectangular sets; s-rectangular sets "
+            "(rectangular='s') take a budget, not bounds"
+        )
+    if np.any(np.asarray(budget) != 0):
+        raise ValueError("bounds: the bounds alone define the set, so the budget is not used: pass budget=0")
+    try:
+        lower, upper = bounds
+    except (TypeError, ValueError):
+        raise TypeError("bounds: expected a pair (lower, upper) of arrays in P's layout") from None
+    lower = _bound_array(lower, "bounds lower", n_states, n_actions, csr)
+    upper = _bound_array(upper, "bounds upper", n_states, n_actions, csr)
+    bad = _first_violation(p_flat, lower, upper)
+    if bad is not None:
+        j, why = bad
+        if csr is None:
+            where = np.unravel_index(j, (n_states, n_actions, n_states))
+        else:
+            where = (int(np.searchsorted(csr.indptr, j, side="right")) - 1, int(csr.indices[j]))
+        raise ValueError(
+            f"bounds: expected 0 <= lower <= P <= upper <= 1; entry {tuple(int(i) for i in where)} "
+            f"has {why} (lower {lower[j]}, P {p_flat[j]}, upper {upper[j]})"
+        )
+    return lower, upper

@@ -55,6 +55,7 @@ class Model:
         ambiguity: str = "l1",
         weights: npt.NDArray[np.float64] | None = None,
         rectangular: str = "sa",
+        bounds: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None,
     ) -> Model: ...
     def q(
         self, v: npt.NDArray[np.float64], w_r: float, w_d: float, threads: int | None = None

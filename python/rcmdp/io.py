@@ -37,6 +37,8 @@ key                dtype      shape               meaning
 ``shaping_d_phi``, ``shaping_d_next``             the same for ``d``
 ``ambiguity``      str        ()                  optional: the set (absent: ``"l1"``)
 ``weights``        float64    (S, A, S) or (nnz,) optional: weighted-L1 weights in P's layout
+``bounds_lower``,  float64    (S, A, S) or (nnz,) optional, together: explicit L-infinity
+``bounds_upper``                                  bounds (``ambiguity="linf"``) in P's layout
 ``rectangular``    str        ()                  optional: ``"s"`` for s-rectangular sets (then
                                                   ``budget`` is () or (S,); absent: ``"sa"``)
 =================  =========  ==================  ============================================
@@ -120,6 +122,9 @@ def save(model, path) -> None:
     if model._set_weights is not None:
         w = model._set_weights
         out["weights"] = w.reshape(S, A, S) if model._csr is None else w
+    if model._bounds is not None:
+        for name, flat in zip(("bounds_lower", "bounds_upper"), model._bounds):
+            out[name] = flat.reshape(S, A, S) if model._csr is None else flat
     with open(_path(path), "wb") as f:
         np.savez_compressed(f, **out)
 
@@ -201,7 +206,7 @@ def _kernel(path, data, S, A):
 KNOWN_KEYS = frozenset(
     "rcmdp_format layout n_states n_actions gamma beta support p0 budget P P_data P_indices "
     "P_indptr r r_kind d d_kind shaping_r_phi shaping_r_next shaping_d_phi shaping_d_next "
-    "n_constraints ambiguity weights rectangular".split()
+    "n_constraints ambiguity weights rectangular bounds_lower bounds_upper".split()
 )
 
 
@@ -261,6 +266,11 @@ def load(path):
         shape = (S, A, S) if csr is None else (nnz,)
         w = _check(path, data, "weights", np.float64, [shape])
         kwargs["weights"] = w if csr is None else sp.csr_array((w, csr.indices, csr.indptr), shape=csr.shape)
+    if "bounds_lower" in data or "bounds_upper" in data:
+        shape = [(S, A, S) if csr is None else (nnz,)]
+        kwargs["bounds"] = tuple(
+            _check(path, data, name, np.float64, shape) for name in ("bounds_lower", "bounds_upper")
+        )
     r = _reward(path, data, "r", S, A, csr, nnz)
     gamma = _scalar(path, data, "gamma", np.float64)
     try:

@@ -34,6 +34,7 @@ from ._convert import (
     _kernel,
     _reward,
     _shaping,
+    model_bounds,
     model_weights,
 )
 from ._validate import (
@@ -133,6 +134,13 @@ class RCMDP:
         budget`` (KL keeps ``pbar``'s support whatever ``support`` says).
     weights : with ``ambiguity="l1w"``, (S,) (per next state), (S, A, S) (dense P) or a sparse
         matrix with P's pattern; finite and > 0. A sparse P needs ``support="nominal"``.
+    bounds : (lower, upper), optional; only with ``ambiguity="linf"``
+        Explicit interval sets (the interval-MDP convention): nature picks each row ``p`` in
+        the simplex with ``lower <= p <= upper``. Each bound is (S, A, S) for a dense P; for a
+        sparse P a sparse matrix with P's pattern or the (nnz,) values on P's stored entries,
+        and ``support="nominal"`` (transitions off the pattern stay 0). Finite, with ``0 <=
+        lower <= P <= upper <= 1``. The bounds alone define the set: ``budget`` must be 0 and
+        is not read (the model is robust all the same); ``rectangular="s"`` is refused.
     rectangular : "sa" or "s"
         ``"sa"``: s,a-rectangular sets (one budget per pair). ``"s"``: s-rectangular sets, one
         budget per state shared by its actions, ``sum_a ||p_a - pbar[s, a]|| <= kappa[s]``
@@ -151,6 +159,7 @@ class RCMDP:
     def __init__(
         self, P, r, gamma, budget, d=None, beta=0.0, p0=None, support="simplex",
         shaping_r=None, shaping_d=None, ambiguity="l1", weights=None, rectangular="sa",
+        bounds=None,
     ):  # fmt: skip
         self.support = choice(support, "support", SUPPORTS)
         self.ambiguity = choice(ambiguity, "ambiguity", AMBIGUITIES)
@@ -184,6 +193,10 @@ class RCMDP:
             raise ValueError("shaping_d: shapes a single constraint; this model has several")
         self._set_weights = model_weights(weights, self.ambiguity, n_states, n_actions, csr)
         self.weights = weights
+        self._bounds = model_bounds(
+            bounds, self.ambiguity, self.rectangular, self._budget, data, n_states, n_actions, csr
+        )
+        self.bounds = bounds
         self._core_args = (n_states, n_actions, data, indptr, indices, r_flat, r_kind)
         self._model = self._make_core(d_flat, d_kind)
         self._cores = {0: self._model}  # one core model per constraint, built when first used
@@ -194,6 +207,7 @@ class RCMDP:
         return _core.Model(
             *self._core_args, d_flat, d_kind, self._budget, self.gamma, self.support,
             self.shaping_r, self.shaping_d, self.ambiguity, self._set_weights, self.rectangular,
+            self._bounds,
         )  # fmt: skip
 
     # -- construction helpers -------------------------------------------------------------
@@ -271,6 +285,7 @@ class RCMDP:
             P=self.P, r=self.r, gamma=self.gamma, budget=self.budget, d=self.d, beta=self.beta,
             p0=self.p0, support=self.support, shaping_r=self.shaping_r, shaping_d=self.shaping_d,
             ambiguity=self.ambiguity, weights=self.weights, rectangular=self.rectangular,
+            bounds=self.bounds,
         )  # fmt: skip
 
     def replace(self, **changes) -> RCMDP:
@@ -288,7 +303,16 @@ class RCMDP:
         return (_rebuild, (self._constructor_args(),))
 
     def with_budget(self, budget) -> RCMDP:
-        """The same model with another budget (0 gives the nominal MDP)."""
+        """The same model with another budget (0 gives the nominal MDP). A model with explicit
+        ``bounds`` has no budget: ``with_budget(0)`` drops the bounds (the nominal MDP), any
+        other budget raises ValueError."""
+        if self.bounds is not None:
+            if np.any(np.asarray(budget) != 0):
+                raise ValueError(
+                    "budget: this model's set is given by explicit bounds, not a budget; "
+                    "only with_budget(0), the nominal MDP, is defined"
+                )
+            return self.replace(budget=budget, bounds=None)
         return self.replace(budget=budget)
 
     # -- views ------------------------------------------------------------------------------

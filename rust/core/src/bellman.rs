@@ -181,6 +181,9 @@ struct Candidates {
     pbar: Vec<f64>,
     z: Vec<f64>,
     w: Vec<f64>,
+    /// Explicit bounds of each candidate ([`Ambiguity::Bounds`] only, else empty).
+    lower: Vec<f64>,
+    upper: Vec<f64>,
     /// `0..n`: the candidates are stored in increasing z, so this is their order.
     iota: Vec<u32>,
     p: Vec<f64>,
@@ -192,6 +195,8 @@ impl Candidates {
         self.pbar.clear();
         self.z.clear();
         self.w.clear();
+        self.lower.clear();
+        self.upper.clear();
     }
 
     fn push(&mut self, state: u32, pbar: f64, z: f64, w: f64) {
@@ -199,6 +204,22 @@ impl Candidates {
         self.pbar.push(pbar);
         self.z.push(z);
         self.w.push(w);
+    }
+
+    fn push_bounds(&mut self, lower: f64, upper: f64) {
+        self.lower.push(lower);
+        self.upper.push(upper);
+    }
+
+    /// Reorders every candidate field by `idx` (candidate `k` moves to where `idx` names it).
+    fn permute(&mut self, idx: &[u32]) {
+        let take = |x: &[f64]| idx.iter().map(|&k| x[k as usize]).collect::<Vec<f64>>();
+        let (pbar, z, w) = (take(&self.pbar), take(&self.z), take(&self.w));
+        if !self.lower.is_empty() {
+            (self.lower, self.upper) = (take(&self.lower), take(&self.upper));
+        }
+        self.states = idx.iter().map(|&k| self.states[k as usize]).collect();
+        (self.pbar, self.z, self.w) = (pbar, z, w);
     }
 
     /// Sorts the candidates by `(z, state)` (rows whose reward depends on the next state).
@@ -211,10 +232,7 @@ impl Candidates {
                 .total_cmp(&self.z[j])
                 .then(self.states[i].cmp(&self.states[j]))
         });
-        let take = |x: &[f64]| idx.iter().map(|&k| x[k as usize]).collect::<Vec<f64>>();
-        let (pbar, z, w) = (take(&self.pbar), take(&self.z), take(&self.w));
-        self.states = idx.iter().map(|&k| self.states[k as usize]).collect();
-        (self.pbar, self.z, self.w) = (pbar, z, w);
+        self.permute(&idx);
     }
 }
 
@@ -406,13 +424,24 @@ impl<'m, 'v> Sweep<'m, 'v> {
             };
         }
         let psi = if self.robust { psi } else { 0.0 };
-        if !matches!(self.model.ambiguity, Ambiguity::L1) && psi > 0.0 {
+        if self.uses_set(psi) {
             return c + self.set_row(view, row, psi, scr, record);
         }
         c + match view {
             RowView::Dense(p) => self.dense_row(p, row, psi, scr, record),
             RowView::Sparse { cols, vals, lo } => self.sparse_row(cols, vals, lo, psi, scr, record),
         }
+    }
+
+    /// Does a row at budget `psi` solve its set's own inner problem (rather than L1's greedy,
+    /// or nothing at budget 0)? Explicit bounds define the set whatever the budget.
+    fn uses_set(&self, psi: f64) -> bool {
+        self.robust
+            && match self.model.ambiguity {
+                Ambiguity::L1 => false,
+                Ambiguity::Bounds { .. } => true,
+                _ => psi > 0.0,
+            }
     }
 
     /// A row of a set other than L1: gathers the candidates (in increasing z where the set
@@ -449,6 +478,10 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let value = match set {
             Ambiguity::WeightedL1(_) => WeightedL1 { psi, w: &cand.w }.solve(pbar, z, order, p),
             Ambiguity::Linf => Interval::Ball { psi }.solve(pbar, z, order, p),
+            Ambiguity::Bounds { .. } => {
+                let (lower, upper) = (&cand.lower[..], &cand.upper[..]);
+                Interval::Bounds { lower, upper }.solve(pbar, z, order, p)
+            }
             Ambiguity::Kl => Kl { psi }.solve(pbar, z, order, p),
             Ambiguity::L1 => unreachable!("L1 rows take the greedy fast path"),
         };
@@ -486,6 +519,11 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 WeightedL1 { psi, w }.solve(pbar, z, order, p)
             }
             Ambiguity::Linf => Interval::Ball { psi }.solve(pbar, z, order, p),
+            Ambiguity::Bounds { lower, upper } => {
+                let rows = row * n..(row + 1) * n;
+                let (lower, upper) = (&lower[rows.clone()], &upper[rows]);
+                Interval::Bounds { lower, upper }.solve(pbar, z, order, p)
+            }
             Ambiguity::Kl => Kl { psi }.solve(pbar, z, order, p),
             Ambiguity::L1 => unreachable!("L1 rows take the greedy fast path"),
         };
@@ -516,6 +554,10 @@ impl<'m, 'v> Sweep<'m, 'v> {
             Ambiguity::WeightedL1(w) => w[pos],
             _ => 1.0,
         };
+        let bounds = match self.model.ambiguity {
+            Ambiguity::Bounds { lower, upper } => Some((lower, upper)),
+            _ => None,
+        };
         match view {
             RowView::Dense(p) => {
                 let n = self.model.n_states;
@@ -528,6 +570,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
                             0.0
                         };
                         cand.push(j as u32, p[j], t + g * self.v[j], weight(base + j));
+                        if let Some((lo, hi)) = bounds {
+                            cand.push_bounds(lo[base + j], hi[base + j]);
+                        }
                     }
                 };
                 if sorted && !self.per_row_sort {
@@ -551,6 +596,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 }
                 for k in pos {
                     cand.push(cols[k], vals[k], z(k), weight(lo + k));
+                    if let Some((lower, upper)) = bounds {
+                        cand.push_bounds(lower[lo + k], upper[lo + k]);
+                    }
                 }
                 if !nominal_only {
                     self.gather_off_pattern(cols, psi, cand);
@@ -587,10 +635,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let n = cand.states.len();
         let mut idx: Vec<u32> = (0..n as u32).collect();
         idx.sort_unstable_by_key(|&k| self.rank[cand.states[k as usize] as usize]);
-        let take = |x: &[f64]| idx.iter().map(|&k| x[k as usize]).collect::<Vec<f64>>();
-        let (pbar, z, w) = (take(&cand.pbar), take(&cand.z), take(&cand.w));
-        cand.states = idx.iter().map(|&k| cand.states[k as usize]).collect();
-        (cand.pbar, cand.z, cand.w) = (pbar, z, w);
+        cand.permute(&idx);
     }
 
     /// `p` is the row's `S` probabilities.
@@ -772,7 +817,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
     ) -> f64 {
         let q = self.row_at(row, psi, scr, true);
         let start = out.len();
-        if !matches!(self.model.ambiguity, Ambiguity::L1) && self.robust && psi > 0.0 {
+        if self.uses_set(psi) {
             out.extend(scr.minimiser.iter().map(|&(j, x)| (j, weight * x)));
             return q;
         }

@@ -65,6 +65,11 @@ pub enum Ambiguity<'a> {
     WeightedL1(&'a [f64]),
     /// `|p_j - pbar_j| <= psi` for every `j`.
     Linf,
+    /// `lower_j <= p_j <= upper_j` for every `j` (the interval-MDP convention), bounds in the
+    /// kernel's layout like [`Ambiguity::WeightedL1`]'s weights, `0 <= lower <= pbar <= upper
+    /// <= 1`. The bounds alone define the set: the budget is not read, and the model is robust
+    /// whatever it is (see [`Model::is_nominal`]).
+    Bounds { lower: &'a [f64], upper: &'a [f64] },
     /// `KL(p || pbar) <= psi`; nature keeps `pbar`'s support whatever [`Support`] says.
     Kl,
 }
@@ -348,13 +353,27 @@ impl<'a> Model<'a> {
         }
     }
 
+    /// The kernel's stored probabilities (`S*A*S` dense entries, or the CSR data).
+    fn kernel_data(&self) -> &'a [f64] {
+        match self.kernel {
+            Kernel::Dense(p) => p,
+            Kernel::Sparse { data, .. } => data,
+        }
+    }
+
     /// The same model with another ambiguity set (validated here, once).
     pub fn with_ambiguity(self, ambiguity: Ambiguity<'a>) -> Result<Self> {
+        if let Ambiguity::Bounds { lower, upper } = ambiguity {
+            check_bounds(self.kernel_data(), lower, upper)?;
+            if matches!(self.kernel, Kernel::Sparse { .. }) && self.support == Support::Simplex {
+                return Err(Error::invalid(
+                    "support",
+                    "bounds on a sparse P are given on P's stored entries only, so nature moves mass within them: pass support='nominal' (store explicit zeros to widen the pattern)",
+                ));
+            }
+        }
         if let Ambiguity::WeightedL1(w) = ambiguity {
-            let want = match self.kernel {
-                Kernel::Dense(p) => p.len(),
-                Kernel::Sparse { data, .. } => data.len(),
-            };
+            let want = self.kernel_data().len();
             crate::ambiguity::check_weights(w, want)?;
             if matches!(self.kernel, Kernel::Sparse { .. }) && self.support == Support::Simplex {
                 return Err(Error::invalid(
@@ -371,6 +390,12 @@ impl<'a> Model<'a> {
     /// L-infinity norm; call after [`Model::with_ambiguity`].
     pub fn with_rectangular(self, rectangular: Rectangular) -> Result<Self> {
         if rectangular == Rectangular::State {
+            if matches!(self.ambiguity, Ambiguity::Bounds { .. }) {
+                return Err(Error::invalid(
+                    "bounds",
+                    "explicit bounds define s,a-rectangular sets; s-rectangular sets (rectangular='s') take a budget, not bounds",
+                ));
+            }
             if matches!(self.ambiguity, Ambiguity::Kl) {
                 return Err(Error::invalid(
                     "rectangular",
@@ -539,8 +564,12 @@ impl<'a> Model<'a> {
         }
     }
 
-    /// True when every budget is zero: the model is a nominal MDP and no sort is needed.
+    /// True when every budget is zero (and the set is read from the budget, not from explicit
+    /// bounds): the model is a nominal MDP and no sort is needed.
     pub fn is_nominal(&self) -> bool {
+        if matches!(self.ambiguity, Ambiguity::Bounds { .. }) {
+            return false;
+        }
         match self.budget {
             Budget::Uniform(psi) => psi == 0.0,
             Budget::PerStateAction(psi) | Budget::PerState(psi) => psi.iter().all(|&x| x == 0.0),
@@ -586,6 +615,24 @@ impl<'a> Model<'a> {
         }
         Ok(())
     }
+}
+
+/// `0 <= lower <= pbar <= upper <= 1` entrywise, all finite, in the kernel's layout.
+fn check_bounds(pbar: &[f64], lower: &[f64], upper: &[f64]) -> Result<()> {
+    let what = "one per transition, in P's layout";
+    check_len("bounds", lower.len(), pbar.len(), what)?;
+    check_len("bounds", upper.len(), pbar.len(), what)?;
+    check_finite("bounds", lower)?;
+    check_finite("bounds", upper)?;
+    for (j, ((&lo, &hi), &p)) in lower.iter().zip(upper).zip(pbar).enumerate() {
+        if !(0.0 <= lo && lo <= p && p <= hi && hi <= 1.0) {
+            return Err(Error::invalid(
+                "bounds",
+                format!("entry {j}: expected 0 <= lower <= P <= upper <= 1, got lower {lo}, P {p}, upper {hi}"),
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn check_row(p: &[f64]) -> std::result::Result<(), String> {

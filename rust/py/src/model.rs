@@ -44,6 +44,8 @@ pub(crate) struct Model {
     ambiguity: AmbiguityKind,
     /// Weighted-L1 weights in the kernel's layout.
     weights: Option<Py<PyArray1<f64>>>,
+    /// Explicit L-infinity bounds `(lower, upper)` in the kernel's layout.
+    bounds: Option<(Py<PyArray1<f64>>, Py<PyArray1<f64>>)>,
     pub(crate) rectangular: Rectangular,
 }
 
@@ -88,6 +90,7 @@ pub(crate) struct Views<'py> {
     phi_r: Option<PyReadonlyArray1<'py, f64>>,
     phi_d: Option<PyReadonlyArray1<'py, f64>>,
     weights: Option<PyReadonlyArray1<'py, f64>>,
+    bounds: Option<(PyReadonlyArray1<'py, f64>, PyReadonlyArray1<'py, f64>)>,
 }
 
 pub(crate) fn slice<'a, T: numpy::Element>(
@@ -117,6 +120,10 @@ impl Model {
             phi_r: self.shaping_r.as_ref().map(|a| a.0.bind(py).readonly()),
             phi_d: self.shaping_d.as_ref().map(|a| a.0.bind(py).readonly()),
             weights: self.weights.as_ref().map(|a| a.bind(py).readonly()),
+            bounds: self
+                .bounds
+                .as_ref()
+                .map(|(lo, hi)| (lo.bind(py).readonly(), hi.bind(py).readonly())),
         }
     }
 
@@ -168,6 +175,18 @@ impl Model {
             gamma: self.gamma,
             support: self.support,
             ambiguity: match (self.ambiguity, &v.weights) {
+                (AmbiguityKind::Linf, _) if v.bounds.is_some() => {
+                    let (lo, hi) = v.bounds.as_ref().expect("checked just above");
+                    core::Ambiguity::Bounds {
+                        lower: slice(lo, "bounds")?,
+                        upper: slice(hi, "bounds")?,
+                    }
+                }
+                (_, _) if v.bounds.is_some() => {
+                    return Err(PyValueError::new_err(
+                        "bounds: only ambiguity='linf' takes bounds",
+                    ))
+                }
                 (AmbiguityKind::L1, _) => core::Ambiguity::L1,
                 (AmbiguityKind::WeightedL1, Some(w)) => {
                     core::Ambiguity::WeightedL1(slice(w, "weights")?)
@@ -252,6 +271,7 @@ impl Model {
         ambiguity: &str,
         weights: Option<Py<PyArray1<f64>>>,
         rectangular: &str,
+        bounds: Option<(Py<PyArray1<f64>>, Py<PyArray1<f64>>)>,
     ) -> PyResult<Self> {
         let (budget_scalar, budget) = match budget.extract::<f64>() {
             Ok(x) => (x, None),
@@ -283,6 +303,7 @@ impl Model {
             shaping_d,
             ambiguity: parse_ambiguity(ambiguity)?,
             weights,
+            bounds,
             rectangular: parse_rectangular(rectangular)?,
         };
         let views = model.views(py);

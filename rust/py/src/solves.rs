@@ -14,7 +14,7 @@ use rcmdp_core::Weights;
 #[pymethods]
 impl Model {
     #[new]
-    #[pyo3(signature = (n_states, n_actions, p, indptr, indices, r, r_kind, d, d_kind, budget, gamma, support, shaping_r=None, shaping_d=None, ambiguity="l1", weights=None, rectangular="sa"))]
+    #[pyo3(signature = (n_states, n_actions, p, indptr, indices, r, r_kind, d, d_kind, budget, gamma, support, shaping_r=None, shaping_d=None, ambiguity="l1", weights=None, rectangular="sa", bounds=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -35,6 +35,7 @@ impl Model {
         ambiguity: &str,
         weights: Option<Py<PyArray1<f64>>>,
         rectangular: &str,
+        bounds: Option<(Py<PyArray1<f64>>, Py<PyArray1<f64>>)>,
     ) -> PyResult<Self> {
         Model::build(
             py,
@@ -55,6 +56,7 @@ impl Model {
             ambiguity,
             weights,
             rectangular,
+            bounds,
         )
     }
 

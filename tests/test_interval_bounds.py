@@ -275,3 +275,27 @@ def test_bad_sparse_bounds():
         _bad(Ps, bounds=(sp.csr_array((2, 2)), off), support="nominal")
     with pytest.raises(ValueError, match=r"^bounds: .*entry \(0, 1\) has P > upper"):
         _bad(Ps, bounds=(lo, np.array([1.0, 0.2, 1.0])), support="nominal")
+
+
+def test_descent_check_uses_the_bounds():
+    m, P, r, lower, upper, pattern = bounds_model(11, sparse=False)
+    V = np.random.default_rng(3).random(S) * 4
+    pi = np.full((S, A), 1.0 / A)
+    report = rcmdp.lyapunov.descent_check(m, V, pi)
+    rows = [(lower[s, a], upper[s, a], -V) for s in range(S) for a in range(A)]
+    worst = -lp_worst_case_bounds(rows).reshape(S, A)  # max_p E_p[V] over each box
+    np.testing.assert_allclose(report.delta, worst - V[:, None], atol=1e-9)
+    nominal = rcmdp.lyapunov.descent_check(m, V, pi, robust=False)
+    np.testing.assert_allclose(nominal.delta, P @ V - V[:, None], atol=1e-12)
+    with pytest.raises(ValueError, match="^model"):
+        rcmdp.lyapunov.goal_lyapunov(m, [0])
+
+
+def test_the_nominal_lp_refuses_a_model_with_bounds():
+    rng = np.random.default_rng(12)
+    P = random_kernel(rng)
+    lower, upper = random_bounds(rng, P, np.ones(P.shape, bool))
+    m = rcmdp.RCMDP(P, rng.normal(size=(S, A)), GAMMA, 0.0, d=rng.normal(size=(S, A)),
+                    beta=-10.0, ambiguity="linf", bounds=(lower, upper))  # fmt: skip
+    with pytest.raises(ValueError, match="^method: 'lp'.*bounds"):
+        m.solve_constrained("lp")

@@ -218,6 +218,11 @@ def solve_lp(model, threads=None) -> ConstrainedSolution:
             "method: 'lp' solves the nominal CMDP (budget 0); this model's budget is positive: "
             "use method='epigraph' or method='lagrangian'"
         )
+    if getattr(model, "bounds", None) is not None:
+        raise ValueError(
+            "method: 'lp' solves the nominal CMDP; this model is robust (explicit bounds): "
+            "use method='epigraph' or method='lagrangian'"
+        )
     S, A = model.n_states, model.n_actions
     r = expected_rewards(model, "r").ravel()
     D = np.stack([expected_rewards(model, key).ravel() for key in constraint_keys(model)])

@@ -132,6 +132,11 @@ def goal_lyapunov(model: RCMDP, goal, gamma: float = 0.999, robust: bool = True)
     if not mask.any():
         raise ValueError("goal: expected at least one goal state")
     r = np.where(mask, 0.0, -1.0)[:, None].repeat(model.n_actions, axis=1)
+    if robust and getattr(model, "bounds", None) is not None:
+        raise ValueError(
+            "model: goal_lyapunov(robust=True) takes budgets; this model's sets are explicit "
+            "bounds (pass robust=False for the nominal Lyapunov function)"
+        )
     # The goal stays absorbing in every plausible model: nature may not move mass out of it.
     budget = model.budget_array() * ~mask[:, None] if robust else 0.0
     helper = RCMDP(_absorbing(model, mask), r, gamma, budget, support=model.support)
@@ -176,9 +181,12 @@ def descent_check(
         probs = pi.reshape(model.n_states, model.n_actions)
     # One sweep of the core's oracle on -V with a zero reward and gamma = 1:
     # q[s, a] = min_p p . (-V) = -max_p E_p[V(s')].
+    # Explicit bounds carry over as they are (they do not depend on the reward or gamma).
+    bounds = getattr(model, "bounds", None) if robust else None
     helper = RCMDP(
         model.P, np.zeros((model.n_states, model.n_actions)), 1.0,
         model.budget if robust else 0.0, support=model.support,
+        **({} if bounds is None else {"ambiguity": "linf", "bounds": bounds}),
     )  # fmt: skip
     delta = -helper.q(-V) - V[:, None]
     delta_policy = (probs * delta).sum(axis=1)

@@ -731,12 +731,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     .total_cmp(&z(j as usize))
                     .then(cols[i as usize].cmp(&cols[j as usize]))
             });
-            let pos = &scr.pos;
-            scr.keys.extend(
-                pos.iter()
-                    .enumerate()
-                    .map(|(i, &k)| ((i as u64) << 32) | k as u64),
-            );
+            // Already in z order: a key needs only the position (no sort, no scan follows).
+            scr.keys.extend(scr.pos.iter().map(|&k| k as u64));
             true
         } else {
             // (rank in the shared order, position) packed in one integer.

@@ -304,3 +304,26 @@ pub fn sample_steps(
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::Rng;
+
+    #[test]
+    fn xoshiro256starstar_matches_the_reference_outputs() {
+        // The first outputs of the reference C implementation (Blackman & Vigna) from the state
+        // (1, 2, 3, 4): every step of the state update shows in them.
+        let mut rng = Rng { s: [1, 2, 3, 4] };
+        let want = [
+            11520,
+            0,
+            1509978240,
+            1215971899390074240,
+            1216172134540287360,
+            607988272756665600,
+        ];
+        for w in want {
+            assert_eq!(rng.next_u64(), w);
+        }
+    }
+}

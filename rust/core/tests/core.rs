@@ -7,34 +7,8 @@ use rcmdp_core::{
     Sweep, Weights,
 };
 
-/// splitmix64: a tiny deterministic generator for test data.
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn distribution(&mut self, n: usize, zero_prob: f64) -> Vec<f64> {
-        let mut p: Vec<f64> = (0..n)
-            .map(|_| {
-                if self.next() < zero_prob {
-                    0.0
-                } else {
-                    self.next()
-                }
-            })
-            .collect();
-        if p.iter().all(|&x| x == 0.0) {
-            p[0] = 1.0;
-        }
-        let s: f64 = p.iter().sum();
-        p.iter_mut().for_each(|x| *x /= s);
-        p
-    }
-}
+mod common;
+use common::Rng;
 
 /// Minimum of p . z over a grid of the 3-simplex intersected with the ball.
 fn grid_min(pbar: &[f64], z: &[f64], psi: f64, steps: usize) -> f64 {

@@ -114,6 +114,121 @@ def test_lp_works_on_sparse_models_and_refuses_a_positive_budget():
         model.with_budget(0.1).solve_constrained("lp")
 
 
+def _dense(model):
+    S, A = model.n_states, model.n_actions
+    return model.replace(P=model.P.toarray().reshape(S, A, S)) if model.is_sparse else model
+
+
+LARGER_LPS = {
+    "sparse K=1": lambda: random_cmdp(400, 4, sparse=True, seed=5),
+    "sparse K=2": lambda: random_cmdp(300, 3, sparse=True, n_constraints=2, tightness=0.3,
+                                      seed=6),  # fmt: skip
+    "dense K=3": lambda: random_cmdp(40, 4, n_constraints=3, tightness=0.2, seed=7),
+    # a grid: many ties between actions, so a degenerate LP
+    "navigation, beta active": lambda: _active(navigation(n=9, hazard_fraction=0.3, seed=1)),
+}
+
+
+def _active(model):
+    from rcmdp.experiments.protocol import active_beta
+
+    return model.replace(beta=active_beta(model, 0.5))
+
+
+@pytest.mark.parametrize("case", list(LARGER_LPS))
+def test_lp_warm_start_and_column_generation_reach_the_full_lp(case):
+    """solve_lp starts HiGHS from the multiplier search's basis over a restricted set of
+    pairs and adds pairs until no reduced cost is negative: its value must be the optimum of
+    the full LP written independently (dense, scipy's HiGHS, from scratch), and the
+    constraints must bind where the unconstrained optimum violates them."""
+    model = LARGER_LPS[case]()
+    expected = occupancy_lp_value(_dense(model))
+    sol = model.solve_constrained("lp")
+    assert sol.value == pytest.approx(expected, abs=1e-7 * max(1.0, abs(expected)))
+    assert sol.feasible
+    unconstrained = model.solve(method="pi").policy
+    violated = np.atleast_1d(model.robust_return(unconstrained, reward="d")) < sol.beta - 1e-6
+    assert violated.any()  # the constraints matter: the test could fail
+    assert np.all(sol.multipliers[violated] >= 0)
+    # the certificate: the dual bound at the multipliers meets the value
+    assert abs(sol.gap) <= 1e-7 * max(1.0, abs(expected))
+
+
+@pytest.mark.parametrize("case", ["sparse K=2", "dense K=3"])
+def test_lp_column_generation_adds_the_missing_pairs(case, monkeypatch):
+    """The restricted LP seeded with the start policy's pairs alone (not the search's other
+    policies): the reduced-cost loop must add pairs until the full LP's optimum. (With K = 1
+    the start basis, the policy and its entering pair, is already optimal: nothing to add.)"""
+    import rcmdp.constrained as constrained
+
+    rounds = []
+    add = constrained.add_columns
+    monkeypatch.setattr(constrained, "seed_columns", lambda cands, S, A, first: first)
+    monkeypatch.setattr(constrained, "add_columns",
+                        lambda h, cost, M, cols: rounds.append(cols.size) or add(h, cost, M, cols))
+    model = LARGER_LPS[case]()
+    expected = occupancy_lp_value(_dense(model))
+    sol = model.solve_constrained("lp")
+    assert sol.value == pytest.approx(expected, abs=1e-7 * max(1.0, abs(expected)))
+    assert len(rounds) >= 2  # pairs were added after the first solve
+
+
+@pytest.mark.parametrize("case", ["sparse K=1", "navigation, beta active"])
+def test_one_constraint_through_highs_reaches_the_full_lp(case, monkeypatch):
+    """The HiGHS route for K = 1 (taken when the parametric walk does not close), forced."""
+    import rcmdp.constrained as constrained
+
+    monkeypatch.setattr(constrained, "parametric_optimum", lambda model, cands: None)
+    model = LARGER_LPS[case]()
+    sol = model.solve_constrained("lp")
+    expected = occupancy_lp_value(_dense(model))
+    assert sol.value == pytest.approx(expected, abs=1e-7 * max(1.0, abs(expected)))
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_parametric_walk_from_a_far_multiplier_reaches_the_lp(seed):
+    """The walk started from the policy of 30 times the optimal multiplier (so many tie
+    points lie between): it must end at the LP optimum, randomising in one state, with the
+    LP's dual as its multiplier."""
+    from types import SimpleNamespace
+
+    from rcmdp.constrained import parametric_optimum
+
+    model = random_cmdp(40, 4, sparse=True, seed=seed)
+    mu = model.solve_constrained("lp").multipliers[0]
+    start = model.solve(lam=30.0 * mu, method="pi").policy
+    cands = SimpleNamespace(best=(None, start, np.array([30.0 * mu])))
+    policy, lam = parametric_optimum(model, cands, max_steps=10_000)
+    expected = occupancy_lp_value(_dense(model))
+    P_pi = np.einsum("sa,sat->st", policy, _dense(model).P)
+    v = np.linalg.solve(np.eye(40) - model.gamma * P_pi, (policy * np.asarray(model.r)).sum(1))
+    assert model.p0 @ v == pytest.approx(expected, abs=1e-8)
+    assert ((policy > 0).sum(axis=1) > 1).sum() == 1
+    assert lam == pytest.approx(mu, rel=1e-6)
+    start_value = model.robust_return(start, reward="r")
+    assert start_value < expected - 1e-3 * abs(expected)  # the walk had a way to go
+
+
+def test_lp_without_a_feasible_deterministic_policy_solves_the_full_lp():
+    """Two tight constraints that the multiplier search's deterministic policies do not meet
+    together, while a mixture does: the LP then starts cold on every pair."""
+    for seed in range(40):
+        model = _tiny(seed, K=2, tightness=0.05)
+        try:
+            model.solve_constrained("lagrangian")
+        except rcmdp.InfeasibleError:
+            try:
+                expected = mixture_optimum(model)
+            except AssertionError:
+                continue  # infeasible for mixtures too
+            break
+    else:
+        pytest.skip("no instance with only randomised feasible policies")
+    sol = model.solve_constrained("lp")
+    assert sol.value == pytest.approx(expected, abs=1e-7)
+    assert sol.feasible
+
+
 def test_infeasible_problem_reports_the_largest_constraint_value():
     model = _tiny(0)
     best_d = max(  # brute force over deterministic policies

@@ -2,9 +2,11 @@
 ``max_pi rho_hat(pi, r)  s.t.  rho_hat(pi, d_k) >= beta_k`` (every function on its own worst case):
 :meth:`rcmdp.RCMDP.solve_constrained`.
 
-* ``method="lp"``: the nominal CMDP (budget 0) by Altman's occupancy LP (Altman 1999), solved by
-  HiGHS with sparse matrices; the optimal policy randomises in at most K states and the duals of
-  the constraint rows are the optimal multipliers.
+* ``method="lp"``: the nominal CMDP (budget 0), the optimum of Altman's occupancy LP (Altman
+  1999). Seeded by the multiplier search: one constraint by a parametric walk on the multiplier
+  (exact, no factorisation, any size), several by HiGHS' simplex with column generation from
+  the search's basis (sparse matrices). The optimal policy randomises in at most K states; the
+  multipliers are the LP duals, and the duality gap at them certifies optimality.
 * ``method="lagrangian"``: a search over the multiplier(s) with exact robust solves of
   ``r + lam . d``; every candidate's deterministic policy is evaluated exactly, ``r`` and each
   ``d_k`` on its own worst case; the best robustly feasible one is returned. Robust CMDPs lack
@@ -22,11 +24,11 @@ constraint values found.
 from __future__ import annotations
 
 import inspect
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import highspy
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import linprog
 
 METHODS = ("lp", "lagrangian", "epigraph")
 #: Accuracy of every robust evaluation behind a certificate.
@@ -34,6 +36,10 @@ CERT_TOL = 1e-9
 #: Relative slack on a constraint below which a policy still counts as feasible (rounding of
 #: the LP and of the evaluations; far below the 1% a user would notice).
 FEASIBILITY_RTOL = 1e-6
+#: Reduced cost below which a pair enters the LP (HiGHS' dual feasibility tolerance).
+DUAL_TOL = 1e-7
+#: Relative duality gap up to which the parametric walk's answer counts as the LP optimum.
+GAP_RTOL = 1e-8
 
 
 class InfeasibleError(ValueError):
@@ -54,7 +60,10 @@ class ConstrainedSolution:
     ``tol``: the certificate); ``beta`` (K,) the thresholds; ``feasible`` whether every
     constraint holds (within a relative 1e-6); ``multipliers`` (K,) the LP duals (``"lp"``) or
     the multiplier of the returned policy (``"lagrangian"``), None for ``"epigraph"``;
-    ``v_r`` (S,) and ``v_d`` (K, S) the robust values behind ``value`` and ``constraints``.
+    ``v_r`` (S,) and ``v_d`` (K, S) the robust values behind ``value`` and ``constraints``;
+    ``gap`` (``"lp"`` only, else None) the certificate of optimality: the Lagrangian dual bound
+    ``max_pi rho(r + mu . d) - mu . beta`` at ``mu = multipliers`` (an exact solve) minus
+    ``value``, which is 0 up to the solves' accuracy when the policy is optimal.
     """
 
     policy: np.ndarray
@@ -68,6 +77,7 @@ class ConstrainedSolution:
     v_d: np.ndarray
     tol: float
     iterations: int
+    gap: float | None = None
 
     @property
     def violation(self) -> float:
@@ -81,7 +91,7 @@ class ConstrainedSolution:
         return fields_repr(
             "ConstrainedSolution", method=self.method, S=S, A=A, feasible=self.feasible,
             value=self.value, constraints=self.constraints, beta=self.beta,
-            multipliers=self.multipliers, iterations=self.iterations,
+            multipliers=self.multipliers, iterations=self.iterations, gap=self.gap,
         )  # fmt: skip
 
 
@@ -212,7 +222,154 @@ def flow_matrix(model) -> sp.csr_array:
     return sp.csr_array(own - model.gamma * P.T)
 
 
+class QuietHighs(highspy.Highs):
+    """``highspy.Highs`` without its banner: the wrapper's constructor logs it while enabling
+    the callbacks (which cancelling on Ctrl-C needs), so logging is switched off first."""
+
+    def enableCallbacks(self):
+        self.setOptionValue("output_flag", False)
+        return super().enableCallbacks()
+
+
+def occupancy_lp(model):
+    """Altman's LP as ``(cost, M, row_lower, row_upper)``: ``min cost . x`` over occupancies
+    ``x >= 0`` (S*A,) with the flow rows ``E x = p0`` and the constraint rows ``D x >= beta``;
+    ``M`` (S + K, S*A) is column-compressed."""
+    r = expected_rewards(model, "r").ravel()
+    D = np.stack([expected_rewards(model, key).ravel() for key in constraint_keys(model)])
+    beta = betas(model)
+    M = sp.csc_array(sp.vstack([flow_matrix(model), sp.csr_array(D)]))
+    lower = np.concatenate([model.p0, beta])
+    upper = np.concatenate([model.p0, np.full(beta.size, np.inf)])
+    return -r, M, lower, upper
+
+
+def add_columns(h: highspy.Highs, cost, M, cols: np.ndarray) -> None:
+    block = M[:, cols]
+    h.addCols(cols.size, cost[cols], np.zeros(cols.size), np.full(cols.size, np.inf),
+              block.nnz, block.indptr[:-1], block.indices, block.data)  # fmt: skip
+
+
+def run_interruptible(h: highspy.Highs) -> None:
+    """``h.run()`` in HiGHS' own thread, so that Ctrl-C cancels the solve and is raised here
+    (a plain ``run()`` holds the interpreter until HiGHS returns)."""
+    h.HandleUserInterrupt = True
+    thread = h.startSolve()
+    try:
+        while not h.wait(0.1)[0]:
+            pass
+    except KeyboardInterrupt:
+        h.cancelSolve()
+        while not h.wait(0.1)[0]:
+            pass
+        raise
+    finally:
+        thread.join()
+
+
+def seed_columns(cands, S: int, A: int, first: np.ndarray) -> np.ndarray:
+    """``first``, then the pairs ``(s, pi(s))`` of every deterministic policy the multiplier
+    search met: the restricted LP's columns, each once, in that order."""
+    order = [first] + [np.arange(S) * A + np.asarray(pi, dtype=np.int64) for pi in cands.policies]
+    _, at = np.unique(np.concatenate(order), return_index=True)
+    return np.concatenate(order)[np.sort(at)]
+
+
+def tie_point(model, policy: np.ndarray, lam: float):
+    """K = 1: where ``policy``, optimal for ``r + lam d``, stops being optimal as the
+    multiplier falls (parametric programming on ``lam``): its advantages are linear in the
+    multiplier, ``gain_r + lam' (-loss_d)``, so the first pair to tie is the one with the
+    largest ``lam_tie = gain_r / loss_d`` at most ``lam``. Returns ``(flat pair, lam_tie)``, or
+    None when no pair trades ``d`` for ``r``."""
+    s = np.arange(model.n_states)
+    key = constraint_keys(model)[0]
+    qr = model.q(model.evaluate(policy, reward="r", tol=CERT_TOL), reward="r")
+    qd = model.q(model.evaluate(policy, reward=key, tol=CERT_TOL), reward=key)
+    gain_r = qr - qr[s, policy][:, None]
+    loss_d = qd[s, policy][:, None] - qd
+    scale = max(float(np.abs(qr).max()), float(np.abs(qd).max()), 1.0) * 1e-12
+    usable = (gain_r > scale) & (loss_d > scale)
+    lam_tie = np.where(usable, gain_r / np.where(usable, loss_d, 1.0), -np.inf)
+    lam_tie[lam_tie > lam * (1.0 + 1e-6)] = -np.inf
+    best = int(np.argmax(lam_tie))
+    return (best, float(lam_tie.flat[best])) if np.isfinite(lam_tie.flat[best]) else None
+
+
+def mixed(model, policy: np.ndarray, s: int, a: int, q: float) -> np.ndarray:
+    """``policy`` (S,) as probabilities, with action ``a`` taken with probability ``q`` in
+    state ``s``."""
+    pi = as_probabilities(model, policy).copy()
+    pi[s, policy[s]] = 1.0 - q
+    pi[s, a] += q
+    return pi
+
+
+def mixing_weight(model, policy, s: int, a: int, beta: float) -> float:
+    """The ``q`` at which the policy mixing ``a`` into state ``s`` meets ``rho(d) = beta``.
+    Mixing in one state is a rank-one change of ``I - gamma P_pi``, so ``rho(d)`` is a
+    linear-fractional function ``(d0 + b q) / (1 + c q)`` of ``q``: three evaluations fix it."""
+    key = constraint_keys(model)[0]
+    d0, dh, d1 = (float(model.robust_return(mixed(model, policy, s, a, q), reward=key,
+                                            tol=CERT_TOL)) for q in (0.0, 0.5, 1.0))  # fmt: skip
+    c = (2.0 * dh - d0 - d1) / (d1 - dh)
+    b = d1 * (1.0 + c) - d0
+    return float(np.clip((beta - d0) / (b - beta * c), 0.0, 1.0))
+
+
+def parametric_optimum(model, cands, max_steps: int = 64):
+    """K = 1, without an LP factorisation: the optimum of Altman's LP mixes, in one state, two
+    deterministic policies that are both optimal for ``r + lam* d`` (Altman 1999; Beutler &
+    Ross 1985). From the search's best feasible policy (optimal for ``r + lam d``) the walk
+    lowers the multiplier to each tie point, switching the tying pair while the switched
+    policy stays feasible; at the first switch that breaks the constraint, the two policies
+    are mixed in that state to meet it exactly. Returns ``(policy (S, A), lam)``, or None when
+    the walk does not close in ``max_steps``."""
+    _, policy, lam = cands.best
+    lam = float(lam[0])
+    if lam == 0.0:  # the reward-optimal policy is feasible: the constraint does not bind
+        return as_probabilities(model, policy), 0.0
+    key, beta = constraint_keys(model)[0], float(betas(model)[0])
+    policy = np.asarray(policy, dtype=np.int64)
+    for _ in range(max_steps):
+        tie = tie_point(model, policy, lam)
+        if tie is None:
+            return None
+        (s, a), lam = divmod(tie[0], model.n_actions), tie[1]
+        switched = policy.copy()
+        switched[s] = a
+        if float(model.robust_return(switched, reward=key, tol=CERT_TOL)) >= beta:
+            policy = switched  # still feasible and better in r: walk on
+            continue
+        return mixed(model, policy, s, a, mixing_weight(model, policy, s, a, beta)), lam
+    return None
+
+
+def dual_bound(model, multipliers: np.ndarray, threads=None) -> float:
+    """Lagrangian dual function ``max_pi rho(r + mu . d) - mu . beta``: an upper bound on the
+    nominal CMDP's optimum for any ``mu >= 0`` (an exact solve of ``r + mu . d``)."""
+    v = model.solve(lam=lam_arg(model, multipliers), method="pi", tol=CERT_TOL,
+                    threads=threads).v  # fmt: skip
+    return float(model.p0 @ v - multipliers @ betas(model))
+
+
+def start_basis(n_cols: int, n_basic_cols: int, S: int, K: int) -> highspy.HighsBasis:
+    """The first ``n_basic_cols`` columns basic, the flow rows at their bound, and as many
+    constraint slacks basic as the basis still needs (all K when ``n_basic_cols = S``)."""
+    status = highspy.HighsBasisStatus
+    basis = highspy.HighsBasis()
+    basis.col_status = [status.kBasic] * n_basic_cols + [status.kLower] * (n_cols - n_basic_cols)
+    slack = S + K - n_basic_cols
+    basis.row_status = [status.kLower] * (S + K - slack) + [status.kBasic] * slack
+    basis.valid = True
+    return basis
+
+
 def solve_lp(model, threads=None) -> ConstrainedSolution:
+    """The nominal CMDP's optimum (Altman's LP), seeded by the multiplier search: with one
+    constraint by the parametric walk (:func:`parametric_optimum`, no factorisation, so any
+    size), else, or when the walk does not close, by HiGHS (:func:`highs_lp`). Either answer
+    carries its certificate of optimality, ``gap``: the dual bound at the returned multipliers
+    minus the value (0 up to the solves' accuracy at the optimum)."""
     if np.any(model.budget_array() != 0.0):
         raise ValueError(
             "method: 'lp' solves the nominal CMDP (budget 0); this model's budget is positive: "
@@ -223,27 +380,82 @@ def solve_lp(model, threads=None) -> ConstrainedSolution:
             "method: 'lp' solves the nominal CMDP; this model is robust (explicit bounds): "
             "use method='epigraph' or method='lagrangian'"
         )
+    cands = multiplier_search(model, threads)
+    if model.n_constraints == 1 and cands.best is not None:
+        found = parametric_optimum(model, cands)
+        if found is not None:
+            policy, lam = found
+            sol = with_gap(model, certify(model, policy, "lp", np.array([lam]), len(cands.seen),
+                                          threads), threads)  # fmt: skip
+            if sol.feasible and sol.gap <= GAP_RTOL * max(1.0, abs(sol.value)):
+                return sol
+    return with_gap(model, highs_lp(model, cands, threads), threads)
+
+
+def with_gap(model, sol: ConstrainedSolution, threads=None) -> ConstrainedSolution:
+    return replace(sol, gap=dual_bound(model, sol.multipliers, threads) - sol.value)
+
+
+def highs_lp(model, cands, threads=None) -> ConstrainedSolution:
+    """Altman's LP by HiGHS' simplex with column generation: the restricted LP over the pairs
+    of the multiplier search's policies, started from the best feasible one's basis (with its
+    tying pair, :func:`tie_point`, when one constraint binds), then every pair whose reduced
+    cost under the duals is negative is added, until none is: the full LP's optimality
+    conditions, checked on all S*A pairs. Cold, HiGHS does not finish at S A = 10^5
+    (benches/RESULTS.md); warm, it still factorises bases of ``I - gamma P_pi``, which fill in
+    on random kernels of that size."""
     S, A = model.n_states, model.n_actions
-    r = expected_rewards(model, "r").ravel()
-    D = np.stack([expected_rewards(model, key).ravel() for key in constraint_keys(model)])
-    beta = betas(model)
-    res = linprog(
-        -r, A_ub=sp.csr_array(-D), b_ub=-beta, A_eq=flow_matrix(model), b_eq=model.p0,
-        bounds=(0, None), method="highs",
-    )  # fmt: skip
-    if res.status == 2:
-        raise_infeasible(model, threads)
-    if res.status != 0:
-        raise RuntimeError(
-            f"solve_constrained: HiGHS did not solve the occupancy LP ({res.message}); on large "
-            "models (S * A of 10^5 and more) use method='lagrangian' or method='epigraph'"
-        )
-    x = np.maximum(res.x.reshape(S, A), 0.0)
+    cost, M, lower, upper = occupancy_lp(model)
+    h = QuietHighs()
+    h.setOptionValue("small_matrix_value", 1e-12)  # keep tiny transition probabilities
+    h.addRows(M.shape[0], lower, upper, 0, np.zeros(1, np.int32), np.zeros(0, np.int32),
+              np.zeros(0))  # fmt: skip
+    if cands.best is None:  # no feasible deterministic policy: the full LP, cold
+        cols = np.arange(S * A)
+        add_columns(h, cost, M, cols)
+    else:  # the best feasible policy's basis, with its tying pair when the constraint binds
+        _, policy, lam = cands.best
+        first = np.arange(S) * A + policy
+        tie = tie_point(model, policy, float(lam[0])) if lam.size == 1 and lam[0] > 0 else None
+        if tie is not None:
+            first = np.append(first, tie[0])
+        cols = seed_columns(cands, S, A, first)
+        add_columns(h, cost, M, cols)
+        h.setBasis(start_basis(cols.size, first.size, S, M.shape[0] - S))
+    in_lp = np.zeros(S * A, dtype=bool)
+    in_lp[cols] = True
+    iterations = 0
+    while True:
+        run_interruptible(h)
+        iterations += h.getInfo().simplex_iteration_count
+        status = h.getModelStatus()
+        if status == highspy.HighsModelStatus.kInfeasible and not in_lp.all():
+            entering = np.flatnonzero(~in_lp)  # the restricted LP is infeasible: all pairs
+        elif status == highspy.HighsModelStatus.kInfeasible:
+            raise_infeasible(model, threads)
+        elif status != highspy.HighsModelStatus.kOptimal:
+            raise RuntimeError(
+                f"solve_constrained: HiGHS did not solve the occupancy LP (model status "
+                f"{h.modelStatusToString(status)}); use method='lagrangian' or 'epigraph'"
+            )
+        else:
+            y = np.asarray(h.getSolution().row_dual)
+            reduced = cost - M.T @ y
+            entering = np.flatnonzero(~in_lp & (reduced < -DUAL_TOL))
+        if entering.size == 0:
+            break
+        add_columns(h, cost, M, entering)
+        cols = np.concatenate([cols, entering])
+        in_lp[entering] = True
+    solution = h.getSolution()
+    x = np.zeros(S * A)
+    x[cols] = np.maximum(np.asarray(solution.col_value), 0.0)
+    x = x.reshape(S, A)
     mass = x.sum(axis=1, keepdims=True)
     pi = np.where(mass > 0, x / np.where(mass > 0, mass, 1.0), 1.0 / A)
-    multipliers = -np.asarray(res.ineqlin.marginals, dtype=np.float64)
-    sol = certify(model, pi, "lp", np.maximum(multipliers, 0.0), res.nit, threads)
-    return sol
+    # the duals of the rows D x >= beta of the minimisation: the optimal multipliers
+    multipliers = np.maximum(np.asarray(solution.row_dual)[S:], 0.0)
+    return certify(model, pi, "lp", multipliers, iterations, threads)
 
 
 # -- method="lagrangian": multiplier search with exact robust solves ----------------------------
@@ -257,6 +469,7 @@ class _Candidates:
         self.model, self.threads = model, threads
         self.beta = betas(model)
         self.seen: dict[bytes, tuple] = {}
+        self.policies: list[np.ndarray] = []  # every distinct policy, in the order met
         self.best = None  # (value, policy, lam)
         self.least_violating = None  # (violation, constraints)
 
@@ -268,6 +481,7 @@ class _Candidates:
         if key not in self.seen:
             v_r, v_d = robust_values(m, sol.policy, CERT_TOL, self.threads)
             self.seen[key] = (float(m.p0 @ v_r), v_d @ m.p0)
+            self.policies.append(sol.policy)
         value, constraints = self.seen[key]
         if is_feasible(constraints, self.beta):
             if self.best is None or value > self.best[0]:
@@ -334,13 +548,18 @@ def _search_many(cands: _Candidates, scale: float, steps: int) -> None:
             lo = mid
 
 
-def solve_lagrangian(model, steps=60, threads=None) -> ConstrainedSolution:
+def multiplier_search(model, threads=None, steps=60) -> _Candidates:
     cands = _Candidates(model, threads)
     scale = _lam_scale(model)
     if model.n_constraints == 1:
         _search_one(cands, scale, steps)
     else:
         _search_many(cands, scale, steps)
+    return cands
+
+
+def solve_lagrangian(model, steps=60, threads=None) -> ConstrainedSolution:
+    cands = multiplier_search(model, threads, steps)
     if cands.best is None:
         raise_infeasible(model, threads, cands.least_violating[1], deterministic=True)
     _, policy, lam = cands.best

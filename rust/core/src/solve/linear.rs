@@ -26,6 +26,13 @@ use faer::Mat;
 use rayon::prelude::*;
 
 pub(crate) const DENSE_LU_MAX: usize = 2048;
+/// Systems up to this size are always factorised densely (a few milliseconds).
+const DENSE_LU_ALWAYS: usize = 512;
+/// Above [`DENSE_LU_ALWAYS`], a dense LU (`n^3 / 3` flops) is chosen only while it costs at most
+/// this many products with `K`: a slowly mixing system needs up to a few hundred
+/// preconditioned products, a fast one a few dozen, so on sparse rows GMRES is far cheaper
+/// (`random_cmdp(2000, 4, sparse=True)`: 270 ms a dense LU against about 1 ms of GMRES).
+const DENSE_LU_PRODUCTS: f64 = 200.0;
 const RESTART: usize = 30;
 /// Vector operations shorter than this stay on one thread (splitting costs more).
 const MIN_LEN: usize = 4096;
@@ -81,6 +88,13 @@ impl Default for LinearSolver {
 }
 
 impl LinearSolver {
+    fn prefers_dense(&self, k: &Csr) -> bool {
+        let n = k.n_rows;
+        let lu_flops = (n as f64).powi(3) / 3.0;
+        n <= self.dense_max.min(DENSE_LU_ALWAYS)
+            || (n <= self.dense_max && lu_flops <= DENSE_LU_PRODUCTS * k.data.len() as f64)
+    }
+
     /// Solves `(I - gamma K) x = b` from `x0` to sup-norm accuracy `tol`. The Gauss-Seidel
     /// order is that of `priority` descending (of `x0` when `None`).
     #[allow(clippy::too_many_arguments)]
@@ -94,7 +108,7 @@ impl LinearSolver {
         priority: Option<&[f64]>,
         exec: &Exec<'_>,
     ) -> Result<Vec<f64>> {
-        if k.n_rows <= self.dense_max {
+        if self.prefers_dense(k) {
             return Ok(dense_lu(k, gamma, b));
         }
         let atol = (1.0 - gamma) * tol;

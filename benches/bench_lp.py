@@ -3,7 +3,7 @@ call, since a cold LP at S A = 10^5 runs for a quarter of an hour:
 
     python benches/bench_lp.py random 25000          # random_cmdp(25000, 4, sparse=True)
     python benches/bench_lp.py random 25000 --constraints 2   # two constraints: HiGHS
-    python benches/bench_lp.py navigation 158        # navigation 158 x 158, beta active
+    python benches/bench_lp.py navigation 158        # navigation 158 x 158, beta binding
     python benches/bench_lp.py navigation 50 --cold highs-ipm   # scipy's HiGHS, cold start
 
 Without ``--cold`` it times ``model.solve_constrained("lp")`` (the multiplier search, then the
@@ -33,7 +33,7 @@ def model_of(kind: str, size: int, constraints: int = 1):
         return random_cmdp(size, 4, sparse=True, n_constraints=constraints,
                            tightness=0.5 if constraints == 1 else 0.3, seed=0)  # fmt: skip
     m = navigation(n=size, slip=0.1, hazard_fraction=0.2, gamma=0.95, seed=0)
-    return m.replace(beta=active_beta(m, 0.5))
+    return m.replace(beta=active_beta(m, 0.9))  # nearer the best d: binds despite ties
 
 
 def cold(m, method: str) -> None:

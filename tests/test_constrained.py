@@ -163,6 +163,7 @@ def test_lp_column_generation_adds_the_missing_pairs(case, monkeypatch):
 
     rounds = []
     add = constrained.add_columns
+    monkeypatch.setattr(constrained, "dantzig_wolfe", lambda model, cands, threads: None)
     monkeypatch.setattr(constrained, "seed_columns", lambda cands, S, A, first: first)
     monkeypatch.setattr(constrained, "add_columns",
                         lambda h, cost, M, cols: rounds.append(cols.size) or add(h, cost, M, cols))
@@ -175,10 +176,12 @@ def test_lp_column_generation_adds_the_missing_pairs(case, monkeypatch):
 
 @pytest.mark.parametrize("case", ["sparse K=1", "navigation, beta active"])
 def test_one_constraint_through_highs_reaches_the_full_lp(case, monkeypatch):
-    """The HiGHS route for K = 1 (taken when the parametric walk does not close), forced."""
+    """The HiGHS route for K = 1 (taken when neither the parametric walk nor the policy-space
+    column generation closes its gap), forced."""
     import rcmdp.constrained as constrained
 
-    monkeypatch.setattr(constrained, "parametric_optimum", lambda model, cands: None)
+    monkeypatch.setattr(constrained, "parametric_optimum", lambda model, cands, threads: None)
+    monkeypatch.setattr(constrained, "dantzig_wolfe", lambda model, cands, threads: None)
     model = LARGER_LPS[case]()
     sol = model.solve_constrained("lp")
     expected = occupancy_lp_value(_dense(model))
@@ -204,9 +207,36 @@ def test_parametric_walk_from_a_far_multiplier_reaches_the_lp(seed):
     v = np.linalg.solve(np.eye(40) - model.gamma * P_pi, (policy * np.asarray(model.r)).sum(1))
     assert model.p0 @ v == pytest.approx(expected, abs=1e-8)
     assert ((policy > 0).sum(axis=1) > 1).sum() == 1
-    assert lam == pytest.approx(mu, rel=1e-6)
+    assert lam[0] == pytest.approx(mu, rel=1e-6)
     start_value = model.robust_return(start, reward="r")
     assert start_value < expected - 1e-3 * abs(expected)  # the walk had a way to go
+
+
+@pytest.mark.parametrize("case", ["sparse K=1", "sparse K=2", "dense K=3"])
+def test_dantzig_wolfe_mixes_at_most_k_plus_one_policies_at_the_lp_optimum(case, monkeypatch):
+    """Policy-space column generation alone (the route for K >= 2): its mixture's stationary
+    policy must reach the full LP's optimum, from at most K + 1 deterministic policies, with
+    multipliers that close the duality gap (numpy value iteration of ``r + mu . d``)."""
+    import rcmdp.constrained as constrained
+
+    weights = []
+    mixture = constrained.occupancy_mixture
+    monkeypatch.setattr(constrained, "occupancy_mixture", lambda model, policies, alpha: (
+        weights.append(np.asarray(alpha)) or mixture(model, policies, alpha)))  # fmt: skip
+    model = LARGER_LPS[case]()
+    policy, mu = constrained.dantzig_wolfe(model, constrained.multiplier_search(model))
+    dense = _dense(model)
+    P_pi = np.einsum("sa,sat->st", policy, dense.P)
+    S = model.n_states
+    v = np.linalg.solve(np.eye(S) - model.gamma * P_pi, (policy * np.asarray(model.r)).sum(1))
+    expected = occupancy_lp_value(dense)
+    assert model.p0 @ v == pytest.approx(expected, abs=1e-7 * max(1.0, abs(expected)))
+    K = model.n_constraints
+    assert 2 <= np.count_nonzero(weights[0] > 1e-12) <= K + 1  # a vertex of the master LP
+    vd, _ = numpy_nominal_vi(dense.P, np.asarray(model.r) + np.tensordot(mu, _stack_d(model), 1),
+                             model.gamma)  # fmt: skip
+    dual = model.p0 @ vd - mu @ np.atleast_1d(model.beta)
+    assert dual == pytest.approx(expected, abs=1e-6 * max(1.0, abs(expected)))
 
 
 def test_lp_without_a_feasible_deterministic_policy_solves_the_full_lp():

@@ -3,10 +3,12 @@
 :meth:`rcmdp.RCMDP.solve_constrained`.
 
 * ``method="lp"``: the nominal CMDP (budget 0), the optimum of Altman's occupancy LP (Altman
-  1999). Seeded by the multiplier search: one constraint by a parametric walk on the multiplier
-  (exact, no factorisation, any size), several by HiGHS' simplex with column generation from
-  the search's basis (sparse matrices). The optimal policy randomises in at most K states; the
-  multipliers are the LP duals, and the duality gap at them certifies optimality.
+  1999), seeded by the multiplier search and found without factorising ``I - gamma P``: one
+  constraint by a parametric walk on the multiplier (the policy randomises in one state),
+  several by column generation in policy space (Dantzig-Wolfe: a mixture of at most K + 1
+  deterministic policies). HiGHS' simplex on the LP itself (sparse matrices, column
+  generation over pairs) is the fallback. The multipliers are the LP duals; the duality gap
+  at them, ``gap``, certifies optimality.
 * ``method="lagrangian"``: a search over the multiplier(s) with exact robust solves of
   ``r + lam . d``; every candidate's deterministic policy is evaluated exactly, ``r`` and each
   ``d_k`` on its own worst case; the best robustly feasible one is returned. Robust CMDPs lack
@@ -29,6 +31,7 @@ from dataclasses import dataclass, replace
 import highspy
 import numpy as np
 import scipy.sparse as sp
+from scipy.optimize import linprog
 
 METHODS = ("lp", "lagrangian", "epigraph")
 #: Accuracy of every robust evaluation behind a certificate.
@@ -316,18 +319,18 @@ def mixing_weight(model, policy, s: int, a: int, beta: float) -> float:
     return float(np.clip((beta - d0) / (b - beta * c), 0.0, 1.0))
 
 
-def parametric_optimum(model, cands, max_steps: int = 64):
+def parametric_optimum(model, cands, threads=None, max_steps: int = 64):
     """K = 1, without an LP factorisation: the optimum of Altman's LP mixes, in one state, two
     deterministic policies that are both optimal for ``r + lam* d`` (Altman 1999; Beutler &
     Ross 1985). From the search's best feasible policy (optimal for ``r + lam d``) the walk
     lowers the multiplier to each tie point, switching the tying pair while the switched
     policy stays feasible; at the first switch that breaks the constraint, the two policies
-    are mixed in that state to meet it exactly. Returns ``(policy (S, A), lam)``, or None when
-    the walk does not close in ``max_steps``."""
+    are mixed in that state to meet it exactly. Returns ``(policy (S, A), [lam])``, or None
+    when the walk does not close in ``max_steps``."""
     _, policy, lam = cands.best
     lam = float(lam[0])
     if lam == 0.0:  # the reward-optimal policy is feasible: the constraint does not bind
-        return as_probabilities(model, policy), 0.0
+        return as_probabilities(model, policy), np.zeros(1)
     key, beta = constraint_keys(model)[0], float(betas(model)[0])
     policy = np.asarray(policy, dtype=np.int64)
     for _ in range(max_steps):
@@ -340,7 +343,7 @@ def parametric_optimum(model, cands, max_steps: int = 64):
         if float(model.robust_return(switched, reward=key, tol=CERT_TOL)) >= beta:
             policy = switched  # still feasible and better in r: walk on
             continue
-        return mixed(model, policy, s, a, mixing_weight(model, policy, s, a, beta)), lam
+        return mixed(model, policy, s, a, mixing_weight(model, policy, s, a, beta)), np.array([lam])
     return None
 
 
@@ -366,10 +369,11 @@ def start_basis(n_cols: int, n_basic_cols: int, S: int, K: int) -> highspy.Highs
 
 def solve_lp(model, threads=None) -> ConstrainedSolution:
     """The nominal CMDP's optimum (Altman's LP), seeded by the multiplier search: with one
-    constraint by the parametric walk (:func:`parametric_optimum`, no factorisation, so any
-    size), else, or when the walk does not close, by HiGHS (:func:`highs_lp`). Either answer
-    carries its certificate of optimality, ``gap``: the dual bound at the returned multipliers
-    minus the value (0 up to the solves' accuracy at the optimum)."""
+    constraint by the parametric walk (:func:`parametric_optimum`), else, or when the walk does
+    not close, by policy-space column generation (:func:`dantzig_wolfe`); neither factorises,
+    so any size the solves handle. HiGHS on the LP itself (:func:`highs_lp`) is the fallback.
+    Every answer carries its certificate of optimality, ``gap``: the dual bound at the
+    returned multipliers minus the value (0 up to the solves' accuracy at the optimum)."""
     if np.any(model.budget_array() != 0.0):
         raise ValueError(
             "method: 'lp' solves the nominal CMDP (budget 0); this model's budget is positive: "
@@ -381,15 +385,62 @@ def solve_lp(model, threads=None) -> ConstrainedSolution:
             "use method='epigraph' or method='lagrangian'"
         )
     cands = multiplier_search(model, threads)
-    if model.n_constraints == 1 and cands.best is not None:
-        found = parametric_optimum(model, cands)
+    routes = [dantzig_wolfe] if model.n_constraints > 1 else [parametric_optimum, dantzig_wolfe]
+    for route in routes if cands.best is not None else []:
+        found = route(model, cands, threads=threads)
         if found is not None:
-            policy, lam = found
-            sol = with_gap(model, certify(model, policy, "lp", np.array([lam]), len(cands.seen),
+            policy, multipliers = found
+            sol = with_gap(model, certify(model, policy, "lp", multipliers, len(cands.seen),
                                           threads), threads)  # fmt: skip
             if sol.feasible and sol.gap <= GAP_RTOL * max(1.0, abs(sol.value)):
                 return sol
     return with_gap(model, highs_lp(model, cands, threads), threads)
+
+
+def dantzig_wolfe(model, cands, threads=None, max_rounds: int = 200):
+    """Altman's LP by column generation in policy space (Dantzig-Wolfe): the master LP mixes
+    deterministic policies, ``max sum_j alpha_j R_j`` s.t. ``sum_j alpha_j D_j >= beta``,
+    ``sum_j alpha_j = 1`` (a mixture's occupancy is the mixture of theirs), over the policies
+    the multiplier search met; its duals ``mu`` price a new policy, the exact solve of
+    ``r + mu . d``, whose dual bound ``max_pi rho(r + mu . d) - mu . beta`` closes the gap or
+    whose policy joins the master. No factorisation of ``I - gamma P``: any K, any size the
+    solves handle. The optimum mixes at most K + 1 policies; their occupancies (the core's,
+    :meth:`RCMDP.policy_gradient`) give the stationary policy. Returns ``(policy (S, A),
+    mu)``, or None when the master has no feasible mixture or the gap stays open."""
+    beta = betas(model)
+    policies = list(cands.policies)
+    returns = [cands.seen[pi.tobytes()] for pi in policies]
+    for _ in range(max_rounds):
+        R = np.array([value for value, _ in returns])
+        D = np.array([constraints for _, constraints in returns])
+        res = linprog(-R, A_ub=-D.T, b_ub=-beta, A_eq=np.ones((1, R.size)), b_eq=[1.0],
+                      bounds=(0, None), method="highs")  # fmt: skip
+        if res.status != 0:
+            return None
+        mu = np.maximum(-np.asarray(res.ineqlin.marginals), 0.0)
+        sol = model.solve(lam=lam_arg(model, mu), method="pi", tol=CERT_TOL, threads=threads)
+        bound = float(model.p0 @ sol.v - mu @ beta)
+        if bound + res.fun <= GAP_RTOL * max(1.0, abs(res.fun)):
+            return occupancy_mixture(model, policies, res.x), mu
+        if any(np.array_equal(pi, sol.policy) for pi in policies):
+            return None  # priced a policy already in the master: rounding keeps the gap open
+        v_r, v_d = robust_values(model, sol.policy, CERT_TOL, threads)
+        policies.append(sol.policy)
+        returns.append((float(model.p0 @ v_r), v_d @ model.p0))
+    return None
+
+
+def occupancy_mixture(model, policies, alpha) -> np.ndarray:
+    """The stationary policy whose occupancy is ``sum_j alpha_j x_j`` (Altman 1999)."""
+    S, A = model.n_states, model.n_actions
+    x = np.zeros((S, A))
+    for pi, weight in zip(policies, alpha):
+        if weight > 0:
+            occupancy = model.policy_gradient(as_probabilities(model, pi), reward="r",
+                                              nature="nominal", tol=CERT_TOL).occupancy  # fmt: skip
+            x[np.arange(S), pi] += weight * occupancy
+    mass = x.sum(axis=1, keepdims=True)
+    return np.where(mass > 0, x / np.where(mass > 0, mass, 1.0), as_probabilities(model, policies[0]))
 
 
 def with_gap(model, sol: ConstrainedSolution, threads=None) -> ConstrainedSolution:

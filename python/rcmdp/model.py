@@ -658,8 +658,10 @@ class RCMDP:
         """The robust constrained problem ``max rho_hat(pi, r)`` s.t. ``rho_hat(pi, d_k) >=
         beta_k``, every function on its own worst case: a :class:`rcmdp.ConstrainedSolution`.
 
-        ``method="lp"``: the nominal CMDP (budget 0 only) by Altman's occupancy LP (HiGHS,
-        sparse), exact, with the LP duals as multipliers. ``"lagrangian"``: a search over the
+        ``method="lp"``: the nominal CMDP (budget 0 only), the optimum of Altman's occupancy LP
+        (a parametric walk on the multiplier for one constraint, policy-space column
+        generation for several, HiGHS as the fallback), with the LP duals as multipliers and
+        the duality gap ``gap`` as the certificate of optimality. ``"lagrangian"``: a search over the
         multiplier(s) with exact robust solves of ``r + lam . d``; the best robustly feasible
         deterministic policy found. ``"epigraph"`` (default): EpiRC-PGS with exact gradients,
         warm-started from the multiplier search, to the relative level tolerance ``tol``

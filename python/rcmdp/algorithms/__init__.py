@@ -110,7 +110,7 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
         target = shape(model, V, form=form)
     hp = dict(hyperparameters)
     hp.setdefault("label", algorithm)
-    if shaping is not None and algorithm != "lrcpg":
+    if shaping is not None:
         hp.setdefault("report_on", model)
     kw = dict(iterations=iterations, seed=seed, **hp)
     if algorithm == "pg":

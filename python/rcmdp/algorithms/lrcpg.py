@@ -43,7 +43,11 @@ def lrcpg(
     V = goal_lyapunov(model, goal) if lyapunov is None else lyapunov
     stable = stability_constraint(model, V, beta)
     hyperparameters.setdefault("label", "lrcpg")
-    if model.d is not None:  # report the model's own constraint, not the virtual one
+    report = hyperparameters.get("report_on")
+    if isinstance(report, RCMDP) and report.d is None and report.n_states == model.n_states:
+        # (shaped training) the given model's r, and the stability cost of V on it
+        hyperparameters["report_on"] = stability_constraint(report, V, beta)
+    elif model.d is not None:  # report the model's own constraint, not the virtual one
         hyperparameters.setdefault("report_on", model)
     result = rcpg(stable, iterations=iterations, seed=seed, **hyperparameters)
     result.hyperparameters.update(lyapunov=stable.shaping_d[0], beta=beta)

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import rcmdp
-from rcmdp.domains import navigation
+from rcmdp.domains import navigation, random_cmdp
+from rcmdp.policy import softmax
 
 FLOAT_MAX = np.finfo(np.float64).max
 
@@ -106,3 +107,175 @@ def test_shaped_training_reports_returns_of_the_original_model(algorithm, with_d
         for key in ("r", "d"):
             assert last.history[f"robust_{key}"][-1] == pytest.approx(
                 report.robust_return(last.policy, reward=key), abs=1e-6)
+
+
+# -- _common: options every algorithm shares ---------------------------------------------------
+
+
+def _cmdp(K=1, budget=0.1):
+    return random_cmdp(4, 3, n_constraints=K, budget=budget, seed=3)
+
+
+@pytest.mark.parametrize("algorithm", ["rcpg", "rcac"])
+def test_theta0_and_lam0_vector_are_used(algorithm):
+    """A valid ``theta0`` is the start (a zero step keeps it); a (K,) ``lam0`` is one multiplier
+    per constraint, and its wrong length is refused by name."""
+    model = _cmdp(K=2)
+    theta0 = np.arange(12.0).reshape(4, 3) / 10.0
+    res = rcmdp.train(model, algorithm, iterations=1, seed=0, progress=False, theta0=theta0,
+                      zeta_theta=0.0, zeta_lam=0.0, lam0=[0.5, 2.0])  # fmt: skip
+    np.testing.assert_allclose(res.theta, theta0)
+    np.testing.assert_allclose(res.policy, softmax(theta0))
+    np.testing.assert_allclose(res.lam, [0.5, 2.0])
+    with pytest.raises(ValueError, match="^lam0: expected one multiplier per constraint"):
+        rcmdp.train(model, algorithm, iterations=1, seed=0, lam0=[0.5, 2.0, 1.0])
+    with pytest.raises(ValueError, match="^theta0: expected finite values of shape"):
+        rcmdp.train(model, algorithm, iterations=1, seed=0, theta0=theta0[:3])
+
+
+@pytest.mark.parametrize("bad", [np.zeros(5, bool), np.zeros((4, 1), bool), np.zeros(4, int)])
+def test_terminal_mask_is_a_boolean_of_shape_S(bad):
+    model = _cmdp()
+    good = np.array([False, False, False, True])
+    res = rcmdp.train(model, "rcpg", iterations=2, seed=0, progress=False, gradient="mc",
+                      terminal=good)  # fmt: skip
+    assert np.all(np.isfinite(res.policy))
+    with pytest.raises(ValueError, match="^terminal: expected a boolean mask of shape"):
+        rcmdp.train(model, "rcpg", iterations=2, seed=0, gradient="mc", terminal=bad)
+
+
+def test_satisfied_compares_the_robust_constraint_with_beta_minus_tol():
+    model = _cmdp()
+    res = rcmdp.train(model, "rcpg", iterations=3, seed=0, progress=False)
+    g = model.robust_return(res.policy, reward="d")  # the core's exact robust value
+    assert res.satisfied(model.replace(beta=g - 0.1))
+    assert not res.satisfied(model.replace(beta=g + 0.1))
+    assert res.satisfied(model.replace(beta=g + 0.1), tol=0.2)
+    assert not res.satisfied(model.replace(beta=g + 0.1), tol=0.05)
+
+
+# -- rcpg: one exact step against finite differences --------------------------------------------
+
+
+def _fixed_kernel_parts(model, kernel, pi, reward):
+    """Value, occupancy and gradient (central finite differences in theta) of ``reward`` on a
+    fixed kernel, by numpy linear solves (independent of the core's evaluation)."""
+    S, A = pi.shape
+    gamma, p0 = model.gamma, model.p0
+    x_reward = np.asarray(model.r if reward == "r" else model.d, dtype=float)
+
+    def value(p):
+        P_pi = np.einsum("sa,sat->st", p, kernel)
+        return p0 @ np.linalg.solve(np.eye(S) - gamma * P_pi, np.sum(p * x_reward, axis=1))
+
+    theta, h = np.log(pi), 1e-5
+    grad = np.zeros((S, A))
+    for s in range(S):
+        for a in range(A):
+            e = np.zeros((S, A))
+            e[s, a] = h
+            grad[s, a] = (value(softmax(theta + e)) - value(softmax(theta - e))) / (2 * h)
+    P_pi = np.einsum("sa,sat->st", pi, kernel)
+    occupancy = np.linalg.solve((np.eye(S) - gamma * P_pi).T, p0)
+    return value(pi), occupancy, grad
+
+
+def _kernel(model, pi, reward, lam):
+    """Nature's kernel for the value of ``reward`` ("lagrangian": r + lam d) under ``pi``."""
+    if reward == "nominal":
+        return np.asarray(model.P)
+    v = model.evaluate(pi, lam=lam, reward=reward, tol=1e-12)
+    return np.asarray(model.worst_case(v, lam=lam, reward=reward))
+
+
+@pytest.mark.parametrize("normalize", [False, True])
+@pytest.mark.parametrize("direction", ["vanilla", "natural"])
+@pytest.mark.parametrize("worst_case,lam_kp", [("separate", 0.5), ("lagrangian", 0.0),
+                                               ("r", 0.5), ("nominal", 0.5)])  # fmt: skip
+def test_rcpg_exact_step_follows_the_documented_update(worst_case, lam_kp, direction, normalize):
+    """One iteration from the uniform policy: ``theta = zeta_theta (grad r + lam' grad d) /
+    divisor`` (vanilla; natural: each state's row divided by the mixed occupancy and by
+    ``1 - gamma``) with the damped ``lam' = clip(lam + kp f (beta - g_d))``, and ``lam <-
+    clip(lam - zeta_lam f (g_d - beta))``; ``f`` and ``divisor`` are 1 raw and the reward units
+    of :class:`Units` normalised. Gradients, values and occupancies on each part's kernel are
+    finite differences and numpy solves."""
+    model = _cmdp()
+    S, A, gamma, beta = 4, 3, model.gamma, float(model.beta)
+    lam0, zeta_theta, zeta_lam, lam_max = 1.0, 0.7, 0.3, 50.0
+    res = rcmdp.algorithms.rcpg(model, iterations=1, seed=0, gradient="exact",
+                                direction=direction, worst_case=worst_case, lam_kp=lam_kp,
+                                normalize=normalize, zeta_theta=zeta_theta, zeta_lam=zeta_lam,
+                                lam0=lam0, lam_max=lam_max, select="last",
+                                progress=False)  # fmt: skip
+    pi = np.full((S, A), 1.0 / A)
+    kernels = {"separate": ("r", "d"), "lagrangian": ("lagrangian",) * 2, "r": ("r", "r"),
+               "nominal": ("nominal",) * 2}[worst_case]  # fmt: skip
+    (_, x_r, g_r), (g_d, x_d, grad_d) = (
+        _fixed_kernel_parts(model, _kernel(model, pi, nature, lam0), pi, reward)
+        for nature, reward in zip(kernels, ("r", "d")))  # fmt: skip
+    r_max, d_max = np.abs(model.r).max(), np.abs(model.d).max()
+    f = r_max / (d_max * d_max / (1.0 - gamma)) if normalize else 1.0
+    lam_theta = float(np.clip(lam0 + lam_kp * f * (beta - g_d), 0.0, lam_max))
+    assert 0.0 < lam_theta < lam_max  # the clip is not what decides
+    step = g_r + lam_theta * grad_d
+    if direction == "natural":
+        mix = (x_r + lam_theta * x_d) / (1.0 + lam_theta)
+        step = step / mix[:, None] / (1.0 - gamma)
+    divisor = r_max + lam_theta * d_max if normalize else 1.0
+    np.testing.assert_allclose(res.theta, zeta_theta * step / divisor, rtol=1e-5, atol=1e-9)
+    lam1 = np.clip(lam0 - zeta_lam * f * (g_d - beta), 0.0, lam_max)
+    assert res.lam == pytest.approx(lam1, rel=1e-7)
+
+
+# -- _common: the default horizon, the history, the best iterate ----------------------------------
+
+
+@pytest.mark.parametrize("gamma", [0.0, 0.3, 0.9, 0.99, 0.9999])
+def test_default_horizon_is_where_the_discount_falls_below_1e_3(gamma):
+    """Monte-Carlo episodes last until ``gamma^T < 1e-3`` (the shortest such T), at most 10^4
+    steps, one step at gamma = 0."""
+    model = _cmdp().replace(gamma=gamma)
+    res = rcmdp.algorithms.rcpg(model, iterations=1, seed=0, gradient="mc", episodes=2,
+                                progress=False)  # fmt: skip
+    T = res.hyperparameters["horizon"]
+    if gamma == 0.0:
+        assert T == 1
+    elif T < 10_000:
+        assert gamma**T < 1e-3 <= gamma ** (T - 1)
+    else:
+        assert T == 10_000 and gamma**T > 1e-3
+
+
+@pytest.mark.parametrize("algorithm", ["rcpg", "rcac"])
+def test_history_records_every_kth_iteration_and_the_last(algorithm):
+    model = _cmdp()
+    res = rcmdp.train(model, algorithm, iterations=10, seed=0, progress=False, record_every=4)
+    np.testing.assert_array_equal(res.history["iteration"], [0, 4, 8, 9])
+    assert np.all(np.diff(res.history["time"]) >= 0) and np.all(res.history["time"] >= 0)
+    assert np.all(res.history["record_time"] >= 0)
+    # a record of one iteration every 2**63 - 1 (the largest count) keeps the first and last
+    res = rcmdp.train(model, algorithm, iterations=3, seed=0, progress=False,
+                      record_every=2**63 - 1)  # fmt: skip
+    np.testing.assert_array_equal(res.history["iteration"], [0, 2])
+    with pytest.raises(ValueError, match=r"^record_every: expected an integer in \[1, 2\*\*63\)"):
+        rcmdp.train(model, algorithm, iterations=3, seed=0, record_every=2**63)
+
+
+@pytest.mark.parametrize("algorithm", ["rcpg", "rcac"])
+def test_best_iterate_is_the_best_feasible_record(algorithm):
+    """``select="best"`` returns the recorded iterate with the largest robust return of r among
+    those meeting the robust constraint (the returned policy re-evaluated by the core); "last"
+    returns the last iterate."""
+    model = _cmdp()
+    kw = dict(iterations=40, seed=0, progress=False, zeta_theta=3.0, lam_kp=0.0)
+    best = rcmdp.train(model, algorithm, **kw)
+    h = best.history
+    feasible = h["robust_d"] >= model.beta
+    assert feasible.any() and not feasible.all()  # the rule has something to choose
+    value = model.robust_return(best.policy, reward="r", tol=1e-10)
+    assert value == pytest.approx(h["robust_r"][feasible].max(), abs=1e-7)
+    k = best.hyperparameters["selected_iteration"]
+    assert feasible[k] and h["robust_r"][k] == h["robust_r"][feasible].max()
+    last = rcmdp.train(model, algorithm, select="last", **kw)
+    assert model.robust_return(last.policy, reward="r", tol=1e-10) == pytest.approx(
+        last.history["robust_r"][-1], abs=1e-7)

@@ -279,3 +279,33 @@ def test_best_iterate_is_the_best_feasible_record(algorithm):
     last = rcmdp.train(model, algorithm, select="last", **kw)
     assert model.robust_return(last.policy, reward="r", tol=1e-10) == pytest.approx(
         last.history["robust_r"][-1], abs=1e-7)
+
+
+# -- normalised steps: invariant under the reward units ---------------------------------------------
+
+
+def _scaled(model, a, b):
+    """r in units a times larger, d (and beta) b times larger."""
+    return model.replace(r=a * np.asarray(model.r), d=b * np.asarray(model.d), beta=b * model.beta)
+
+
+@pytest.mark.parametrize("shaped", [False, True])
+@pytest.mark.parametrize("algorithm,options", [("rcpg", {"direction": "vanilla"}), ("rcac", {}),
+                                               ("rcpg", {"gradient": "mc", "episodes": 8}),
+                                               ("rcac", {"critic": "td"})])  # fmt: skip
+def test_normalised_training_does_not_depend_on_the_reward_units(algorithm, options, shaped):
+    """``normalize=True`` (default) measures the steps in reward units: r times a, d and beta
+    times b (and the shaping potential times a) give the same policies, lam times a / b, and
+    returns times a and b. (Not rcpg's default natural direction: its occupancy mix weighs
+    the parts by ``1 : lam``, and lam carries the units of r per d.)"""
+    model, a, b = _cmdp(), 8.0, 0.25
+    V = np.linspace(0.0, 3.0, model.n_states)
+    kw = dict(iterations=15, seed=1, progress=False, **options)
+    one = rcmdp.train(model, algorithm, shaping=V if shaped else None, **kw)
+    other = rcmdp.train(_scaled(model, a, b), algorithm, shaping=a * V if shaped else None, **kw)
+    np.testing.assert_allclose(other.policy, one.policy, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(other.lam, one.lam * a / b, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(other.hyperparameters["lam_max"],
+                               one.hyperparameters["lam_max"] * a / b, rtol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(other.history["robust_r"], a * one.history["robust_r"], rtol=1e-6)
+    np.testing.assert_allclose(other.history["robust_d"], b * one.history["robust_d"], rtol=1e-6)

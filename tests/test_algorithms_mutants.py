@@ -6,6 +6,8 @@ default hyperparameter value: defaults may be re-tuned; these contracts must hol
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -249,10 +251,14 @@ def test_default_horizon_is_where_the_discount_falls_below_1e_3(gamma):
 @pytest.mark.parametrize("algorithm", ["rcpg", "rcac"])
 def test_history_records_every_kth_iteration_and_the_last(algorithm):
     model = _cmdp()
+    start = time.perf_counter()
     res = rcmdp.train(model, algorithm, iterations=10, seed=0, progress=False, record_every=4)
+    wall = time.perf_counter() - start
     np.testing.assert_array_equal(res.history["iteration"], [0, 4, 8, 9])
-    assert np.all(np.diff(res.history["time"]) >= 0) and np.all(res.history["time"] >= 0)
-    assert np.all(res.history["record_time"] >= 0)
+    # cumulative step time and per-record times: within the call's wall time, and disjoint
+    h = res.history
+    assert np.all(np.diff(h["time"]) >= 0) and np.all(h["time"] >= 0)
+    assert np.all(h["record_time"] >= 0) and h["time"][-1] + h["record_time"].sum() <= wall
     # a record of one iteration every 2**63 - 1 (the largest count) keeps the first and last
     res = rcmdp.train(model, algorithm, iterations=3, seed=0, progress=False,
                       record_every=2**63 - 1)  # fmt: skip
@@ -309,3 +315,12 @@ def test_normalised_training_does_not_depend_on_the_reward_units(algorithm, opti
                                one.hyperparameters["lam_max"] * a / b, rtol=1e-12)  # fmt: skip
     np.testing.assert_allclose(other.history["robust_r"], a * one.history["robust_r"], rtol=1e-6)
     np.testing.assert_allclose(other.history["robust_d"], b * one.history["robust_d"], rtol=1e-6)
+
+
+@pytest.mark.parametrize("states", [3, 5])
+def test_report_on_a_model_of_another_size_is_refused_by_name(states):
+    model = _cmdp()
+    other = random_cmdp(states, 3, n_constraints=1, seed=4)
+    for algorithm in ("rcpg", "rcac", "epirc"):
+        with pytest.raises(ValueError, match="^report_on: expected a model with S=4, A=3"):
+            rcmdp.train(model, algorithm, iterations=1, seed=0, report_on=other)

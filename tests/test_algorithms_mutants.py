@@ -324,3 +324,49 @@ def test_report_on_a_model_of_another_size_is_refused_by_name(states):
     for algorithm in ("rcpg", "rcac", "epirc"):
         with pytest.raises(ValueError, match="^report_on: expected a model with S=4, A=3"):
             rcmdp.train(model, algorithm, iterations=1, seed=0, report_on=other)
+
+
+@pytest.mark.parametrize("algorithm", ["rcpg", "rcac"])
+def test_raw_and_normalised_multiplier_caps_agree_in_unit_rewards(algorithm):
+    """``normalize=False`` is the step in units of 1: on a model with ``max|r| = max|d| = 1``
+    the default cap of lam is the same either way; zero ``lam_kp`` and ``lam_max`` are valid."""
+    model = _cmdp()
+    unit = model.replace(r=np.asarray(model.r) / np.abs(model.r).max(),
+                         d=np.asarray(model.d) / np.abs(model.d).max(),
+                         beta=model.beta / np.abs(model.d).max())  # fmt: skip
+    caps = [rcmdp.train(unit, algorithm, iterations=1, seed=0, progress=False,
+                        normalize=flag).hyperparameters["lam_max"] for flag in (True, False)]
+    assert caps[0] == pytest.approx(caps[1], rel=1e-12)
+    res = rcmdp.train(unit, algorithm, iterations=3, seed=0, progress=False, lam_kp=0.0,
+                      lam_max=0.0, lam0=0.0)  # fmt: skip
+    assert res.lam == 0.0
+
+
+def test_td_walkers_restart_from_p0_after_the_horizon():
+    """Algorithm 2's walkers restart from ``p0`` after ``horizon`` steps: with one step and
+    ``p0`` on state 0 every walker updates the critics at state 0 only."""
+    model = _cmdp().replace(p0=np.array([1.0, 0.0, 0.0, 0.0]))
+    res = rcmdp.train(model, "rcac", iterations=20, seed=0, progress=False, critic="td",
+                      horizon=1)  # fmt: skip
+    for critic in (res.hyperparameters["critic"], res.hyperparameters["constraint_critic"]):
+        assert critic[0] != 0.0 and np.all(critic[1:] == 0.0)
+    longer = rcmdp.train(model, "rcac", iterations=20, seed=0, progress=False, critic="td",
+                         horizon=2)  # fmt: skip
+    assert np.any(longer.hyperparameters["critic"][1:] != 0.0)
+
+
+@pytest.mark.parametrize("critic", ["td", "exact"])
+def test_walkers_entering_a_terminal_state_restart(critic):
+    """A walker that enters a ``terminal`` state restarts from ``p0`` (which avoids it), so no
+    walker ever stands there: the TD critics never update it; the exact critic's actor step
+    never moves its row of theta."""
+    model = _cmdp().replace(p0=np.array([0.5, 0.5, 0.0, 0.0]))
+    terminal = np.array([False, False, False, True])
+    kw = dict(iterations=30, seed=0, progress=False, critic=critic, select="last")
+    ended = rcmdp.train(model, "rcac", terminal=terminal, **kw)
+    free = rcmdp.train(model, "rcac", **kw)
+    if critic == "td":
+        assert ended.hyperparameters["critic"][3] == 0.0
+        assert free.hyperparameters["critic"][3] != 0.0
+    else:
+        assert np.all(ended.theta[3] == 0.0) and np.any(free.theta[3] != 0.0)

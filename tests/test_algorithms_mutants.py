@@ -370,3 +370,17 @@ def test_walkers_entering_a_terminal_state_restart(critic):
         assert free.hyperparameters["critic"][3] != 0.0
     else:
         assert np.all(ended.theta[3] == 0.0) and np.any(free.theta[3] != 0.0)
+
+
+@pytest.mark.parametrize("K", [1, 2])
+def test_walkers_beyond_memory_are_refused_before_allocating(monkeypatch, K):
+    """Every walker (one group per part: r and each d_k) holds a row of S cumulative
+    probabilities: on a machine that reports M bytes, the largest accepted count is
+    M / (8 (1 + K) S) (the memory is faked small, so nothing large is allocated)."""
+    model = _cmdp(K=K)
+    per_walker = 8 * (1 + K) * model.n_states
+    monkeypatch.setattr(rcmdp._validate, "memory_bytes", lambda: 1000 * per_walker)
+    res = rcmdp.train(model, "rcac", iterations=1, seed=0, progress=False, walkers=1000)
+    assert res.hyperparameters["walkers"] == 1000
+    with pytest.raises(ValueError, match="^walkers: 1001 needs an array of"):
+        rcmdp.train(model, "rcac", iterations=1, seed=0, progress=False, walkers=1001)

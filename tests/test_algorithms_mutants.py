@@ -384,3 +384,52 @@ def test_walkers_beyond_memory_are_refused_before_allocating(monkeypatch, K):
     assert res.hyperparameters["walkers"] == 1000
     with pytest.raises(ValueError, match="^walkers: 1001 needs an array of"):
         rcmdp.train(model, "rcac", iterations=1, seed=0, progress=False, walkers=1001)
+
+
+def test_categorical_draw_stays_in_range_when_a_row_sums_below_u():
+    """A row of probabilities may sum to a little under 1 by rounding; a uniform draw above
+    that sum still picks the last category (not one past it)."""
+    from rcmdp.algorithms.rcac import _draw
+
+    class Top:  # a generator whose every draw is the largest float below 1
+        def random(self, n):
+            return np.full(n, np.nextafter(1.0, 0.0))
+
+    probs = np.array([[0.25, 0.25, 0.25, 0.25 - 3e-16], [0.5, 0.5 - 3e-16, 0.0, 0.0]])
+    np.testing.assert_array_equal(_draw(Top(), probs), [3, 3])
+
+
+def test_td_critic_refuses_several_constraints_by_name():
+    with pytest.raises(ValueError, match="^critic: the TD critic handles one constraint"):
+        rcmdp.train(_cmdp(K=2), "rcac", iterations=1, seed=0, critic="td")
+
+
+@pytest.mark.parametrize("normalize", [False, True])
+def test_td_first_step_follows_algorithm_2(normalize):
+    """One TD step from critics at 0 with every walker in state 0 (``p0``) and per-pair rewards:
+    ``delta = r + lam d``, the critics move by ``zeta_w`` times the walkers' mean TD errors
+    (``w(0) - lam u(0) = zeta_w mean r``), the actor by ``zeta_theta / (walkers divisor)``
+    times the score sum (its expectation ``pi (R - pi . R)``, within 5 standard errors), and
+    ``lam <- clip(lam - zeta_lam f (p0 . u - beta), 0, lam_max)`` (``f``, ``divisor`` the
+    reward units of :class:`Units`, 1 raw)."""
+    model = _cmdp().replace(p0=np.array([1.0, 0.0, 0.0, 0.0]))
+    r, d, gamma, beta = np.asarray(model.r), np.asarray(model.d), model.gamma, model.beta
+    walkers, lam0, zw, zt, zl, lam_max = 40_000, 2.0, 0.5, 0.3, 0.2, 50.0
+    res = rcmdp.train(model, "rcac", iterations=1, seed=0, progress=False, critic="td",
+                      walkers=walkers, lam0=lam0, zeta_w=zw, zeta_theta=zt, zeta_lam=zl,
+                      lam_max=lam_max, normalize=normalize, select="last")  # fmt: skip
+    w, u = res.hyperparameters["critic"], res.hyperparameters["constraint_critic"]
+    assert np.all(w[1:] == 0.0) and np.all(u[1:] == 0.0)
+    mean_d = u[0] / zw  # the walkers' mean constraint reward
+    assert mean_d == pytest.approx(d[0].mean(), abs=5 * d[0].std() / np.sqrt(walkers))
+    mean_r = (w[0] - lam0 * u[0]) / zw
+    assert mean_r == pytest.approx(r[0].mean(), abs=5 * r[0].std() / np.sqrt(walkers))
+    r_max, d_max = np.abs(r).max(), np.abs(d).max()
+    f = r_max / (d_max * d_max / (1.0 - gamma)) if normalize else 1.0
+    divisor = r_max + lam0 * d_max if normalize else 1.0
+    assert res.lam == pytest.approx(np.clip(lam0 - zl * f * (u[0] - beta), 0.0, lam_max), rel=1e-12)
+    R = r[0] + lam0 * d[0]
+    expected = zt / divisor * (R - R.mean()) / 3.0  # pi uniform: pi (R - pi . R)
+    se = zt / divisor * R.std() / np.sqrt(walkers)
+    np.testing.assert_allclose(res.theta[0], expected, atol=5 * se)
+    assert np.all(res.theta[1:] == 0.0)

@@ -433,3 +433,15 @@ def test_td_first_step_follows_algorithm_2(normalize):
     se = zt / divisor * R.std() / np.sqrt(walkers)
     np.testing.assert_allclose(res.theta[0], expected, atol=5 * se)
     assert np.all(res.theta[1:] == 0.0)
+
+
+@pytest.mark.parametrize("critic", ["exact", "td"])
+def test_rcac_without_a_constraint_needs_constrained_false(critic):
+    """Both critics refuse ``constrained=True`` on a model without ``d`` (the exact critic
+    used to train it silently unconstrained), and train it with ``constrained=False``."""
+    model = _cmdp().replace(d=None, beta=0.0)
+    with pytest.raises(ValueError, match="^constrained: the model has no constraint reward d"):
+        rcmdp.train(model, "rcac", iterations=2, seed=0, critic=critic)
+    res = rcmdp.train(model, "rcac", iterations=2, seed=0, progress=False, critic=critic,
+                      constrained=False)  # fmt: skip
+    assert res.lam == 0.0 and np.all(np.isnan(res.history["robust_d"]))

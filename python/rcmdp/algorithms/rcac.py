@@ -133,6 +133,8 @@ def rcac(
         report_on=report_on,
         label=label,
     )
+    if constrained and model.n_constraints == 0:
+        raise ValueError("constrained: the model has no constraint reward d")
     # Each walker (one group per part r, d_1..d_K) draws its next state from a row of S
     # cumulative probabilities: beyond memory, refuse by name before the first allocation.
     fits_in_memory(walkers, "walkers", (1 + model.n_constraints) * walkers * model.n_states)
@@ -149,8 +151,6 @@ def rcac(
     record_every = 100 if record_every is None else record_every
     model._check_discounted()
     horizon = default_horizon(model.gamma) if horizon is None else check_count(horizon, "horizon")
-    if constrained and model.n_constraints == 0:
-        raise ValueError("constrained: the model has no constraint reward d")
     if critic == "td" and model.n_constraints > 1:
         raise ValueError("critic: the TD critic handles one constraint; use critic='exact'")
     zeta_w, zeta_theta = schedule(zeta_w, "zeta_w"), schedule(zeta_theta, "zeta_theta")

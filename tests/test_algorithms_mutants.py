@@ -445,3 +445,28 @@ def test_rcac_without_a_constraint_needs_constrained_false(critic):
     res = rcmdp.train(model, "rcac", iterations=2, seed=0, progress=False, critic=critic,
                       constrained=False)  # fmt: skip
     assert res.lam == 0.0 and np.all(np.isnan(res.history["robust_d"]))
+
+
+# -- epirc -------------------------------------------------------------------------------------
+
+
+def test_epirc_stopped_by_the_callback_returns_the_best_feasible_iterate():
+    """A callback that stops the run keeps what was found: the returned policy is the best
+    robustly feasible one recorded (re-evaluated by the core), not the uniform policy (it was,
+    with an empty bisection history)."""
+    model = _cmdp()
+    seen = []
+
+    def stop_after_5(k, record):
+        seen.append(k)
+        return k >= 5
+
+    res = rcmdp.train(model, "epirc", iterations=200, seed=0, progress=False,
+                      callback=stop_after_5)  # fmt: skip
+    h = res.history
+    assert seen == [0, 1, 2, 3, 4, 5] and list(h["iteration"]) == seen
+    feasible = h["robust_d"] >= model.beta
+    assert feasible.any()
+    value = model.robust_return(res.policy, reward="r", tol=1e-10)
+    assert value == pytest.approx(h["robust_r"][feasible].max(), abs=1e-7)
+    assert len(res.hyperparameters["levels"]) == 1 and res.hyperparameters["steps"] == 5

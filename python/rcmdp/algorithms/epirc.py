@@ -228,7 +228,8 @@ def _warm_start(model, warm_start, threads):
 
 def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step, relax=1.0):
     """The bisection and its inner loops; returns the best feasible (or least infeasible)
-    policy, the bisection's history and the number of inner steps taken."""
+    policy, the bisection's history and the number of inner steps taken. ``on_step`` returning
+    True stops the run there (with the best policy met so far)."""
     beta = betas(model)
     funcs = _Functions(model, threads)
     pi = _warm_start(model, warm_start, threads)
@@ -238,8 +239,8 @@ def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step,
     lo = min(vals[0], hi) if feasible else _lower_level(model)
     best = (vals[0], pi) if feasible else None
     least = (float(np.max(beta - vals[1:])), pi)
-    levels, steps = [], 0
-    while steps < iterations and hi - lo > tol * max(1.0, abs(hi)):
+    levels, steps, stopped = [], 0, False
+    while not stopped and steps < iterations and hi - lo > tol * max(1.0, abs(hi)):
         b = 0.5 * (lo + hi)
         best_delta, best_pi, reached, t = np.inf, pi, False, 0
         while True:  # vals are pi's values
@@ -252,7 +253,9 @@ def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step,
                 least = (violation, pi)
             if delta < best_delta:
                 best_delta, best_pi = delta, pi
-            on_step(steps, pi, vals, b, delta)
+            if on_step(steps, pi, vals, b, delta):
+                stopped = True
+                break
             if meets and b - vals[0] <= REACHED * max(1.0, abs(b)):
                 reached = True
                 break
@@ -267,6 +270,8 @@ def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step,
             t += 1
             steps += 1
         levels.append(dict(level=b, inner=t, delta=best_delta, reached=reached, lo=lo, hi=hi))
+        if stopped:
+            break
         if reached:
             lo = max(b, min(vals[0], hi))
         else:
@@ -339,7 +344,7 @@ def epirc(
 
     def on_step(k, pi, vals, b, delta):
         if k % every:
-            return
+            return False
         t_rec = time.perf_counter()
         # The values of the model the user asked to report on (the shaped one's are vals).
         own = vals if reported is model else np.array(
@@ -351,16 +356,10 @@ def epirc(
                          robust_d=own[1:].copy(), nominal_r=nom[0], nominal_d=np.array(nom[1:]),
                          lam=np.nan, time=time.perf_counter() - t0 - spent[0],
                          record_time=record_time))  # fmt: skip
-        if callback is not None and callback(k, dict(rows[-1])):
-            raise StopIteration
+        return callback is not None and bool(callback(k, dict(rows[-1])))
 
-    try:
-        pi, levels, steps, evaluations = _run(model, iterations, inner, step, eta, tol,
-                                              warm_start, threads, on_step, relax)  # fmt: skip
-    except StopIteration:
-        pi, levels, steps, evaluations = None, [], len(rows), 0
-    if pi is None:
-        pi = np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
+    pi, levels, steps, evaluations = _run(model, iterations, inner, step, eta, tol, warm_start,
+                                          threads, on_step, relax)  # fmt: skip
     history = {key: np.array([row[key] for row in rows]) for key in
                ("iteration", "level", "delta", "robust_r", "robust_d", "nominal_r", "nominal_d",
                 "lam", "time", "record_time")}  # fmt: skip

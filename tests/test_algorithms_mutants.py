@@ -6,6 +6,7 @@ default hyperparameter value: defaults may be re-tuned; these contracts must hol
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import numpy as np
@@ -470,3 +471,125 @@ def test_epirc_stopped_by_the_callback_returns_the_best_feasible_iterate():
     value = model.robust_return(res.policy, reward="r", tol=1e-10)
     assert value == pytest.approx(h["robust_r"][feasible].max(), abs=1e-7)
     assert len(res.hyperparameters["levels"]) == 1 and res.hyperparameters["steps"] == 5
+
+
+@pytest.mark.parametrize("algorithm,options", [("rcpg", {}), ("rcpg", {"gradient": "mc"}),
+                                               ("rcac", {}), ("rcac", {"critic": "td"})])  # fmt: skip
+def test_multiplier_is_projected_on_zero_to_lam_max(algorithm, options):
+    """``lam <- clip(lam - step (g_d - beta), 0, lam_max)``: a constraint that always holds
+    drives lam to 0 and no further, one that never holds to ``lam_max`` and no further."""
+    model = _cmdp()
+    kw = dict(iterations=30, seed=0, progress=False, zeta_lam=100.0, lam_max=3.0, **options)
+    slack = rcmdp.train(model.replace(beta=-1e3), algorithm, lam0=1.0, **kw)
+    assert slack.lam == 0.0 and np.all(slack.history["lam"] == 0.0)
+    hopeless = rcmdp.train(model.replace(beta=1e3), algorithm, lam0=0.0, **kw)
+    assert hopeless.lam == 3.0 and np.all(hopeless.history["lam"] == 3.0)
+
+
+def _simplex_projection_by_bisection(y):
+    """Euclidean projection of each row on the simplex: ``max(y - tau, 0)`` with the ``tau``
+    that makes it sum to 1, found by bisection (not by sorting, as the product does)."""
+    out = np.empty_like(y)
+    for i, row in enumerate(y):
+        lo, hi = row.min() - 1.0, row.max()
+        for _ in range(200):
+            tau = 0.5 * (lo + hi)
+            lo, hi = (tau, hi) if np.maximum(row - tau, 0).sum() > 1 else (lo, tau)
+        out[i] = np.maximum(row - 0.5 * (lo + hi), 0)
+    return out
+
+
+def test_project_simplex_is_the_euclidean_projection():
+    from rcmdp.algorithms.epirc import project_simplex
+
+    rng = np.random.default_rng(0)
+    y = np.concatenate([rng.normal(size=(20, 4)), 3 * rng.normal(size=(20, 4)),
+                        [[0.5, 0.5, 0.5, 0.5], [2.0, 2.0, -1.0, 0.0], [0.2, 0.3, 0.1, 0.4]],
+                        1e16 + np.array([[0.0, 0.0, 4.0, 4.0]])])  # fmt: skip
+    p = project_simplex(y)
+    assert np.all(p >= 0) and np.allclose(p.sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(p[:-1], _simplex_projection_by_bisection(y[:-1]), atol=1e-9)
+    np.testing.assert_allclose(p[-1], [0.0, 0.0, 0.5, 0.5])  # two equal leaders at 1e16
+
+
+def test_min_norm_combination_solves_its_quadratic_program():
+    """Frank-Wolfe's weights against SLSQP on ``min ||mu G||^2`` over the simplex."""
+    import scipy.optimize as so
+
+    from rcmdp.algorithms.epirc import _min_norm_combination
+
+    rng = np.random.default_rng(1)
+    for n in (1, 2, 3):
+        G = rng.normal(size=(n, 6))
+        G[0] += 2.0  # not all through the origin
+        mu = _min_norm_combination(G)
+        assert np.all(mu >= 0) and mu.sum() == pytest.approx(1.0)
+        ref = so.minimize(lambda m: np.sum((m @ G) ** 2), np.full(n, 1.0 / n), method="SLSQP",
+                          bounds=[(0, 1)] * n, constraints=[{"type": "eq", "fun": lambda m: m.sum() - 1}],
+                          options={"ftol": 1e-14})  # fmt: skip
+        assert np.sum((mu @ G) ** 2) <= ref.fun + 1e-6
+
+
+def _deterministic_policies(S, A):
+    for actions in itertools.product(range(A), repeat=S):
+        yield np.eye(A)[list(actions)]
+
+
+def test_epirc_bisection_brackets_the_constrained_optimum():
+    """The bracket starts at the robust optimum of r alone (``model.solve``) and the warm
+    start's return; every level is its midpoint; a reached level raises lo (to a return some
+    feasible iterate reached), a missed one lowers hi; the result is feasible and at least the
+    last lo; every record's ``delta`` is ``max(level - rho_r, beta - rho_d)``."""
+    model = random_cmdp(4, 3, n_constraints=1, budget=0.1, seed=4)
+    res = rcmdp.train(model, "epirc", iterations=400, seed=0, progress=False, inner=20)
+    levels = res.hyperparameters["levels"]
+    reached = [level["reached"] for level in levels]
+    assert any(reached) and not all(reached)
+    top = model.p0 @ model.solve(tol=1e-12).v
+    assert top - 1e-9 <= levels[0]["hi"] <= top + 1e-6
+    for a, b in zip(levels, levels[1:]):
+        assert a["level"] == 0.5 * (a["lo"] + a["hi"])
+        if a["reached"]:
+            assert b["lo"] >= a["level"] and b["hi"] == a["hi"]
+        else:
+            assert b["hi"] == a["level"] and b["lo"] == a["lo"]
+    value = model.robust_return(res.policy, reward="r", tol=1e-10)
+    assert res.satisfied(model) and value >= levels[-1]["lo"] - 1e-9 and value <= top + 1e-6
+    h = res.history
+    np.testing.assert_allclose(
+        h["delta"], np.maximum(h["level"] - h["robust_r"], model.beta - h["robust_d"]), atol=1e-12)
+
+
+def test_epirc_warm_start_and_lower_level():
+    """The first record is the warm start (None: uniform; or the policy given); from an
+    infeasible start the bracket's lo is a return no policy falls below (every deterministic
+    policy's robust return, and ``min r / (1 - gamma)`` itself, are above it)."""
+    model = _cmdp()
+    uniform = np.full((4, 3), 1.0 / 3.0)
+    res = rcmdp.train(model, "epirc", iterations=3, seed=0, progress=False, warm_start=None)
+    assert res.history["robust_r"][0] == pytest.approx(model.robust_return(uniform, reward="r"))
+    infeasible = max(_deterministic_policies(4, 3),
+                     key=lambda p: model.robust_return(p, reward="r"))  # fmt: skip
+    assert model.robust_return(infeasible, reward="d") < model.beta
+    res = rcmdp.train(model, "epirc", iterations=3, seed=0, progress=False,
+                      warm_start=infeasible)  # fmt: skip
+    assert res.history["robust_r"][0] == pytest.approx(model.robust_return(infeasible, reward="r"))
+    lo = res.hyperparameters["levels"][0]["lo"]
+    floor = np.min(model.r) / (1.0 - model.gamma)
+    assert floor - 1e-6 <= lo <= floor
+    with pytest.raises(ValueError, match="^warm_start: expected 'lagrangian'"):
+        rcmdp.train(model, "epirc", iterations=3, seed=0, warm_start="best")
+
+
+@pytest.mark.parametrize("name", ["eta", "tol", "relax"])
+@pytest.mark.parametrize("bad", [0.0, -1.0, np.inf])
+def test_epirc_step_options_must_be_positive_and_finite(name, bad):
+    model = _cmdp()
+    with pytest.raises(ValueError, match=f"^{name}: expected"):
+        rcmdp.train(model, "epirc", iterations=3, seed=0, **{name: bad})
+    rcmdp.train(model, "epirc", iterations=3, seed=0, progress=False, **{name: 0.5})
+
+
+def test_epirc_records_every_kth_step():
+    res = rcmdp.train(_cmdp(), "epirc", iterations=20, seed=0, progress=False, record_every=3)
+    assert len(res.history["iteration"]) >= 2 and np.all(res.history["iteration"] % 3 == 0)

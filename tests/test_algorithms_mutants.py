@@ -268,21 +268,32 @@ def test_history_records_every_kth_iteration_and_the_last(algorithm):
         rcmdp.train(model, algorithm, iterations=3, seed=0, record_every=2**63)
 
 
-@pytest.mark.parametrize("algorithm", ["rcpg", "rcac"])
-def test_best_iterate_is_the_best_feasible_record(algorithm):
+@pytest.mark.parametrize("algorithm,options", [("rcpg", {}), ("rcac", {}),
+                                               ("rcac", {"critic": "td", "record_every": 1,
+                                                         "constrained": False,
+                                                         "zeta_theta": 30.0})])  # fmt: skip
+def test_best_iterate_is_the_best_feasible_record(algorithm, options):
     """``select="best"`` returns the recorded iterate with the largest robust return of r among
     those meeting the robust constraint (the returned policy re-evaluated by the core); "last"
-    returns the last iterate."""
+    returns the last iterate (unconstrained: the largest return recorded)."""
     model = _cmdp()
-    kw = dict(iterations=40, seed=0, progress=False, zeta_theta=3.0, lam_kp=0.0)
+    kw = dict(iterations=40, seed=0, progress=False, zeta_theta=3.0)
+    kw.update(options)
+    if options.get("critic") != "td":
+        kw["lam_kp"] = 0.0
     best = rcmdp.train(model, algorithm, **kw)
     h = best.history
-    feasible = h["robust_d"] >= model.beta
-    assert feasible.any() and not feasible.all()  # the rule has something to choose
+    if options.get("constrained", True):
+        feasible = h["robust_d"] >= model.beta
+        assert feasible.any() and not feasible.all()  # the rule has something to choose
+    else:  # every record counts
+        feasible = np.ones(len(h["robust_r"]), bool)
+        assert np.argmax(h["robust_r"]) < len(h["robust_r"]) - 1  # not simply the last
     value = model.robust_return(best.policy, reward="r", tol=1e-10)
     assert value == pytest.approx(h["robust_r"][feasible].max(), abs=1e-7)
-    k = best.hyperparameters["selected_iteration"]
-    assert feasible[k] and h["robust_r"][k] == h["robust_r"][feasible].max()
+    if "selected_iteration" in best.hyperparameters:
+        k = best.hyperparameters["selected_iteration"]
+        assert feasible[k] and h["robust_r"][k] == h["robust_r"][feasible].max()
     last = rcmdp.train(model, algorithm, select="last", **kw)
     assert model.robust_return(last.policy, reward="r", tol=1e-10) == pytest.approx(
         last.history["robust_r"][-1], abs=1e-7)
@@ -593,3 +604,18 @@ def test_epirc_step_options_must_be_positive_and_finite(name, bad):
 def test_epirc_records_every_kth_step():
     res = rcmdp.train(_cmdp(), "epirc", iterations=20, seed=0, progress=False, record_every=3)
     assert len(res.history["iteration"]) >= 2 and np.all(res.history["iteration"] % 3 == 0)
+
+
+@pytest.mark.parametrize("algorithm,options", [("rcpg", {}), ("rcpg", {"gradient": "mc"}),
+                                               ("rcac", {}), ("rcac", {"critic": "td"}),
+                                               ("lrcpg", {"goal": [3]})])  # fmt: skip
+def test_a_callback_returning_true_stops_at_that_record(algorithm, options):
+    seen = []
+
+    def stop_at_3(k, record):
+        seen.append(k)
+        return k >= 3
+
+    res = rcmdp.train(_cmdp(), algorithm, iterations=50, seed=0, progress=False,
+                      record_every=1, callback=stop_at_3, **options)  # fmt: skip
+    assert seen == [0, 1, 2, 3] and list(res.history["iteration"]) == seen

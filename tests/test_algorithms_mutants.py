@@ -619,3 +619,35 @@ def test_a_callback_returning_true_stops_at_that_record(algorithm, options):
     res = rcmdp.train(_cmdp(), algorithm, iterations=50, seed=0, progress=False,
                       record_every=1, callback=stop_at_3, **options)  # fmt: skip
     assert seen == [0, 1, 2, 3] and list(res.history["iteration"]) == seen
+
+
+# -- rcpg: Monte-Carlo parts -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_constraint_steps_read_each_constraint_along_the_episodes(sparse):
+    """Per-step rewards of every d_k at ``(s_t, a_t, s_{t+1})`` (per pair or per transition,
+    dense or sparse), 0 past an episode's end: read here by numpy indexing of the arrays given."""
+    import scipy.sparse as sps
+
+    from rcmdp.algorithms.rcpg import constraint_steps
+    from rcmdp.sampler import Sampler
+
+    rng = np.random.default_rng(0)
+    S, A = 4, 3
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    P[P < 0.15] = 0.0
+    P /= P.sum(axis=-1, keepdims=True)
+    d_pair, d_move = -rng.random((S, A)), -rng.random((S, A, S)) * (P > 0)
+    kernel = sps.csr_array(P.reshape(S * A, S)) if sparse else P
+    move = sps.csr_array(d_move.reshape(S * A, S)) if sparse else d_move
+    model = rcmdp.RCMDP(kernel, rng.random((S, A)), 0.9, 0.1, d=[d_pair, move],
+                        beta=[-5.0, -5.0])  # fmt: skip
+    terminal = np.array([False, False, True, False])
+    ep = Sampler(model).episodes(softmax(rng.normal(size=(S, A))), 7, 60, seed=1,
+                                 terminal=terminal)  # fmt: skip
+    assert ep.lengths.min() < 7  # some episodes end early
+    s, a, s_next = ep.states[:, :-1], ep.actions, ep.states[:, 1:]
+    inside = np.arange(7)[None, :] < ep.lengths[:, None]
+    for k, ref in enumerate((d_pair[s, a], d_move[s, a, s_next])):
+        np.testing.assert_array_equal(constraint_steps(model, k, ep), np.where(inside, ref, 0.0))

@@ -651,3 +651,29 @@ def test_constraint_steps_read_each_constraint_along_the_episodes(sparse):
     inside = np.arange(7)[None, :] < ep.lengths[:, None]
     for k, ref in enumerate((d_pair[s, a], d_move[s, a, s_next])):
         np.testing.assert_array_equal(constraint_steps(model, k, ep), np.where(inside, ref, 0.0))
+
+
+@pytest.mark.parametrize("worst_case", ["separate", "r", "nominal"])
+def test_monte_carlo_constraint_values_are_each_constraints_own(worst_case):
+    """With several constraints each multiplier moves by its own sampled constraint return:
+    ``g_d = lam0 - lam1 + beta`` (raw steps, no clip) must be, within 5 standard errors, the
+    exact value of that d_k on the kernel its episodes come from (``"separate"``: d_k's own
+    worst case; ``"r"``: r's; ``"nominal"``: P), evaluated by the core."""
+    base = _cmdp()
+    d = np.asarray(base.d)
+    model = base.replace(d=[d, d - 1.0], beta=[-5.0, -15.0])
+    pi = np.full((4, 3), 1.0 / 3.0)
+    episodes, lam0 = 4000, np.array([100.0, 100.0])
+    res = rcmdp.train(model, "rcpg" if worst_case != "nominal" else "cpg", iterations=1, seed=0,
+                      progress=False, gradient="mc", episodes=episodes, lam0=lam0, lam_kp=0.0,
+                      zeta_lam=1.0, zeta_theta=0.0, normalize=False, lam_max=1e6,
+                      **({} if worst_case == "nominal" else {"worst_case": worst_case}))  # fmt: skip
+    g_d = lam0 - res.lam + model.beta
+    for k in range(2):
+        if worst_case == "separate":
+            exact = model.robust_return(pi, reward=("d", k), tol=1e-12)
+        else:
+            kernel = _kernel(model, pi, "r" if worst_case == "r" else "nominal", 0.0)
+            exact = rcmdp.RCMDP(kernel, model.r, model.gamma, 0.0, d=[d, d - 1.0],
+                                p0=model.p0).robust_return(pi, reward=("d", k), tol=1e-12)  # fmt: skip
+        assert g_d[k] == pytest.approx(exact, abs=5 * 3.0 / np.sqrt(episodes))

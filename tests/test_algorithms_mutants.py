@@ -233,6 +233,7 @@ def test_rcpg_exact_step_follows_the_documented_update(worst_case, lam_kp, direc
 # -- _common: the default horizon, the history, the best iterate ----------------------------------
 
 
+@pytest.mark.filterwarnings("ignore:evaluate. tol=1e-08 lies below float64 resolution")
 @pytest.mark.parametrize("gamma", [0.0, 0.3, 0.9, 0.99, 0.9999])
 def test_default_horizon_is_where_the_discount_falls_below_1e_3(gamma):
     """Monte-Carlo episodes last until ``gamma^T < 1e-3`` (the shortest such T), at most 10^4
@@ -677,3 +678,33 @@ def test_monte_carlo_constraint_values_are_each_constraints_own(worst_case):
             exact = rcmdp.RCMDP(kernel, model.r, model.gamma, 0.0, d=[d, d - 1.0],
                                 p0=model.p0).robust_return(pi, reward=("d", k), tol=1e-12)  # fmt: skip
         assert g_d[k] == pytest.approx(exact, abs=5 * 3.0 / np.sqrt(episodes))
+
+
+@pytest.mark.parametrize("step", ["gradient", "pmd"])
+def test_polyak_step_reaches_its_target_gain_within_the_cap(step):
+    """The projected step's first-order gain ``sum_s x(s) (pi'(s) - pi(s)) . q(s)`` equals the
+    target when a step within ``eta`` spreads reaches it; otherwise the capped step (which moves
+    pi by at most ``eta / spread`` times the direction, the projection being non-expansive) falls
+    short; a direction without spread leaves pi unchanged."""
+    from rcmdp.algorithms.epirc import _polyak_step
+
+    rng = np.random.default_rng(5)
+    pi = softmax(rng.normal(size=(4, 3)))
+    q, x = rng.normal(size=(4, 3)), rng.uniform(0.5, 2.0, 4)
+
+    def gain(p):
+        return float(np.sum(x[:, None] * (p - pi) * q))
+
+    direction = q if step == "pmd" else x[:, None] * q
+    spread = np.max(direction.max(axis=1) - direction.min(axis=1))
+    eta = 0.3
+    for target in (1e-3, 1e-2):
+        p = _polyak_step(pi, q, x, target, eta, step)
+        assert np.all(p >= 0) and np.allclose(p.sum(axis=1), 1.0)
+        assert gain(p) == pytest.approx(target, rel=1e-6)
+    capped = _polyak_step(pi, q, x, 1e3, eta, step)
+    assert 0 < gain(capped) < 1e3
+    assert np.linalg.norm(capped - pi) <= eta / spread * np.linalg.norm(direction) + 1e-12
+    assert gain(_polyak_step(pi, q, x, 1e3, 10 * eta, step)) > gain(capped)
+    flat = np.repeat(rng.normal(size=(4, 1)), 3, axis=1)
+    np.testing.assert_array_equal(_polyak_step(pi, flat, x, 1e-2, eta, step), pi)

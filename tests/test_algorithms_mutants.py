@@ -191,18 +191,29 @@ def _kernel(model, pi, reward, lam):
     return np.asarray(model.worst_case(v, lam=lam, reward=reward))
 
 
+def _rarely_visited(model):
+    """``model`` with state 3 entered with probability 1e-4 only (occupancy far below 1)."""
+    P = np.array(model.P)
+    P[:, :, 3] = 1e-4
+    P[:, :, :3] *= (1.0 - 1e-4) / P[:, :, :3].sum(axis=-1, keepdims=True)
+    return model.replace(P=P, p0=np.array([0.5, 0.3, 0.2, 0.0]))
+
+
+@pytest.mark.parametrize("rare", [False, True])
 @pytest.mark.parametrize("normalize", [False, True])
 @pytest.mark.parametrize("direction", ["vanilla", "natural"])
 @pytest.mark.parametrize("worst_case,lam_kp", [("separate", 0.5), ("lagrangian", 0.0),
                                                ("r", 0.5), ("nominal", 0.5)])  # fmt: skip
-def test_rcpg_exact_step_follows_the_documented_update(worst_case, lam_kp, direction, normalize):
+def test_rcpg_exact_step_follows_the_documented_update(worst_case, lam_kp, direction, normalize,
+                                                       rare):  # fmt: skip
     """One iteration from the uniform policy: ``theta = zeta_theta (grad r + lam' grad d) /
     divisor`` (vanilla; natural: each state's row divided by the mixed occupancy and by
     ``1 - gamma``) with the damped ``lam' = clip(lam + kp f (beta - g_d))``, and ``lam <-
     clip(lam - zeta_lam f (g_d - beta))``; ``f`` and ``divisor`` are 1 raw and the reward units
     of :class:`Units` normalised. Gradients, values and occupancies on each part's kernel are
-    finite differences and numpy solves."""
-    model = _cmdp()
+    finite differences and numpy solves (``rare``: a state of occupancy about 1e-3 moves as
+    if visited, the natural direction's point)."""
+    model = _rarely_visited(_cmdp()) if rare else _cmdp()
     S, A, gamma, beta = 4, 3, model.gamma, float(model.beta)
     lam0, zeta_theta, zeta_lam, lam_max = 1.0, 0.7, 0.3, 50.0
     res = rcmdp.algorithms.rcpg(model, iterations=1, seed=0, gradient="exact",
@@ -223,9 +234,15 @@ def test_rcpg_exact_step_follows_the_documented_update(worst_case, lam_kp, direc
     step = g_r + lam_theta * grad_d
     if direction == "natural":
         mix = (x_r + lam_theta * x_d) / (1.0 + lam_theta)
-        step = step / mix[:, None] / (1.0 - gamma)
+        # a state nature keeps out of reach (occupancy 0) has a zero gradient row: it stays
+        visited = mix > 0
+        step = np.where(visited[:, None], step / np.where(visited, mix, 1.0)[:, None], 0.0)
+        step = step / (1.0 - gamma)
     divisor = r_max + lam_theta * d_max if normalize else 1.0
-    np.testing.assert_allclose(res.theta, zeta_theta * step / divisor, rtol=1e-5, atol=1e-9)
+    # the core's values are accurate to 1e-8 (rcpg's VALUE_TOL): divided by a rare state's
+    # occupancy, that is about 1e-5 of its row
+    rtol = 1e-4 if rare else 1e-5
+    np.testing.assert_allclose(res.theta, zeta_theta * step / divisor, rtol=rtol, atol=1e-9)
     lam1 = np.clip(lam0 - zeta_lam * f * (g_d - beta), 0.0, lam_max)
     assert res.lam == pytest.approx(lam1, rel=1e-7)
 
@@ -294,8 +311,10 @@ def test_best_iterate_is_the_best_feasible_record(algorithm, options):
     assert value == pytest.approx(h["robust_r"][feasible].max(), abs=1e-7)
     if "selected_iteration" in best.hyperparameters:
         k = best.hyperparameters["selected_iteration"]
-        assert feasible[k] and h["robust_r"][k] == h["robust_r"][feasible].max()
+        assert isinstance(k, int) and feasible[k] and h["robust_r"][k] == h["robust_r"][feasible].max()
     last = rcmdp.train(model, algorithm, select="last", **kw)
+    if algorithm == "rcpg":
+        assert last.hyperparameters["selected_iteration"] is None
     assert model.robust_return(last.policy, reward="r", tol=1e-10) == pytest.approx(
         last.history["robust_r"][-1], abs=1e-7)
 

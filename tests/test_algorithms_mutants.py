@@ -727,3 +727,40 @@ def test_polyak_step_reaches_its_target_gain_within_the_cap(step):
     assert gain(_polyak_step(pi, q, x, 1e3, 10 * eta, step)) > gain(capped)
     flat = np.repeat(rng.normal(size=(4, 1)), 3, axis=1)
     np.testing.assert_array_equal(_polyak_step(pi, flat, x, 1e-2, eta, step), pi)
+
+
+@pytest.mark.parametrize("reward_to_go", [False, True])
+@pytest.mark.parametrize("with_baseline", [False, True])
+def test_monte_carlo_gradient_on_a_batch_worked_by_hand(reward_to_go, with_baseline):
+    """Two episodes written out: the full return weighs every step's score, reward-to-go step
+    t's by ``sum_{t' >= t} gamma^t' x_t'``, a baseline subtracts ``gamma^t b(s_t)``; steps past
+    an episode's length count for nothing; the mean is over episodes. The scores
+    ``e_a - pi(s)`` are written by hand."""
+    from types import SimpleNamespace
+
+    from rcmdp.algorithms.rcpg import monte_carlo_gradient
+
+    gamma = 0.5
+    pi = np.array([[0.25, 0.75], [0.6, 0.4]])
+    # episode 0: (s0, a1, x=1) -> (s1, a0, x=2) -> s0 ; episode 1: (s1, a1, x=4), then ended
+    batch = SimpleNamespace(states=np.array([[0, 1, 0], [1, 0, 0]]),
+                            actions=np.array([[1, 0], [1, 0]]), lengths=np.array([2, 1]))  # fmt: skip
+    x = np.array([[1.0, 2.0], [4.0, 0.0]])  # the sampler pads ended episodes with 0
+    b = np.array([0.5, 3.0]) if with_baseline else None
+
+    def score(s, a):
+        out = np.zeros((2, 2))
+        out[s, a] += 1.0
+        out[s] -= pi[s]
+        return out
+
+    if reward_to_go:
+        w00, w01, w10 = 1.0 + gamma * 2.0, gamma * 2.0, 4.0
+    else:
+        w00 = w01 = 1.0 + gamma * 2.0
+        w10 = 4.0
+    if with_baseline:
+        w00, w01, w10 = w00 - b[0], w01 - gamma * b[1], w10 - b[1]
+    expected = (w00 * score(0, 1) + w01 * score(1, 0) + w10 * score(1, 1)) / 2.0
+    got = monte_carlo_gradient(pi, gamma, x, batch, reward_to_go=reward_to_go, baseline=b)
+    np.testing.assert_allclose(got, expected, rtol=1e-12)

@@ -644,26 +644,29 @@ def test_a_callback_returning_true_stops_at_that_record(algorithm, options):
 # -- rcpg: Monte-Carlo parts -------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("sparse", [False, True])
-def test_constraint_steps_read_each_constraint_along_the_episodes(sparse):
+@pytest.mark.parametrize("sparse,A", [(False, 3), (True, 3), (True, 1)])
+def test_constraint_steps_read_each_constraint_along_the_episodes(sparse, A):
     """Per-step rewards of every d_k at ``(s_t, a_t, s_{t+1})`` (per pair or per transition,
-    dense or sparse), 0 past an episode's end: read here by numpy indexing of the arrays given."""
+    dense or sparse), 0 past an episode's end: read here by numpy indexing of the arrays given.
+    (With one action and the last state terminal, an ended episode's padding steps sit in the
+    last row of the sparse kernel, at a next state outside its pattern.)"""
     import scipy.sparse as sps
 
     from rcmdp.algorithms.rcpg import constraint_steps
     from rcmdp.sampler import Sampler
 
     rng = np.random.default_rng(0)
-    S, A = 4, 3
+    S = 4
     P = rng.dirichlet(np.ones(S), size=(S, A))
     P[P < 0.15] = 0.0
+    P[S - 1, :, S - 1] = 0.0  # the terminal state has no self-loop
     P /= P.sum(axis=-1, keepdims=True)
     d_pair, d_move = -rng.random((S, A)), -rng.random((S, A, S)) * (P > 0)
     kernel = sps.csr_array(P.reshape(S * A, S)) if sparse else P
     move = sps.csr_array(d_move.reshape(S * A, S)) if sparse else d_move
     model = rcmdp.RCMDP(kernel, rng.random((S, A)), 0.9, 0.1, d=[d_pair, move],
                         beta=[-5.0, -5.0])  # fmt: skip
-    terminal = np.array([False, False, True, False])
+    terminal = np.array([False, False, A > 1, A == 1])
     ep = Sampler(model).episodes(softmax(rng.normal(size=(S, A))), 7, 60, seed=1,
                                  terminal=terminal)  # fmt: skip
     assert ep.lengths.min() < 7  # some episodes end early

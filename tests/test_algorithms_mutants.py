@@ -767,3 +767,74 @@ def test_monte_carlo_gradient_on_a_batch_worked_by_hand(reward_to_go, with_basel
     expected = (w00 * score(0, 1) + w01 * score(1, 0) + w10 * score(1, 1)) / 2.0
     got = monte_carlo_gradient(pi, gamma, x, batch, reward_to_go=reward_to_go, baseline=b)
     np.testing.assert_allclose(got, expected, rtol=1e-12)
+
+
+def _segment_derivative(model, key, pi, p, t=1e-6):
+    """d/dt rho_hat(pi + t (p - pi), key) at 0, by a forward difference of the core's robust
+    return along the segment (policies all the way)."""
+    f = lambda q: model.robust_return(q, reward=key, tol=1e-13)  # noqa: E731
+    return (f(pi + t * (p - pi)) - f(pi)) / t
+
+
+def test_bundle_step_gains_the_target_on_every_near_active_function():
+    """The min-norm element ``g*`` of the near-active functions' gradients has ``<G_i, g*> >=
+    |g*|^2`` for each of them, so the step ``target g* / |g*|^2`` gains at least ``target`` on
+    every one at first order (measured here along the step by finite differences)."""
+    from rcmdp.algorithms.epirc import NEAR_ACTIVE, _bundle_step, _Functions
+
+    base = _cmdp(K=2)
+    d = np.asarray(base.d[0])
+    model = base.replace(d=[d, d[:, ::-1].copy()], beta=[-4.6, -4.6])
+    pi = np.full((4, 3), 1.0 / 3.0)
+    funcs = _Functions(model, None)
+    vals = funcs.values(pi)
+    b = vals[0] + 0.2
+    beta = np.asarray(model.beta)
+    gaps = np.concatenate(([b - vals[0]], beta - vals[1:]))
+    near = np.flatnonzero(gaps >= gaps.max() - NEAR_ACTIVE * abs(gaps.max()))
+    assert len(near) >= 2  # a bundle, not one function
+    target = 1e-3
+    p = _bundle_step(pi, funcs, vals, b, beta, target)
+    assert np.all(p >= 0) and np.allclose(p.sum(axis=1), 1.0) and not np.allclose(p, pi)
+    keys = ["r", ("d", 0), ("d", 1)]
+    for i in near:
+        assert _segment_derivative(model, keys[i], pi, p) >= target * (1 - 1e-3)
+
+
+def test_epirc_bundle_steps_move_an_infeasible_uniform_start_to_feasibility():
+    """Two constraints, warm start None: the uniform policy violates them; the bundle steps
+    reach a policy meeting both, whose return is at most the occupancy LP's optimum
+    (tests/test_constrained.py's independent LP; budget 0)."""
+    from test_constrained import occupancy_lp_value
+
+    model = random_cmdp(4, 3, n_constraints=2, budget=0.0, tightness=0.5, seed=2)
+    uniform = np.full((4, 3), 1.0 / 3.0)
+    assert np.any(model.robust_return(uniform, reward="d") < model.beta)
+    res = rcmdp.train(model, "epirc", iterations=300, seed=0, progress=False, warm_start=None)
+    assert res.hyperparameters["step"] == "bundle" and res.satisfied(model, tol=1e-9)
+    assert model.robust_return(res.policy, reward="r") <= occupancy_lp_value(model) + 1e-6
+
+
+@pytest.mark.parametrize("relax", [0.01, 0.02])
+def test_epirc_first_step_gains_relax_times_delta(relax):
+    """Polyak's rule: from the uniform start, the first step's gain on the active function is
+    ``relax * Delta_b`` (at first order; the steps here are small, so the realised gain, read
+    from the history's exact returns, agrees within 3%)."""
+    model = _cmdp()
+    res = rcmdp.train(model, "epirc", iterations=1, seed=0, progress=False, warm_start=None,
+                      inner=1, relax=relax, eta=100.0, step="gradient")  # fmt: skip
+    h = res.history
+    gaps0 = [h["level"][0] - h["robust_r"][0], model.beta - h["robust_d"][0]]
+    active = int(np.argmax(gaps0))
+    assert h["delta"][0] == pytest.approx(gaps0[active]) and h["delta"][0] > 0
+    value = h["robust_r"] if active == 0 else h["robust_d"]
+    assert value[1] - value[0] == pytest.approx(relax * h["delta"][0], rel=0.03)
+
+
+def test_epirc_history_times_lie_within_the_call():
+    start = time.perf_counter()
+    res = rcmdp.train(_cmdp(), "epirc", iterations=20, seed=0, progress=False)
+    wall = time.perf_counter() - start
+    h = res.history
+    assert np.all(h["time"] >= 0) and np.all(np.diff(h["time"]) >= 0)
+    assert np.all(h["record_time"] >= 0) and h["time"][-1] + h["record_time"].sum() <= wall

@@ -1,7 +1,7 @@
 import sys
 T, C, R, U = "tests/test_train.py", "tests/test_constrained.py", "tests/test_random_calls.py", "tests/test_ux.py"
 def D(case): return f"'{C}::test_default_settings_reach_the_reference[{case}]'"
-extra = sys.argv[1:]  # new test files, added after the existing tests
+first = sys.argv[1:]  # the "after" run: new tests first (-x stops at the first failure)
 CMD = {
  "_common": [f"{T}::test_train_rejects_bad_arguments", f"{R}::test_bad_training_arguments",
    f"{R}::test_gamma_one_train_is_refused_by_name", f"{T}::test_callback_sees_records_and_can_stop",
@@ -32,7 +32,7 @@ CMD = {
    f"{T}::test_shaped_training_reports_the_original_model", f"{T}::test_lrcpg_meets_the_stability_constraint"],
 }
 for f, tests in CMD.items():
-    cmd = "python -m pytest -x -q -p no:cacheprovider " + " ".join(tests + extra)
+    cmd = "python -m pytest -x -q -p no:cacheprovider " + " ".join(first + tests)
     open(f"cr_{f}.toml", "w").write(f'''[cosmic-ray]
 module-path = "python/rcmdp/algorithms/{f}.py"
 timeout = 150.0

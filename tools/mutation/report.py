@@ -1,5 +1,5 @@
 """Scores of the sampled (non-skipped) mutants, with a 95% Wilson interval, and the survivors."""
-import math, sys
+import math, os, sys
 from cosmic_ray.work_db import use_db, WorkDB
 from cosmic_ray.work_item import WorkerOutcome, TestOutcome
 
@@ -31,7 +31,7 @@ for path in [a for a in sys.argv[1:] if a != "-v"]:
     if verbose:
         for j in sorted(surv, key=lambda j: items[j].mutations[0].start_pos):
             m = items[j].mutations[0]
-            src = open("/tmp/crib/orig/" + str(m.module_path)).read().splitlines()[m.start_pos[0] - 1].strip()
+            src = open(os.path.join(os.environ.get("ORIG_SRC", "."), str(m.module_path))).read().splitlines()[m.start_pos[0] - 1].strip()
             print(f"  SURV {j} {m.module_path.name}:{m.start_pos[0]}:{m.start_pos[1]} {m.operator_name} occ{m.occurrence} | {src}")
         for j in inc:
             m = items[j].mutations[0]

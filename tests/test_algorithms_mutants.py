@@ -838,3 +838,40 @@ def test_epirc_history_times_lie_within_the_call():
     h = res.history
     assert np.all(h["time"] >= 0) and np.all(np.diff(h["time"]) >= 0)
     assert np.all(h["record_time"] >= 0) and h["time"][-1] + h["record_time"].sum() <= wall
+
+
+def test_epirc_on_a_scenario_set_starts_uniform():
+    """A scenario set has no multiplier search: the default warm start is the uniform policy
+    (its first record is the uniform policy's worst return over the scenarios)."""
+    base = _cmdp()
+    rng = np.random.default_rng(7)
+    Ps = [np.asarray(base.P), rng.dirichlet(np.ones(4), size=(4, 3))]
+    model = rcmdp.ScenarioRCMDP(Ps, base.r, base.gamma, d=base.d, beta=-6.0, p0=base.p0)
+    res = rcmdp.train(model, "epirc", iterations=2, seed=0, progress=False)
+    uniform = np.full((4, 3), 1.0 / 3.0)
+    worst = min(rcmdp.RCMDP(P, base.r, base.gamma, 0.0, p0=base.p0).robust_return(uniform)
+                for P in Ps)  # fmt: skip
+    assert res.history["robust_r"][0] == pytest.approx(worst, abs=1e-9)
+
+
+def test_epirc_bracket_and_step_rules():
+    """A warm start meeting the constraint with equality is feasible (``d >= beta``, as the
+    user checks): lo starts at its return; a reached level moves lo to the return reached
+    there (at least the level, at most hi); ``step="auto"`` is the single-function step with
+    one constraint, the bundle with more."""
+    model = random_cmdp(4, 3, n_constraints=1, budget=0.1, seed=4)
+    warm = np.full((4, 3), 1.0 / 3.0)
+    g_d = model.p0 @ model.evaluate(warm, reward="d", tol=1e-9)  # as EpiRC evaluates it
+    tight = model.replace(beta=g_d)
+    res = rcmdp.train(tight, "epirc", iterations=400, seed=0, progress=False, inner=20,
+                      warm_start=warm, step="auto")  # fmt: skip
+    assert res.hyperparameters["step"] == "gradient"
+    levels, h = res.hyperparameters["levels"], res.history
+    assert levels[0]["lo"] == pytest.approx(tight.robust_return(warm, reward="r"), abs=1e-8)
+    assert any(level["reached"] for level in levels[:-1])
+    for a, b in zip(levels, levels[1:]):
+        if a["reached"]:
+            reached_r = h["robust_r"][h["level"] == a["level"]][-1]
+            assert b["lo"] == max(a["level"], min(reached_r, a["hi"]))
+    two = rcmdp.train(_cmdp(K=2), "epirc", iterations=2, seed=0, progress=False, step="auto")
+    assert two.hyperparameters["step"] == "bundle"

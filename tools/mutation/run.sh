@@ -9,7 +9,7 @@ MODE=${1:?before or after}
 REPO=$(git rev-parse --show-toplevel)
 WORK=${WORK:-/tmp/crib}
 TOOLS=$REPO/tools/mutation
-FILES="lrcpg:250 __init__:300 _common:600 rcac:650 rcpg:750 epirc:750"
+FILES=${FILES:-"lrcpg:250 __init__:300 _common:600 rcac:650 rcpg:750 epirc:750"}
 N="lrcpg:25 __init__:30 _common:40 rcac:40 rcpg:40 epirc:40"
 export PYTHONDONTWRITEBYTECODE=1  # a mutant of the same size and mtime must not reuse a .pyc
 copy_tree() {

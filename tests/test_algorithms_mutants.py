@@ -720,10 +720,15 @@ def test_polyak_step_reaches_its_target_gain_within_the_cap(step):
     direction = q if step == "pmd" else x[:, None] * q
     spread = np.max(direction.max(axis=1) - direction.min(axis=1))
     eta = 0.3
+    centred = direction - direction.mean(axis=1, keepdims=True)
     for target in (1e-3, 1e-2):
         p = _polyak_step(pi, q, x, target, eta, step)
         assert np.all(p >= 0) and np.allclose(p.sum(axis=1), 1.0)
         assert gain(p) == pytest.approx(target, rel=1e-6)
+        # a small step from an interior policy is not clipped: it moves along the (row-centred)
+        # direction, x q for "gradient", q itself for "pmd" (the occupancy weight dropped)
+        alpha = np.sum((p - pi) * centred) / np.sum(centred * centred)
+        np.testing.assert_allclose(p - pi, alpha * centred, atol=1e-12)
     capped = _polyak_step(pi, q, x, 1e3, eta, step)
     assert 0 < gain(capped) < 1e3
     assert np.linalg.norm(capped - pi) <= eta / spread * np.linalg.norm(direction) + 1e-12

@@ -7,7 +7,7 @@ shutil.copy(before, after)
 c = sqlite3.connect(after)
 old = open(orig_src).read().splitlines()
 new = open(new_src).read().splitlines()
-surv = [j for (j,) in c.execute("select job_id from work_results where test_outcome='survived'")]
+surv = [j for (j,) in c.execute("select job_id from work_results where test_outcome='SURVIVED'")]
 gone = []
 for j in surv:
     row, end = c.execute("select start_pos_row, end_pos_row from mutation_specs where job_id=?", (j,)).fetchone()
@@ -20,13 +20,13 @@ for j in surv:
               (nrow, end + nrow - row, j))
     c.execute("delete from work_results where job_id=?", (j,))
 for j, row, text in gone:  # no longer in the code: not re-run
-    c.execute("update work_results set worker_outcome='skipped', output=? where job_id=?",
+    c.execute("update work_results set worker_outcome='SKIPPED', output=? where job_id=?",
               ("gone: " + text, j))
 pending = [j for (j,) in c.execute(
     "select job_id from work_items where job_id not in (select job_id from work_results)")]
 for j in pending:  # not reached in the before run's time bound: out of the sample
     c.execute("insert into work_results (worker_outcome, output, test_outcome, diff, job_id) "
-              "values ('skipped', 'not reached', NULL, NULL, ?)", (j,))
+              "values ('SKIPPED', 'not reached', NULL, NULL, ?)", (j,))
 c.commit()
 print(f"{after}: {len(surv)} survivors, {len(surv) - len(gone)} pending again, "
       f"{len(pending)} not reached before (left out), gone: {gone}")

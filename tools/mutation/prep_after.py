@@ -7,6 +7,8 @@ shutil.copy(before, after)
 c = sqlite3.connect(after)
 old = open(orig_src).read().splitlines()
 new = open(new_src).read().splitlines()
+pending = [j for (j,) in c.execute(
+    "select job_id from work_items where job_id not in (select job_id from work_results)")]
 surv = [j for (j,) in c.execute("select job_id from work_results where test_outcome='SURVIVED'")]
 gone = []
 for j in surv:
@@ -22,8 +24,6 @@ for j in surv:
 for j, row, text in gone:  # no longer in the code: not re-run
     c.execute("update work_results set worker_outcome='SKIPPED', output=? where job_id=?",
               ("gone: " + text, j))
-pending = [j for (j,) in c.execute(
-    "select job_id from work_items where job_id not in (select job_id from work_results)")]
 for j in pending:  # not reached in the before run's time bound: out of the sample
     c.execute("insert into work_results (worker_outcome, output, test_outcome, diff, job_id) "
               "values ('SKIPPED', 'not reached', NULL, NULL, ?)", (j,))

@@ -42,6 +42,9 @@ def test_lrcpg_refuses_gamma_one_by_name_with_a_lyapunov_function():
     with pytest.raises(ValueError, match="^gamma: training needs gamma < 1"):
         rcmdp.train(model, "lrcpg", iterations=2, seed=0, progress=False,
                     lyapunov=np.zeros(model.n_states))  # fmt: skip
+    with pytest.raises(ValueError, match="^gamma: training needs gamma < 1"):  # called directly
+        rcmdp.algorithms.lrcpg(model, iterations=2, seed=0, progress=False,
+                               lyapunov=np.zeros(model.n_states))  # fmt: skip
 
 
 def test_lrcpg_takes_exactly_one_of_lyapunov_and_goal():

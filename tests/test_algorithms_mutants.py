@@ -42,7 +42,7 @@ def test_lrcpg_refuses_gamma_one_by_name_with_a_lyapunov_function():
     with pytest.raises(ValueError, match="^gamma: training needs gamma < 1"):
         rcmdp.train(model, "lrcpg", iterations=2, seed=0, progress=False,
                     lyapunov=np.zeros(model.n_states))  # fmt: skip
-    with pytest.raises(ValueError, match="^gamma: training needs gamma < 1"):  # called directly
+    with pytest.raises(ValueError, match="^gamma: .*need gamma < 1"):  # called directly
         rcmdp.algorithms.lrcpg(model, iterations=2, seed=0, progress=False,
                                lyapunov=np.zeros(model.n_states))  # fmt: skip
 

@@ -558,8 +558,9 @@ def test_min_norm_combination_solves_its_quadratic_program():
         G[0] += 2.0  # not all through the origin
         mu = _min_norm_combination(G)
         assert np.all(mu >= 0) and mu.sum() == pytest.approx(1.0)
-        ref = so.minimize(lambda m: np.sum((m @ G) ** 2), np.full(n, 1.0 / n), method="SLSQP",
-                          bounds=[(0, 1)] * n, constraints=[{"type": "eq", "fun": lambda m: m.sum() - 1}],
+        ref = so.minimize(lambda m, G=G: np.sum((m @ G) ** 2), np.full(n, 1.0 / n),
+                          method="SLSQP", bounds=[(0, 1)] * n,
+                          constraints=[{"type": "eq", "fun": lambda m: m.sum() - 1}],
                           options={"ftol": 1e-14})  # fmt: skip
         assert np.sum((mu @ G) ** 2) <= ref.fun + 1e-6
 

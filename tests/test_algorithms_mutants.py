@@ -146,8 +146,9 @@ def test_terminal_mask_is_a_boolean_of_shape_S(bad):
     res = rcmdp.train(model, "rcpg", iterations=2, seed=0, progress=False, gradient="mc",
                       terminal=good)  # fmt: skip
     assert np.all(np.isfinite(res.policy))
-    with pytest.raises(ValueError, match="^terminal: expected a boolean mask of shape"):
-        rcmdp.train(model, "rcpg", iterations=2, seed=0, gradient="mc", terminal=bad)
+    for algorithm, options in (("rcpg", {"gradient": "mc"}), ("rcac", {})):
+        with pytest.raises(ValueError, match="^terminal: expected a boolean mask of shape"):
+            rcmdp.train(model, algorithm, iterations=2, seed=0, terminal=bad, **options)
 
 
 def test_satisfied_compares_the_robust_constraint_with_beta_minus_tol():

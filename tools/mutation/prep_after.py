@@ -9,7 +9,8 @@ old = open(orig_src).read().splitlines()
 new = open(new_src).read().splitlines()
 pending = [j for (j,) in c.execute(
     "select job_id from work_items where job_id not in (select job_id from work_results)")]
-surv = [j for (j,) in c.execute("select job_id from work_results where test_outcome='SURVIVED'")]
+surv = [j for (j,) in c.execute("select job_id from work_results where test_outcome='SURVIVED' "
+                                "and worker_outcome != 'SKIPPED'")]  # gone ones are skipped
 gone = []
 for j in surv:
     row, end = c.execute("select start_pos_row, end_pos_row from mutation_specs where job_id=?", (j,)).fetchone()

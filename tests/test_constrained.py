@@ -247,10 +247,7 @@ def default_cases():
 
 
 #: Known misses of section 1, kept visible as strict xfails (issue 10 stays open on them).
-KNOWN_MISSES = {
-    ("epirc", "sparse, budget 0, K=2"): "EpiRC's bisection declares the level 7.798 unreachable "
-    "after 200 min-norm steps and closes its bracket 1.15% below the LP optimum 7.889",
-}
+KNOWN_MISSES: dict = {}
 
 
 @pytest.mark.parametrize("case", list(DEFAULT_CASES))

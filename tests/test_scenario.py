@@ -316,9 +316,6 @@ def test_solve_constrained_on_the_garnet_is_certified(garnet_reference):
     assert value - 0.005 * abs(value) <= sol.value <= bound + 1e-6
 
 
-@pytest.mark.xfail(strict=True, reason="known miss of the EpiRC defaults: with 5 constraints the "
-                   "'bundle' step stops 4% below the SLSQP reference on this seed "
-                   "(step='gradient' reaches it within 0.3%)")  # fmt: skip
 def test_epirc_defaults_reach_the_reference_on_garnet_seed_1():
     m = kitamura_garnet(seed=1)
     value, _ = slsqp_scenario_cmdp(m.Ps, m.r, m.d, m.beta, m.gamma, m.p0, starts=1)

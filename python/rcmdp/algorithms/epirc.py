@@ -17,10 +17,12 @@ can be brought to ``<= 0``. One run:
 2. outer bisection: ``b = (lo + hi) / 2``;
 3. inner loop (warm-started from the previous level's best iterate), at most ``inner`` steps:
    every function's exact robust value, each on **its own** worst-case kernel (the core);
-   ``Delta_b`` and its active function ``f*``; stop as soon as ``Delta_b <= 0``; otherwise one
+   ``Delta_b`` and its active function ``f*``; stop as soon as every constraint holds and the
+   return is within half the final bracket width of ``b`` (Polyak steps approach
+   ``Delta_b = 0`` from above without crossing it); otherwise one
    projected ascent step on ``f*`` alone, with Danskin's gradient ``x_{P_f*}(s) q_{P_f*}(s, a)``
    of the direct tabular policy ``pi(a|s)`` on ``f*``'s worst case ``P_f*``;
-4. ``Delta_b <= 0`` reached: ``lo`` = the return reached (``>= b``); else ``hi = b``;
+4. level reached: ``lo`` = the return reached; else ``hi = b``;
 5. stop when ``hi - lo <= tol * max(1, |hi|)`` or the step budget ``iterations`` is spent; return
    the best robustly feasible iterate met (largest ``rho_hat(pi, r)``).
 
@@ -32,8 +34,12 @@ times ``Delta_b``, found by bisection since the projected gain is monotone in it
 ``eta`` in units of the gradient's spread); with two or more, ``"bundle"``: the min-norm
 combination of the near-active functions' gradients (tangent to the simplex), the steepest
 direction for their minimum, Polyak-sized, since single-function steps zigzag between three or
-more functions. ``step="pmd"`` is the policy-mirror form of step 3 with a Euclidean mirror
-map: every state moves along ``q_{P_f*}(s, .)`` without the occupancy weight ``x(s)`` (so states that are rarely visited are
+more functions; a level the bundle has not reached after ``inner`` steps gets ``inner`` more
+``"gradient"`` steps before it is declared unreachable (measured: bundle steps alone closed
+the bracket 1.2% below the LP optimum on a sparse two-constraint CMDP and 4% below the SLSQP
+reference on ``kitamura_garnet(seed=1)``; with the fallback both end within 0.3%; an explicit
+``step="bundle"`` has no fallback). ``step="pmd"`` is the policy-mirror form of step 3 with a
+Euclidean mirror map: every state moves along ``q_{P_f*}(s, .)`` without the occupancy weight ``x(s)`` (so states that are rarely visited are
 not starved), projected, sized by the same rule; it measured worse than both at budget > 0.
 """
 
@@ -60,8 +66,11 @@ STEPS = ("auto", "bundle", "gradient", "pmd")
 #: Functions whose gap is within this fraction of the largest take part in a bundle step.
 NEAR_ACTIVE = 0.5
 #: A level counts as reached when every constraint holds and the return is within this
-#: (relative) of it: Polyak steps approach the level from below without ever crossing it.
-REACHED = 1e-9
+#: fraction of the final bracket's width (``tol * max(1, |hi|)``) below it: Polyak steps aim
+#: at ``Delta_b = 0`` and approach the level set geometrically, from above, without crossing
+#: it; the bisection cannot resolve levels closer than its width anyway. The bracket's lower
+#: end is then the return actually reached, not the level.
+REACHED = 0.5
 #: Accuracy of the exact robust values inside the loop (far below the level bracket's tol).
 VALUE_TOL = 1e-9
 
@@ -226,9 +235,12 @@ def _warm_start(model, warm_start, threads):
     return as_probabilities(model, warm_start).astype(np.float64)
 
 
-def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step, relax=1.0):
+def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step, relax=1.0,
+         fallback=None):  # fmt: skip
     """The bisection and its inner loops; returns the best feasible (or least infeasible)
-    policy, the bisection's history and the number of inner steps taken."""
+    policy, the bisection's history and the number of inner steps taken. With ``fallback``
+    (a step), a level that ``inner`` steps of ``step`` did not reach gets ``inner`` more steps
+    of ``fallback`` before it is declared unreachable."""
     beta = betas(model)
     funcs = _Functions(model, threads)
     pi = _warm_start(model, warm_start, threads)
@@ -242,6 +254,7 @@ def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step,
     while steps < iterations and hi - lo > tol * max(1.0, abs(hi)):
         b = 0.5 * (lo + hi)
         best_delta, best_pi, reached, t = np.inf, pi, False, 0
+        level_step, budget = step, inner
         while True:  # vals are pi's values
             delta, active = _delta(vals, b, beta)
             violation = float(np.max(beta - vals[1:]))
@@ -253,22 +266,24 @@ def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step,
             if delta < best_delta:
                 best_delta, best_pi = delta, pi
             on_step(steps, pi, vals, b, delta)
-            if meets and b - vals[0] <= REACHED * max(1.0, abs(b)):
+            if meets and b - vals[0] <= REACHED * tol * max(1.0, abs(hi)):
                 reached = True
                 break
-            if t >= inner or steps >= iterations:
+            if t >= budget and fallback is not None and level_step != fallback:
+                level_step, budget = fallback, budget + inner
+            if t >= budget or steps >= iterations:
                 break
-            if step == "bundle":
+            if level_step == "bundle":
                 pi = _bundle_step(pi, funcs, vals, b, beta, relax * delta)
             else:
                 q, x = funcs.gradient(pi, active)
-                pi = _polyak_step(pi, q, x, relax * delta, eta, step)
+                pi = _polyak_step(pi, q, x, relax * delta, eta, level_step)
             vals = funcs.values(pi)
             t += 1
             steps += 1
         levels.append(dict(level=b, inner=t, delta=best_delta, reached=reached, lo=lo, hi=hi))
         if reached:
-            lo = max(b, min(vals[0], hi))
+            lo = max(lo, min(vals[0], hi))
         else:
             hi = b
             if best_pi is not pi:
@@ -321,8 +336,11 @@ def epirc(
     check_seed(seed)
     inner = check_count(inner, "inner")
     choice(step, "step", STEPS)
+    fallback = None
     if step == "auto":  # measured: the single-active step wins with one constraint, not more
         step = "gradient" if model.n_constraints == 1 else "bundle"
+        # measured: where the bundle stalls on a level, single-active steps still reach it
+        fallback = "gradient" if step == "bundle" else None
     eta = _positive(eta, "eta", "a finite step cap > 0")
     tol = _positive(tol, "tol", "a relative tolerance > 0")
     relax = _positive(relax, "relax", "a finite step factor > 0")
@@ -356,7 +374,7 @@ def epirc(
 
     try:
         pi, levels, steps, evaluations = _run(model, iterations, inner, step, eta, tol,
-                                              warm_start, threads, on_step, relax)  # fmt: skip
+                                              warm_start, threads, on_step, relax, fallback)  # fmt: skip
     except StopIteration:
         pi, levels, steps, evaluations = None, [], len(rows), 0
     if pi is None:
@@ -372,7 +390,7 @@ def epirc(
         theta = np.log(pi)
     return TrainResult(
         algorithm=label, policy=pi, theta=theta, lam=np.nan, history=history,
-        hyperparameters=dict(inner=inner, step=step, eta=eta, tol=tol, levels=levels,
+        hyperparameters=dict(inner=inner, step=step, fallback=fallback, eta=eta, tol=tol, levels=levels,
                              steps=steps, evaluations=evaluations),
     )  # fmt: skip
 

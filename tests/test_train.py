@@ -350,3 +350,23 @@ LONG_TRAIN = textwrap.dedent(
 
 def test_sigint_stops_a_long_training_run_quickly():
     assert_sigint_stops(LONG_TRAIN, wait=2.0, usable="usable (16, 4)")
+
+
+def test_natural_step_trust_region_scales_the_step_down():
+    """``max_step`` bounds the largest logit change of one iteration and keeps the direction:
+    one bounded step from theta = 0 is the unbounded one divided by its largest entry (at
+    gamma = 0.995 the unbounded natural step is far above 1)."""
+    from rcmdp.domains import kitamura_garnet
+
+    m = kitamura_garnet(seed=0)
+    one = rcmdp.RCMDP(m.Ps[0], m.r, m.gamma, 0.0, d=m.d, beta=m.beta, p0=m.p0)
+    kw = dict(iterations=1, seed=0, progress=False)
+    free = rcmdp.train(one, "rcpg", max_step=float("inf"), **kw).theta
+    bounded = rcmdp.train(one, "rcpg", **kw).theta
+    half = rcmdp.train(one, "rcpg", max_step=0.5, **kw).theta
+    assert np.abs(free).max() > 10.0
+    np.testing.assert_allclose(bounded, free / np.abs(free).max(), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(half, 0.5 * bounded, rtol=1e-12, atol=1e-15)
+    # the vanilla direction has no bound by default
+    vanilla = rcmdp.train(one, "rcpg", direction="vanilla", **kw)
+    assert vanilla.hyperparameters["max_step"] == float("inf")

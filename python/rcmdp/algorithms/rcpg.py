@@ -39,6 +39,8 @@ RPG (worst case against the reward value, no constraint), CPG (nominal kernel, L
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .._validate import choice
@@ -66,6 +68,12 @@ ZETA_THETA = Schedule(1.0, 0.6, 100.0)
 ZETA_LAM = Schedule(0.1, 0.9, 100.0)
 #: Default theta step with exact gradients: constant (no noise to average out), in reward units.
 EXACT_ZETA_THETA = Schedule(1.0)
+#: Default trust region of the natural step (``max_step``): the largest logit change of one
+#: iteration. The natural step's size grows like 1 / (1 - gamma) (advantages are returns over
+#: the effective horizon): at gamma = 0.995 its first step moved logits by 43 and saturated the
+#: softmax for good, while at gamma = 0.9 it is about 2 at first and below 0.5 after a few
+#: iterations, where the bound does not bind.
+NATURAL_MAX_STEP = 1.0
 #: Accuracy of the exact robust values the algorithm computes (step 1).
 VALUE_TOL = 1e-8
 
@@ -146,6 +154,25 @@ def _natural(grads, occupancies, weights, gamma):
     return total / np.maximum(mix, floor)[:, None] / (1.0 - gamma)
 
 
+def trust_region(step: np.ndarray, max_step: float) -> np.ndarray:
+    """``step`` scaled down, if need be, so that no logit moves by more than ``max_step``
+    (each state's log-probabilities then move by at most ``2 max_step``)."""
+    largest = float(np.max(np.abs(step), initial=0.0))
+    return step * (max_step / largest) if largest > max_step else step
+
+
+def _max_step(x, direction: str) -> float:
+    """The trust region's radius: ``None`` is the default for ``direction``, else a number > 0
+    (``math.inf``: no bound)."""
+    if x is None:
+        return NATURAL_MAX_STEP if direction == "natural" else math.inf
+    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
+        raise TypeError(f"max_step: expected a number > 0 (math.inf: no bound) or None, got {x!r}")
+    if not float(x) > 0:  # NaN included
+        raise ValueError(f"max_step: expected a number > 0 (math.inf: no bound), got {x!r}")
+    return float(x)
+
+
 def rcpg(
     model: RCMDP,
     *,
@@ -174,6 +201,7 @@ def rcpg(
     threads=None,
     report_on: RCMDP | None = None,
     label: str = "rcpg",
+    max_step: float | None = None,
 ) -> TrainResult:
     """Algorithm 1 on ``model`` (its ``beta`` holds the constraint threshold(s)).
 
@@ -183,7 +211,10 @@ def rcpg(
     multiplier sees the robust constraint value itself); the gradient's state rows are divided
     by the parts' mixed occupancy (``direction="natural"``, a positive diagonal preconditioner:
     the same stationary points, but rarely visited states are not starved; ``"vanilla"`` is the
-    plain gradient); the multiplier is damped (``lam_kp=0.5``); and the best iterate is
+    plain gradient) and no logit moves by more than ``max_step`` in one iteration (default
+    ``NATURAL_MAX_STEP = 1`` with the natural direction, unbounded otherwise: a trust region
+    that scales the whole step down, so its direction is kept; the natural step grows like
+    ``1 / (1 - gamma)``); the multiplier is damped (``lam_kp=0.5``); and the best iterate is
     returned (``select="best"``: the recorded iterate with the largest robust return of ``r``
     among those meeting every robust constraint, else the last one). Default steps with exact
     gradients: ``zeta_theta = 1`` (constant: there is no noise to average out) and
@@ -192,7 +223,8 @@ def rcpg(
 
     **The paper's literal variant** is ``gradient="mc", direction="vanilla",
     worst_case="lagrangian", reward_to_go=False, baseline=False, lam_kp=0, select="last",
-    normalize=False, zeta_theta=ZETA_THETA, zeta_lam=ZETA_LAM`` (Proposition 2's shared worst
+    normalize=False, zeta_theta=ZETA_THETA, zeta_lam=ZETA_LAM`` (``max_step`` is then unbounded:
+    the vanilla direction has none by default; Proposition 2's shared worst
     case, the full-return estimator, the raw steps of assumption A2).
 
     ``worst_case`` is the value nature minimises for the episodes / gradients (``"lagrangian"``,
@@ -233,6 +265,7 @@ def rcpg(
         zeta_lam = Schedule(1.0, 0.6, 100.0) if gradient == "exact" else ZETA_LAM
     zeta_theta, zeta_lam = schedule(zeta_theta, "zeta_theta"), schedule(zeta_lam, "zeta_lam")
     lam_kp = finite_nonnegative(lam_kp, "lam_kp")
+    max_step = _max_step(max_step, direction)
     S, A, K = model.n_states, model.n_actions, model.n_constraints
     theta = np.zeros((S, A)) if theta0 is None else np.array(theta0, dtype=np.float64)
     if theta.shape != (S, A) or not np.all(np.isfinite(theta)):
@@ -290,7 +323,7 @@ def rcpg(
         else:
             step = sum(w * g for w, g in zip(weights, [dir_r, *dir_d]))
         scale = units.theta_divisor(float(np.sum(lam_theta)) if K else 0.0)
-        theta = check_actor(theta + zeta_theta(k) * step / scale, k)
+        theta = check_actor(theta + trust_region(zeta_theta(k) * step / scale, max_step), k)
         if constrained:
             lam = np.clip(lam - zeta_lam(k) * units.lam_factor() * (g_d - beta), 0.0, lam_max)
         if recorder(k, theta, model_lam(lam)):
@@ -308,7 +341,7 @@ def rcpg(
             episodes=episodes, horizon=horizon, zeta_theta=zeta_theta, zeta_lam=zeta_lam,
             lam0=lam0, lam_max=lam_max, worst_case=worst_case, constrained=constrained,
             gradient=gradient, direction=direction, reward_to_go=reward_to_go,
-            baseline=baseline, lam_kp=lam_kp, select=select,
+            baseline=baseline, lam_kp=lam_kp, max_step=max_step, select=select,
             selected_iteration=recorder.best_iteration if select == "best" else None,
         ),  # fmt: skip
     )

@@ -326,18 +326,17 @@ def test_epirc_defaults_reach_the_reference_on_garnet_seed_1():
 
 
 def test_rcpg_defaults_meet_the_constraints_on_the_garnet():
-    """gamma = 0.995: the natural step's first iteration moved logits by 43 and saturated the
-    softmax until its trust region (``max_step``) bounded it; the constraints stayed violated."""
+    """gamma = 0.995: with the occupancy-preconditioned plain gradient ``pi (q - v)`` the
+    softmax saturated in the first iterations and the violated constraints stayed violated;
+    the natural gradient (advantages) does not vanish there."""
     m = kitamura_garnet(seed=0)
     res = rcmdp.train(m, "rcpg", iterations=300, seed=0, progress=False)
     assert _robustly_feasible(m, res.policy)
-    assert res.hyperparameters["max_step"] == 1.0
 
 
 def test_rcpg_defaults_reach_the_lp_optimum_on_one_garnet_kernel():
     """The first garnet kernel alone, as an RCMDP at budget 0 (gamma 0.995, 5 constraints):
-    the defaults meet every constraint and end within 1% of Altman's occupancy LP (HiGHS).
-    Without the trust region the same run ends with every constraint violated."""
+    the defaults meet every constraint and end within 1% of Altman's occupancy LP (HiGHS)."""
     m = kitamura_garnet(seed=0)
     one = rcmdp.RCMDP(m.Ps[0], m.r, m.gamma, 0.0, d=m.d, beta=m.beta, p0=m.p0)
     lp = one.solve_constrained("lp")
@@ -348,9 +347,6 @@ def test_rcpg_defaults_reach_the_lp_optimum_on_one_garnet_kernel():
         assert scenario_returns(kernel, d, m.gamma, m.p0, res.policy).min() >= b
     got = scenario_returns(kernel, m.r, m.gamma, m.p0, res.policy).min()
     assert lp.value - 0.01 * abs(lp.value) <= got <= lp.value + 1e-6
-    unbounded = rcmdp.train(one, "rcpg", iterations=100, seed=0, progress=False,
-                            max_step=float("inf"))  # fmt: skip
-    assert not unbounded.satisfied(one)
 
 
 @pytest.mark.parametrize("alg", ["pg", "rpg", "cpg"])

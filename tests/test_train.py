@@ -352,21 +352,23 @@ def test_sigint_stops_a_long_training_run_quickly():
     assert_sigint_stops(LONG_TRAIN, wait=2.0, usable="usable (16, 4)")
 
 
-def test_natural_step_trust_region_scales_the_step_down():
-    """``max_step`` bounds the largest logit change of one iteration and keeps the direction:
-    one bounded step from theta = 0 is the unbounded one divided by its largest entry (at
-    gamma = 0.995 the unbounded natural step is far above 1)."""
-    from rcmdp.domains import kitamura_garnet
-
-    m = kitamura_garnet(seed=0)
-    one = rcmdp.RCMDP(m.Ps[0], m.r, m.gamma, 0.0, d=m.d, beta=m.beta, p0=m.p0)
-    kw = dict(iterations=1, seed=0, progress=False)
-    free = rcmdp.train(one, "rcpg", max_step=float("inf"), **kw).theta
-    bounded = rcmdp.train(one, "rcpg", **kw).theta
-    half = rcmdp.train(one, "rcpg", max_step=0.5, **kw).theta
-    assert np.abs(free).max() > 10.0
-    np.testing.assert_allclose(bounded, free / np.abs(free).max(), rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(half, 0.5 * bounded, rtol=1e-12, atol=1e-15)
-    # the vanilla direction has no bound by default
-    vanilla = rcmdp.train(one, "rcpg", direction="vanilla", **kw)
-    assert vanilla.hyperparameters["max_step"] == float("inf")
+def test_natural_step_is_the_advantage_even_where_the_softmax_saturated():
+    """The default direction is the softmax's natural gradient: one PG step (nominal kernel, no
+    constraint) moves theta by ``(q - v) / max|r|``, q and v of the current policy solved here
+    by numpy (``(I - gamma P_pi) v = r_pi``), also in states where the policy is already
+    deterministic to 1e-13 (where the plain gradient ``x pi (q - v)`` all but vanishes)."""
+    rng = np.random.default_rng(3)
+    S, A, gamma = 5, 3, 0.9
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    r = rng.random((S, A))
+    model = rcmdp.RCMDP(P, r, gamma, 0.0)
+    theta0 = rng.normal(size=(S, A))
+    theta0[:2, 0] += 30.0  # saturated in states 0 and 1
+    pi = np.exp(theta0 - theta0.max(axis=1, keepdims=True))
+    pi /= pi.sum(axis=1, keepdims=True)
+    P_pi = np.einsum("sa,sat->st", pi, P)
+    v = np.linalg.solve(np.eye(S) - gamma * P_pi, np.sum(pi * r, axis=1))
+    q = r + gamma * P @ v
+    res = rcmdp.train(model, "pg", iterations=1, seed=0, theta0=theta0, progress=False)
+    np.testing.assert_allclose(res.theta - theta0, (q - v[:, None]) / r.max(), atol=1e-7)
+    assert np.abs(res.theta - theta0)[:2, 1:].max() > 1e-3

@@ -39,8 +39,6 @@ RPG (worst case against the reward value, no constraint), CPG (nominal kernel, L
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .._validate import choice
@@ -68,12 +66,11 @@ ZETA_THETA = Schedule(1.0, 0.6, 100.0)
 ZETA_LAM = Schedule(0.1, 0.9, 100.0)
 #: Default theta step with exact gradients: constant (no noise to average out), in reward units.
 EXACT_ZETA_THETA = Schedule(1.0)
-#: Default trust region of the natural step (``max_step``): the largest logit change of one
-#: iteration. The natural step's size grows like 1 / (1 - gamma) (advantages are returns over
-#: the effective horizon): at gamma = 0.995 its first step moved logits by 43 and saturated the
-#: softmax for good, while at gamma = 0.9 it is about 2 at first and below 0.5 after a few
-#: iterations, where the bound does not bind.
-NATURAL_MAX_STEP = 1.0
+#: Default multiplier step with exact gradients (in reward units). Measured: from
+#: ``Schedule(1, 0.6, 100)`` the multiplier of the 8x8 navigation grid's hazard constraint
+#: (``benches/bench_algorithms.py``) grew too slowly and the policy settled where it violates
+#: the constraint by 1.6%; scales 3 to 5 meet it, 2 does not.
+EXACT_ZETA_LAM = Schedule(4.0, 0.6, 100.0)
 #: Accuracy of the exact robust values the algorithm computes (step 1).
 VALUE_TOL = 1e-8
 
@@ -143,34 +140,19 @@ def _exact_parts(model, pi, lam, part_nature, keys, threads):
     return out
 
 
-def _natural(grads, occupancies, weights, gamma):
-    """The Lagrangian gradient with each state's row divided by the weights' mix of the parts'
-    occupancies: a positive diagonal preconditioner (stationary points unchanged), which makes
-    every state move as if it were visited (for one part, ``pi (q - v)``, the softmax natural
-    gradient's shape; Kakade 2001), so rarely visited states are not starved."""
-    total = sum(w * g for w, g in zip(weights, grads))
-    mix = sum(w * x for w, x in zip(weights, occupancies)) / sum(weights)
+def _natural(parts, weights, gamma):
+    """The natural gradient of the softmax policy (Kakade 2001; for one part it is the advantage
+    ``A(s, a) = q(s, a) - v(s)``, up to ``1 / (1 - gamma)``: Agarwal, Kakade, Lee & Mahajan 2021)
+    for a Lagrangian whose parts (``r``, ``d_k``) live on different kernels: each part's
+    advantage weighed by its multiplier and its occupancy ``x_p(s)``, divided by the weighted
+    mix of the occupancies. Unlike the plain gradient ``x(s) pi(a|s) A(s, a)`` it does not starve
+    rarely visited states, and it does not vanish where the softmax has saturated: an action of
+    probability ~0 still moves by its advantage, so a policy that has become deterministic can
+    still answer a growing multiplier."""
+    total = sum(w * p.occupancy[:, None] * (p.q - p.v[:, None]) for w, p in zip(weights, parts))
+    mix = sum(w * p.occupancy for w, p in zip(weights, parts)) / sum(weights)
     floor = 1e-12 / (1.0 - gamma)
-    return total / np.maximum(mix, floor)[:, None] / (1.0 - gamma)
-
-
-def trust_region(step: np.ndarray, max_step: float) -> np.ndarray:
-    """``step`` scaled down, if need be, so that no logit moves by more than ``max_step``
-    (each state's log-probabilities then move by at most ``2 max_step``)."""
-    largest = float(np.max(np.abs(step), initial=0.0))
-    return step * (max_step / largest) if largest > max_step else step
-
-
-def _max_step(x, direction: str) -> float:
-    """The trust region's radius: ``None`` is the default for ``direction``, else a number > 0
-    (``math.inf``: no bound)."""
-    if x is None:
-        return NATURAL_MAX_STEP if direction == "natural" else math.inf
-    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
-        raise TypeError(f"max_step: expected a number > 0 (math.inf: no bound) or None, got {x!r}")
-    if not float(x) > 0:  # NaN included
-        raise ValueError(f"max_step: expected a number > 0 (math.inf: no bound), got {x!r}")
-    return float(x)
+    return total / np.maximum(mix, floor)[:, None]
 
 
 def rcpg(
@@ -201,30 +183,25 @@ def rcpg(
     threads=None,
     report_on: RCMDP | None = None,
     label: str = "rcpg",
-    max_step: float | None = None,
 ) -> TrainResult:
     """Algorithm 1 on ``model`` (its ``beta`` holds the constraint threshold(s)).
 
     **Defaults (chosen by measurement, ``benches/bench_algorithms.py --only defaults``)**: the
     model is known, so step 3 uses its expectation (``gradient="exact"``, from the core);
     every part of the Lagrangian is taken on its own worst case (``worst_case="separate"``: the
-    multiplier sees the robust constraint value itself); the gradient's state rows are divided
-    by the parts' mixed occupancy (``direction="natural"``, a positive diagonal preconditioner:
-    the same stationary points, but rarely visited states are not starved; ``"vanilla"`` is the
-    plain gradient) and no logit moves by more than ``max_step`` in one iteration (default
-    ``NATURAL_MAX_STEP = 1`` with the natural direction, unbounded otherwise: a trust region
-    that scales the whole step down, so its direction is kept; the natural step grows like
-    ``1 / (1 - gamma)``); the multiplier is damped (``lam_kp=0.5``); and the best iterate is
-    returned (``select="best"``: the recorded iterate with the largest robust return of ``r``
-    among those meeting every robust constraint, else the last one). Default steps with exact
-    gradients: ``zeta_theta = 1`` (constant: there is no noise to average out) and
-    ``zeta_lam = Schedule(1, 0.6, 100)``; with Monte-Carlo ones the A2 schedules below (and
-    the vanilla direction).
+    multiplier sees the robust constraint value itself); the step is the softmax's natural
+    gradient (``direction="natural"``: the parts' advantages mixed by multiplier and occupancy,
+    :func:`_natural`; rarely visited states are not starved and saturated states still move;
+    ``"vanilla"`` is the plain gradient); the multiplier is damped (``lam_kp=0.5``); and the
+    best iterate is returned (``select="best"``: the recorded iterate with the largest robust
+    return of ``r`` among those meeting every robust constraint, else the last one). Default
+    steps with exact gradients: ``zeta_theta = 1`` (constant: there is no noise to average
+    out) and ``zeta_lam = EXACT_ZETA_LAM = Schedule(4, 0.6, 100)``; with Monte-Carlo ones the
+    A2 schedules below (and the vanilla direction).
 
     **The paper's literal variant** is ``gradient="mc", direction="vanilla",
     worst_case="lagrangian", reward_to_go=False, baseline=False, lam_kp=0, select="last",
-    normalize=False, zeta_theta=ZETA_THETA, zeta_lam=ZETA_LAM`` (``max_step`` is then unbounded:
-    the vanilla direction has none by default; Proposition 2's shared worst
+    normalize=False, zeta_theta=ZETA_THETA, zeta_lam=ZETA_LAM`` (Proposition 2's shared worst
     case, the full-return estimator, the raw steps of assumption A2).
 
     ``worst_case`` is the value nature minimises for the episodes / gradients (``"lagrangian"``,
@@ -262,10 +239,9 @@ def rcpg(
     if zeta_theta is None:
         zeta_theta = EXACT_ZETA_THETA if gradient == "exact" else ZETA_THETA
     if zeta_lam is None:
-        zeta_lam = Schedule(1.0, 0.6, 100.0) if gradient == "exact" else ZETA_LAM
+        zeta_lam = EXACT_ZETA_LAM if gradient == "exact" else ZETA_LAM
     zeta_theta, zeta_lam = schedule(zeta_theta, "zeta_theta"), schedule(zeta_lam, "zeta_lam")
     lam_kp = finite_nonnegative(lam_kp, "lam_kp")
-    max_step = _max_step(max_step, direction)
     S, A, K = model.n_states, model.n_actions, model.n_constraints
     theta = np.zeros((S, A)) if theta0 is None else np.array(theta0, dtype=np.float64)
     if theta.shape != (S, A) or not np.all(np.isfinite(theta)):
@@ -319,11 +295,11 @@ def rcpg(
             lam_theta = np.clip(lam + lam_kp * units.lam_factor() * (beta - g_d), 0.0, lam_max)
         weights = np.concatenate(([1.0], lam_theta))
         if direction == "natural":
-            step = _natural([dir_r, *dir_d], [p.occupancy for p in parts], weights, model.gamma)
+            step = _natural(parts, weights, model.gamma)
         else:
             step = sum(w * g for w, g in zip(weights, [dir_r, *dir_d]))
         scale = units.theta_divisor(float(np.sum(lam_theta)) if K else 0.0)
-        theta = check_actor(theta + trust_region(zeta_theta(k) * step / scale, max_step), k)
+        theta = check_actor(theta + zeta_theta(k) * step / scale, k)
         if constrained:
             lam = np.clip(lam - zeta_lam(k) * units.lam_factor() * (g_d - beta), 0.0, lam_max)
         if recorder(k, theta, model_lam(lam)):
@@ -341,7 +317,7 @@ def rcpg(
             episodes=episodes, horizon=horizon, zeta_theta=zeta_theta, zeta_lam=zeta_lam,
             lam0=lam0, lam_max=lam_max, worst_case=worst_case, constrained=constrained,
             gradient=gradient, direction=direction, reward_to_go=reward_to_go,
-            baseline=baseline, lam_kp=lam_kp, max_step=max_step, select=select,
+            baseline=baseline, lam_kp=lam_kp, select=select,
             selected_iteration=recorder.best_iteration if select == "best" else None,
         ),  # fmt: skip
     )

@@ -66,10 +66,11 @@ ZETA_THETA = Schedule(1.0, 0.6, 100.0)
 ZETA_LAM = Schedule(0.1, 0.9, 100.0)
 #: Default theta step with exact gradients: constant (no noise to average out), in reward units.
 EXACT_ZETA_THETA = Schedule(1.0)
-#: Default multiplier step with exact gradients (in reward units). Measured: from
-#: ``Schedule(1, 0.6, 100)`` the multiplier of the 8x8 navigation grid's hazard constraint
-#: (``benches/bench_algorithms.py``) grew too slowly and the policy settled where it violates
-#: the constraint by 1.6%; scales 3 to 5 meet it, 2 does not.
+#: Default multiplier step with exact gradients (in reward units). Measured with the natural
+#: direction: from ``Schedule(1, 0.6, 100)`` the multiplier of the 8x8 navigation grid's hazard
+#: constraint (``benches/bench_algorithms.py``) grew too slowly and the policy settled where it
+#: violates the constraint by 1.6%; scales 3 to 5 meet it, 2 does not; the single-kernel
+#: garnet (gamma 0.995) ends 0.33%, 0.27% and 0.46% from its LP at 3, 4 and 5.
 EXACT_ZETA_LAM = Schedule(4.0, 0.6, 100.0)
 #: Accuracy of the exact robust values the algorithm computes (step 1).
 VALUE_TOL = 1e-8

@@ -37,8 +37,8 @@ direction for their minimum, Polyak-sized, since single-function steps zigzag be
 more functions; a level the bundle has not reached after ``inner`` steps gets ``inner`` more
 ``"gradient"`` steps before it is declared unreachable (measured: bundle steps alone closed
 the bracket 1.2% below the LP optimum on a sparse two-constraint CMDP and 4% below the SLSQP
-reference on ``kitamura_garnet(seed=1)``; with the fallback both end within 0.3%; an explicit
-``step="bundle"`` has no fallback). ``step="pmd"`` is the policy-mirror form of step 3 with a
+reference on ``kitamura_garnet(seed=1)``; with the fallback and the reach rule of step 3 both
+end within 0.3%; an explicit ``step="bundle"`` has no fallback). ``step="pmd"`` is the policy-mirror form of step 3 with a
 Euclidean mirror map: every state moves along ``q_{P_f*}(s, .)`` without the occupancy weight ``x(s)`` (so states that are rarely visited are
 not starved), projected, sized by the same rule; it measured worse than both at budget > 0.
 """

@@ -211,8 +211,8 @@ def _rarely_visited(model):
 def test_rcpg_exact_step_follows_the_documented_update(worst_case, lam_kp, direction, normalize,
                                                        rare):  # fmt: skip
     """One iteration from the uniform policy: ``theta = zeta_theta (grad r + lam' grad d) /
-    divisor`` (vanilla; natural: each state's row divided by the mixed occupancy and by
-    ``1 - gamma``) with the damped ``lam' = clip(lam + kp f (beta - g_d))``, and ``lam <-
+    divisor`` (vanilla; natural: the parts' advantages ``q - v`` weighted by multiplier and
+    occupancy, divided by the mixed occupancy) with the damped ``lam' = clip(lam + kp f (beta - g_d))``, and ``lam <-
     clip(lam - zeta_lam f (g_d - beta))``; ``f`` and ``divisor`` are 1 raw and the reward units
     of :class:`Units` normalised. Gradients, values and occupancies on each part's kernel are
     finite differences and numpy solves (``rare``: a state of occupancy about 1e-3 moves as
@@ -237,11 +237,12 @@ def test_rcpg_exact_step_follows_the_documented_update(worst_case, lam_kp, direc
     assert 0.0 < lam_theta < lam_max  # the clip is not what decides
     step = g_r + lam_theta * grad_d
     if direction == "natural":
+        # the parts' advantages weighted by multiplier and occupancy: at the uniform policy
+        # x(s) (q - v)(s, a) = grad[s, a] / pi(a|s) = A grad[s, a]
         mix = (x_r + lam_theta * x_d) / (1.0 + lam_theta)
         # a state nature keeps out of reach (occupancy 0) has a zero gradient row: it stays
         visited = mix > 0
-        step = np.where(visited[:, None], step / np.where(visited, mix, 1.0)[:, None], 0.0)
-        step = step / (1.0 - gamma)
+        step = np.where(visited[:, None], A * step / np.where(visited, mix, 1.0)[:, None], 0.0)
     divisor = r_max + lam_theta * d_max if normalize else 1.0
     # the core's values are accurate to 1e-8 (rcpg's VALUE_TOL): divided by a rare state's
     # occupancy, that is about 1e-5 of its row
@@ -574,8 +575,11 @@ def _deterministic_policies(S, A):
 def test_epirc_bisection_brackets_the_constrained_optimum():
     """The bracket starts at the robust optimum of r alone (``model.solve``) and the warm
     start's return; every level is its midpoint; a reached level raises lo (to a return some
-    feasible iterate reached), a missed one lowers hi; the result is feasible and at least the
+    feasible iterate reached, within ``REACHED`` bracket tolerances of the level), a missed one
+    lowers hi; the result is feasible and at least the
     last lo; every record's ``delta`` is ``max(level - rho_r, beta - rho_d)``."""
+    from rcmdp.algorithms.epirc import REACHED
+
     model = random_cmdp(4, 3, n_constraints=1, budget=0.1, seed=4)
     res = rcmdp.train(model, "epirc", iterations=400, seed=0, progress=False, inner=20)
     levels = res.hyperparameters["levels"]
@@ -585,8 +589,9 @@ def test_epirc_bisection_brackets_the_constrained_optimum():
     assert top - 1e-9 <= levels[0]["hi"] <= top + 1e-6
     for a, b in zip(levels, levels[1:]):
         assert a["level"] == 0.5 * (a["lo"] + a["hi"])
-        if a["reached"]:
-            assert b["lo"] >= a["level"] and b["hi"] == a["hi"]
+        if a["reached"]:  # lo rises to the return reached, within REACHED of the bracket
+            slack = REACHED * res.hyperparameters["tol"] * max(1.0, abs(a["hi"]))
+            assert b["lo"] >= max(a["lo"], a["level"] - slack) and b["hi"] == a["hi"]
         else:
             assert b["hi"] == a["level"] and b["lo"] == a["lo"]
     value = model.robust_return(res.policy, reward="r", tol=1e-10)
@@ -867,7 +872,7 @@ def test_epirc_on_a_scenario_set_starts_uniform():
 def test_epirc_bracket_and_step_rules():
     """A warm start meeting the constraint with equality is feasible (``d >= beta``, as the
     user checks): lo starts at its return; a reached level moves lo to the return reached
-    there (at least the level, at most hi); ``step="auto"`` is the single-function step with
+    there (at least the old lo, at most hi); ``step="auto"`` is the single-function step with
     one constraint, the bundle with more."""
     model = random_cmdp(4, 3, n_constraints=1, budget=0.1, seed=4)
     warm = np.full((4, 3), 1.0 / 3.0)
@@ -882,6 +887,6 @@ def test_epirc_bracket_and_step_rules():
     for a, b in zip(levels, levels[1:]):
         if a["reached"]:
             reached_r = h["robust_r"][h["level"] == a["level"]][-1]
-            assert b["lo"] == max(a["level"], min(reached_r, a["hi"]))
+            assert b["lo"] == max(a["lo"], min(reached_r, a["hi"]))
     two = rcmdp.train(_cmdp(K=2), "epirc", iterations=2, seed=0, progress=False, step="auto")
     assert two.hyperparameters["step"] == "bundle"

@@ -316,9 +316,6 @@ def test_solve_constrained_on_the_garnet_is_certified(garnet_reference):
     assert value - 0.005 * abs(value) <= sol.value <= bound + 1e-6
 
 
-@pytest.mark.xfail(strict=True, reason="known miss of the EpiRC defaults: with 5 constraints the "
-                   "'bundle' step stops 4% below the SLSQP reference on this seed "
-                   "(step='gradient' reaches it within 0.3%)")  # fmt: skip
 def test_epirc_defaults_reach_the_reference_on_garnet_seed_1():
     m = kitamura_garnet(seed=1)
     value, _ = slsqp_scenario_cmdp(m.Ps, m.r, m.d, m.beta, m.gamma, m.p0, starts=1)
@@ -328,23 +325,28 @@ def test_epirc_defaults_reach_the_reference_on_garnet_seed_1():
     assert got >= value - 0.005 * abs(value)
 
 
-@pytest.mark.xfail(strict=True, reason="known miss of the RCPG defaults at gamma = 0.995: the "
-                   "natural step saturates the softmax in the first iterations and a violated "
-                   "constraint stays violated; the same happens on the single-kernel RCMDP")  # fmt: skip
 def test_rcpg_defaults_meet_the_constraints_on_the_garnet():
+    """gamma = 0.995: with the occupancy-preconditioned plain gradient ``pi (q - v)`` the
+    softmax saturated in the first iterations and the violated constraints stayed violated;
+    the natural gradient (advantages) does not vanish there."""
     m = kitamura_garnet(seed=0)
     res = rcmdp.train(m, "rcpg", iterations=300, seed=0, progress=False)
     assert _robustly_feasible(m, res.policy)
 
 
-def test_rcpg_miss_is_not_the_scenario_set():
-    """The RCPG miss above is the defaults', not the scenario set's: on the first kernel alone,
-    as an RCMDP, the same run ends equally infeasible (while the LP shows it is feasible)."""
+def test_rcpg_defaults_reach_the_lp_optimum_on_one_garnet_kernel():
+    """The first garnet kernel alone, as an RCMDP at budget 0 (gamma 0.995, 5 constraints):
+    the defaults meet every constraint and end within 1% of Altman's occupancy LP (HiGHS)."""
     m = kitamura_garnet(seed=0)
     one = rcmdp.RCMDP(m.Ps[0], m.r, m.gamma, 0.0, d=m.d, beta=m.beta, p0=m.p0)
-    assert one.solve_constrained("lp").feasible
-    res = rcmdp.train(one, "rcpg", iterations=100, seed=0, progress=False)
-    assert not res.satisfied(one)
+    lp = one.solve_constrained("lp")
+    assert lp.feasible
+    res = rcmdp.train(one, "rcpg", iterations=2000, seed=0, progress=False)
+    kernel = np.array([m.Ps[0]])
+    for d, b in zip(m.d, m.beta):  # by numpy, not through the library
+        assert scenario_returns(kernel, d, m.gamma, m.p0, res.policy).min() >= b
+    got = scenario_returns(kernel, m.r, m.gamma, m.p0, res.policy).min()
+    assert lp.value - 0.01 * abs(lp.value) <= got <= lp.value + 1e-6
 
 
 @pytest.mark.parametrize("alg", ["pg", "rpg", "cpg"])

@@ -350,3 +350,25 @@ LONG_TRAIN = textwrap.dedent(
 
 def test_sigint_stops_a_long_training_run_quickly():
     assert_sigint_stops(LONG_TRAIN, wait=2.0, usable="usable (16, 4)")
+
+
+def test_natural_step_is_the_advantage_even_where_the_softmax_saturated():
+    """The default direction is the softmax's natural gradient: one PG step (nominal kernel, no
+    constraint) moves theta by ``(q - v) / max|r|``, q and v of the current policy solved here
+    by numpy (``(I - gamma P_pi) v = r_pi``), also in states where the policy is already
+    deterministic to 1e-13 (where the plain gradient ``x pi (q - v)`` all but vanishes)."""
+    rng = np.random.default_rng(3)
+    S, A, gamma = 5, 3, 0.9
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    r = rng.random((S, A))
+    model = rcmdp.RCMDP(P, r, gamma, 0.0)
+    theta0 = rng.normal(size=(S, A))
+    theta0[:2, 0] += 30.0  # saturated in states 0 and 1
+    pi = np.exp(theta0 - theta0.max(axis=1, keepdims=True))
+    pi /= pi.sum(axis=1, keepdims=True)
+    P_pi = np.einsum("sa,sat->st", pi, P)
+    v = np.linalg.solve(np.eye(S) - gamma * P_pi, np.sum(pi * r, axis=1))
+    q = r + gamma * P @ v
+    res = rcmdp.train(model, "pg", iterations=1, seed=0, theta0=theta0, progress=False)
+    np.testing.assert_allclose(res.theta - theta0, (q - v[:, None]) / r.max(), atol=1e-7)
+    assert np.abs(res.theta - theta0)[:2, 1:].max() > 1e-3

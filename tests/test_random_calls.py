@@ -1268,7 +1268,9 @@ SWEEP_CASES = {
         "lrcpg", VE, "lyapunov", lyapunov=np.array([1e308, 0.5])
     ),  # fmt: skip
     "shaping_unknown_form": _train_case("cpg", VE, "shaping", shaping=(np.zeros(2), "x")),
-    "zeta_theta_overflow": _train_case("cpg", VE, "zeta_theta", zeta_theta=1e308),
+    # the natural step moves a logit by at most about zeta_theta an iteration (advantages over
+    # max|r|): theta stays finite for two iterations and overflows in the third
+    "zeta_theta_overflow": _train_case("cpg", VE, "zeta_theta", zeta_theta=1e308, iterations=4),
     "lam0_empty": _train_case("cpg", VE, "lam0", lam0=[]),
     "lam_max_2_64": _train_case("rcpg", "ok", None, lam_max=2**64),
     "lam_kp_2_64": _train_case("rcpg", "ok", None, lam_kp=2**64),

@@ -161,7 +161,9 @@ impl Csr {
 pub struct Scratch {
     order: Vec<u32>,
     pos: Vec<u32>,
-    keys: Vec<u64>,
+    keys: Vec<u128>,
+    /// A sparse row's z, one per stored entry.
+    z: Vec<f64>,
     /// Filled by [`Sweep::row`] when asked to record: mass taken, as (state, amount).
     removed: Vec<(u32, f64)>,
     /// The state that received mass, and how much.
@@ -252,13 +254,35 @@ pub struct Sweep<'m, 'v> {
     /// The weighted reward has a per-transition part.
     trans: bool,
     per_row_sort: bool,
-    /// States sorted by `(v, index)` ascending (empty for a nominal model).
+    /// States sorted by `(v, index)` ascending (empty for a nominal model, and for sparse L1
+    /// rows that do not read it).
     order: Vec<u32>,
     /// `rank[s]` = position of `s` in `order` (sparse kernels only).
     rank: Vec<u32>,
+    /// The first state of the shared order (robust models; also when `order` is not built).
+    lowest: u32,
     /// `gamma u`, the `z` of every dense row whose reward does not depend on the next state
     /// (sets other than L1 only; empty otherwise).
     gz: Vec<f64>,
+}
+
+/// Sparse rows up to this length are held on the stack and scanned, not sorted.
+const SHORT_ROW: usize = 16;
+
+/// A sparse row's entry `k` with value `x = v[s']`: keys order like the shared sort of v.
+#[inline]
+fn v_key(x: f64, k: usize) -> u128 {
+    ((ordered_bits(x) as u128) << 32) | k as u128
+}
+
+/// A sparse row for the L1 greedy: its entries, the z of entry `k`, and the position of the
+/// smallest z.
+struct RowGreedy<'a, Z> {
+    cols: &'a [u32],
+    vals: &'a [f64],
+    z: Z,
+    first: usize,
+    psi: f64,
 }
 
 /// Maps `x` to an integer with the order of `f64::total_cmp`.
@@ -352,9 +376,18 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let robust = !model.is_nominal();
         let trans = model.depends_on_next_state(w);
         let per_row_sort = robust && trans;
+        let other_set =
+            robust && (!matches!(model.ambiguity, Ambiguity::L1) || model.is_s_rectangular());
+        let dense = matches!(model.kernel, Kernel::Dense(_));
+        // Sparse L1 rows compare their few entries by v itself; only the simplex support of
+        // rows whose reward depends on s' walks the shared order, and the other simplex rows
+        // read its first state alone.
+        let shared_order =
+            robust && (dense || other_set || (per_row_sort && model.support == Support::Simplex));
         let mut order = Vec::new();
         let mut rank = Vec::new();
-        if robust {
+        let mut lowest = 0;
+        if shared_order {
             // Sorting (key, index) pairs in place beats an indirect comparator on v; the keys
             // order like `f64::total_cmp` and the index breaks ties, so the order is unique.
             order = exec.run(|| {
@@ -366,16 +399,23 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 keyed.par_sort_unstable();
                 keyed.into_par_iter().map(|(_, i)| i).collect()
             });
-            if matches!(model.kernel, Kernel::Sparse { .. }) {
+            if !dense {
                 rank = vec![0; model.n_states];
                 for (k, &s) in order.iter().enumerate() {
                     rank[s as usize] = k as u32;
                 }
             }
+            lowest = order[0];
+        } else if robust {
+            // The first state of the shared order: the minimum of (v, index), unique.
+            lowest = exec.run(|| {
+                v.par_iter()
+                    .enumerate()
+                    .map(|(i, &x)| (ordered_bits(x), i as u32))
+                    .min()
+                    .map_or(0, |(_, i)| i)
+            });
         }
-        let other_set =
-            robust && (!matches!(model.ambiguity, Ambiguity::L1) || model.is_s_rectangular());
-        let dense = matches!(model.kernel, Kernel::Dense(_));
         let gz = if other_set && dense && !trans {
             v.iter().map(|x| model.gamma * x).collect()
         } else {
@@ -391,6 +431,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             per_row_sort,
             order,
             rank,
+            lowest,
             gz,
         })
     }
@@ -698,6 +739,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         value
     }
 
+    /// A sparse row of L1 (or a nominal row whose reward depends on the next state).
     fn sparse_row(
         &self,
         cols: &[u32],
@@ -707,54 +749,178 @@ impl<'m, 'v> Sweep<'m, 'v> {
         scr: &mut Scratch,
         record: bool,
     ) -> f64 {
+        if psi == 0.0 || self.per_row_sort {
+            return self.sparse_row_by_z(cols, vals, lo, psi, scr, record);
+        }
+        if cols.len() <= SHORT_ROW {
+            return self.short_sparse_row(cols, vals, psi, scr, record);
+        }
+        // z = gamma v (rows that read the shared order have no reward on s'); keys ordered
+        // like the shared sort of v, whose ties go by state index because a row's columns
+        // are sorted, with the position in the low bits.
         let g = self.model.gamma;
-        let trans = self.trans;
-        let z = |k: usize| {
-            let t = if trans {
+        let keys = &mut scr.keys;
+        keys.clear();
+        let mut value = 0.0;
+        for (k, (&c, &p)) in cols.iter().zip(vals).enumerate() {
+            let x = self.v[c as usize];
+            value += p * x;
+            keys.push(v_key(x, k));
+        }
+        keys.sort_unstable();
+        let first = keys[0] as u32 as usize;
+        let top_down = keys.iter().rev().map(|&key| key as u32 as usize);
+        let z = |k: usize| g * self.v[cols[k] as usize];
+        let greedy = RowGreedy {
+            cols,
+            vals,
+            z,
+            first,
+            psi,
+        };
+        let value = g * value;
+        self.sparse_greedy(
+            greedy,
+            value,
+            top_down,
+            &mut scr.removed,
+            &mut scr.dest,
+            record,
+        )
+    }
+
+    /// A short sparse row against the shared order, held on the stack: its maxima are picked
+    /// by linear scans, as the greedy walk usually stops after one or two states.
+    fn short_sparse_row(
+        &self,
+        cols: &[u32],
+        vals: &[f64],
+        psi: f64,
+        scr: &mut Scratch,
+        record: bool,
+    ) -> f64 {
+        let g = self.model.gamma;
+        let n = cols.len();
+        // `bits[k]` orders like v; ties go by position, which the scans below respect: the
+        // minimum keeps the first of equal keys, the maximum the last.
+        let (cols, vals) = (&cols[..n], &vals[..n]);
+        let mut bits = [0u64; SHORT_ROW];
+        let mut value = 0.0;
+        let (mut first, mut low) = (0, u64::MAX);
+        for k in 0..n {
+            let x = self.v[cols[k] as usize];
+            value += vals[k] * x;
+            bits[k] = ordered_bits(x);
+            if bits[k] < low {
+                (first, low) = (k, bits[k]);
+            }
+        }
+        let value = g * value;
+        // A finite v never maps to 0, so 0 marks a position already taken.
+        let bits = &mut bits[..n];
+        let top_down = std::iter::from_fn(move || {
+            let (mut top, mut high) = (0, 0);
+            for (k, &b) in bits.iter().enumerate() {
+                if b >= high {
+                    (top, high) = (k, b);
+                }
+            }
+            if high == 0 {
+                return None;
+            }
+            bits[top] = 0;
+            Some(top)
+        });
+        let z = |k: usize| g * self.v[cols[k] as usize];
+        let greedy = RowGreedy {
+            cols,
+            vals,
+            z,
+            first,
+            psi,
+        };
+        self.sparse_greedy(
+            greedy,
+            value,
+            top_down,
+            &mut scr.removed,
+            &mut scr.dest,
+            record,
+        )
+    }
+
+    /// A sparse row whose entries are sorted by their own z (rewards on the next state, or
+    /// budget 0, where only the value is needed).
+    fn sparse_row_by_z(
+        &self,
+        cols: &[u32],
+        vals: &[f64],
+        lo: usize,
+        psi: f64,
+        scr: &mut Scratch,
+        record: bool,
+    ) -> f64 {
+        let g = self.model.gamma;
+        let zs = &mut scr.z;
+        zs.clear();
+        zs.extend((0..cols.len()).map(|k| {
+            let t = if self.trans {
                 self.model.reward_trans(self.w, lo + k)
             } else {
                 0.0
             };
             t + g * self.v[cols[k] as usize]
-        };
-        let mut value: f64 = (0..cols.len()).map(|k| vals[k] * z(k)).sum();
+        }));
+        let value: f64 = vals.iter().zip(zs.iter()).map(|(p, z)| p * z).sum();
         if psi == 0.0 {
             return value;
         }
-        // Keys whose order is that of z (ties by state index), the position in the low bits.
-        scr.keys.clear();
-        let sorted = if self.per_row_sort {
-            scr.pos.clear();
-            scr.pos.extend(0..cols.len() as u32);
-            scr.pos.sort_unstable_by(|&i, &j| {
-                z(i as usize)
-                    .total_cmp(&z(j as usize))
-                    .then(cols[i as usize].cmp(&cols[j as usize]))
-            });
-            // Already in z order: a key needs only the position (no sort, no scan follows).
-            scr.keys.extend(scr.pos.iter().map(|&k| k as u64));
-            true
-        } else {
-            // (rank in the shared order, position) packed in one integer.
-            scr.keys.extend(
-                cols.iter()
-                    .enumerate()
-                    .map(|(k, &c)| ((self.rank[c as usize] as u64) << 32) | k as u64),
-            );
-            false
+        let pos = &mut scr.pos;
+        pos.clear();
+        pos.extend(0..cols.len() as u32);
+        pos.sort_unstable_by(|&i, &j| {
+            let (i, j) = (i as usize, j as usize);
+            zs[i].total_cmp(&zs[j]).then(cols[i].cmp(&cols[j]))
+        });
+        let first = pos[0] as usize;
+        let top_down = pos.iter().rev().map(|&k| k as usize);
+        let z = |k: usize| zs[k];
+        let greedy = RowGreedy {
+            cols,
+            vals,
+            z,
+            first,
+            psi,
         };
-        // Short rows (the common sparse case) pick maxima by linear scans: the greedy walk
-        // usually stops after one or two states, which beats sorting the row.
-        let scan = !sorted && scr.keys.len() <= 16;
-        if !sorted && !scan {
-            scr.keys.sort_unstable();
-        }
-        let min_key = if scan {
-            *scr.keys.iter().min().expect("rows are not empty")
-        } else {
-            scr.keys[0]
-        };
-        let first = min_key as u32 as usize;
+        self.sparse_greedy(
+            greedy,
+            value,
+            top_down,
+            &mut scr.removed,
+            &mut scr.dest,
+            record,
+        )
+    }
+
+    /// The L1 greedy on a sparse row: nature moves `psi / 2` of mass (at most what the
+    /// destination lacks) to the destination from the positions of `top_down` (decreasing z).
+    fn sparse_greedy(
+        &self,
+        row: RowGreedy<'_, impl Fn(usize) -> f64>,
+        mut value: f64,
+        top_down: impl Iterator<Item = usize>,
+        removed: &mut Vec<(u32, f64)>,
+        dest: &mut (u32, f64),
+        record: bool,
+    ) -> f64 {
+        let RowGreedy {
+            cols,
+            vals,
+            z,
+            first,
+            psi,
+        } = row;
+        let g = self.model.gamma;
         // The destination: a stored position, or (simplex support) a state off the pattern.
         let (dest_pos, dest_state, dest_mass, dest_z) = match self.model.support {
             Support::Nominal => (first, cols[first], vals[first], z(first)),
@@ -767,7 +933,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
                         .find(|&&s| cols.binary_search(&s).is_err())
                         .filter(|&&s| g * self.v[s as usize] < z(first))
                 } else {
-                    Some(&self.order[0]).filter(|&&s| cols.binary_search(&s).is_err())
+                    Some(&self.lowest).filter(|&&s| cols.binary_search(&s).is_err())
                 };
                 match off {
                     Some(&s) => (usize::MAX, s, 0.0, g * self.v[s as usize]),
@@ -777,18 +943,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         };
         let eps = moved_mass(psi, dest_mass);
         value += eps * dest_z;
-        let removed = &mut scr.removed;
-        let keys = &mut scr.keys;
-        let top_down = std::iter::from_fn(move || {
-            let key = if scan {
-                let (i, _) = keys.iter().enumerate().max_by_key(|e| *e.1)?;
-                keys.swap_remove(i)
-            } else {
-                keys.pop()?
-            };
-            let k = key as u32 as usize;
-            Some((k, vals[k]))
-        });
+        let top_down = top_down.map(|k| (k, vals[k]));
         take_from_top(eps, dest_pos, top_down, |k, amount| {
             value -= amount * z(k);
             if record {
@@ -796,7 +951,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             }
         });
         if record {
-            scr.dest = (dest_state, eps);
+            *dest = (dest_state, eps);
         }
         value
     }

@@ -25,10 +25,13 @@ where
     I: Iterator<Item = (usize, f64)>,
 {
     let mut rest = eps;
-    for (pos, mass) in top_down {
-        if rest <= 0.0 {
+    let mut top_down = top_down;
+    // `rest` is checked before the next state is asked for: short sparse rows find each
+    // state by a scan of the row.
+    while rest > 0.0 {
+        let Some((pos, mass)) = top_down.next() else {
             break;
-        }
+        };
         if pos == dest || mass <= 0.0 {
             continue;
         }

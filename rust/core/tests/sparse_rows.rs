@@ -1,0 +1,165 @@
+//! Sparse L1 rows of every length (1 to 40 stored entries: the short rows held on the stack
+//! and the longer ones sorted), with ties in `v`, both supports and budgets up to 2.5, against
+//! the LP dual of the row's problem in closed form.
+//!
+//! The dual of `min { p . z : p >= 0, sum p = 1, ||p - pbar||_1 <= psi, p_j = 0 off the
+//! allowed states }` is `max_{lam >= 0} zmin + lam (1 - psi) + sum_j pbar_j min(z_j - zmin -
+//! lam, lam)` (the free multiplier of `sum p = 1` sits at `zmin + lam`, the best it can be, as
+//! moving along the other direction only loses `psi`). It is concave and piecewise linear in
+//! `lam`, so its maximum is at `lam = 0` or at a kink `(z_j - zmin) / 2`: a finite enumeration
+//! that shares no code with the greedy of the sweep. The worst-case kernels must also equal
+//! those of the dense layout of the same model, entry for entry: both break ties in `v` by
+//! state index (the shared order), whichever way a row is stored.
+#![allow(clippy::needless_range_loop)]
+use rcmdp_core::{Budget, Exec, Kernel, Model, Reward, Support, Sweep, Weights};
+
+mod common;
+use common::Rng;
+
+fn dual_value(pbar: &[f64], z: &[f64], allowed: &[bool], psi: f64) -> f64 {
+    let zmin = (0..z.len())
+        .filter(|&j| allowed[j])
+        .map(|j| z[j])
+        .fold(f64::INFINITY, f64::min);
+    let at = |lam: f64| {
+        zmin + lam * (1.0 - psi)
+            + (0..z.len())
+                .map(|j| pbar[j] * (z[j] - zmin - lam).min(lam))
+                .sum::<f64>()
+    };
+    let kinks = (0..z.len())
+        .filter(|&j| allowed[j])
+        .map(|j| 0.5 * (z[j] - zmin));
+    std::iter::once(0.0)
+        .chain(kinks)
+        .map(at)
+        .fold(f64::NEG_INFINITY, f64::max)
+}
+
+#[test]
+fn sparse_l1_rows_of_every_length_match_the_lp_dual() {
+    let (s_n, a_n, gamma) = (60usize, 2usize, 0.9);
+    let exec = Exec::default();
+    let mut checked_long = 0;
+    for seed in 0..24u64 {
+        let mut rng = Rng(seed * 104_729 + 11);
+        let support = if seed % 2 == 0 {
+            Support::Nominal
+        } else {
+            Support::Simplex
+        };
+        let psi = [0.05, 0.3, 1.0, 2.5][(seed / 2 % 4) as usize];
+        // Row lengths 1..=40, each row's columns distinct and sorted.
+        let (mut indptr, mut indices, mut data) = (vec![0u64], vec![], vec![]);
+        let mut dense = vec![0.0; s_n * a_n * s_n];
+        for row in 0..s_n * a_n {
+            let len = 1 + (row + seed as usize) % 40;
+            let mut cols: Vec<u32> = Vec::new();
+            while cols.len() < len {
+                let c = (rng.next() * s_n as f64) as u32 % s_n as u32;
+                if !cols.contains(&c) {
+                    cols.push(c);
+                }
+            }
+            cols.sort_unstable();
+            let w: Vec<f64> = (0..len).map(|_| 0.05 + rng.next()).collect();
+            let total: f64 = w.iter().sum();
+            for (c, x) in cols.iter().zip(&w) {
+                indices.push(*c);
+                data.push(x / total);
+                dense[row * s_n + *c as usize] = x / total;
+            }
+            indptr.push(indices.len() as u64);
+        }
+        let r: Vec<f64> = (0..s_n * a_n).map(|_| rng.next()).collect();
+        // Values on a coarse grid: many ties, which the sweep breaks by state index.
+        let v = rng.z(s_n);
+        let kernel = Kernel::Sparse {
+            indptr: &indptr,
+            indices: &indices,
+            data: &data,
+        };
+        let budget = Budget::Uniform(psi);
+        let m = Model::new(
+            s_n,
+            a_n,
+            kernel,
+            Reward::StateAction(&r),
+            None,
+            budget,
+            gamma,
+            support,
+        )
+        .unwrap();
+        let sweep = Sweep::new(m, Weights::reward(), &v, &exec).unwrap();
+        let q = sweep.q_values(&exec);
+        let k = sweep.worst_case_kernel(&exec);
+        let as_dense = Model::new(
+            s_n,
+            a_n,
+            Kernel::Dense(&dense),
+            Reward::StateAction(&r),
+            None,
+            budget,
+            gamma,
+            support,
+        )
+        .unwrap();
+        let k_dense = Sweep::new(as_dense, Weights::reward(), &v, &exec)
+            .unwrap()
+            .worst_case_kernel(&exec);
+        for row in 0..s_n * a_n {
+            let pbar = &dense[row * s_n..(row + 1) * s_n];
+            let z: Vec<f64> = v.iter().map(|x| gamma * x).collect();
+            let allowed: Vec<bool> = match support {
+                Support::Nominal => pbar.iter().map(|&x| x > 0.0).collect(),
+                Support::Simplex => vec![true; s_n],
+            };
+            let want = r[row] + dual_value(pbar, &z, &allowed, psi);
+            let tag = format!("seed {seed}, row {row}, {support:?}, psi {psi}");
+            assert!(
+                (q[row] - want).abs() <= 1e-12,
+                "{tag}: q {} != dual {want}",
+                q[row]
+            );
+            // The worst-case distribution: in the set, allowed, and attaining q.
+            let (lo, hi) = (k.indptr[row] as usize, k.indptr[row + 1] as usize);
+            let mut p = vec![0.0; s_n];
+            for e in lo..hi {
+                p[k.indices[e] as usize] += k.data[e];
+            }
+            let mass: f64 = p.iter().sum();
+            let dist: f64 = p.iter().zip(pbar).map(|(a, b)| (a - b).abs()).sum();
+            let value: f64 = p.iter().zip(&z).map(|(a, b)| a * b).sum();
+            assert!((mass - 1.0).abs() <= 1e-12, "{tag}: mass {mass}");
+            assert!(
+                dist <= psi + 1e-12,
+                "{tag}: ||p - pbar||_1 = {dist} > {psi}"
+            );
+            assert!(p.iter().all(|&x| x >= 0.0), "{tag}: negative entry");
+            assert!(
+                (0..s_n).all(|j| allowed[j] || p[j] == 0.0),
+                "{tag}: mass outside the support"
+            );
+            assert!(
+                (r[row] + value - q[row]).abs() <= 1e-12,
+                "{tag}: p . z != q"
+            );
+            let mut p_dense = vec![0.0; s_n];
+            for e in k_dense.indptr[row] as usize..k_dense.indptr[row + 1] as usize {
+                p_dense[k_dense.indices[e] as usize] += k_dense.data[e];
+            }
+            let gap = (0..s_n)
+                .map(|j| (p[j] - p_dense[j]).abs())
+                .fold(0.0, f64::max);
+            assert!(
+                gap <= 1e-15,
+                "{tag}: sparse and dense kernels differ by {gap}"
+            );
+            if hi - lo > 16 {
+                checked_long += 1;
+            }
+        }
+    }
+    assert!(checked_long > 500, "long rows checked: {checked_long}");
+}

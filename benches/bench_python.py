@@ -2,6 +2,7 @@
 
     pip install ".[bench]"          # pymdptoolbox 4.0b3, mdpsolver 0.10.2
     python benches/bench_python.py  # all sections; --only sweep,sets,srect,grid,sparse,threads,calls
+                                    # (not in the default set: scale, scale10m)
 
 Every comparison runs in this one process, back to back, so that ratios are meaningful on a
 noisy shared machine; each timing is the median of several repeats (one for long solves).
@@ -46,9 +47,11 @@ def random_sparse(S, A, nnz, seed):
     cols.sort(axis=1)
     data = rng.random((rows, nnz))
     data /= data.sum(axis=1, keepdims=True)
-    P = sp.csr_array(
-        (data.ravel(), cols.ravel(), np.arange(0, rows * nnz + 1, nnz)), shape=(rows, S)
-    )
+    # int32 indices, as scipy itself stores them below 2^31 entries: int64 ones would be
+    # narrowed to a uint32 copy when the model is built (4 bytes per stored entry).
+    index = np.int32 if rows * nnz < 2**31 else np.int64
+    indptr = np.arange(0, rows * nnz + 1, nnz, dtype=index)
+    P = sp.csr_array((data.ravel(), cols.ravel(), indptr), shape=(rows, S))
     P.sum_duplicates()
     r = rng.random((S, A))
     return P, r
@@ -328,6 +331,42 @@ def bench_sparse(results, S=100_000, A=4, nnz=10, methods=("pi", "vi"), key="spa
     results[key] = out
 
 
+def bench_scale10m_child(S=10_000_000, A=4, nnz=10):
+    """Issue 12, goal 3: robust VI on 10^7 states; what building the model and solving add to
+    the resident set, over the arrays the user passes."""
+    t0 = time.perf_counter()
+    P, r = random_sparse(S, A, nnz, seed=5)
+    t_gen = time.perf_counter() - t0
+    arrays = P.data.nbytes + P.indices.nbytes + P.indptr.nbytes + r.nbytes
+    rss0 = PeakRSS._rss()
+    with PeakRSS() as build_mem:
+        t_build, model = timed(lambda: rcmdp.RCMDP(P, r, 0.99, 0.1))
+    rss1 = PeakRSS._rss()
+    with PeakRSS() as mem:
+        t_solve, sol = timed(lambda: model.solve(method="vi", tol=1e-6))
+    print(json.dumps(dict(S=S, A=A, nnz=int(P.nnz), generate_s=t_gen, build_s=t_build,
+                          arrays_bytes=arrays, build_added_bytes=rss1 - rss0,
+                          build_peak_added_bytes=build_mem.peak - rss0, solve_s=t_solve,
+                          iterations=sol.iterations, residual=sol.residual,
+                          converged=bool(sol.converged), solve_peak_added_bytes=mem.peak - rss1,
+                          peak_over_arrays=(arrays + mem.peak - rss0) / arrays)))  # fmt: skip
+
+
+def bench_scale10m(results):
+    """One fresh process (about 5 GB of arrays, more while they are generated)."""
+    cmd = [sys.executable, __file__, "--child-scale10m"]
+    res = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+    gib = 2**30
+    print(f"[scale10m] S={res['S']} A={res['A']} nnz={res['nnz']}: arrays "
+          f"{res['arrays_bytes'] / gib:.2f} GiB (generated in {res['generate_s']:.1f} s); "
+          f"RCMDP(...) {res['build_s']:.2f} s, adds {res['build_added_bytes'] / gib:.3f} GiB "
+          f"({res['build_added_bytes'] / res['arrays_bytes']:.1%} of the arrays); robust VI "
+          f"{res['solve_s']:.1f} s, {res['iterations']} sweeps "
+          f"({res['solve_s'] / res['iterations']:.2f} s each), residual {res['residual']:.1e}; "
+          f"peak {res['peak_over_arrays']:.2f}x the arrays")  # fmt: skip
+    results["scale10m"] = res
+
+
 # -- 4. threads: 1 vs 2 -------------------------------------------------------------------------
 def bench_threads(results):
     P, r = random_sparse(100_000, 4, 10, seed=4)
@@ -378,10 +417,13 @@ def main():
     parser.add_argument("--no-peers", action="store_true", help="grid: rcmdp's solvers only")
     parser.add_argument("--json", default="benches/out/bench_python.json")
     parser.add_argument("--child-sparse", help=argparse.SUPPRESS)
+    parser.add_argument("--child-scale10m", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child_sparse:
         S, A, nnz, method = args.child_sparse.split(",")
         return bench_sparse_child(int(S), int(A), int(nnz), method)
+    if args.child_scale10m:
+        return bench_scale10m_child()
     print(f"rcmdp {rcmdp.__version__}, numpy {np.__version__}, {os.cpu_count()} cores, "
           f"rcmdp threads {rcmdp.get_num_threads()}")  # fmt: skip
     results = {}
@@ -402,6 +444,8 @@ def main():
         bench_calls(results)
     if "scale" in sections:  # not in the default set: 10^6 states, ~1.5 GB at peak
         bench_sparse(results, S=1_000_000, methods=("pi", "vi", "evaluate"), key="scale")
+    if "scale10m" in sections:  # not in the default set: 10^7 states, ~5 GB of arrays
+        bench_scale10m(results)
     os.makedirs(os.path.dirname(args.json), exist_ok=True)
     with open(args.json, "w") as f:
         json.dump(results, f, indent=1)

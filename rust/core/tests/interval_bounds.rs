@@ -63,7 +63,9 @@ fn sweep_rows_match_vertex_enumeration_of_the_box() {
         let r: Vec<f64> = (0..S * A).map(|_| rng.next() - 0.5).collect();
         let v = rng.z(S);
         let sparse = seed % 2 == 1;
-        if sparse {
+        // Dense rows in nominal support gather their candidates (pbar > 0) with their bounds.
+        let dense_nominal = !sparse && seed / 2 % 2 == 1;
+        if sparse || dense_nominal {
             // Off the pattern nature has no room: the reference box is [0, 0] there.
             for k in 0..p.len() {
                 if p[k] == 0.0 {
@@ -88,7 +90,12 @@ fn sweep_rows_match_vertex_enumeration_of_the_box() {
                 lower: &lower,
                 upper: &upper,
             };
-            (Kernel::Dense(&p), set, Support::Simplex)
+            let support = if dense_nominal {
+                Support::Nominal
+            } else {
+                Support::Simplex
+            };
+            (Kernel::Dense(&p), set, support)
         };
         let m = Model::new(
             S,

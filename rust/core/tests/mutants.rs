@@ -709,3 +709,95 @@ fn sparse_worst_case_kernels_keep_the_pattern_of_p_for_every_set() {
         assert_close(&k.data, &[0.0, 1.0, 1.0, 1.0]);
     }
 }
+
+#[test]
+fn sparse_linf_rows_in_simplex_support_spread_over_every_state_they_need() {
+    // Row 0 stores states 0..10 with 0.1 each, all at v = 10; the 15 other states are cheaper
+    // (v = 0, 1, ..., 14) and off its pattern. L-infinity radius 0.1 lets each stored entry
+    // fall to 0 and each other state rise to 0.1, so the worst case moves all the mass to the
+    // ten cheapest states (v = 0..9): q = gamma * 0.1 * (0 + 1 + ... + 9). Nature needs
+    // ceil(1 / psi) = 10 states off the pattern here, no fewer.
+    let n = 25;
+    let mut indptr: Vec<u64> = vec![0, 10];
+    let mut indices: Vec<u32> = (0..10).collect();
+    let mut data = vec![0.1; 10];
+    for s in 1..n {
+        indices.push(s as u32); // the other rows loop
+        data.push(1.0);
+        indptr.push(indices.len() as u64);
+    }
+    let r = vec![0.0; n];
+    let v: Vec<f64> = (0..n)
+        .map(|s| if s < 10 { 10.0 } else { (s - 10) as f64 })
+        .collect();
+    let gamma = 0.9;
+    let m = Model::new(
+        n,
+        1,
+        Kernel::Sparse {
+            indptr: &indptr,
+            indices: &indices,
+            data: &data,
+        },
+        Reward::StateAction(&r),
+        None,
+        Budget::Uniform(0.1),
+        gamma,
+        Support::Simplex,
+    )
+    .and_then(|m| m.with_ambiguity(rcmdp_core::Ambiguity::Linf))
+    .unwrap();
+    let exec = Exec::default();
+    let sweep = rcmdp_core::Sweep::new(m, Weights::reward(), &v, &exec).unwrap();
+    let q = sweep.q_values(&exec);
+    assert!(
+        (q[0] - gamma * 4.5).abs() < 1e-12,
+        "q {} != {}",
+        q[0],
+        gamma * 4.5
+    );
+    let k = sweep.worst_case_kernel(&exec);
+    let mut p = vec![0.0; n];
+    for e in k.indptr[0] as usize..k.indptr[1] as usize {
+        p[k.indices[e] as usize] += k.data[e];
+    }
+    let want: Vec<f64> = (0..n)
+        .map(|s| if (10..20).contains(&s) { 0.1 } else { 0.0 })
+        .collect();
+    assert_close(&p, &want);
+}
+
+#[test]
+fn dense_worst_case_kernels_store_their_nonzeros_only() {
+    // Dense rows: row 0 is (0.1, 0.9, 0), rows 1 and 2 loop; v = (5, 0, 1). With L-infinity
+    // radius 0.2 (or weighted L1 budget 0.2, unit weights) in nominal support nature empties
+    // state 0 and may not use state 2, so row 0's worst case is state 1 alone. A dense model's
+    // kernel is built from its nonzeros (sparse kernels keep P's pattern instead, see above).
+    let p = vec![0.1, 0.9, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+    let r = vec![0.0; 3];
+    let ones = vec![1.0; 9];
+    let v = [5.0, 0.0, 1.0];
+    let exec = Exec::default();
+    let base = Model::new(
+        3,
+        1,
+        Kernel::Dense(&p),
+        Reward::StateAction(&r),
+        None,
+        Budget::Uniform(0.2),
+        0.9,
+        Support::Nominal,
+    )
+    .unwrap();
+    for set in [
+        rcmdp_core::Ambiguity::Linf,
+        rcmdp_core::Ambiguity::WeightedL1(&ones),
+    ] {
+        let m = base.with_ambiguity(set).unwrap();
+        let sweep = rcmdp_core::Sweep::new(m, Weights::reward(), &v, &exec).unwrap();
+        let k = sweep.worst_case_kernel(&exec);
+        assert_eq!(k.indptr, vec![0, 1, 2, 3], "{set:?}");
+        assert_eq!(k.indices, vec![1, 1, 2], "{set:?}");
+        assert_close(&k.data, &[1.0, 1.0, 1.0]);
+    }
+}

@@ -266,6 +266,10 @@ pub struct Sweep<'m, 'v> {
     gz: Vec<f64>,
 }
 
+/// How many rows ahead a sparse sweep prefetches `v` (a few rows' worth of random reads in
+/// flight).
+const PREFETCH_AHEAD: usize = 4;
+
 /// Sparse rows up to this length are held on the stack and scanned, not sorted.
 const SHORT_ROW: usize = 16;
 
@@ -452,6 +456,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             c += self.offset[row / self.model.n_actions];
         }
         let view = self.model.row_view(row);
+        self.prefetch_row(row + PREFETCH_AHEAD);
         if !self.robust && !self.trans {
             // Nominal fast path: the expectation of gamma v under pbar, nothing to record.
             let g = self.model.gamma;
@@ -471,6 +476,28 @@ impl<'m, 'v> Sweep<'m, 'v> {
         c + match view {
             RowView::Dense(p) => self.dense_row(p, row, psi, scr, record),
             RowView::Sparse { cols, vals, lo } => self.sparse_row(cols, vals, lo, psi, scr, record),
+        }
+    }
+
+    /// Asks the cache for `v` at the columns of a later sparse row: on large models each entry
+    /// of a row is a random read of `v`, and these reads, not arithmetic, bound the sweep.
+    #[inline]
+    fn prefetch_row(&self, row: usize) {
+        #[cfg(target_arch = "x86_64")]
+        if let Kernel::Sparse {
+            indptr, indices, ..
+        } = self.model.kernel
+        {
+            if row + 1 < indptr.len() {
+                let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
+                for &c in &indices[lo..hi] {
+                    let at = self.v.as_ptr().wrapping_add(c as usize) as *const i8;
+                    // SAFETY: a prefetch is a hint: it reads nothing and never faults.
+                    unsafe {
+                        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(at)
+                    };
+                }
+            }
         }
     }
 

@@ -190,9 +190,48 @@ def test_thread_count_does_not_change_results(ambiguity):
     np.testing.assert_array_equal(one.v, two.v)
 
 
-@pytest.mark.parametrize("ambiguity, sparse", [("l1w", False), ("l1w", True), ("kl", True), ("linf", False)])
+@pytest.mark.parametrize("support, trans", [("simplex", False), ("simplex", True), ("nominal", False)])
+def test_per_next_state_weights_on_dense_rows_against_lps(support, trans):
+    # Dense P with (S,) weights: without per-transition rewards and in simplex support every row
+    # walks the homotopy events shared by the sweep; the other layouts take the per-row path.
+    m0, P, r, budget, _ = small_model(6, sparse=False, ambiguity="l1", support=support, transition_reward=trans)
+    budget = budget.copy()
+    budget[1, :] = [0.0, 3.0, 40.0]  # none, past the vertex for most rows, far past it
+    w = np.array([0.5, 1.0, 2.0, 0.5, 1.0])  # ties between weights
+    m = rcmdp.RCMDP(P, r, GAMMA, budget, support=support, ambiguity="l1w", weights=w)
+    full = rcmdp.RCMDP(P, r, GAMMA, budget, support=support, ambiguity="l1w", weights=np.tile(w, (S, A, 1)))
+    w_rows = np.broadcast_to(w, (S, A, S))
+    rng = np.random.default_rng(4)
+    for k in range(4):
+        v = rng.normal(size=S) * 3
+        v[1] = v[2]  # a tie
+        if k == 3:
+            v[:] = v[0]  # every value tied
+        q = m.q(v)
+        ref = reference_q(P, r, budget, w_rows, v, "l1w", lambda s, a: P[s, a] > 0 if support == "nominal" else None)
+        np.testing.assert_allclose(q, ref, atol=1e-8)
+        np.testing.assert_allclose(q, full.q(v), atol=1e-12)
+        np.testing.assert_array_equal(q, m.q(v, threads=1))
+        np.testing.assert_array_equal(m.bellman(v)[0], q.max(axis=1))
+        K = m.worst_case(v)
+        for s in range(S):
+            for a in range(A):
+                p, pbar = K[s, a], P[s, a]
+                assert abs(p.sum() - 1) < 1e-12 and p.min() >= 0
+                assert np.sum(w * np.abs(p - pbar)) <= budget[s, a] + 1e-9
+                z = (r[s, a] if r.ndim == 3 else 0.0) + GAMMA * v
+                rsa = 0.0 if r.ndim == 3 else r[s, a]
+                assert rsa + p @ z == pytest.approx(q[s, a], abs=1e-10)
+
+
+@pytest.mark.parametrize("ambiguity, sparse", [("l1w", False), ("l1w", True), ("kl", True), ("linf", False), ("l1w_state", False)])
 def test_save_load_keeps_the_set(tmp_path, ambiguity, sparse):
-    m, *_ = small_model(4, sparse=sparse, ambiguity=ambiguity, support="nominal")
+    if ambiguity == "l1w_state":  # (S,) weights on a dense P, kept as they are
+        m0, P, r, budget, _ = small_model(4, sparse=False, ambiguity="l1", support="simplex")
+        m = rcmdp.RCMDP(P, r, GAMMA, budget, ambiguity="l1w", weights=np.linspace(0.5, 2.0, S))
+        ambiguity = "l1w"
+    else:
+        m, *_ = small_model(4, sparse=sparse, ambiguity=ambiguity, support="nominal")
     m.save(tmp_path / "m.npz")
     back = rcmdp.RCMDP.load(tmp_path / "m.npz")
     assert back.ambiguity == ambiguity

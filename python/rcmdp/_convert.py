@@ -141,7 +141,8 @@ def row_weights(weights, ambiguity: str, n: int):
 def model_weights(weights, ambiguity: str, n_states: int, n_actions: int, csr):
     """Weighted-L1 weights in the kernel's layout (flat ``S*A*S``, or one per stored entry of a
     sparse P), from ``(S,)`` (per next state), ``(S, A, S)`` (dense P) or a sparse matrix with
-    P's pattern; None for the other sets (which take no weights)."""
+    P's pattern; None for the other sets (which take no weights). A dense P keeps ``(S,)``
+    weights as they are: the core shares them across rows (and sweeps faster with them)."""
     if ambiguity != "l1w":
         if weights is not None:
             raise ValueError(f"weights: only ambiguity='l1w' takes weights, got ambiguity={ambiguity!r}")
@@ -155,7 +156,7 @@ def model_weights(weights, ambiguity: str, n_states: int, n_actions: int, csr):
     else:
         arr = float_array(weights, "weights", ndim=(1, 3))
         if arr.shape == (n_states,):
-            w = np.tile(arr, n_states * n_actions) if csr is None else arr[csr.indices]
+            w = arr if csr is None else arr[csr.indices]
         elif arr.shape == (n_states, n_actions, n_states) and csr is None:
             w = arr.reshape(-1)
         else:

@@ -37,6 +37,7 @@ key                dtype      shape               meaning
 ``shaping_d_phi``, ``shaping_d_next``             the same for ``d``
 ``ambiguity``      str        ()                  optional: the set (absent: ``"l1"``)
 ``weights``        float64    (S, A, S) or (nnz,) optional: weighted-L1 weights in P's layout
+                              or (S,)             (a dense P given per-next-state weights)
 ``bounds_lower``,  float64    (S, A, S) or (nnz,) optional, together: explicit L-infinity
 ``bounds_upper``                                  bounds (``ambiguity="linf"``) in P's layout
 ``rectangular``    str        ()                  optional: ``"s"`` for s-rectangular sets (then
@@ -121,7 +122,7 @@ def save(model, path) -> None:
         out["rectangular"] = np.array(model.rectangular)
     if model._set_weights is not None:
         w = model._set_weights
-        out["weights"] = w.reshape(S, A, S) if model._csr is None else w
+        out["weights"] = w.reshape(S, A, S) if model._csr is None and w.size != S else w
     if model._bounds is not None:
         for name, flat in zip(("bounds_lower", "bounds_upper"), model._bounds):
             out[name] = flat.reshape(S, A, S) if model._csr is None else flat
@@ -263,8 +264,8 @@ def load(path):
         kwargs["ambiguity"] = _scalar(path, data, "ambiguity", str)
     kwargs["rectangular"] = rectangular
     if "weights" in data:
-        shape = (S, A, S) if csr is None else (nnz,)
-        w = _check(path, data, "weights", np.float64, [shape])
+        shapes = [(S,), (S, A, S)] if csr is None else [(nnz,)]
+        w = _check(path, data, "weights", np.float64, shapes)
         kwargs["weights"] = w if csr is None else sp.csr_array((w, csr.indices, csr.indptr), shape=csr.shape)
     if "bounds_lower" in data or "bounds_upper" in data:
         shape = [(S, A, S) if csr is None else (nnz,)]

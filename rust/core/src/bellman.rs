@@ -7,7 +7,7 @@
 //! When `r'` does not depend on `s'`, the order of `z = r' + gamma v` over next states is the
 //! order of `v` for every row, so a sweep sorts once ([`Sweep::new`]) and each row pays its
 //! nonzeros plus the greedy walk. Rows whose reward depends on `s'` sort on their own.
-use crate::ambiguity::{InnerProblem, Interval, Kl, WeightedL1};
+use crate::ambiguity::{InnerProblem, Interval, Kl, SharedWeightedL1, WeightedL1};
 use crate::error::{Error, Result};
 use crate::exec::Exec;
 use crate::model::{Ambiguity, Kernel, Model, RowView, Support, Weights};
@@ -259,6 +259,9 @@ pub struct Sweep<'m, 'v> {
     /// `gamma u`, the `z` of every dense row whose reward does not depend on the next state
     /// (sets other than L1 only; empty otherwise).
     gz: Vec<f64>,
+    /// Weighted L1 with one weight per next state on dense rows in simplex support: the
+    /// homotopy's events, shared by every row (see [`SharedWeightedL1`]).
+    shared_l1w: Option<SharedWeightedL1>,
 }
 
 /// Maps `x` to an integer with the order of `f64::total_cmp`.
@@ -381,6 +384,17 @@ impl<'m, 'v> Sweep<'m, 'v> {
         } else {
             Vec::new()
         };
+        let shared_l1w = match model.ambiguity {
+            Ambiguity::WeightedL1(weights)
+                if !gz.is_empty()
+                    && weights.len() == model.n_states
+                    && model.support == Support::Simplex
+                    && !model.is_s_rectangular() =>
+            {
+                Some(SharedWeightedL1::new(&gz, weights, &order))
+            }
+            _ => None,
+        };
         Ok(Sweep {
             model,
             w,
@@ -392,6 +406,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             order,
             rank,
             gz,
+            shared_l1w,
         })
     }
 
@@ -513,9 +528,22 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let p = &mut scr.cand.p;
         p.resize(n, 0.0);
         let (z, order) = (&self.gz[..], &self.order[..]);
+        if let (Some(shared), Ambiguity::WeightedL1(w)) = (&self.shared_l1w, self.model.ambiguity) {
+            let value = shared.solve(psi, pbar, z, w, record.then_some(&mut p[..]));
+            if record {
+                scr.minimiser.clear();
+                scr.minimiser.extend(
+                    p.iter()
+                        .enumerate()
+                        .filter(|e| *e.1 != 0.0)
+                        .map(|(j, &x)| (j as u32, x)),
+                );
+            }
+            return value;
+        }
         let value = match self.model.ambiguity {
             Ambiguity::WeightedL1(w) => {
-                let w = &w[row * n..(row + 1) * n];
+                let w = self.model.dense_weights(w, row);
                 WeightedL1 { psi, w }.solve(pbar, z, order, p)
             }
             Ambiguity::Linf => Interval::Ball { psi }.solve(pbar, z, order, p),
@@ -550,7 +578,12 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let g = self.model.gamma;
         let nominal_only =
             self.model.support == Support::Nominal || matches!(self.model.ambiguity, Ambiguity::Kl);
+        let n_states = self.model.n_states;
         let weight = |pos: usize| match self.model.ambiguity {
+            // One weight per next state (dense kernels only): position `row * S + j` reads `j`.
+            Ambiguity::WeightedL1(w) if w.len() == n_states && !self.keeps_zeros() => {
+                w[pos % n_states]
+            }
             Ambiguity::WeightedL1(w) => w[pos],
             _ => 1.0,
         };

@@ -61,7 +61,8 @@ pub enum Ambiguity<'a> {
     /// `||p - pbar||_1 <= psi`: the paper's set.
     L1,
     /// `sum_j w_j |p_j - pbar_j| <= psi`, weights `> 0` in the kernel's layout (`S*A*S` dense
-    /// entries, or one per stored CSR entry).
+    /// entries, or one per stored CSR entry), or for a dense kernel `S` weights, one per next
+    /// state, shared by every row (see [`Model::dense_weights`]).
     WeightedL1(&'a [f64]),
     /// `|p_j - pbar_j| <= psi` for every `j`.
     Linf,
@@ -373,7 +374,11 @@ impl<'a> Model<'a> {
             }
         }
         if let Ambiguity::WeightedL1(w) = ambiguity {
-            let want = self.kernel_data().len();
+            // Dense kernels also take one weight per next state, shared by every row.
+            let want = match self.kernel {
+                Kernel::Dense(_) if w.len() == self.n_states => self.n_states,
+                _ => self.kernel_data().len(),
+            };
             crate::ambiguity::check_weights(w, want)?;
             if matches!(self.kernel, Kernel::Sparse { .. }) && self.support == Support::Simplex {
                 return Err(Error::invalid(
@@ -600,6 +605,18 @@ impl<'a> Model<'a> {
             _ => 0.0,
         };
         part(&self.r, w.w_r) + self.d.as_ref().map_or(0.0, |d| part(d, w.w_d))
+    }
+
+    /// The weighted-L1 weights `w` of dense row `row`: its `S` entries of the kernel's layout,
+    /// or all of `w` when it holds one weight per next state.
+    #[inline]
+    pub fn dense_weights<'w>(&self, w: &'w [f64], row: usize) -> &'w [f64] {
+        let n = self.n_states;
+        if w.len() == n {
+            w
+        } else {
+            &w[row * n..(row + 1) * n]
+        }
     }
 
     /// Checks that `w` only uses rewards the model has.

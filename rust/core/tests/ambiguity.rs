@@ -2,7 +2,7 @@
 //! of the polytope (every basis of active constraints solved by Gauss-Jordan) for the
 //! polyhedral sets, and a fine grid plus golden-section search of the 1-D dual for KL.
 #![allow(clippy::needless_range_loop)]
-use rcmdp_core::ambiguity::{worst_case, InnerProblem, Interval, RowSet};
+use rcmdp_core::ambiguity::{worst_case, InnerProblem, Interval, RowSet, SharedWeightedL1};
 
 mod common;
 use common::{interval_min, weighted_l1_min, Rng};
@@ -385,6 +385,80 @@ fn one_state_rows_stay_put() {
         ] {
             let (p, value) = worst_case(&[1.0], &[3.5], psi, set, None).unwrap();
             assert_eq!((p, value), (vec![1.0], 3.5), "{set:?} psi {psi}");
+        }
+    }
+}
+
+/// The increasing `(z, position)` order of `z`.
+fn order_of(z: &[f64]) -> Vec<u32> {
+    let mut order: Vec<u32> = (0..z.len() as u32).collect();
+    order.sort_by(|&i, &j| z[i as usize].total_cmp(&z[j as usize]).then(i.cmp(&j)));
+    order
+}
+
+/// Checks the shared weighted-L1 walk on one row against `want` (an independent reference)
+/// and the per-row homotopy; returns nothing, panics with `what` on a mismatch.
+fn check_shared_weighted_l1(
+    shared: &SharedWeightedL1,
+    (pbar, z, w): (&[f64], &[f64], &[f64]),
+    psi: f64,
+    want: f64,
+    what: &str,
+) {
+    let n = pbar.len();
+    let mut p = vec![f64::NAN; n];
+    let value = shared.solve(psi, pbar, z, w, Some(&mut p));
+    assert_eq!(
+        shared.solve(psi, pbar, z, w, None).to_bits(),
+        value.to_bits(),
+        "{what}: the value does not depend on writing p"
+    );
+    check_distribution(&p, &vec![true; n]);
+    assert!((dot(&p, z) - value).abs() < 1e-11, "{what}");
+    assert!(l1_dist(&p, pbar, w) <= psi + 1e-9, "{what}");
+    assert!((value - want).abs() < 1e-9, "{what}: {value} vs {want}");
+    let (_, homotopy) = worst_case(pbar, z, psi, RowSet::WeightedL1(w), None).unwrap();
+    assert!(
+        (value - homotopy).abs() < 1e-11,
+        "{what}: {value} vs the per-row homotopy {homotopy}"
+    );
+}
+
+#[test]
+fn shared_weighted_l1_matches_vertex_enumeration() {
+    // Rows sharing z and the weights (ties in both, zeros in pbar), budgets from 0 to vertex.
+    let mut rng = Rng(17);
+    for case in 0..600 {
+        let n = 1 + case % 4;
+        let z = rng.z(n);
+        let w: Vec<f64> = (0..n)
+            .map(|_| [0.5, 1.0, 2.0, 0.3 + rng.next()][(rng.next() * 4.0) as usize])
+            .collect();
+        let shared = SharedWeightedL1::new(&z, &w, &order_of(&z));
+        for row in 0..4 {
+            let pbar = rng.distribution(n, 0.3);
+            for psi in [0.0, 1e-3, rng.next() * 1.5, 5.0] {
+                let want = weighted_l1_min(&pbar, &z, &w, psi, &vec![true; n]);
+                let what = format!("case {case} row {row} psi {psi}");
+                check_shared_weighted_l1(&shared, (&pbar, &z, &w), psi, want, &what);
+            }
+        }
+    }
+}
+
+#[test]
+fn shared_weighted_l1_on_long_rows_meets_its_dual_bound() {
+    let mut rng = Rng(23);
+    for (case, (pbar, z)) in long_rows().into_iter().enumerate() {
+        let n = pbar.len();
+        let w: Vec<f64> = (0..n)
+            .map(|_| [0.5, 1.0, 2.0, 0.3 + rng.next()][(rng.next() * 4.0) as usize])
+            .collect();
+        let shared = SharedWeightedL1::new(&z, &w, &order_of(&z));
+        for psi in LONG_BUDGETS {
+            let dual = weighted_l1_dual(&pbar, &z, &w, psi, &vec![true; n]);
+            let what = format!("case {case} n {n} psi {psi}");
+            check_shared_weighted_l1(&shared, (&pbar, &z, &w), psi, dual, &what);
         }
     }
 }

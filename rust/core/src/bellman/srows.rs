@@ -41,9 +41,10 @@ impl Sweep<'_, '_> {
             let in_place = !self.gz.is_empty() && self.model.support == Support::Simplex;
             match view {
                 RowView::Dense(p) if in_place => {
-                    let n = self.model.n_states;
                     let norm = match self.model.ambiguity {
-                        Ambiguity::WeightedL1(w) => Norm::WeightedL1(&w[row * n..(row + 1) * n]),
+                        Ambiguity::WeightedL1(w) => {
+                            Norm::WeightedL1(self.model.dense_weights(w, row))
+                        }
                         Ambiguity::Linf => Norm::Linf,
                         _ => Norm::L1,
                     };

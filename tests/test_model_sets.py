@@ -181,9 +181,9 @@ def test_bad_kl_budget_and_sparse_weighted_simplex():
         rcmdp.RCMDP(P, np.zeros((2, 1)), 0.9, 0.1, ambiguity="kl", rectangular="s")
 
 
-@pytest.mark.parametrize("ambiguity", ["l1w", "linf", "kl"])
-def test_thread_count_does_not_change_results(ambiguity):
-    m, *_ = small_model(8, sparse=True, ambiguity=ambiguity, support="nominal")
+@pytest.mark.parametrize("ambiguity, sparse", [("l1w", True), ("linf", True), ("kl", True), ("kl", False)])
+def test_thread_count_does_not_change_results(ambiguity, sparse):
+    m, *_ = small_model(8, sparse=sparse, ambiguity=ambiguity, support="nominal")
     v = np.random.default_rng(2).normal(size=S)
     np.testing.assert_array_equal(m.q(v, threads=1), m.q(v, threads=2))
     one, two = m.solve(threads=1), m.solve(threads=2)
@@ -222,6 +222,32 @@ def test_per_next_state_weights_on_dense_rows_against_lps(support, trans):
                 z = (r[s, a] if r.ndim == 3 else 0.0) + GAMMA * v
                 rsa = 0.0 if r.ndim == 3 else r[s, a]
                 assert rsa + p @ z == pytest.approx(q[s, a], abs=1e-10)
+
+
+def test_kl_on_longer_dense_rows_against_the_dual():
+    # Dense rows share z = gamma v: the sweep tabulates the exponentials once (one pass per
+    # row where the roots are alike) and declines rows near the vertex to the per-row solve.
+    n, a_n = 40, 3
+    rng = np.random.default_rng(11)
+    P = rng.random((n, a_n, n)) * (rng.random((n, a_n, n)) < 0.7)
+    P[..., 0] += 1e-3 * (P.sum(axis=2) == 0)
+    P /= P.sum(axis=2, keepdims=True)
+    r = rng.normal(size=(n, a_n))
+    budget = np.exp(rng.uniform(np.log(1e-6), np.log(5.0), size=(n, a_n)))
+    m = rcmdp.RCMDP(P, r, GAMMA, budget, ambiguity="kl")
+    for k in range(3):
+        v = rng.normal(size=n) * [1.0, 30.0, 0.01][k]
+        q = m.q(v)
+        z = GAMMA * v
+        ref = np.array([[kl_dual_value(P[s, a], z, budget[s, a]) + r[s, a] for a in range(a_n)] for s in range(n)])
+        np.testing.assert_allclose(q, ref, atol=1e-8)
+        np.testing.assert_array_equal(q, m.q(v, threads=1))
+        K = m.worst_case(v)
+        for s in range(n):
+            for a in range(a_n):
+                p = K[s, a]
+                assert kl_divergence(p, P[s, a]) <= budget[s, a] + 1e-9
+                assert r[s, a] + p @ z == pytest.approx(q[s, a], abs=1e-10)
 
 
 @pytest.mark.parametrize("ambiguity, sparse", [("l1w", False), ("l1w", True), ("kl", True), ("linf", False), ("l1w_state", False)])

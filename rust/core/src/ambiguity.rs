@@ -12,6 +12,7 @@
 //! "Fast Bellman updates for robust MDPs": a homotopy in the budget), [`Interval`] (L-infinity
 //! or explicit bounds, greedy), [`Kl`] (Nilim & El Ghaoui 2005: exact one-dimensional dual).
 use std::cell::RefCell;
+use std::sync::OnceLock;
 
 use crate::bellman::dot;
 use crate::error::{Error, Result};
@@ -745,6 +746,226 @@ impl KlRoot<'_> {
     }
 }
 
+/// Sums `e u^n`, `n = 0..KL_POWERS`, that [`SharedKl`] keeps per pass.
+const KL_POWERS: usize = 13;
+/// `|s| <= KL_CELL` keeps the truncated series of [`SharedKl`] exact to rounding: with
+/// `|u| <= 1/2`, `|s u| <= 0.2` and the first moment's remainder is below
+/// `0.2^12 / 12! e^0.2 = 1.1e-17` of its terms (the mass's, `0.2^13 / 13!`, smaller still).
+const KL_CELL: f64 = 0.4;
+
+/// [`Kl`] on dense rows that share `z` (no per-transition reward): the tilts of every row are
+/// `pbar_j exp(-tau (u_j + 1/2))` in the shared scaled values `u = (z - zmin) / range - 1/2`
+/// (in `[-1/2, 1/2]`) and the dimensionless `tau = t range`, so the exponentials at the grid
+/// points `tau_g = 2 KL_CELL g` are computed once per sweep (lazily, per grid point) and a row
+/// needs none. A pass over a row at grid point `g` sums `e u^n` (`e = pbar exp(-tau_g (u +
+/// 1/2))`, `n < KL_POWERS`): the mass `A0(s) = sum e exp(-s u)` and first moment `A1(s)` of
+/// the tilt at `tau_g + s` follow from their Taylor series in `s`, exact to rounding for
+/// `|s| <= KL_CELL`, so Newton on `KL(q) = psi` over the cell finds the root as the per-row
+/// solve does. A root outside the cell is estimated from the same series and the next pass
+/// runs at its grid point; a row starts at the sweep's hint ([`SharedKl::hint`]) or 0.
+///
+/// Rows it declines (`None`: a root beyond the grid, as near the vertex, an underflowing
+/// tilt, no convergence) go to [`Kl::solve`].
+#[derive(Debug)]
+pub struct SharedKl {
+    /// `(min z + max z) / 2` and `max z - min z > 0`.
+    mid: f64,
+    range: f64,
+    u: Vec<f64>,
+    /// `exp(-tau_g (u + 1/2))` per grid point, computed on first use.
+    tables: Vec<OnceLock<Box<[f64]>>>,
+    /// The grid point a row's first pass uses.
+    start: usize,
+}
+
+/// The outcome of one pass: the root, or the grid point to try next.
+enum KlPass {
+    Root { tau: f64, value: f64 },
+    Next(usize),
+}
+
+impl SharedKl {
+    /// For the shared `z` of a sweep; None when `z` is constant or not finite.
+    pub fn new(z: &[f64]) -> Option<Self> {
+        let (lo, hi) = z
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
+        let range = hi - lo;
+        if !(range > 0.0 && range.is_finite()) {
+            return None;
+        }
+        let mid = lo + 0.5 * range;
+        let u = z
+            .iter()
+            .map(|&x| ((x - lo) / range - 0.5).clamp(-0.5, 0.5))
+            .collect();
+        // At most about 8 MB of tables (at S = 2000, tau up to 420).
+        let points = ((1usize << 20) / z.len().max(1)).clamp(8, 1024);
+        Some(SharedKl {
+            mid,
+            range,
+            u,
+            tables: (0..points).map(|_| OnceLock::new()).collect(),
+            start: 0,
+        })
+    }
+
+    fn tau(g: usize) -> f64 {
+        g as f64 * (2.0 * KL_CELL)
+    }
+
+    fn table(&self, g: usize) -> &[f64] {
+        self.tables[g].get_or_init(|| {
+            let tau = Self::tau(g);
+            self.u
+                .iter()
+                .map(|&u| exp_nonpositive(-tau * (u + 0.5)))
+                .collect()
+        })
+    }
+
+    /// Sets the first grid point of every row to the median of the final ones of `rows` (a
+    /// few rows solved up front, so that rows like them need one pass).
+    pub fn hint<'a>(&mut self, rows: impl Iterator<Item = (&'a [f64], f64)>) {
+        let mut found: Vec<usize> = rows
+            .filter_map(|(pbar, psi)| self.root(psi, pbar).map(|(_, _, g)| g))
+            .collect();
+        if !found.is_empty() {
+            found.sort_unstable();
+            self.start = found[found.len() / 2];
+        }
+    }
+
+    /// The worst case of one row (`pbar` over every candidate, `0 < psi`): its value, writing
+    /// the minimiser into `p` when given; None where [`Kl::solve`] must take the row.
+    pub fn solve(&self, psi: f64, pbar: &[f64], z: &[f64], p: Option<&mut [f64]>) -> Option<f64> {
+        let (tau, value, _) = self.root(psi, pbar)?;
+        if let Some(p) = p {
+            let (zmin, _, _) = support_range(pbar, z);
+            let s = tilt(pbar, z, zmin, tau / self.range, p);
+            normalise_dot(z, s[0], p);
+        }
+        Some(value)
+    }
+
+    /// `(tau, value, grid point of the last pass)` at the root.
+    fn root(&self, psi: f64, pbar: &[f64]) -> Option<(f64, f64, usize)> {
+        let mut g = self.start;
+        for _ in 0..8 {
+            let sums = if g == 0 {
+                power_sums(pbar, None, &self.u)
+            } else {
+                power_sums(pbar, Some(self.table(g)), &self.u)
+            };
+            // The tilt at tau_g must not underflow (its terms then lose nothing that counts).
+            if !(sums[0] > 1e-250 && sums[0].is_finite()) {
+                return None;
+            }
+            match self.pass(&sums, Self::tau(g), psi)? {
+                KlPass::Root { tau, value } => return Some((tau, value, g)),
+                KlPass::Next(next) => g = next,
+            }
+        }
+        None
+    }
+
+    /// One pass's sums at `tau_g`: the root if it lies in the cell, else the next grid point.
+    fn pass(&self, m: &[f64; KL_POWERS], tau_g: f64, psi: f64) -> Option<KlPass> {
+        // Mass, first and second moments (times the mass) of the tilt at tau_g + s.
+        let series = |s: f64| {
+            let mut c = [0.0; KL_POWERS];
+            c[0] = 1.0;
+            for n in 1..KL_POWERS {
+                c[n] = c[n - 1] * (-s / n as f64);
+            }
+            // `a0 - m[0]` summed on its own, so that ln A0 = ln m0 + ln_1p(rest / m0) keeps
+            // its accuracy at small s (KL is then small).
+            let (mut rest, mut a1, mut a2) = (0.0, 0.0, 0.0);
+            for n in (0..KL_POWERS).rev() {
+                if n > 0 {
+                    rest += c[n] * m[n];
+                }
+                if n + 1 < KL_POWERS {
+                    a1 += c[n] * m[n + 1];
+                }
+                if n + 2 < KL_POWERS {
+                    a2 += c[n] * m[n + 2];
+                }
+            }
+            (m[0] + rest, m[0].ln() + (rest / m[0]).ln_1p(), a1, a2)
+        };
+        // KL(q) - psi and its derivative in s: KL = -tau_g / 2 - tau mean - ln A0 for the
+        // dimensionless tau = tau_g + s (the 1/2 of u's shift folded in).
+        let f = |s: f64| {
+            let (a0, ln_a0, a1, a2) = series(s);
+            let mean = a1 / a0;
+            let tau = tau_g + s;
+            let var = (a2 / a0 - mean * mean).max(0.0);
+            (-0.5 * tau_g - tau * mean - ln_a0 - psi, tau * var, mean)
+        };
+        let (lo, hi) = ((-KL_CELL).max(-tau_g), KL_CELL);
+        let (f_hi, ..) = f(hi);
+        let (f_lo, ..) = f(lo);
+        if !(f_hi.is_finite() && f_lo.is_finite()) {
+            return None;
+        }
+        if f_hi < 0.0 || f_lo > 0.0 {
+            // Outside the cell: Newton on the series (still a good estimate a few cells out).
+            let mut s = if f_hi < 0.0 { hi } else { lo };
+            for _ in 0..8 {
+                let (fs, d, _) = f(s);
+                if !(d > 0.0 && fs.is_finite()) {
+                    break;
+                }
+                s = (s - fs / d).clamp(s - 4.0, s + 4.0).max(-tau_g);
+            }
+            let cell = 2.0 * KL_CELL;
+            let want = ((tau_g + s) / cell).round();
+            let g = (tau_g / cell).round() as usize;
+            let next = if f_hi < 0.0 {
+                (want.max(0.0) as usize).max(g + 1)
+            } else {
+                (want.max(0.0) as usize).min(g.checked_sub(1)?)
+            };
+            return (next < self.tables.len()).then_some(KlPass::Next(next));
+        }
+        // The root is in [lo, hi]: safeguarded Newton.
+        let (mut a, mut b, mut s) = (lo, hi, 0.0f64.clamp(lo, hi));
+        for _ in 0..200 {
+            let (fs, d, _) = f(s);
+            if fs == 0.0 {
+                break;
+            }
+            if fs < 0.0 {
+                a = s;
+            } else {
+                b = s;
+            }
+            let newton = s - fs / d;
+            if d > 0.0 && newton > a && newton < b {
+                let step = newton - s;
+                s = newton;
+                // Quadratic convergence: after a step this small, s is the root to rounding.
+                if step.abs() <= 1e-9 * (tau_g + s) {
+                    break;
+                }
+            } else {
+                s = 0.5 * (a + b);
+            }
+            if b - a <= 4.0 * f64::EPSILON * (tau_g + b) {
+                break;
+            }
+        }
+        let (_, _, mean) = f(s);
+        Some(KlPass::Root {
+            tau: tau_g + s,
+            value: self.mid + self.range * mean,
+        })
+    }
+}
+
 /// Which set a one-row call uses (parameters validated by [`worst_case`]).
 #[derive(Clone, Copy, Debug)]
 pub enum RowSet<'a> {
@@ -1182,6 +1403,126 @@ avx2_dispatch!(
     fn normalise_dot(z: &[f64], mass: f64, p: &mut [f64]) -> f64 => normalise_dot_portable
 );
 
+const KL_LANES: usize = 4;
+
+/// Adds `x u^n` to `acc[n]` for one chunk of lanes (written across the lanes, so that each
+/// step is one vector operation).
+#[inline(always)]
+fn power_chunk(x: [f64; KL_LANES], u: [f64; KL_LANES], acc: &mut [[f64; KL_LANES]; KL_POWERS]) {
+    let mut x = x;
+    for (n, a) in acc.iter_mut().enumerate() {
+        if n > 0 {
+            for k in 0..KL_LANES {
+                x[k] *= u[k];
+            }
+        }
+        for k in 0..KL_LANES {
+            a[k] += x[k];
+        }
+    }
+}
+
+/// The chunks past the last whole one, zero-padded (zeros add nothing), then the lanes summed.
+#[inline(always)]
+fn power_sums_finish(
+    pbar: &[f64],
+    tilt: Option<&[f64]>,
+    u: &[f64],
+    mut acc: [[f64; KL_LANES]; KL_POWERS],
+) -> [f64; KL_POWERS] {
+    let n = pbar.len();
+    let (mut x, mut uu) = ([0.0; KL_LANES], [0.0; KL_LANES]);
+    for (k, j) in (n - n % KL_LANES..n).enumerate() {
+        x[k] = pbar[j] * tilt.map_or(1.0, |t| t[j]);
+        uu[k] = u[j];
+    }
+    power_chunk(x, uu, &mut acc);
+    acc.map(|a| a.iter().sum())
+}
+
+/// `[sum e u^n for n = 0..KL_POWERS]` with `e = pbar` or `pbar * tilt`.
+#[inline(always)]
+fn power_sums_portable(pbar: &[f64], tilt: Option<&[f64]>, u: &[f64]) -> [f64; KL_POWERS] {
+    let n = pbar.len();
+    let mut acc = [[0.0; KL_LANES]; KL_POWERS];
+    let (mut pc, mut uc) = (pbar.chunks_exact(KL_LANES), u[..n].chunks_exact(KL_LANES));
+    let lanes = |x: &[f64]| -> [f64; KL_LANES] { x.try_into().expect("a chunk of lanes") };
+    match tilt {
+        None => {
+            for (pb, ub) in (&mut pc).zip(&mut uc) {
+                power_chunk(lanes(pb), lanes(ub), &mut acc);
+            }
+        }
+        Some(t) => {
+            let mut tc = t[..n].chunks_exact(KL_LANES);
+            for ((pb, ub), tb) in (&mut pc).zip(&mut uc).zip(&mut tc) {
+                let (pb, tb) = (lanes(pb), lanes(tb));
+                let mut x = [0.0; KL_LANES];
+                for k in 0..KL_LANES {
+                    x[k] = pb[k] * tb[k];
+                }
+                power_chunk(x, lanes(ub), &mut acc);
+            }
+        }
+    }
+    power_sums_finish(pbar, tilt, u, acc)
+}
+
+/// [`power_sums_portable`] in AVX2 intrinsics (the compiler did not vectorise the thirteen
+/// accumulators): the same multiplies and adds lane by lane, so bit-identical results.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn power_sums_avx2(pbar: &[f64], tilt: Option<&[f64]>, u: &[f64]) -> [f64; KL_POWERS] {
+    use std::arch::x86_64::*;
+    let n = pbar.len();
+    assert!(u.len() >= n && tilt.is_none_or(|t| t.len() >= n));
+    let whole = n - n % KL_LANES;
+    let mut acc = [_mm256_setzero_pd(); KL_POWERS];
+    let step = |acc: &mut [__m256d; KL_POWERS], mut x: __m256d, uu: __m256d| {
+        acc[0] = _mm256_add_pd(acc[0], x);
+        for a in acc[1..].iter_mut() {
+            x = _mm256_mul_pd(x, uu);
+            *a = _mm256_add_pd(*a, x);
+        }
+    };
+    // SAFETY: every load reads 4 entries at j < whole <= n, inside each slice (checked above).
+    unsafe {
+        match tilt {
+            None => {
+                for j in (0..whole).step_by(KL_LANES) {
+                    let x = _mm256_loadu_pd(pbar.as_ptr().add(j));
+                    step(&mut acc, x, _mm256_loadu_pd(u.as_ptr().add(j)));
+                }
+            }
+            Some(t) => {
+                for j in (0..whole).step_by(KL_LANES) {
+                    let x = _mm256_mul_pd(
+                        _mm256_loadu_pd(pbar.as_ptr().add(j)),
+                        _mm256_loadu_pd(t.as_ptr().add(j)),
+                    );
+                    step(&mut acc, x, _mm256_loadu_pd(u.as_ptr().add(j)));
+                }
+            }
+        }
+    }
+    let mut lanes = [[0.0; KL_LANES]; KL_POWERS];
+    for (l, a) in lanes.iter_mut().zip(&acc) {
+        // SAFETY: `l` holds 4 f64.
+        unsafe { _mm256_storeu_pd(l.as_mut_ptr(), *a) };
+    }
+    power_sums_finish(pbar, tilt, u, lanes)
+}
+
+/// [`power_sums_portable`], in AVX2 where the CPU has it.
+fn power_sums(pbar: &[f64], tilt: Option<&[f64]>, u: &[f64]) -> [f64; KL_POWERS] {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        return unsafe { power_sums_avx2(pbar, tilt, u) };
+    }
+    power_sums_portable(pbar, tilt, u)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1262,6 +1603,15 @@ mod tests {
                 floor_portable(&pbar, &z, None, 0.1, &mut b)
             );
             assert_eq!(a, b);
+            let u: Vec<f64> = z.iter().map(|x| x / 4.0).collect();
+            assert_eq!(
+                power_sums(&pbar, None, &u),
+                power_sums_portable(&pbar, None, &u)
+            );
+            assert_eq!(
+                power_sums(&pbar, Some(&z), &u),
+                power_sums_portable(&pbar, Some(&z), &u)
+            );
         }
     }
 

@@ -7,7 +7,7 @@
 //! When `r'` does not depend on `s'`, the order of `z = r' + gamma v` over next states is the
 //! order of `v` for every row, so a sweep sorts once ([`Sweep::new`]) and each row pays its
 //! nonzeros plus the greedy walk. Rows whose reward depends on `s'` sort on their own.
-use crate::ambiguity::{InnerProblem, Interval, Kl, SharedWeightedL1, WeightedL1};
+use crate::ambiguity::{InnerProblem, Interval, Kl, SharedKl, SharedWeightedL1, WeightedL1};
 use crate::error::{Error, Result};
 use crate::exec::Exec;
 use crate::model::{Ambiguity, Kernel, Model, RowView, Support, Weights};
@@ -262,6 +262,8 @@ pub struct Sweep<'m, 'v> {
     /// Weighted L1 with one weight per next state on dense rows in simplex support: the
     /// homotopy's events, shared by every row (see [`SharedWeightedL1`]).
     shared_l1w: Option<SharedWeightedL1>,
+    /// KL on dense rows: the exponentials of the shared `z` (see [`SharedKl`]).
+    shared_kl: Option<SharedKl>,
 }
 
 /// Maps `x` to an integer with the order of `f64::total_cmp`.
@@ -395,6 +397,22 @@ impl<'m, 'v> Sweep<'m, 'v> {
             }
             _ => None,
         };
+        let shared_kl = match model.ambiguity {
+            Ambiguity::Kl if !gz.is_empty() => SharedKl::new(&gz).map(|mut kl| {
+                // A few rows spread over the model set where the others start.
+                let rows = model.n_rows();
+                let sample = (0..8).map(|k| k * rows / 8).filter_map(|row| {
+                    let psi = model.psi(row);
+                    match model.row_view(row) {
+                        RowView::Dense(p) if psi > 0.0 => Some((p, psi)),
+                        _ => None,
+                    }
+                });
+                kl.hint(sample);
+                kl
+            }),
+            _ => None,
+        };
         Ok(Sweep {
             model,
             w,
@@ -407,6 +425,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             rank,
             gz,
             shared_l1w,
+            shared_kl,
         })
     }
 
@@ -528,8 +547,14 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let p = &mut scr.cand.p;
         p.resize(n, 0.0);
         let (z, order) = (&self.gz[..], &self.order[..]);
-        if let (Some(shared), Ambiguity::WeightedL1(w)) = (&self.shared_l1w, self.model.ambiguity) {
-            let value = shared.solve(psi, pbar, z, w, record.then_some(&mut p[..]));
+        let shared = match (&self.shared_l1w, &self.shared_kl, self.model.ambiguity) {
+            (Some(set), _, Ambiguity::WeightedL1(w)) => {
+                Some(set.solve(psi, pbar, z, w, record.then_some(&mut p[..])))
+            }
+            (_, Some(set), Ambiguity::Kl) => set.solve(psi, pbar, z, record.then_some(&mut p[..])),
+            _ => None,
+        };
+        if let Some(value) = shared {
             if record {
                 scr.minimiser.clear();
                 scr.minimiser.extend(

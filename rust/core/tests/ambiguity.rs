@@ -2,7 +2,9 @@
 //! of the polytope (every basis of active constraints solved by Gauss-Jordan) for the
 //! polyhedral sets, and a fine grid plus golden-section search of the 1-D dual for KL.
 #![allow(clippy::needless_range_loop)]
-use rcmdp_core::ambiguity::{worst_case, InnerProblem, Interval, RowSet, SharedWeightedL1};
+use rcmdp_core::ambiguity::{
+    worst_case, InnerProblem, Interval, RowSet, SharedKl, SharedWeightedL1,
+};
 
 mod common;
 use common::{interval_min, weighted_l1_min, Rng};
@@ -461,4 +463,80 @@ fn shared_weighted_l1_on_long_rows_meets_its_dual_bound() {
             check_shared_weighted_l1(&shared, (&pbar, &z, &w), psi, dual, &what);
         }
     }
+}
+
+#[test]
+fn shared_kl_matches_the_per_row_solve_and_its_dual() {
+    // Rows sharing z (continuous, or a coarse grid with ties), zeros in pbar, budgets from tiny
+    // (the root in the first cell) through several cells out to past the vertex (declined).
+    let mut rng = Rng(29);
+    let (mut taken, mut declined) = (0, 0);
+    for case in 0..16 {
+        let n = [2, 5, 37, 200, 1000, 2000, 3, 64][case % 8];
+        let z: Vec<f64> = if case % 3 == 1 {
+            rng.z(n)
+        } else {
+            (0..n).map(|_| rng.next() * 20.0 - 5.0).collect()
+        };
+        let Some(mut shared) = SharedKl::new(&z) else {
+            assert!(
+                z.iter().all(|&x| x == z[0]),
+                "only a constant z is declined"
+            );
+            continue;
+        };
+        let rows: Vec<Vec<f64>> = (0..6)
+            .map(|k| rng.distribution(n, [0.0, 0.3, 0.9][k % 3]))
+            .collect();
+        for round in 0..2 {
+            if round == 1 {
+                // Rows then start from the sample's grid point: same answers.
+                shared.hint(rows.iter().map(|p| (p.as_slice(), 0.1)));
+            }
+            for (k, pbar) in rows.iter().enumerate() {
+                for psi in [1e-6, 1e-4, 0.01, 0.1, 0.7, 3.0, 40.0] {
+                    let what = format!("case {case} n {n} row {k} psi {psi} round {round}");
+                    let mut p = vec![f64::NAN; n];
+                    let zmin = (0..n)
+                        .filter(|&j| pbar[j] > 0.0)
+                        .map(|j| z[j])
+                        .fold(f64::INFINITY, f64::min);
+                    let argmin: f64 = (0..n).filter(|&j| z[j] == zmin).map(|j| pbar[j]).sum();
+                    let inside = psi < -argmin.ln();
+                    let Some(value) = shared.solve(psi, pbar, &z, Some(&mut p)) else {
+                        // The vertex, or (large budgets) a root far out.
+                        assert!(!inside || psi > 0.7, "{what}: declined");
+                        declined += 1;
+                        continue;
+                    };
+                    assert!(inside, "{what}: taken at the vertex");
+                    taken += 1;
+                    let again = shared.solve(psi, pbar, &z, None).unwrap();
+                    assert_eq!(again.to_bits(), value.to_bits(), "{what}");
+                    let support: Vec<bool> = pbar.iter().map(|&x| x > 0.0).collect();
+                    check_distribution(&p, &support);
+                    assert!((dot(&p, &z) - value).abs() < 1e-11, "{what}");
+                    // Taken rows lie inside the simplex: the constraint is active.
+                    let d = kl(&p, pbar);
+                    assert!((d - psi).abs() <= 1e-12 * psi.max(1.0), "{what}: kl {d}");
+                    // Both find the root of a KL evaluated to about 1e-16 (ln of a mass near
+                    // 1): equal up to that error times d value / d psi (= -1 / t, large at
+                    // tiny budgets), taken by a finite difference.
+                    let per_row = |psi: f64| worst_case(pbar, &z, psi, RowSet::Kl, None).unwrap().1;
+                    let slope = (per_row(psi * 1.001) - per_row(psi)) / (0.001 * psi);
+                    assert!(
+                        (value - per_row(psi)).abs() <= 1e-12 + 1e-15 * slope.abs(),
+                        "{what}: {value} vs per-row {} (slope {slope})",
+                        per_row(psi)
+                    );
+                    let dual = kl_dual_max(pbar, &z, psi);
+                    assert!(
+                        (value - dual).abs() < 1e-8,
+                        "{what}: {value} vs dual {dual}"
+                    );
+                }
+            }
+        }
+    }
+    assert!(taken > declined, "taken {taken}, declined {declined}");
 }

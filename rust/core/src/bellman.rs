@@ -186,6 +186,8 @@ struct Candidates {
     upper: Vec<f64>,
     /// `0..n`: the candidates are stored in increasing z, so this is their order.
     iota: Vec<u32>,
+    /// Sort keys of a sparse row's entries (rank in the shared order, position).
+    keys: Vec<u64>,
     p: Vec<f64>,
 }
 
@@ -648,16 +650,28 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     };
                     t + g * self.v[cols[k] as usize]
                 };
-                let mut pos: Vec<usize> = (0..cols.len()).collect();
-                if sorted && !self.per_row_sort {
-                    pos.sort_unstable_by_key(|&k| self.rank[cols[k] as usize]);
-                }
-                for k in pos {
+                let mut keys = std::mem::take(&mut cand.keys);
+                let mut add = |k: usize| {
                     cand.push(cols[k], vals[k], z(k), weight(lo + k));
                     if let Some((lower, upper)) = bounds {
                         cand.push_bounds(lower[lo + k], upper[lo + k]);
                     }
+                };
+                if sorted && !self.per_row_sort {
+                    // (rank in the shared order, position) packed in one integer: one lookup
+                    // of the rank per entry, then a sort of plain integers.
+                    keys.clear();
+                    keys.extend(
+                        cols.iter()
+                            .enumerate()
+                            .map(|(k, &c)| ((self.rank[c as usize] as u64) << 32) | k as u64),
+                    );
+                    keys.sort_unstable();
+                    keys.iter().for_each(|&key| add(key as u32 as usize));
+                } else {
+                    (0..cols.len()).for_each(add);
                 }
+                cand.keys = keys;
                 if !nominal_only {
                     self.gather_off_pattern(cols, psi, cand);
                 }

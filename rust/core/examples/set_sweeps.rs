@@ -11,7 +11,11 @@ fn main() {
     let which = args.get(1).map(String::as_str).unwrap_or("kl");
     let reps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(20);
     let sparse = args.get(3).is_some_and(|s| s == "sparse");
-    let (n, a_n) = if sparse { (100_000usize, 4usize) } else { (2000, 8) };
+    let (n, a_n) = if sparse {
+        (100_000usize, 4usize)
+    } else {
+        (2000, 8)
+    };
     let mut s = 1u64;
     let mut next = move || {
         s = s
@@ -94,5 +98,8 @@ fn main() {
         best = best.min(t.elapsed().as_secs_f64());
         check = tv.iter().sum::<f64>();
     }
-    println!("{which}: best {:.2} ms (sum T v = {check:.15e})", best * 1e3);
+    println!(
+        "{which}: best {:.2} ms (sum T v = {check:.15e})",
+        best * 1e3
+    );
 }

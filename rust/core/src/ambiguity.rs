@@ -617,6 +617,25 @@ impl InnerProblem for Kl {
     }
 
     fn solve(&self, pbar: &[f64], z: &[f64], _order: &[u32], p: &mut [f64]) -> f64 {
+        if let Some(value) = kl_series_row(self.psi, pbar, z, Some(p)) {
+            return value;
+        }
+        self.solve_per_row(pbar, z, p)
+    }
+}
+
+impl Kl {
+    /// The value of [`InnerProblem::solve`] without writing the minimiser (where the series
+    /// passes take the row; the same value either way).
+    pub fn value(&self, pbar: &[f64], z: &[f64], p: &mut [f64]) -> f64 {
+        match kl_series_row(self.psi, pbar, z, None) {
+            Some(value) => value,
+            None => self.solve_per_row(pbar, z, p),
+        }
+    }
+
+    /// The safeguarded Halley solve on the row's tilts (every budget, the vertex included).
+    fn solve_per_row(&self, pbar: &[f64], z: &[f64], p: &mut [f64]) -> f64 {
         let (zmin, zmax, nominal_mass) = support_range(pbar, z);
         let m = moments(pbar, z, zmin);
         let argmin_mass = m[4];
@@ -778,10 +797,11 @@ pub struct SharedKl {
     start: usize,
 }
 
-/// The outcome of one pass: the root, or the grid point to try next.
+/// What one pass's sums say: the root in the cell (`mean`: of `u` under the tilt there), or
+/// an estimate of it outside, above or below the cell.
 enum KlPass {
-    Root { tau: f64, value: f64 },
-    Next(usize),
+    Root { tau: f64, mean: f64 },
+    Outside { tau: f64, above: bool },
 }
 
 impl SharedKl {
@@ -863,107 +883,197 @@ impl SharedKl {
             if !(sums[0] > 1e-250 && sums[0].is_finite()) {
                 return None;
             }
-            match self.pass(&sums, Self::tau(g), psi)? {
-                KlPass::Root { tau, value } => return Some((tau, value, g)),
-                KlPass::Next(next) => g = next,
+            match kl_series_pass(&sums, Self::tau(g), psi)? {
+                KlPass::Root { tau, mean } => {
+                    return Some((tau, self.mid + self.range * mean, g));
+                }
+                KlPass::Outside { tau, above } => {
+                    let want = (tau / (2.0 * KL_CELL)).round().max(0.0) as usize;
+                    g = if above {
+                        want.max(g + 1)
+                    } else {
+                        want.min(g.checked_sub(1)?)
+                    };
+                    if g >= self.tables.len() {
+                        return None;
+                    }
+                }
             }
         }
         None
     }
+}
 
-    /// One pass's sums at `tau_g`: the root if it lies in the cell, else the next grid point.
-    fn pass(&self, m: &[f64; KL_POWERS], tau_g: f64, psi: f64) -> Option<KlPass> {
-        // Mass, first and second moments (times the mass) of the tilt at tau_g + s.
-        let series = |s: f64| {
-            let mut c = [0.0; KL_POWERS];
-            c[0] = 1.0;
-            for n in 1..KL_POWERS {
-                c[n] = c[n - 1] * (-s / n as f64);
-            }
-            // `a0 - m[0]` summed on its own, so that ln A0 = ln m0 + ln_1p(rest / m0) keeps
-            // its accuracy at small s (KL is then small).
-            let (mut rest, mut a1, mut a2) = (0.0, 0.0, 0.0);
-            for n in (0..KL_POWERS).rev() {
-                if n > 0 {
-                    rest += c[n] * m[n];
-                }
-                if n + 1 < KL_POWERS {
-                    a1 += c[n] * m[n + 1];
-                }
-                if n + 2 < KL_POWERS {
-                    a2 += c[n] * m[n + 2];
-                }
-            }
-            (m[0] + rest, m[0].ln() + (rest / m[0]).ln_1p(), a1, a2)
-        };
-        // KL(q) - psi and its derivative in s: KL = -tau_g / 2 - tau mean - ln A0 for the
-        // dimensionless tau = tau_g + s (the 1/2 of u's shift folded in).
-        let f = |s: f64| {
-            let (a0, ln_a0, a1, a2) = series(s);
-            let mean = a1 / a0;
-            let tau = tau_g + s;
-            let var = (a2 / a0 - mean * mean).max(0.0);
-            (-0.5 * tau_g - tau * mean - ln_a0 - psi, tau * var, mean)
-        };
-        let (lo, hi) = ((-KL_CELL).max(-tau_g), KL_CELL);
-        let (f_hi, ..) = f(hi);
-        let (f_lo, ..) = f(lo);
-        if !(f_hi.is_finite() && f_lo.is_finite()) {
-            return None;
+/// One pass's sums `m` at `tau_g` (see [`SharedKl`]): the root if it lies in the cell
+/// `|tau - tau_g| <= KL_CELL`, else an estimate of it.
+fn kl_series_pass(m: &[f64; KL_POWERS], tau_g: f64, psi: f64) -> Option<KlPass> {
+    // 1 / n: the series' coefficients (-s)^n / n! by products alone.
+    const INV: [f64; KL_POWERS] = {
+        let mut inv = [0.0; KL_POWERS];
+        let mut n = 1;
+        while n < KL_POWERS {
+            inv[n] = 1.0 / n as f64;
+            n += 1;
         }
-        if f_hi < 0.0 || f_lo > 0.0 {
-            // Outside the cell: Newton on the series (still a good estimate a few cells out).
-            let mut s = if f_hi < 0.0 { hi } else { lo };
-            for _ in 0..8 {
-                let (fs, d, _) = f(s);
-                if !(d > 0.0 && fs.is_finite()) {
-                    break;
-                }
-                s = (s - fs / d).clamp(s - 4.0, s + 4.0).max(-tau_g);
-            }
-            let cell = 2.0 * KL_CELL;
-            let want = ((tau_g + s) / cell).round();
-            let g = (tau_g / cell).round() as usize;
-            let next = if f_hi < 0.0 {
-                (want.max(0.0) as usize).max(g + 1)
-            } else {
-                (want.max(0.0) as usize).min(g.checked_sub(1)?)
-            };
-            return (next < self.tables.len()).then_some(KlPass::Next(next));
+        inv
+    };
+    let ln_m0 = m[0].ln();
+    // Mass, first and second moments (times the mass) of the tilt at tau_g + s.
+    let series = |s: f64| {
+        let mut c = [0.0; KL_POWERS];
+        c[0] = 1.0;
+        for n in 1..KL_POWERS {
+            c[n] = c[n - 1] * -s * INV[n];
         }
-        // The root is in [lo, hi]: safeguarded Newton.
-        let (mut a, mut b, mut s) = (lo, hi, 0.0f64.clamp(lo, hi));
-        for _ in 0..200 {
-            let (fs, d, _) = f(s);
-            if fs == 0.0 {
-                break;
+        // `a0 - m[0]` summed on its own, so that ln A0 = ln m0 + ln_1p(rest / m0) keeps
+        // its accuracy at small s (KL is then small).
+        let (mut rest, mut a1, mut a2) = (0.0, 0.0, 0.0);
+        for n in (0..KL_POWERS).rev() {
+            if n > 0 {
+                rest += c[n] * m[n];
             }
-            if fs < 0.0 {
-                a = s;
-            } else {
-                b = s;
+            if n + 1 < KL_POWERS {
+                a1 += c[n] * m[n + 1];
             }
-            let newton = s - fs / d;
-            if d > 0.0 && newton > a && newton < b {
-                let step = newton - s;
-                s = newton;
-                // Quadratic convergence: after a step this small, s is the root to rounding.
-                if step.abs() <= 1e-9 * (tau_g + s) {
-                    break;
-                }
-            } else {
-                s = 0.5 * (a + b);
-            }
-            if b - a <= 4.0 * f64::EPSILON * (tau_g + b) {
-                break;
+            if n + 2 < KL_POWERS {
+                a2 += c[n] * m[n + 2];
             }
         }
-        let (_, _, mean) = f(s);
-        Some(KlPass::Root {
-            tau: tau_g + s,
-            value: self.mid + self.range * mean,
-        })
+        (m[0] + rest, ln_m0 + (rest / m[0]).ln_1p(), a1, a2)
+    };
+    // KL(q) - psi and its derivative in s: KL = -tau_g / 2 - tau mean - ln A0 for the
+    // dimensionless tau = tau_g + s (the 1/2 of u's shift folded in).
+    let f = |s: f64| {
+        let (a0, ln_a0, a1, a2) = series(s);
+        let mean = a1 / a0;
+        let tau = tau_g + s;
+        let var = (a2 / a0 - mean * mean).max(0.0);
+        (-0.5 * tau_g - tau * mean - ln_a0 - psi, tau * var, mean)
+    };
+    let (lo, hi) = ((-KL_CELL).max(-tau_g), KL_CELL);
+    let (f_hi, ..) = f(hi);
+    let (f_lo, ..) = f(lo);
+    if !(f_hi.is_finite() && f_lo.is_finite()) {
+        return None;
     }
+    if f_hi < 0.0 || f_lo > 0.0 {
+        // Outside the cell: Newton on the series (still a good estimate a few cells out).
+        let mut s = if f_hi < 0.0 { hi } else { lo };
+        for _ in 0..8 {
+            let (fs, d, _) = f(s);
+            if !(d > 0.0 && fs.is_finite()) {
+                break;
+            }
+            let next = (s - fs / d).clamp(s - 4.0, s + 4.0).max(-tau_g);
+            let step = next - s;
+            s = next;
+            // Close enough for the next cell (half a cell wide either way).
+            if step.abs() <= 0.1 * KL_CELL {
+                break;
+            }
+        }
+        return Some(KlPass::Outside {
+            tau: tau_g + s,
+            above: f_hi < 0.0,
+        });
+    }
+    // The root is in [lo, hi]: safeguarded Newton.
+    let (mut a, mut b, mut s) = (lo, hi, 0.0f64.clamp(lo, hi));
+    for _ in 0..200 {
+        let (fs, d, _) = f(s);
+        if fs == 0.0 {
+            break;
+        }
+        if fs < 0.0 {
+            a = s;
+        } else {
+            b = s;
+        }
+        let newton = s - fs / d;
+        if d > 0.0 && newton > a && newton < b {
+            let step = newton - s;
+            s = newton;
+            // Quadratic convergence: after a step this small, s is the root to rounding.
+            if step.abs() <= 1e-9 * (tau_g + s) {
+                break;
+            }
+        } else {
+            s = 0.5 * (a + b);
+        }
+        if b - a <= 4.0 * f64::EPSILON * (tau_g + b) {
+            break;
+        }
+    }
+    let (_, _, mean) = f(s);
+    Some(KlPass::Root {
+        tau: tau_g + s,
+        mean,
+    })
+}
+
+/// Rows shorter than this take [`Kl`]'s Halley solve (measured on rows of ten entries: the
+/// series' scalar work outweighs the passes it saves).
+const KL_SERIES_MIN_LEN: usize = 64;
+
+thread_local! {
+    /// Per-thread buffers of [`kl_series_row`]: the row's scaled values and its tilt.
+    static KL_ROW: RefCell<(Vec<f64>, Vec<f64>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// [`SharedKl`]'s passes on one row with its own scaling (`u` from the row's support range)
+/// and the exponentials computed at each pass's `tau` (the first pass, at 0, needs none): the
+/// root where a pass's cell holds it, usually the second. Returns the value and writes the
+/// minimiser into `p` when given; None (nothing written) where the row needs [`Kl`]'s own
+/// solve (the vertex, a constant `z` on the support, no convergence in eight passes).
+fn kl_series_row(psi: f64, pbar: &[f64], z: &[f64], p: Option<&mut [f64]>) -> Option<f64> {
+    // Short rows (sparse kernels) spend more on the series than the Halley solve on passes.
+    if pbar.len() < KL_SERIES_MIN_LEN {
+        return None;
+    }
+    let (zmin, zmax, _) = support_range(pbar, z);
+    let range = zmax - zmin;
+    if !(psi > 0.0 && range > 0.0 && range.is_finite()) {
+        return None;
+    }
+    let (tau, mean) = KL_ROW.with_borrow_mut(|(u, e)| {
+        u.clear();
+        u.extend(
+            z.iter()
+                .map(|&x| ((x - zmin) / range - 0.5).clamp(-0.5, 0.5)),
+        );
+        let mut tau_g = 0.0;
+        for _ in 0..8 {
+            let m = if tau_g == 0.0 {
+                power_sums(pbar, None, u)
+            } else {
+                e.resize(u.len(), 0.0);
+                exp_tilts(u, tau_g, e);
+                power_sums(pbar, Some(e), u)
+            };
+            if !(m[0] > 1e-250 && m[0].is_finite()) {
+                return None;
+            }
+            match kl_series_pass(&m, tau_g, psi)? {
+                KlPass::Root { tau, mean } => return Some((tau, mean)),
+                KlPass::Outside { tau, above } => {
+                    tau_g = if above {
+                        tau.max(tau_g + KL_CELL)
+                    } else {
+                        tau.min(tau_g - KL_CELL).max(0.0)
+                    };
+                    if !tau_g.is_finite() || tau_g > 1e4 {
+                        return None;
+                    }
+                }
+            }
+        }
+        None
+    })?;
+    if let Some(p) = p {
+        let s = tilt(pbar, z, zmin, tau / range, p);
+        normalise_dot(z, s[0], p);
+    }
+    Some(zmin + range * (0.5 + mean))
 }
 
 /// Which set a one-row call uses (parameters validated by [`worst_case`]).
@@ -1422,6 +1532,18 @@ fn power_chunk(x: [f64; KL_LANES], u: [f64; KL_LANES], acc: &mut [[f64; KL_LANES
     }
 }
 
+#[inline(always)]
+fn exp_tilts_portable(u: &[f64], tau: f64, e: &mut [f64]) {
+    for (ej, &uj) in e.iter_mut().zip(u) {
+        *ej = exp_nonpositive(-tau * (uj + 0.5));
+    }
+}
+
+avx2_dispatch!(
+    /// `e = exp(-tau (u + 1/2))`.
+    fn exp_tilts(u: &[f64], tau: f64, e: &mut [f64]) -> () => exp_tilts_portable
+);
+
 /// The chunks past the last whole one, zero-padded (zeros add nothing), then the lanes summed.
 #[inline(always)]
 fn power_sums_finish(
@@ -1613,6 +1735,59 @@ mod tests {
                 power_sums_portable(&pbar, Some(&z), &u)
             );
         }
+    }
+
+    #[test]
+    fn kl_series_rows_agree_with_the_halley_solve() {
+        // Rows long enough for the series passes: the same root as the Halley solve on the
+        // row's tilts (up to a KL error of 1e-15 times d value / d psi), the value the same
+        // bits whether the minimiser is written or not.
+        let mut taken = 0;
+        for (case, n) in [64, 65, 100, 501, 2000].into_iter().enumerate() {
+            for zeros in [0.0, 0.5, 0.9] {
+                let (mut pbar, mut z) = row(n, 100 + case as u64);
+                if zeros > 0.0 {
+                    let (mask, _) = row(n, 200 + case as u64);
+                    for j in 0..n {
+                        if mask[j] < zeros {
+                            pbar[j] = 0.0;
+                        }
+                    }
+                }
+                if case % 2 == 1 {
+                    z.iter_mut().for_each(|x| *x = (*x * 2.0).floor()); // ties
+                }
+                let total: f64 = pbar.iter().sum();
+                pbar.iter_mut().for_each(|x| *x /= total);
+                for psi in [1e-6, 1e-3, 0.1, 0.7, 3.0, 40.0] {
+                    let set = Kl { psi };
+                    let (mut p, mut q) = (vec![0.0; n], vec![0.0; n]);
+                    let halley = |psi: f64, q: &mut [f64]| Kl { psi }.solve_per_row(&pbar, &z, q);
+                    let want = halley(psi, &mut q);
+                    let got = set.solve(&pbar, &z, &[], &mut p);
+                    assert_eq!(got.to_bits(), set.value(&pbar, &z, &mut q).to_bits());
+                    if kl_series_row(psi, &pbar, &z, None).is_none() {
+                        continue;
+                    }
+                    taken += 1;
+                    let slope = (halley(psi * 1.001, &mut q) - want) / (0.001 * psi);
+                    assert!(
+                        (got - want).abs() <= 1e-12 + 1e-15 * slope.abs(),
+                        "n {n} zeros {zeros} psi {psi}: {got} vs {want}"
+                    );
+                    let kl: f64 = (0..n)
+                        .filter(|&j| p[j] > 0.0)
+                        .map(|j| p[j] * (p[j] / pbar[j]).ln())
+                        .sum();
+                    assert!(
+                        (kl - psi).abs() <= 1e-12 * psi.max(1.0),
+                        "kl {kl} psi {psi}"
+                    );
+                    assert!((dot(&p, &z) - got).abs() <= 1e-12);
+                }
+            }
+        }
+        assert!(taken >= 40, "taken {taken}");
     }
 
     #[test]

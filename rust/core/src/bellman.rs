@@ -518,7 +518,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 let (lower, upper) = (&cand.lower[..], &cand.upper[..]);
                 Interval::Bounds { lower, upper }.solve(pbar, z, order, p)
             }
-            Ambiguity::Kl => Kl { psi }.solve(pbar, z, order, p),
+            // Without recording, only the value (the same either way).
+            Ambiguity::Kl if record => Kl { psi }.solve(pbar, z, order, p),
+            Ambiguity::Kl => Kl { psi }.value(pbar, z, p),
             Ambiguity::L1 => unreachable!("L1 rows take the greedy fast path"),
         };
         if record {
@@ -579,7 +581,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 let (lower, upper) = (&lower[rows.clone()], &upper[rows]);
                 Interval::Bounds { lower, upper }.solve(pbar, z, order, p)
             }
-            Ambiguity::Kl => Kl { psi }.solve(pbar, z, order, p),
+            // Without recording, only the value (the same either way).
+            Ambiguity::Kl if record => Kl { psi }.solve(pbar, z, order, p),
+            Ambiguity::Kl => Kl { psi }.value(pbar, z, p),
             Ambiguity::L1 => unreachable!("L1 rows take the greedy fast path"),
         };
         if record {

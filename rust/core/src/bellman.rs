@@ -499,6 +499,11 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 return self.dense_set_row(p, row, psi, scr, record);
             }
         }
+        if let (RowView::Sparse { cols, vals, .. }, Ambiguity::Linf) = (view, set) {
+            if self.model.support == Support::Nominal && !self.per_row_sort {
+                return self.sparse_linf_row(cols, vals, psi, scr, record);
+            }
+        }
         let cand = &mut scr.cand;
         self.gather(view, row, psi, sorted, cand);
         if sorted && self.per_row_sort {
@@ -594,6 +599,57 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     .filter(|e| *e.1 != 0.0)
                     .map(|(j, &x)| (j as u32, x)),
             );
+        }
+        value
+    }
+
+    /// L-infinity on a sparse row in nominal support, without per-transition rewards: the
+    /// greedy of [`Interval`] in place (no gathering), like [`Sweep::sparse_row`]: every entry
+    /// at its lower bound `max(pbar - psi, 0)`, then the remaining mass to increasing `z` (the
+    /// entries' ranks in the shared order, sorted as integers) up to `min(pbar + psi, 1)`.
+    fn sparse_linf_row(
+        &self,
+        cols: &[u32],
+        vals: &[f64],
+        psi: f64,
+        scr: &mut Scratch,
+        record: bool,
+    ) -> f64 {
+        let g = self.model.gamma;
+        let z = |k: usize| g * self.v[cols[k] as usize];
+        let (mut value, mut mass) = (0.0, 0.0);
+        scr.keys.clear();
+        for (k, (&c, &x)) in cols.iter().zip(vals).enumerate() {
+            let lo = (x - psi).max(0.0);
+            value += lo * z(k);
+            mass += lo;
+            scr.keys
+                .push(((self.rank[c as usize] as u64) << 32) | k as u64);
+        }
+        scr.keys.sort_unstable();
+        let mut rest = 1.0 - mass;
+        let p = &mut scr.cand.p;
+        if record {
+            p.clear();
+            p.extend(vals.iter().map(|&x| (x - psi).max(0.0)));
+        }
+        for &key in &scr.keys {
+            if rest <= 0.0 {
+                break;
+            }
+            let k = key as u32 as usize;
+            let x = vals[k];
+            let add = ((x + psi).min(1.0) - (x - psi).max(0.0)).min(rest);
+            value += add * z(k);
+            rest -= add;
+            if record {
+                p[k] += add;
+            }
+        }
+        if record {
+            scr.minimiser.clear();
+            scr.minimiser
+                .extend(cols.iter().zip(p.iter()).map(|(&s, &x)| (s, x)));
         }
         value
     }

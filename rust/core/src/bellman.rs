@@ -186,8 +186,10 @@ struct Candidates {
     upper: Vec<f64>,
     /// `0..n`: the candidates are stored in increasing z, so this is their order.
     iota: Vec<u32>,
-    /// Sort keys of a sparse row's entries (rank in the shared order, position).
+    /// Sort keys of a sparse row's entries (rank in the shared order, position), and the
+    /// positions in that order.
     keys: Vec<u64>,
+    order: Vec<u32>,
     p: Vec<f64>,
 }
 
@@ -505,16 +507,34 @@ impl<'m, 'v> Sweep<'m, 'v> {
             }
         }
         let cand = &mut scr.cand;
-        self.gather(view, row, psi, sorted, cand);
-        if sorted && self.per_row_sort {
-            cand.sort_by_z();
+        // Sparse rows in nominal support without per-transition rewards: the candidates are
+        // the stored entries as they are (copied in tight loops) and `order` their ranks in
+        // the shared order, sorted; other rows are gathered in increasing z.
+        let in_place = match view {
+            RowView::Sparse { cols, vals, lo } if !self.per_row_sort => {
+                (self.model.support == Support::Nominal || !sorted).then_some((cols, vals, lo))
+            }
+            _ => None,
+        };
+        if let Some((cols, vals, lo)) = in_place {
+            self.copy_sparse_row(cols, vals, lo, sorted, cand);
+        } else {
+            self.gather(view, row, psi, sorted, cand);
+            if sorted && self.per_row_sort {
+                cand.sort_by_z();
+            }
         }
         let n = cand.states.len();
         cand.p.resize(n, 0.0);
         if cand.iota.len() < n {
             cand.iota = (0..n as u32).collect();
         }
-        let (pbar, z, order) = (&cand.pbar[..], &cand.z[..], &cand.iota[..n]);
+        let order = if in_place.is_some() && sorted {
+            &cand.order[..]
+        } else {
+            &cand.iota[..n]
+        };
+        let (pbar, z) = (&cand.pbar[..], &cand.z[..]);
         let p = &mut cand.p[..n];
         let value = match set {
             Ambiguity::WeightedL1(_) => WeightedL1 { psi, w: &cand.w }.solve(pbar, z, order, p),
@@ -537,7 +557,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     .filter(|e| *e.1 != 0.0 || self.keeps_zeros())
                     .map(|(&s, &x)| (s, x)),
             );
-            scr.minimiser.sort_unstable_by_key(|e| e.0);
+            if in_place.is_none() {
+                scr.minimiser.sort_unstable_by_key(|e| e.0);
+            }
         }
         value
     }
@@ -601,6 +623,46 @@ impl<'m, 'v> Sweep<'m, 'v> {
             );
         }
         value
+    }
+
+    /// The stored entries of a sparse row as candidates, in storage order (increasing state),
+    /// and (`sorted`) their order by rank in the shared sort of `v` into `cand.order`.
+    fn copy_sparse_row(
+        &self,
+        cols: &[u32],
+        vals: &[f64],
+        lo: usize,
+        sorted: bool,
+        cand: &mut Candidates,
+    ) {
+        let n = cols.len();
+        let g = self.model.gamma;
+        cand.clear();
+        // Element loops, not `extend_from_slice`: rows of ten entries spent more in the
+        // calls to `memmove` than in the copies.
+        let copy = |to: &mut Vec<f64>, from: &[f64]| from.iter().for_each(|&x| to.push(x));
+        cols.iter().for_each(|&c| cand.states.push(c));
+        copy(&mut cand.pbar, vals);
+        cand.z.extend(cols.iter().map(|&c| g * self.v[c as usize]));
+        match self.model.ambiguity {
+            Ambiguity::WeightedL1(w) => copy(&mut cand.w, &w[lo..lo + n]),
+            Ambiguity::Bounds { lower, upper } => {
+                copy(&mut cand.lower, &lower[lo..lo + n]);
+                copy(&mut cand.upper, &upper[lo..lo + n]);
+            }
+            _ => {}
+        }
+        if sorted {
+            cand.keys.clear();
+            cand.keys.extend(
+                cols.iter()
+                    .enumerate()
+                    .map(|(k, &c)| ((self.rank[c as usize] as u64) << 32) | k as u64),
+            );
+            cand.keys.sort_unstable();
+            cand.order.clear();
+            cand.order.extend(cand.keys.iter().map(|&key| key as u32));
+        }
     }
 
     /// L-infinity on a sparse row in nominal support, without per-transition rewards: the

@@ -71,7 +71,8 @@ impl InnerProblem for L1 {
 /// for the next unscanned entry lies below the crossing found among the scanned ones, no other
 /// entry can join above it and the crossing is final. The bound is loose when the weights are
 /// spread (dense rows with weights 0.5 to 2 still scan a large part of the row, see
-/// benches/RESULTS.md 1b); a budget that reaches the vertex scans the whole row.
+/// benches/RESULTS.md 1b); a budget that reaches the vertex scans the whole row. Dense rows
+/// that share `z` and per-next-state weights take [`SharedWeightedL1`] instead.
 #[derive(Clone, Copy, Debug)]
 pub struct WeightedL1<'w> {
     pub psi: f64,
@@ -601,11 +602,14 @@ impl InnerProblem for Interval<'_> {
 /// mass of `pbar` on `argmin z`. Safeguarded Halley on `KL(q_t) = psi` inside a bracket; past
 /// `-log M` the answer is the vertex `pbar` restricted to `argmin z`. Zeros of `pbar` stay zero.
 ///
-/// Cost: two passes without exponentials (range and moments of `z` under `pbar`, which give a
-/// start from the fourth-order expansion of `KL(q_t)` at `t = 0`), one pass of vectorised
-/// exponentials ([`exp_nonpositive`]) per Halley step (its sums give the second derivative
-/// too: cubic convergence, usually two steps), and a last pass without exponentials that moves
-/// the tilt by Halley's final tiny step and normalises it.
+/// Cost: rows of 64 entries or more first try the series passes of [`SharedKl`] with the
+/// row's own scaling (range, sums of powers, then usually one pass of exponentials with its
+/// sums; the minimiser, when wanted, one more). Shorter rows and the rows those decline (the
+/// vertex) take the Halley solve: two passes without exponentials (range and moments of `z`
+/// under `pbar`, which give a start from the fourth-order expansion of `KL(q_t)` at `t = 0`),
+/// one pass of vectorised exponentials ([`exp_nonpositive`]) per Halley step (its sums give
+/// the second derivative too: cubic convergence, usually two steps), and a last pass without
+/// exponentials that moves the tilt by Halley's final tiny step and normalises it.
 #[derive(Clone, Copy, Debug)]
 pub struct Kl {
     pub psi: f64,
@@ -838,11 +842,9 @@ impl SharedKl {
 
     fn table(&self, g: usize) -> &[f64] {
         self.tables[g].get_or_init(|| {
-            let tau = Self::tau(g);
-            self.u
-                .iter()
-                .map(|&u| exp_nonpositive(-tau * (u + 0.5)))
-                .collect()
+            let mut e = vec![0.0; self.u.len()];
+            exp_tilts(&self.u, Self::tau(g), &mut e);
+            e.into_boxed_slice()
         })
     }
 

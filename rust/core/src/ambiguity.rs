@@ -12,6 +12,7 @@
 //! "Fast Bellman updates for robust MDPs": a homotopy in the budget), [`Interval`] (L-infinity
 //! or explicit bounds, greedy), [`Kl`] (Nilim & El Ghaoui 2005: exact one-dimensional dual).
 use std::cell::RefCell;
+use std::sync::OnceLock;
 
 use crate::bellman::dot;
 use crate::error::{Error, Result};
@@ -70,7 +71,8 @@ impl InnerProblem for L1 {
 /// for the next unscanned entry lies below the crossing found among the scanned ones, no other
 /// entry can join above it and the crossing is final. The bound is loose when the weights are
 /// spread (dense rows with weights 0.5 to 2 still scan a large part of the row, see
-/// benches/RESULTS.md 1b); a budget that reaches the vertex scans the whole row.
+/// benches/RESULTS.md 1b); a budget that reaches the vertex scans the whole row. Dense rows
+/// that share `z` and per-next-state weights take [`SharedWeightedL1`] instead.
 #[derive(Clone, Copy, Debug)]
 pub struct WeightedL1<'w> {
     pub psi: f64,
@@ -254,6 +256,142 @@ impl WeightedL1<'_> {
                 Outcome::Short => target = None,
             }
         }
+    }
+}
+
+/// [`WeightedL1`] on dense rows that share `z` and the weights (one per next state, no
+/// per-transition reward): the lower envelope, every candidate's donor threshold and the
+/// events sorted by decreasing multiplier depend on `z` and `w` only, so a sweep builds them
+/// once ([`SharedWeightedL1::new`]) and each row walks the events from the top, like L1's greedy
+/// walks the shared order: a row costs `pbar . z` plus the events above its crossing.
+///
+/// The walk is the homotopy of [`WeightedL1::solve`] with the events of every candidate (those
+/// with `pbar_i = 0` add no mass), taken group by group (equal multipliers together): the first
+/// group after which the budget used exceeds `psi` is the crossing, and the minimiser mixes the
+/// Lagrangian solutions on either side of it; a budget never exceeded gives the vertex.
+#[derive(Clone, Debug)]
+pub struct SharedWeightedL1 {
+    /// Envelope line positions (`lines[0]` the smallest `z`).
+    lines: Vec<usize>,
+    /// Every donor and receiver event, multipliers decreasing (ties: receivers first, then
+    /// donors by position; any fixed order gives the same groups).
+    events: Vec<(f64, Event)>,
+}
+
+/// Mass moved by the events walked so far: donor mass, its weighted and its `z`-weighted sums,
+/// and the receiver (an envelope line).
+#[derive(Clone, Copy, Debug)]
+struct Moved {
+    mass: f64,
+    mass_w: f64,
+    mass_z: f64,
+    recv: usize,
+}
+
+impl SharedWeightedL1 {
+    /// The events of candidates with values `z`, weights `w > 0` and `order` their increasing
+    /// `(z, position)` order (every position a candidate).
+    pub fn new(z: &[f64], w: &[f64], order: &[u32]) -> Self {
+        let wmin = min_lanes(&w[..z.len()]);
+        let (mut lines, mut starts) = (Vec::new(), Vec::new());
+        lower_envelope(z, w, order, wmin, &mut lines, &mut starts);
+        let set = WeightedL1 { psi: 0.0, w };
+        let mut events: Vec<(f64, Event)> = (1..lines.len())
+            .map(|k| (starts[k], Event::Receiver(k)))
+            .collect();
+        events.extend((0..z.len()).filter_map(|i| {
+            let lam = set.threshold(z, &lines, &starts, i);
+            (lam > 0.0).then_some((lam, Event::Donor(i)))
+        }));
+        let key = |e: &Event| match *e {
+            Event::Receiver(k) => (0, k),
+            Event::Donor(i) => (1, i),
+        };
+        events.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(key(&a.1).cmp(&key(&b.1))));
+        SharedWeightedL1 { lines, events }
+    }
+
+    /// The worst case of one row (`pbar` over the same candidates, budget `psi`): returns its
+    /// value and, given `p` (length of `pbar`), writes the minimiser there.
+    pub fn solve(
+        &self,
+        psi: f64,
+        pbar: &[f64],
+        z: &[f64],
+        w: &[f64],
+        p: Option<&mut [f64]>,
+    ) -> f64 {
+        let nominal = dot(pbar, z);
+        let start = Moved {
+            mass: 0.0,
+            mass_w: 0.0,
+            mass_z: 0.0,
+            recv: self.lines.len() - 1,
+        };
+        if psi == 0.0 {
+            return self.mix_at(pbar, z, (0, 0, 0.0), (start, start), nominal, p);
+        }
+        let budget = |m: &Moved| m.mass_w + m.mass * w[self.lines[m.recv]];
+        let events = &self.events;
+        let (mut above, mut k) = (start, 0);
+        while k < events.len() {
+            let lam = events[k].0;
+            let mut with = above;
+            let mut end = k;
+            while end < events.len() && events[end].0 == lam {
+                match events[end].1 {
+                    Event::Donor(i) => {
+                        let x = pbar[i];
+                        with.mass += x;
+                        with.mass_w += x * w[i];
+                        with.mass_z += x * z[i];
+                    }
+                    Event::Receiver(r) => with.recv = with.recv.min(r - 1),
+                }
+                end += 1;
+            }
+            if budget(&with) > psi {
+                let theta =
+                    ((psi - budget(&above)) / (budget(&with) - budget(&above))).clamp(0.0, 1.0);
+                return self.mix_at(pbar, z, (k, end, theta), (above, with), nominal, p);
+            }
+            above = with;
+            k = end;
+        }
+        // The budget reaches the vertex: every donor gives all to the smallest z.
+        let n = events.len();
+        self.mix_at(pbar, z, (n, n, 0.0), (above, above), nominal, p)
+    }
+
+    /// The minimiser at the crossing: donors of `events[..k]` give everything, those of the
+    /// group `events[k..end]` the share `theta`; the mass goes to the receivers before and after
+    /// the group. Returns `p . z` from the moved sums (the same whether `p` is written or not).
+    fn mix_at(
+        &self,
+        pbar: &[f64],
+        z: &[f64],
+        (k, end, theta): (usize, usize, f64),
+        (before, after): (Moved, Moved),
+        nominal: f64,
+        p: Option<&mut [f64]>,
+    ) -> f64 {
+        let (r0, r1) = (self.lines[before.recv], self.lines[after.recv]);
+        let group_z = after.mass_z - before.mass_z;
+        let value = nominal - before.mass_z - theta * group_z
+            + (1.0 - theta) * before.mass * z[r0]
+            + theta * after.mass * z[r1];
+        if let Some(p) = p {
+            p.copy_from_slice(pbar);
+            for i in donors(&self.events[..k]) {
+                p[i] = 0.0;
+            }
+            for i in donors(&self.events[k..end]) {
+                p[i] = (1.0 - theta) * pbar[i];
+            }
+            p[r0] += (1.0 - theta) * before.mass;
+            p[r1] += theta * after.mass;
+        }
+        value
     }
 }
 
@@ -464,11 +602,14 @@ impl InnerProblem for Interval<'_> {
 /// mass of `pbar` on `argmin z`. Safeguarded Halley on `KL(q_t) = psi` inside a bracket; past
 /// `-log M` the answer is the vertex `pbar` restricted to `argmin z`. Zeros of `pbar` stay zero.
 ///
-/// Cost: two passes without exponentials (range and moments of `z` under `pbar`, which give a
-/// start from the fourth-order expansion of `KL(q_t)` at `t = 0`), one pass of vectorised
-/// exponentials ([`exp_nonpositive`]) per Halley step (its sums give the second derivative
-/// too: cubic convergence, usually two steps), and a last pass without exponentials that moves
-/// the tilt by Halley's final tiny step and normalises it.
+/// Cost: rows of 64 entries or more first try the series passes of [`SharedKl`] with the
+/// row's own scaling (range, sums of powers, then usually one pass of exponentials with its
+/// sums; the minimiser, when wanted, one more). Shorter rows and the rows those decline (the
+/// vertex) take the Halley solve: two passes without exponentials (range and moments of `z`
+/// under `pbar`, which give a start from the fourth-order expansion of `KL(q_t)` at `t = 0`),
+/// one pass of vectorised exponentials ([`exp_nonpositive`]) per Halley step (its sums give
+/// the second derivative too: cubic convergence, usually two steps), and a last pass without
+/// exponentials that moves the tilt by Halley's final tiny step and normalises it.
 #[derive(Clone, Copy, Debug)]
 pub struct Kl {
     pub psi: f64,
@@ -480,6 +621,25 @@ impl InnerProblem for Kl {
     }
 
     fn solve(&self, pbar: &[f64], z: &[f64], _order: &[u32], p: &mut [f64]) -> f64 {
+        if let Some(value) = kl_series_row(self.psi, pbar, z, Some(p)) {
+            return value;
+        }
+        self.solve_per_row(pbar, z, p)
+    }
+}
+
+impl Kl {
+    /// The value of [`InnerProblem::solve`] without writing the minimiser (where the series
+    /// passes take the row; the same value either way).
+    pub fn value(&self, pbar: &[f64], z: &[f64], p: &mut [f64]) -> f64 {
+        match kl_series_row(self.psi, pbar, z, None) {
+            Some(value) => value,
+            None => self.solve_per_row(pbar, z, p),
+        }
+    }
+
+    /// The safeguarded Halley solve on the row's tilts (every budget, the vertex included).
+    fn solve_per_row(&self, pbar: &[f64], z: &[f64], p: &mut [f64]) -> f64 {
         let (zmin, zmax, nominal_mass) = support_range(pbar, z);
         let m = moments(pbar, z, zmin);
         let argmin_mass = m[4];
@@ -607,6 +767,315 @@ impl KlRoot<'_> {
         }
         normalise_dot(z, mass, p)
     }
+}
+
+/// Sums `e u^n`, `n = 0..KL_POWERS`, that [`SharedKl`] keeps per pass.
+const KL_POWERS: usize = 13;
+/// `|s| <= KL_CELL` keeps the truncated series of [`SharedKl`] exact to rounding: with
+/// `|u| <= 1/2`, `|s u| <= 0.2` and the first moment's remainder is below
+/// `0.2^12 / 12! e^0.2 = 1.1e-17` of its terms (the mass's, `0.2^13 / 13!`, smaller still).
+const KL_CELL: f64 = 0.4;
+
+/// [`Kl`] on dense rows that share `z` (no per-transition reward): the tilts of every row are
+/// `pbar_j exp(-tau (u_j + 1/2))` in the shared scaled values `u = (z - zmin) / range - 1/2`
+/// (in `[-1/2, 1/2]`) and the dimensionless `tau = t range`, so the exponentials at the grid
+/// points `tau_g = 2 KL_CELL g` are computed once per sweep (lazily, per grid point) and a row
+/// needs none. A pass over a row at grid point `g` sums `e u^n` (`e = pbar exp(-tau_g (u +
+/// 1/2))`, `n < KL_POWERS`): the mass `A0(s) = sum e exp(-s u)` and first moment `A1(s)` of
+/// the tilt at `tau_g + s` follow from their Taylor series in `s`, exact to rounding for
+/// `|s| <= KL_CELL`, so Newton on `KL(q) = psi` over the cell finds the root as the per-row
+/// solve does. A root outside the cell is estimated from the same series and the next pass
+/// runs at its grid point; a row starts at the sweep's hint ([`SharedKl::hint`]) or 0.
+///
+/// Rows it declines (`None`: a root beyond the grid, as near the vertex, an underflowing
+/// tilt, no convergence) go to [`Kl::solve`].
+#[derive(Debug)]
+pub struct SharedKl {
+    /// `(min z + max z) / 2` and `max z - min z > 0`.
+    mid: f64,
+    range: f64,
+    u: Vec<f64>,
+    /// `exp(-tau_g (u + 1/2))` per grid point, computed on first use.
+    tables: Vec<OnceLock<Box<[f64]>>>,
+    /// The grid point a row's first pass uses.
+    start: usize,
+}
+
+/// What one pass's sums say: the root in the cell (`mean`: of `u` under the tilt there), or
+/// an estimate of it outside, above or below the cell.
+enum KlPass {
+    Root { tau: f64, mean: f64 },
+    Outside { tau: f64, above: bool },
+}
+
+impl SharedKl {
+    /// For the shared `z` of a sweep; None when `z` is constant or not finite.
+    pub fn new(z: &[f64]) -> Option<Self> {
+        let (lo, hi) = z
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
+        let range = hi - lo;
+        if !(range > 0.0 && range.is_finite()) {
+            return None;
+        }
+        let mid = lo + 0.5 * range;
+        let u = z
+            .iter()
+            .map(|&x| ((x - lo) / range - 0.5).clamp(-0.5, 0.5))
+            .collect();
+        // At most about 8 MB of tables (at S = 2000, tau up to 420).
+        let points = ((1usize << 20) / z.len().max(1)).clamp(8, 1024);
+        Some(SharedKl {
+            mid,
+            range,
+            u,
+            tables: (0..points).map(|_| OnceLock::new()).collect(),
+            start: 0,
+        })
+    }
+
+    fn tau(g: usize) -> f64 {
+        g as f64 * (2.0 * KL_CELL)
+    }
+
+    fn table(&self, g: usize) -> &[f64] {
+        self.tables[g].get_or_init(|| {
+            let mut e = vec![0.0; self.u.len()];
+            exp_tilts(&self.u, Self::tau(g), &mut e);
+            e.into_boxed_slice()
+        })
+    }
+
+    /// Sets the first grid point of every row to the median of the final ones of `rows` (a
+    /// few rows solved up front, so that rows like them need one pass).
+    pub fn hint<'a>(&mut self, rows: impl Iterator<Item = (&'a [f64], f64)>) {
+        let mut found: Vec<usize> = rows
+            .filter_map(|(pbar, psi)| self.root(psi, pbar).map(|(_, _, g)| g))
+            .collect();
+        if !found.is_empty() {
+            found.sort_unstable();
+            self.start = found[found.len() / 2];
+        }
+    }
+
+    /// The worst case of one row (`pbar` over every candidate, `0 < psi`): its value, writing
+    /// the minimiser into `p` when given; None where [`Kl::solve`] must take the row.
+    pub fn solve(&self, psi: f64, pbar: &[f64], z: &[f64], p: Option<&mut [f64]>) -> Option<f64> {
+        let (tau, value, _) = self.root(psi, pbar)?;
+        if let Some(p) = p {
+            let (zmin, _, _) = support_range(pbar, z);
+            let s = tilt(pbar, z, zmin, tau / self.range, p);
+            normalise_dot(z, s[0], p);
+        }
+        Some(value)
+    }
+
+    /// `(tau, value, grid point of the last pass)` at the root.
+    fn root(&self, psi: f64, pbar: &[f64]) -> Option<(f64, f64, usize)> {
+        let mut g = self.start;
+        for _ in 0..8 {
+            let sums = if g == 0 {
+                power_sums(pbar, None, &self.u)
+            } else {
+                power_sums(pbar, Some(self.table(g)), &self.u)
+            };
+            // The tilt at tau_g must not underflow (its terms then lose nothing that counts).
+            if !(sums[0] > 1e-250 && sums[0].is_finite()) {
+                return None;
+            }
+            match kl_series_pass(&sums, Self::tau(g), psi)? {
+                KlPass::Root { tau, mean } => {
+                    return Some((tau, self.mid + self.range * mean, g));
+                }
+                KlPass::Outside { tau, above } => {
+                    let want = (tau / (2.0 * KL_CELL)).round().max(0.0) as usize;
+                    g = if above {
+                        want.max(g + 1)
+                    } else {
+                        want.min(g.checked_sub(1)?)
+                    };
+                    if g >= self.tables.len() {
+                        return None;
+                    }
+                }
+            }
+        }
+        None
+    }
+}
+
+/// One pass's sums `m` at `tau_g` (see [`SharedKl`]): the root if it lies in the cell
+/// `|tau - tau_g| <= KL_CELL`, else an estimate of it.
+fn kl_series_pass(m: &[f64; KL_POWERS], tau_g: f64, psi: f64) -> Option<KlPass> {
+    // 1 / n: the series' coefficients (-s)^n / n! by products alone.
+    const INV: [f64; KL_POWERS] = {
+        let mut inv = [0.0; KL_POWERS];
+        let mut n = 1;
+        while n < KL_POWERS {
+            inv[n] = 1.0 / n as f64;
+            n += 1;
+        }
+        inv
+    };
+    let ln_m0 = m[0].ln();
+    // Mass, first and second moments (times the mass) of the tilt at tau_g + s.
+    let series = |s: f64| {
+        let mut c = [0.0; KL_POWERS];
+        c[0] = 1.0;
+        for n in 1..KL_POWERS {
+            c[n] = c[n - 1] * -s * INV[n];
+        }
+        // `a0 - m[0]` summed on its own, so that ln A0 = ln m0 + ln_1p(rest / m0) keeps
+        // its accuracy at small s (KL is then small).
+        let (mut rest, mut a1, mut a2) = (0.0, 0.0, 0.0);
+        for n in (0..KL_POWERS).rev() {
+            if n > 0 {
+                rest += c[n] * m[n];
+            }
+            if n + 1 < KL_POWERS {
+                a1 += c[n] * m[n + 1];
+            }
+            if n + 2 < KL_POWERS {
+                a2 += c[n] * m[n + 2];
+            }
+        }
+        (m[0] + rest, ln_m0 + (rest / m[0]).ln_1p(), a1, a2)
+    };
+    // KL(q) - psi and its derivative in s: KL = -tau_g / 2 - tau mean - ln A0 for the
+    // dimensionless tau = tau_g + s (the 1/2 of u's shift folded in).
+    let f = |s: f64| {
+        let (a0, ln_a0, a1, a2) = series(s);
+        let mean = a1 / a0;
+        let tau = tau_g + s;
+        let var = (a2 / a0 - mean * mean).max(0.0);
+        (-0.5 * tau_g - tau * mean - ln_a0 - psi, tau * var, mean)
+    };
+    let (lo, hi) = ((-KL_CELL).max(-tau_g), KL_CELL);
+    let (f_hi, ..) = f(hi);
+    let (f_lo, ..) = f(lo);
+    if !(f_hi.is_finite() && f_lo.is_finite()) {
+        return None;
+    }
+    if f_hi < 0.0 || f_lo > 0.0 {
+        // Outside the cell: Newton on the series (still a good estimate a few cells out).
+        let mut s = if f_hi < 0.0 { hi } else { lo };
+        for _ in 0..8 {
+            let (fs, d, _) = f(s);
+            if !(d > 0.0 && fs.is_finite()) {
+                break;
+            }
+            let next = (s - fs / d).clamp(s - 4.0, s + 4.0).max(-tau_g);
+            let step = next - s;
+            s = next;
+            // Close enough for the next cell (half a cell wide either way).
+            if step.abs() <= 0.1 * KL_CELL {
+                break;
+            }
+        }
+        return Some(KlPass::Outside {
+            tau: tau_g + s,
+            above: f_hi < 0.0,
+        });
+    }
+    // The root is in [lo, hi]: safeguarded Newton.
+    let (mut a, mut b, mut s) = (lo, hi, 0.0f64.clamp(lo, hi));
+    for _ in 0..200 {
+        let (fs, d, _) = f(s);
+        if fs == 0.0 {
+            break;
+        }
+        if fs < 0.0 {
+            a = s;
+        } else {
+            b = s;
+        }
+        let newton = s - fs / d;
+        if d > 0.0 && newton > a && newton < b {
+            let step = newton - s;
+            s = newton;
+            // Quadratic convergence: after a step this small, s is the root to rounding.
+            if step.abs() <= 1e-9 * (tau_g + s) {
+                break;
+            }
+        } else {
+            s = 0.5 * (a + b);
+        }
+        if b - a <= 4.0 * f64::EPSILON * (tau_g + b) {
+            break;
+        }
+    }
+    let (_, _, mean) = f(s);
+    Some(KlPass::Root {
+        tau: tau_g + s,
+        mean,
+    })
+}
+
+/// Rows shorter than this take [`Kl`]'s Halley solve (measured on rows of ten entries: the
+/// series' scalar work outweighs the passes it saves).
+const KL_SERIES_MIN_LEN: usize = 64;
+
+thread_local! {
+    /// Per-thread buffers of [`kl_series_row`]: the row's scaled values and its tilt.
+    static KL_ROW: RefCell<(Vec<f64>, Vec<f64>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// [`SharedKl`]'s passes on one row with its own scaling (`u` from the row's support range)
+/// and the exponentials computed at each pass's `tau` (the first pass, at 0, needs none): the
+/// root where a pass's cell holds it, usually the second. Returns the value and writes the
+/// minimiser into `p` when given; None (nothing written) where the row needs [`Kl`]'s own
+/// solve (the vertex, a constant `z` on the support, no convergence in eight passes).
+fn kl_series_row(psi: f64, pbar: &[f64], z: &[f64], p: Option<&mut [f64]>) -> Option<f64> {
+    // Short rows (sparse kernels) spend more on the series than the Halley solve on passes.
+    if pbar.len() < KL_SERIES_MIN_LEN {
+        return None;
+    }
+    let (zmin, zmax, _) = support_range(pbar, z);
+    let range = zmax - zmin;
+    if !(psi > 0.0 && range > 0.0 && range.is_finite()) {
+        return None;
+    }
+    let (tau, mean) = KL_ROW.with_borrow_mut(|(u, e)| {
+        u.clear();
+        u.extend(
+            z.iter()
+                .map(|&x| ((x - zmin) / range - 0.5).clamp(-0.5, 0.5)),
+        );
+        let mut tau_g = 0.0;
+        for _ in 0..8 {
+            let m = if tau_g == 0.0 {
+                power_sums(pbar, None, u)
+            } else {
+                e.resize(u.len(), 0.0);
+                exp_tilts(u, tau_g, e);
+                power_sums(pbar, Some(e), u)
+            };
+            if !(m[0] > 1e-250 && m[0].is_finite()) {
+                return None;
+            }
+            match kl_series_pass(&m, tau_g, psi)? {
+                KlPass::Root { tau, mean } => return Some((tau, mean)),
+                KlPass::Outside { tau, above } => {
+                    tau_g = if above {
+                        tau.max(tau_g + KL_CELL)
+                    } else {
+                        tau.min(tau_g - KL_CELL).max(0.0)
+                    };
+                    if !tau_g.is_finite() || tau_g > 1e4 {
+                        return None;
+                    }
+                }
+            }
+        }
+        None
+    })?;
+    if let Some(p) = p {
+        let s = tilt(pbar, z, zmin, tau / range, p);
+        normalise_dot(z, s[0], p);
+    }
+    Some(zmin + range * (0.5 + mean))
 }
 
 /// Which set a one-row call uses (parameters validated by [`worst_case`]).
@@ -1046,6 +1515,138 @@ avx2_dispatch!(
     fn normalise_dot(z: &[f64], mass: f64, p: &mut [f64]) -> f64 => normalise_dot_portable
 );
 
+const KL_LANES: usize = 4;
+
+/// Adds `x u^n` to `acc[n]` for one chunk of lanes (written across the lanes, so that each
+/// step is one vector operation).
+#[inline(always)]
+fn power_chunk(x: [f64; KL_LANES], u: [f64; KL_LANES], acc: &mut [[f64; KL_LANES]; KL_POWERS]) {
+    let mut x = x;
+    for (n, a) in acc.iter_mut().enumerate() {
+        if n > 0 {
+            for k in 0..KL_LANES {
+                x[k] *= u[k];
+            }
+        }
+        for k in 0..KL_LANES {
+            a[k] += x[k];
+        }
+    }
+}
+
+#[inline(always)]
+fn exp_tilts_portable(u: &[f64], tau: f64, e: &mut [f64]) {
+    for (ej, &uj) in e.iter_mut().zip(u) {
+        *ej = exp_nonpositive(-tau * (uj + 0.5));
+    }
+}
+
+avx2_dispatch!(
+    /// `e = exp(-tau (u + 1/2))`.
+    fn exp_tilts(u: &[f64], tau: f64, e: &mut [f64]) -> () => exp_tilts_portable
+);
+
+/// The chunks past the last whole one, zero-padded (zeros add nothing), then the lanes summed.
+#[inline(always)]
+fn power_sums_finish(
+    pbar: &[f64],
+    tilt: Option<&[f64]>,
+    u: &[f64],
+    mut acc: [[f64; KL_LANES]; KL_POWERS],
+) -> [f64; KL_POWERS] {
+    let n = pbar.len();
+    let (mut x, mut uu) = ([0.0; KL_LANES], [0.0; KL_LANES]);
+    for (k, j) in (n - n % KL_LANES..n).enumerate() {
+        x[k] = pbar[j] * tilt.map_or(1.0, |t| t[j]);
+        uu[k] = u[j];
+    }
+    power_chunk(x, uu, &mut acc);
+    acc.map(|a| a.iter().sum())
+}
+
+/// `[sum e u^n for n = 0..KL_POWERS]` with `e = pbar` or `pbar * tilt`.
+#[inline(always)]
+fn power_sums_portable(pbar: &[f64], tilt: Option<&[f64]>, u: &[f64]) -> [f64; KL_POWERS] {
+    let n = pbar.len();
+    let mut acc = [[0.0; KL_LANES]; KL_POWERS];
+    let (mut pc, mut uc) = (pbar.chunks_exact(KL_LANES), u[..n].chunks_exact(KL_LANES));
+    let lanes = |x: &[f64]| -> [f64; KL_LANES] { x.try_into().expect("a chunk of lanes") };
+    match tilt {
+        None => {
+            for (pb, ub) in (&mut pc).zip(&mut uc) {
+                power_chunk(lanes(pb), lanes(ub), &mut acc);
+            }
+        }
+        Some(t) => {
+            let mut tc = t[..n].chunks_exact(KL_LANES);
+            for ((pb, ub), tb) in (&mut pc).zip(&mut uc).zip(&mut tc) {
+                let (pb, tb) = (lanes(pb), lanes(tb));
+                let mut x = [0.0; KL_LANES];
+                for k in 0..KL_LANES {
+                    x[k] = pb[k] * tb[k];
+                }
+                power_chunk(x, lanes(ub), &mut acc);
+            }
+        }
+    }
+    power_sums_finish(pbar, tilt, u, acc)
+}
+
+/// [`power_sums_portable`] in AVX2 intrinsics (the compiler did not vectorise the thirteen
+/// accumulators): the same multiplies and adds lane by lane, so bit-identical results.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn power_sums_avx2(pbar: &[f64], tilt: Option<&[f64]>, u: &[f64]) -> [f64; KL_POWERS] {
+    use std::arch::x86_64::*;
+    let n = pbar.len();
+    assert!(u.len() >= n && tilt.is_none_or(|t| t.len() >= n));
+    let whole = n - n % KL_LANES;
+    let mut acc = [_mm256_setzero_pd(); KL_POWERS];
+    let step = |acc: &mut [__m256d; KL_POWERS], mut x: __m256d, uu: __m256d| {
+        acc[0] = _mm256_add_pd(acc[0], x);
+        for a in acc[1..].iter_mut() {
+            x = _mm256_mul_pd(x, uu);
+            *a = _mm256_add_pd(*a, x);
+        }
+    };
+    // SAFETY: every load reads 4 entries at j < whole <= n, inside each slice (checked above).
+    unsafe {
+        match tilt {
+            None => {
+                for j in (0..whole).step_by(KL_LANES) {
+                    let x = _mm256_loadu_pd(pbar.as_ptr().add(j));
+                    step(&mut acc, x, _mm256_loadu_pd(u.as_ptr().add(j)));
+                }
+            }
+            Some(t) => {
+                for j in (0..whole).step_by(KL_LANES) {
+                    let x = _mm256_mul_pd(
+                        _mm256_loadu_pd(pbar.as_ptr().add(j)),
+                        _mm256_loadu_pd(t.as_ptr().add(j)),
+                    );
+                    step(&mut acc, x, _mm256_loadu_pd(u.as_ptr().add(j)));
+                }
+            }
+        }
+    }
+    let mut lanes = [[0.0; KL_LANES]; KL_POWERS];
+    for (l, a) in lanes.iter_mut().zip(&acc) {
+        // SAFETY: `l` holds 4 f64.
+        unsafe { _mm256_storeu_pd(l.as_mut_ptr(), *a) };
+    }
+    power_sums_finish(pbar, tilt, u, lanes)
+}
+
+/// [`power_sums_portable`], in AVX2 where the CPU has it.
+fn power_sums(pbar: &[f64], tilt: Option<&[f64]>, u: &[f64]) -> [f64; KL_POWERS] {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        return unsafe { power_sums_avx2(pbar, tilt, u) };
+    }
+    power_sums_portable(pbar, tilt, u)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1126,7 +1727,69 @@ mod tests {
                 floor_portable(&pbar, &z, None, 0.1, &mut b)
             );
             assert_eq!(a, b);
+            let u: Vec<f64> = z.iter().map(|x| x / 4.0).collect();
+            assert_eq!(
+                power_sums(&pbar, None, &u),
+                power_sums_portable(&pbar, None, &u)
+            );
+            assert_eq!(
+                power_sums(&pbar, Some(&z), &u),
+                power_sums_portable(&pbar, Some(&z), &u)
+            );
         }
+    }
+
+    #[test]
+    fn kl_series_rows_agree_with_the_halley_solve() {
+        // Rows long enough for the series passes: the same root as the Halley solve on the
+        // row's tilts (up to a KL error of 1e-15 times d value / d psi), the value the same
+        // bits whether the minimiser is written or not.
+        let mut taken = 0;
+        for (case, n) in [64, 65, 100, 501, 2000].into_iter().enumerate() {
+            for zeros in [0.0, 0.5, 0.9] {
+                let (mut pbar, mut z) = row(n, 100 + case as u64);
+                if zeros > 0.0 {
+                    let (mask, _) = row(n, 200 + case as u64);
+                    for j in 0..n {
+                        if mask[j] < zeros {
+                            pbar[j] = 0.0;
+                        }
+                    }
+                }
+                if case % 2 == 1 {
+                    z.iter_mut().for_each(|x| *x = (*x * 2.0).floor()); // ties
+                }
+                let total: f64 = pbar.iter().sum();
+                pbar.iter_mut().for_each(|x| *x /= total);
+                for psi in [1e-6, 1e-3, 0.1, 0.7, 3.0, 40.0] {
+                    let set = Kl { psi };
+                    let (mut p, mut q) = (vec![0.0; n], vec![0.0; n]);
+                    let halley = |psi: f64, q: &mut [f64]| Kl { psi }.solve_per_row(&pbar, &z, q);
+                    let want = halley(psi, &mut q);
+                    let got = set.solve(&pbar, &z, &[], &mut p);
+                    assert_eq!(got.to_bits(), set.value(&pbar, &z, &mut q).to_bits());
+                    if kl_series_row(psi, &pbar, &z, None).is_none() {
+                        continue;
+                    }
+                    taken += 1;
+                    let slope = (halley(psi * 1.001, &mut q) - want) / (0.001 * psi);
+                    assert!(
+                        (got - want).abs() <= 1e-12 + 1e-15 * slope.abs(),
+                        "n {n} zeros {zeros} psi {psi}: {got} vs {want}"
+                    );
+                    let kl: f64 = (0..n)
+                        .filter(|&j| p[j] > 0.0)
+                        .map(|j| p[j] * (p[j] / pbar[j]).ln())
+                        .sum();
+                    assert!(
+                        (kl - psi).abs() <= 1e-12 * psi.max(1.0),
+                        "kl {kl} psi {psi}"
+                    );
+                    assert!((dot(&p, &z) - got).abs() <= 1e-12);
+                }
+            }
+        }
+        assert!(taken >= 40, "taken {taken}");
     }
 
     #[test]

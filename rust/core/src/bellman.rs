@@ -7,7 +7,7 @@
 //! When `r'` does not depend on `s'`, the order of `z = r' + gamma v` over next states is the
 //! order of `v` for every row, so a sweep sorts once ([`Sweep::new`]) and each row pays its
 //! nonzeros plus the greedy walk. Rows whose reward depends on `s'` sort on their own.
-use crate::ambiguity::{InnerProblem, Interval, Kl, WeightedL1};
+use crate::ambiguity::{InnerProblem, Interval, Kl, SharedKl, SharedWeightedL1, WeightedL1};
 use crate::error::{Error, Result};
 use crate::exec::Exec;
 use crate::model::{Ambiguity, Kernel, Model, RowView, Support, Weights};
@@ -188,6 +188,10 @@ struct Candidates {
     upper: Vec<f64>,
     /// `0..n`: the candidates are stored in increasing z, so this is their order.
     iota: Vec<u32>,
+    /// Sort keys of a sparse row's entries (rank in the shared order, position), and the
+    /// positions in that order.
+    keys: Vec<u64>,
+    order: Vec<u32>,
     p: Vec<f64>,
 }
 
@@ -264,6 +268,11 @@ pub struct Sweep<'m, 'v> {
     /// `gamma u`, the `z` of every dense row whose reward does not depend on the next state
     /// (sets other than L1 only; empty otherwise).
     gz: Vec<f64>,
+    /// Weighted L1 with one weight per next state on dense rows in simplex support: the
+    /// homotopy's events, shared by every row (see [`SharedWeightedL1`]).
+    shared_l1w: Option<SharedWeightedL1>,
+    /// KL on dense rows: the exponentials of the shared `z` (see [`SharedKl`]).
+    shared_kl: Option<SharedKl>,
 }
 
 /// How many rows ahead a sparse sweep prefetches `v` (a few rows' worth of random reads in
@@ -425,6 +434,33 @@ impl<'m, 'v> Sweep<'m, 'v> {
         } else {
             Vec::new()
         };
+        let shared_l1w = match model.ambiguity {
+            Ambiguity::WeightedL1(weights)
+                if !gz.is_empty()
+                    && weights.len() == model.n_states
+                    && model.support == Support::Simplex
+                    && !model.is_s_rectangular() =>
+            {
+                Some(SharedWeightedL1::new(&gz, weights, &order))
+            }
+            _ => None,
+        };
+        let shared_kl = match model.ambiguity {
+            Ambiguity::Kl if !gz.is_empty() => SharedKl::new(&gz).map(|mut kl| {
+                // A few rows spread over the model set where the others start.
+                let rows = model.n_rows();
+                let sample = (0..8).map(|k| k * rows / 8).filter_map(|row| {
+                    let psi = model.psi(row);
+                    match model.row_view(row) {
+                        RowView::Dense(p) if psi > 0.0 => Some((p, psi)),
+                        _ => None,
+                    }
+                });
+                kl.hint(sample);
+                kl
+            }),
+            _ => None,
+        };
         Ok(Sweep {
             model,
             w,
@@ -437,6 +473,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
             rank,
             lowest,
             gz,
+            shared_l1w,
+            shared_kl,
         })
     }
 
@@ -531,17 +569,40 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 return self.dense_set_row(p, row, psi, scr, record);
             }
         }
+        if let (RowView::Sparse { cols, vals, .. }, Ambiguity::Linf) = (view, set) {
+            if self.model.support == Support::Nominal && !self.per_row_sort {
+                return self.sparse_linf_row(cols, vals, psi, scr, record);
+            }
+        }
         let cand = &mut scr.cand;
-        self.gather(view, row, psi, sorted, cand);
-        if sorted && self.per_row_sort {
-            cand.sort_by_z();
+        // Sparse rows in nominal support without per-transition rewards: the candidates are
+        // the stored entries as they are (copied in tight loops) and `order` their ranks in
+        // the shared order, sorted; other rows are gathered in increasing z.
+        let in_place = match view {
+            RowView::Sparse { cols, vals, lo } if !self.per_row_sort => {
+                (self.model.support == Support::Nominal || !sorted).then_some((cols, vals, lo))
+            }
+            _ => None,
+        };
+        if let Some((cols, vals, lo)) = in_place {
+            self.copy_sparse_row(cols, vals, lo, sorted, cand);
+        } else {
+            self.gather(view, row, psi, sorted, cand);
+            if sorted && self.per_row_sort {
+                cand.sort_by_z();
+            }
         }
         let n = cand.states.len();
         cand.p.resize(n, 0.0);
         if cand.iota.len() < n {
             cand.iota = (0..n as u32).collect();
         }
-        let (pbar, z, order) = (&cand.pbar[..], &cand.z[..], &cand.iota[..n]);
+        let order = if in_place.is_some() && sorted {
+            &cand.order[..]
+        } else {
+            &cand.iota[..n]
+        };
+        let (pbar, z) = (&cand.pbar[..], &cand.z[..]);
         let p = &mut cand.p[..n];
         let value = match set {
             Ambiguity::WeightedL1(_) => WeightedL1 { psi, w: &cand.w }.solve(pbar, z, order, p),
@@ -550,7 +611,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 let (lower, upper) = (&cand.lower[..], &cand.upper[..]);
                 Interval::Bounds { lower, upper }.solve(pbar, z, order, p)
             }
-            Ambiguity::Kl => Kl { psi }.solve(pbar, z, order, p),
+            // Without recording, only the value (the same either way).
+            Ambiguity::Kl if record => Kl { psi }.solve(pbar, z, order, p),
+            Ambiguity::Kl => Kl { psi }.value(pbar, z, p),
             Ambiguity::L1 => unreachable!("L1 rows take the greedy fast path"),
         };
         if record {
@@ -562,7 +625,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     .filter(|e| *e.1 != 0.0 || self.keeps_zeros())
                     .map(|(&s, &x)| (s, x)),
             );
-            scr.minimiser.sort_unstable_by_key(|e| e.0);
+            if in_place.is_none() {
+                scr.minimiser.sort_unstable_by_key(|e| e.0);
+            }
         }
         value
     }
@@ -581,9 +646,28 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let p = &mut scr.cand.p;
         p.resize(n, 0.0);
         let (z, order) = (&self.gz[..], &self.order[..]);
+        let shared = match (&self.shared_l1w, &self.shared_kl, self.model.ambiguity) {
+            (Some(set), _, Ambiguity::WeightedL1(w)) => {
+                Some(set.solve(psi, pbar, z, w, record.then_some(&mut p[..])))
+            }
+            (_, Some(set), Ambiguity::Kl) => set.solve(psi, pbar, z, record.then_some(&mut p[..])),
+            _ => None,
+        };
+        if let Some(value) = shared {
+            if record {
+                scr.minimiser.clear();
+                scr.minimiser.extend(
+                    p.iter()
+                        .enumerate()
+                        .filter(|e| *e.1 != 0.0)
+                        .map(|(j, &x)| (j as u32, x)),
+                );
+            }
+            return value;
+        }
         let value = match self.model.ambiguity {
             Ambiguity::WeightedL1(w) => {
-                let w = &w[row * n..(row + 1) * n];
+                let w = self.model.dense_weights(w, row);
                 WeightedL1 { psi, w }.solve(pbar, z, order, p)
             }
             Ambiguity::Linf => Interval::Ball { psi }.solve(pbar, z, order, p),
@@ -592,7 +676,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 let (lower, upper) = (&lower[rows.clone()], &upper[rows]);
                 Interval::Bounds { lower, upper }.solve(pbar, z, order, p)
             }
-            Ambiguity::Kl => Kl { psi }.solve(pbar, z, order, p),
+            // Without recording, only the value (the same either way).
+            Ambiguity::Kl if record => Kl { psi }.solve(pbar, z, order, p),
+            Ambiguity::Kl => Kl { psi }.value(pbar, z, p),
             Ambiguity::L1 => unreachable!("L1 rows take the greedy fast path"),
         };
         if record {
@@ -603,6 +689,97 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     .filter(|e| *e.1 != 0.0)
                     .map(|(j, &x)| (j as u32, x)),
             );
+        }
+        value
+    }
+
+    /// The stored entries of a sparse row as candidates, in storage order (increasing state),
+    /// and (`sorted`) their order by rank in the shared sort of `v` into `cand.order`.
+    fn copy_sparse_row(
+        &self,
+        cols: &[u32],
+        vals: &[f64],
+        lo: usize,
+        sorted: bool,
+        cand: &mut Candidates,
+    ) {
+        let n = cols.len();
+        let g = self.model.gamma;
+        cand.clear();
+        // Element loops, not `extend_from_slice`: rows of ten entries spent more in the
+        // calls to `memmove` than in the copies.
+        let copy = |to: &mut Vec<f64>, from: &[f64]| from.iter().for_each(|&x| to.push(x));
+        cols.iter().for_each(|&c| cand.states.push(c));
+        copy(&mut cand.pbar, vals);
+        cand.z.extend(cols.iter().map(|&c| g * self.v[c as usize]));
+        match self.model.ambiguity {
+            Ambiguity::WeightedL1(w) => copy(&mut cand.w, &w[lo..lo + n]),
+            Ambiguity::Bounds { lower, upper } => {
+                copy(&mut cand.lower, &lower[lo..lo + n]);
+                copy(&mut cand.upper, &upper[lo..lo + n]);
+            }
+            _ => {}
+        }
+        if sorted {
+            cand.keys.clear();
+            cand.keys.extend(
+                cols.iter()
+                    .enumerate()
+                    .map(|(k, &c)| ((self.rank[c as usize] as u64) << 32) | k as u64),
+            );
+            cand.keys.sort_unstable();
+            cand.order.clear();
+            cand.order.extend(cand.keys.iter().map(|&key| key as u32));
+        }
+    }
+
+    /// L-infinity on a sparse row in nominal support, without per-transition rewards: the
+    /// greedy of [`Interval`] in place (no gathering), like [`Sweep::sparse_row`]: every entry
+    /// at its lower bound `max(pbar - psi, 0)`, then the remaining mass to increasing `z` (the
+    /// entries' ranks in the shared order, sorted as integers) up to `min(pbar + psi, 1)`.
+    fn sparse_linf_row(
+        &self,
+        cols: &[u32],
+        vals: &[f64],
+        psi: f64,
+        scr: &mut Scratch,
+        record: bool,
+    ) -> f64 {
+        let g = self.model.gamma;
+        let z = |k: usize| g * self.v[cols[k] as usize];
+        let (mut value, mut mass) = (0.0, 0.0);
+        scr.keys.clear();
+        for (k, (&c, &x)) in cols.iter().zip(vals).enumerate() {
+            let lo = (x - psi).max(0.0);
+            value += lo * z(k);
+            mass += lo;
+            scr.keys
+                .push(((self.rank[c as usize] as u64) << 32) | k as u64);
+        }
+        scr.keys.sort_unstable();
+        let mut rest = 1.0 - mass;
+        let p = &mut scr.cand.p;
+        if record {
+            p.clear();
+            p.extend(vals.iter().map(|&x| (x - psi).max(0.0)));
+        }
+        for &key in &scr.keys {
+            if rest <= 0.0 {
+                break;
+            }
+            let k = key as u32 as usize;
+            let x = vals[k];
+            let add = ((x + psi).min(1.0) - (x - psi).max(0.0)).min(rest);
+            value += add * z(k);
+            rest -= add;
+            if record {
+                p[k] += add;
+            }
+        }
+        if record {
+            scr.minimiser.clear();
+            scr.minimiser
+                .extend(cols.iter().zip(p.iter()).map(|(&s, &x)| (s, x)));
         }
         value
     }
@@ -618,7 +795,12 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let g = self.model.gamma;
         let nominal_only =
             self.model.support == Support::Nominal || matches!(self.model.ambiguity, Ambiguity::Kl);
+        let n_states = self.model.n_states;
         let weight = |pos: usize| match self.model.ambiguity {
+            // One weight per next state (dense kernels only): position `row * S + j` reads `j`.
+            Ambiguity::WeightedL1(w) if w.len() == n_states && !self.keeps_zeros() => {
+                w[pos % n_states]
+            }
             Ambiguity::WeightedL1(w) => w[pos],
             _ => 1.0,
         };
@@ -658,16 +840,28 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     };
                     t + g * self.v[cols[k] as usize]
                 };
-                let mut pos: Vec<usize> = (0..cols.len()).collect();
-                if sorted && !self.per_row_sort {
-                    pos.sort_unstable_by_key(|&k| self.rank[cols[k] as usize]);
-                }
-                for k in pos {
+                let mut keys = std::mem::take(&mut cand.keys);
+                let mut add = |k: usize| {
                     cand.push(cols[k], vals[k], z(k), weight(lo + k));
                     if let Some((lower, upper)) = bounds {
                         cand.push_bounds(lower[lo + k], upper[lo + k]);
                     }
+                };
+                if sorted && !self.per_row_sort {
+                    // (rank in the shared order, position) packed in one integer: one lookup
+                    // of the rank per entry, then a sort of plain integers.
+                    keys.clear();
+                    keys.extend(
+                        cols.iter()
+                            .enumerate()
+                            .map(|(k, &c)| ((self.rank[c as usize] as u64) << 32) | k as u64),
+                    );
+                    keys.sort_unstable();
+                    keys.iter().for_each(|&key| add(key as u32 as usize));
+                } else {
+                    (0..cols.len()).for_each(add);
                 }
+                cand.keys = keys;
                 if !nominal_only {
                     self.gather_off_pattern(cols, psi, cand);
                 }

@@ -2,7 +2,9 @@
 //! of the polytope (every basis of active constraints solved by Gauss-Jordan) for the
 //! polyhedral sets, and a fine grid plus golden-section search of the 1-D dual for KL.
 #![allow(clippy::needless_range_loop)]
-use rcmdp_core::ambiguity::{worst_case, InnerProblem, Interval, RowSet};
+use rcmdp_core::ambiguity::{
+    worst_case, InnerProblem, Interval, RowSet, SharedKl, SharedWeightedL1,
+};
 
 mod common;
 use common::{interval_min, weighted_l1_min, Rng};
@@ -387,4 +389,154 @@ fn one_state_rows_stay_put() {
             assert_eq!((p, value), (vec![1.0], 3.5), "{set:?} psi {psi}");
         }
     }
+}
+
+/// The increasing `(z, position)` order of `z`.
+fn order_of(z: &[f64]) -> Vec<u32> {
+    let mut order: Vec<u32> = (0..z.len() as u32).collect();
+    order.sort_by(|&i, &j| z[i as usize].total_cmp(&z[j as usize]).then(i.cmp(&j)));
+    order
+}
+
+/// Checks the shared weighted-L1 walk on one row against `want` (an independent reference)
+/// and the per-row homotopy; returns nothing, panics with `what` on a mismatch.
+fn check_shared_weighted_l1(
+    shared: &SharedWeightedL1,
+    (pbar, z, w): (&[f64], &[f64], &[f64]),
+    psi: f64,
+    want: f64,
+    what: &str,
+) {
+    let n = pbar.len();
+    let mut p = vec![f64::NAN; n];
+    let value = shared.solve(psi, pbar, z, w, Some(&mut p));
+    assert_eq!(
+        shared.solve(psi, pbar, z, w, None).to_bits(),
+        value.to_bits(),
+        "{what}: the value does not depend on writing p"
+    );
+    check_distribution(&p, &vec![true; n]);
+    assert!((dot(&p, z) - value).abs() < 1e-11, "{what}");
+    assert!(l1_dist(&p, pbar, w) <= psi + 1e-9, "{what}");
+    assert!((value - want).abs() < 1e-9, "{what}: {value} vs {want}");
+    let (_, homotopy) = worst_case(pbar, z, psi, RowSet::WeightedL1(w), None).unwrap();
+    assert!(
+        (value - homotopy).abs() < 1e-11,
+        "{what}: {value} vs the per-row homotopy {homotopy}"
+    );
+}
+
+#[test]
+fn shared_weighted_l1_matches_vertex_enumeration() {
+    // Rows sharing z and the weights (ties in both, zeros in pbar), budgets from 0 to vertex.
+    let mut rng = Rng(17);
+    for case in 0..600 {
+        let n = 1 + case % 4;
+        let z = rng.z(n);
+        let w: Vec<f64> = (0..n)
+            .map(|_| [0.5, 1.0, 2.0, 0.3 + rng.next()][(rng.next() * 4.0) as usize])
+            .collect();
+        let shared = SharedWeightedL1::new(&z, &w, &order_of(&z));
+        for row in 0..4 {
+            let pbar = rng.distribution(n, 0.3);
+            for psi in [0.0, 1e-3, rng.next() * 1.5, 5.0] {
+                let want = weighted_l1_min(&pbar, &z, &w, psi, &vec![true; n]);
+                let what = format!("case {case} row {row} psi {psi}");
+                check_shared_weighted_l1(&shared, (&pbar, &z, &w), psi, want, &what);
+            }
+        }
+    }
+}
+
+#[test]
+fn shared_weighted_l1_on_long_rows_meets_its_dual_bound() {
+    let mut rng = Rng(23);
+    for (case, (pbar, z)) in long_rows().into_iter().enumerate() {
+        let n = pbar.len();
+        let w: Vec<f64> = (0..n)
+            .map(|_| [0.5, 1.0, 2.0, 0.3 + rng.next()][(rng.next() * 4.0) as usize])
+            .collect();
+        let shared = SharedWeightedL1::new(&z, &w, &order_of(&z));
+        for psi in LONG_BUDGETS {
+            let dual = weighted_l1_dual(&pbar, &z, &w, psi, &vec![true; n]);
+            let what = format!("case {case} n {n} psi {psi}");
+            check_shared_weighted_l1(&shared, (&pbar, &z, &w), psi, dual, &what);
+        }
+    }
+}
+
+#[test]
+fn shared_kl_matches_the_per_row_solve_and_its_dual() {
+    // Rows sharing z (continuous, or a coarse grid with ties), zeros in pbar, budgets from tiny
+    // (the root in the first cell) through several cells out to past the vertex (declined).
+    let mut rng = Rng(29);
+    let (mut taken, mut declined) = (0, 0);
+    for case in 0..16 {
+        let n = [2, 5, 37, 200, 1000, 2000, 3, 64][case % 8];
+        let z: Vec<f64> = if case % 3 == 1 {
+            rng.z(n)
+        } else {
+            (0..n).map(|_| rng.next() * 20.0 - 5.0).collect()
+        };
+        let Some(mut shared) = SharedKl::new(&z) else {
+            assert!(
+                z.iter().all(|&x| x == z[0]),
+                "only a constant z is declined"
+            );
+            continue;
+        };
+        let rows: Vec<Vec<f64>> = (0..6)
+            .map(|k| rng.distribution(n, [0.0, 0.3, 0.9][k % 3]))
+            .collect();
+        for round in 0..2 {
+            if round == 1 {
+                // Rows then start from the sample's grid point: same answers.
+                shared.hint(rows.iter().map(|p| (p.as_slice(), 0.1)));
+            }
+            for (k, pbar) in rows.iter().enumerate() {
+                for psi in [1e-6, 1e-4, 0.01, 0.1, 0.7, 3.0, 40.0] {
+                    let what = format!("case {case} n {n} row {k} psi {psi} round {round}");
+                    let mut p = vec![f64::NAN; n];
+                    let zmin = (0..n)
+                        .filter(|&j| pbar[j] > 0.0)
+                        .map(|j| z[j])
+                        .fold(f64::INFINITY, f64::min);
+                    let argmin: f64 = (0..n).filter(|&j| z[j] == zmin).map(|j| pbar[j]).sum();
+                    let inside = psi < -argmin.ln();
+                    let Some(value) = shared.solve(psi, pbar, &z, Some(&mut p)) else {
+                        // The vertex, or (large budgets) a root far out.
+                        assert!(!inside || psi > 0.7, "{what}: declined");
+                        declined += 1;
+                        continue;
+                    };
+                    assert!(inside, "{what}: taken at the vertex");
+                    taken += 1;
+                    let again = shared.solve(psi, pbar, &z, None).unwrap();
+                    assert_eq!(again.to_bits(), value.to_bits(), "{what}");
+                    let support: Vec<bool> = pbar.iter().map(|&x| x > 0.0).collect();
+                    check_distribution(&p, &support);
+                    assert!((dot(&p, &z) - value).abs() < 1e-11, "{what}");
+                    // Taken rows lie inside the simplex: the constraint is active.
+                    let d = kl(&p, pbar);
+                    assert!((d - psi).abs() <= 1e-12 * psi.max(1.0), "{what}: kl {d}");
+                    // Both find the root of a KL evaluated to about 1e-16 (ln of a mass near
+                    // 1): equal up to that error times d value / d psi (= -1 / t, large at
+                    // tiny budgets), taken by a finite difference.
+                    let per_row = |psi: f64| worst_case(pbar, &z, psi, RowSet::Kl, None).unwrap().1;
+                    let slope = (per_row(psi * 1.001) - per_row(psi)) / (0.001 * psi);
+                    assert!(
+                        (value - per_row(psi)).abs() <= 1e-12 + 1e-15 * slope.abs(),
+                        "{what}: {value} vs per-row {} (slope {slope})",
+                        per_row(psi)
+                    );
+                    let dual = kl_dual_max(pbar, &z, psi);
+                    assert!(
+                        (value - dual).abs() < 1e-8,
+                        "{what}: {value} vs dual {dual}"
+                    );
+                }
+            }
+        }
+    }
+    assert!(taken > declined, "taken {taken}, declined {declined}");
 }

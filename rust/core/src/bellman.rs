@@ -161,7 +161,9 @@ impl Csr {
 pub struct Scratch {
     order: Vec<u32>,
     pos: Vec<u32>,
-    keys: Vec<u128>,
+    keys: Vec<u64>,
+    /// Sort keys (v, position) of a long sparse L1 row.
+    wide_keys: Vec<u128>,
     /// A sparse row's z, one per stored entry.
     z: Vec<f64>,
     /// Filled by [`Sweep::row`] when asked to record: mass taken, as (state, amount).
@@ -980,7 +982,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         // like the shared sort of v, whose ties go by state index because a row's columns
         // are sorted, with the position in the low bits.
         let g = self.model.gamma;
-        let keys = &mut scr.keys;
+        let keys = &mut scr.wide_keys;
         keys.clear();
         let mut value = 0.0;
         for (k, (&c, &p)) in cols.iter().zip(vals).enumerate() {

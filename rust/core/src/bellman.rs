@@ -14,6 +14,7 @@ use crate::model::{Ambiguity, Kernel, Model, RowView, Support, Weights};
 use crate::oracle::{moved_mass, take_from_top};
 use rayon::prelude::*;
 use std::borrow::Cow;
+use std::mem::take;
 
 mod srows;
 
@@ -190,9 +191,10 @@ struct Candidates {
     upper: Vec<f64>,
     /// `0..n`: the candidates are stored in increasing z, so this is their order.
     iota: Vec<u32>,
-    /// Sort keys of a sparse row's entries (rank in the shared order, position), and the
+    /// A sparse row's `ordered_bits(v)` per entry, scratch for [`sparse_order`], and the
     /// positions in that order.
-    keys: Vec<u64>,
+    bits: Vec<u64>,
+    keys: Vec<u128>,
     order: Vec<u32>,
     p: Vec<f64>,
 }
@@ -260,11 +262,10 @@ pub struct Sweep<'m, 'v> {
     /// The weighted reward has a per-transition part.
     trans: bool,
     per_row_sort: bool,
-    /// States sorted by `(v, index)` ascending (empty for a nominal model, and for sparse L1
-    /// rows that do not read it).
+    /// States sorted by `(v, index)` ascending: built for dense kernels and for sparse rows
+    /// in simplex support that look off their pattern (empty otherwise: sparse rows in
+    /// nominal support order their few entries by [`sparse_order`], and KL reads no order).
     order: Vec<u32>,
-    /// `rank[s]` = position of `s` in `order` (sparse kernels only).
-    rank: Vec<u32>,
     /// The first state of the shared order (robust models; also when `order` is not built).
     lowest: u32,
     /// `gamma u`, the `z` of every dense row whose reward does not depend on the next state
@@ -288,6 +289,35 @@ const SHORT_ROW: usize = 16;
 #[inline]
 fn v_key(x: f64, k: usize) -> u128 {
     ((ordered_bits(x) as u128) << 32) | k as u128
+}
+
+/// Writes into `out` the positions of a sparse row's entries in the shared order of `v`, from
+/// `bits[k] = ordered_bits(v[s'_k])`: by `(bits, position)`, which is the shared sort's rule as
+/// a row's columns are sorted. Short rows count each entry's rank (branch-free compares that
+/// vectorise; insertion sort mispredicts on random keys); longer ones sort [`v_key`]s in
+/// `wide`.
+fn sparse_order(bits: &[u64], wide: &mut Vec<u128>, out: &mut Vec<u32>) {
+    let n = bits.len();
+    out.clear();
+    if n <= SHORT_ROW {
+        let mut order = [0u32; SHORT_ROW];
+        for (k, &b) in bits.iter().enumerate() {
+            // Entries before k come first when not greater, those after it when smaller.
+            let before = bits[..k].iter().map(|&x| (x <= b) as u32).sum::<u32>();
+            let after = bits[k + 1..].iter().map(|&x| (x < b) as u32).sum::<u32>();
+            order[(before + after) as usize] = k as u32;
+        }
+        out.extend_from_slice(&order[..n]);
+    } else {
+        wide.clear();
+        wide.extend(
+            bits.iter()
+                .enumerate()
+                .map(|(k, &b)| ((b as u128) << 32) | k as u128),
+        );
+        wide.sort_unstable();
+        out.extend(wide.iter().map(|&key| key as u32));
+    }
 }
 
 /// A sparse row for the L1 greedy: its entries, the z of entry `k`, and the position of the
@@ -394,13 +424,14 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let other_set =
             robust && (!matches!(model.ambiguity, Ambiguity::L1) || model.is_s_rectangular());
         let dense = matches!(model.kernel, Kernel::Dense(_));
-        // Sparse L1 rows compare their few entries by v itself; only the simplex support of
-        // rows whose reward depends on s' walks the shared order, and the other simplex rows
-        // read its first state alone.
-        let shared_order =
-            robust && (dense || other_set || (per_row_sort && model.support == Support::Simplex));
+        // Sparse rows compare their few entries by v itself ([`sparse_order`], the shared order's
+        // rule); only rows in simplex support look off their pattern in the shared order:
+        // the sets other than L1, and L1 rows whose reward depends on s' (the other L1 rows
+        // read its first state alone). KL reads no order at all.
+        let kl = matches!(model.ambiguity, Ambiguity::Kl);
+        let simplex = model.support == Support::Simplex;
+        let shared_order = robust && !kl && (dense || (simplex && (other_set || per_row_sort)));
         let mut order = Vec::new();
-        let mut rank = Vec::new();
         let mut lowest = 0;
         if shared_order {
             // Sorting (key, index) pairs in place beats an indirect comparator on v; the keys
@@ -414,14 +445,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 keyed.par_sort_unstable();
                 keyed.into_par_iter().map(|(_, i)| i).collect()
             });
-            if !dense {
-                rank = vec![0; model.n_states];
-                for (k, &s) in order.iter().enumerate() {
-                    rank[s as usize] = k as u32;
-                }
-            }
             lowest = order[0];
-        } else if robust {
+        } else if robust && !kl {
             // The first state of the shared order: the minimum of (v, index), unique.
             lowest = exec.run(|| {
                 v.par_iter()
@@ -472,7 +497,6 @@ impl<'m, 'v> Sweep<'m, 'v> {
             trans,
             per_row_sort,
             order,
-            rank,
             lowest,
             gz,
             shared_l1w,
@@ -696,7 +720,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
     }
 
     /// The stored entries of a sparse row as candidates, in storage order (increasing state),
-    /// and (`sorted`) their order by rank in the shared sort of `v` into `cand.order`.
+    /// and (`sorted`) their order in the shared sort of `v` into `cand.order` (by [`sparse_order`]:
+    /// ties go by position, that is by state, as a row's columns are sorted).
     fn copy_sparse_row(
         &self,
         cols: &[u32],
@@ -713,7 +738,14 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let copy = |to: &mut Vec<f64>, from: &[f64]| from.iter().for_each(|&x| to.push(x));
         cols.iter().for_each(|&c| cand.states.push(c));
         copy(&mut cand.pbar, vals);
-        cand.z.extend(cols.iter().map(|&c| g * self.v[c as usize]));
+        cand.bits.clear();
+        for &c in cols {
+            let x = self.v[c as usize];
+            cand.z.push(g * x);
+            if sorted {
+                cand.bits.push(ordered_bits(x));
+            }
+        }
         match self.model.ambiguity {
             Ambiguity::WeightedL1(w) => copy(&mut cand.w, &w[lo..lo + n]),
             Ambiguity::Bounds { lower, upper } => {
@@ -723,22 +755,14 @@ impl<'m, 'v> Sweep<'m, 'v> {
             _ => {}
         }
         if sorted {
-            cand.keys.clear();
-            cand.keys.extend(
-                cols.iter()
-                    .enumerate()
-                    .map(|(k, &c)| ((self.rank[c as usize] as u64) << 32) | k as u64),
-            );
-            cand.keys.sort_unstable();
-            cand.order.clear();
-            cand.order.extend(cand.keys.iter().map(|&key| key as u32));
+            sparse_order(&cand.bits, &mut cand.keys, &mut cand.order);
         }
     }
 
     /// L-infinity on a sparse row in nominal support, without per-transition rewards: the
     /// greedy of [`Interval`] in place (no gathering), like [`Sweep::sparse_row`]: every entry
     /// at its lower bound `max(pbar - psi, 0)`, then the remaining mass to increasing `z` (the
-    /// entries' ranks in the shared order, sorted as integers) up to `min(pbar + psi, 1)`.
+    /// entries in [`sparse_order`]) up to `min(pbar + psi, 1)`.
     fn sparse_linf_row(
         &self,
         cols: &[u32],
@@ -748,31 +772,34 @@ impl<'m, 'v> Sweep<'m, 'v> {
         record: bool,
     ) -> f64 {
         let g = self.model.gamma;
-        let z = |k: usize| g * self.v[cols[k] as usize];
         let (mut value, mut mass) = (0.0, 0.0);
-        scr.keys.clear();
-        for (k, (&c, &x)) in cols.iter().zip(vals).enumerate() {
+        let (zs, bits) = (&mut scr.z, &mut scr.keys);
+        zs.clear();
+        bits.clear();
+        for (&c, &x) in cols.iter().zip(vals) {
+            let v = self.v[c as usize];
+            let z = g * v;
             let lo = (x - psi).max(0.0);
-            value += lo * z(k);
+            value += lo * z;
             mass += lo;
-            scr.keys
-                .push(((self.rank[c as usize] as u64) << 32) | k as u64);
+            zs.push(z);
+            bits.push(ordered_bits(v));
         }
-        scr.keys.sort_unstable();
+        sparse_order(bits, &mut scr.wide_keys, &mut scr.pos);
         let mut rest = 1.0 - mass;
         let p = &mut scr.cand.p;
         if record {
             p.clear();
             p.extend(vals.iter().map(|&x| (x - psi).max(0.0)));
         }
-        for &key in &scr.keys {
+        for &k in scr.pos.iter() {
             if rest <= 0.0 {
                 break;
             }
-            let k = key as u32 as usize;
+            let k = k as usize;
             let x = vals[k];
             let add = ((x + psi).min(1.0) - (x - psi).max(0.0)).min(rest);
-            value += add * z(k);
+            value += add * zs[k];
             rest -= add;
             if record {
                 p[k] += add;
@@ -842,7 +869,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     };
                     t + g * self.v[cols[k] as usize]
                 };
-                let mut keys = std::mem::take(&mut cand.keys);
+                let (mut bits, mut keys) = (take(&mut cand.bits), take(&mut cand.keys));
+                let mut order = take(&mut cand.order);
                 let mut add = |k: usize| {
                     cand.push(cols[k], vals[k], z(k), weight(lo + k));
                     if let Some((lower, upper)) = bounds {
@@ -850,20 +878,15 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     }
                 };
                 if sorted && !self.per_row_sort {
-                    // (rank in the shared order, position) packed in one integer: one lookup
-                    // of the rank per entry, then a sort of plain integers.
-                    keys.clear();
-                    keys.extend(
-                        cols.iter()
-                            .enumerate()
-                            .map(|(k, &c)| ((self.rank[c as usize] as u64) << 32) | k as u64),
-                    );
-                    keys.sort_unstable();
-                    keys.iter().for_each(|&key| add(key as u32 as usize));
+                    // The entries in the shared order of v, by (v, position).
+                    bits.clear();
+                    bits.extend(cols.iter().map(|&c| ordered_bits(self.v[c as usize])));
+                    sparse_order(&bits, &mut keys, &mut order);
+                    order.iter().for_each(|&k| add(k as usize));
                 } else {
                     (0..cols.len()).for_each(add);
                 }
-                cand.keys = keys;
+                (cand.bits, cand.keys, cand.order) = (bits, keys, order);
                 if !nominal_only {
                     self.gather_off_pattern(cols, psi, cand);
                 }
@@ -892,13 +915,15 @@ impl<'m, 'v> Sweep<'m, 'v> {
         }
     }
 
+    /// Sorts the candidates (distinct states, `z = gamma v`) in the shared order of `v`:
+    /// by `(v, state)`.
     fn sort_merged(&self, cand: &mut Candidates) {
-        if self.rank.is_empty() {
-            return;
-        }
         let n = cand.states.len();
         let mut idx: Vec<u32> = (0..n as u32).collect();
-        idx.sort_unstable_by_key(|&k| self.rank[cand.states[k as usize] as usize]);
+        idx.sort_unstable_by_key(|&k| {
+            let s = cand.states[k as usize];
+            (ordered_bits(self.v[s as usize]), s)
+        });
         cand.permute(&idx);
     }
 

@@ -163,3 +163,231 @@ fn sparse_l1_rows_of_every_length_match_the_lp_dual() {
     }
     assert!(checked_long > 500, "long rows checked: {checked_long}");
 }
+
+/// `max_mu mu + sum_j (z_j - mu) (lower_j if z_j >= mu else upper_j)`: the dual of the box
+/// `lower <= p <= upper` in the simplex, concave and piecewise linear, so its maximum sits at
+/// some `mu = z_k`.
+fn interval_dual(z: &[f64], lower: &[f64], upper: &[f64]) -> f64 {
+    let g = |mu: f64| {
+        mu + (0..z.len())
+            .map(|j| (z[j] - mu) * if z[j] >= mu { lower[j] } else { upper[j] })
+            .sum::<f64>()
+    };
+    z.iter().map(|&mu| g(mu)).fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// `g(lam) = -lam psi + e(lam) + sum_j pbar_j min(lam w_j, z_j - e(lam))`, `e(lam) = min_{allowed
+/// j} z_j + lam w_j`: the weighted-L1 dual (concave: golden section on a bracket holding every
+/// donor threshold).
+fn weighted_l1_dual(pbar: &[f64], z: &[f64], w: &[f64], psi: f64, allowed: &[bool]) -> f64 {
+    let env = |lam: f64| {
+        (0..z.len())
+            .filter(|&j| allowed[j])
+            .map(|j| z[j] + lam * w[j])
+            .fold(f64::INFINITY, f64::min)
+    };
+    let g = |lam: f64| {
+        let e = env(lam);
+        let inner: f64 = (0..z.len())
+            .map(|j| pbar[j] * (lam * w[j]).min(z[j] - e))
+            .sum();
+        -lam * psi + e + inner
+    };
+    let spread = z.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b)) - env(0.0);
+    let wmin = w.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+    let (mut a, mut b) = (0.0, spread / (2.0 * wmin) + 1.0);
+    let r = 0.5 * (5f64.sqrt() - 1.0);
+    for _ in 0..200 {
+        let (c, d) = (b - r * (b - a), a + r * (b - a));
+        if g(c) > g(d) {
+            b = d;
+        } else {
+            a = c;
+        }
+    }
+    g(0.5 * (a + b)).max(g(0.0))
+}
+
+/// The sets other than L1 on sparse rows of every length (1 to 40 stored entries: the short
+/// rows ordered by counting, the longer ones sorted), with ties in `v`: L-infinity in both
+/// supports, weighted L1 and explicit bounds in nominal support, and s-rectangular L1 and
+/// L-infinity. Each q-value against the set's dual in closed form (s,a-rectangular sets), and
+/// the worst-case kernel against the dense layout of the same model entry for entry (both
+/// order a row's candidates by `(v, state)`, the sparse rows without the shared sort).
+#[test]
+fn sparse_set_rows_of_every_length_match_their_duals_and_the_dense_layout() {
+    use rcmdp_core::model::Rectangular;
+    use rcmdp_core::Ambiguity;
+    let (s_n, a_n, gamma) = (50usize, 2usize, 0.9);
+    let exec = Exec::default();
+    let mut checked_long = 0;
+    for seed in 0..36u64 {
+        let mut rng = Rng(seed * 7_919 + 3);
+        let kind = seed % 6;
+        let support = if kind == 1 {
+            Support::Simplex
+        } else {
+            Support::Nominal
+        };
+        let psi = [0.02, 0.15, 0.6, 1.5][(seed / 6 % 4) as usize];
+        let (mut indptr, mut indices, mut data) = (vec![0u64], vec![], vec![]);
+        let mut dense = vec![0.0; s_n * a_n * s_n];
+        for row in 0..s_n * a_n {
+            let len = 1 + (row * 7 + seed as usize) % 40;
+            let mut cols: Vec<u32> = Vec::new();
+            while cols.len() < len {
+                let c = (rng.next() * s_n as f64) as u32 % s_n as u32;
+                if !cols.contains(&c) {
+                    cols.push(c);
+                }
+            }
+            cols.sort_unstable();
+            let w: Vec<f64> = (0..len).map(|_| 0.05 + rng.next()).collect();
+            let total: f64 = w.iter().sum();
+            for (c, x) in cols.iter().zip(&w) {
+                indices.push(*c);
+                data.push(x / total);
+                dense[row * s_n + *c as usize] = x / total;
+            }
+            indptr.push(indices.len() as u64);
+        }
+        let nnz = data.len();
+        // Weights and bounds per stored entry, and the same at the dense positions.
+        let weights: Vec<f64> = (0..nnz)
+            .map(|_| [0.5, 1.0, 2.0, 0.3 + rng.next()][(rng.next() * 4.0) as usize % 4])
+            .collect();
+        let lower: Vec<f64> = data.iter().map(|&x| x * rng.next()).collect();
+        let upper: Vec<f64> = data
+            .iter()
+            .map(|&x| (x + 0.3 * rng.next()).min(1.0))
+            .collect();
+        let spread = |x: &[f64], fill: f64| {
+            let mut out = vec![fill; s_n * a_n * s_n];
+            for row in 0..s_n * a_n {
+                for e in indptr[row] as usize..indptr[row + 1] as usize {
+                    out[row * s_n + indices[e] as usize] = x[e];
+                }
+            }
+            out
+        };
+        let (dense_w, dense_lo, dense_hi) = (
+            spread(&weights, 1.0),
+            spread(&lower, 0.0),
+            spread(&upper, 0.0),
+        );
+        let set = |sparse: bool| match kind {
+            2 if sparse => Ambiguity::WeightedL1(&weights),
+            2 => Ambiguity::WeightedL1(&dense_w),
+            3 if sparse => Ambiguity::Bounds {
+                lower: &lower,
+                upper: &upper,
+            },
+            3 => Ambiguity::Bounds {
+                lower: &dense_lo,
+                upper: &dense_hi,
+            },
+            4 => Ambiguity::L1,
+            _ => Ambiguity::Linf,
+        };
+        let rect = if kind >= 4 {
+            Rectangular::State
+        } else {
+            Rectangular::StateAction
+        };
+        let r: Vec<f64> = (0..s_n * a_n).map(|_| rng.next()).collect();
+        let v = rng.z(s_n);
+        let budget = Budget::Uniform(psi);
+        let sparse_kernel = Kernel::Sparse {
+            indptr: &indptr,
+            indices: &indices,
+            data: &data,
+        };
+        let build = |kernel, sparse| {
+            Model::new(
+                s_n,
+                a_n,
+                kernel,
+                Reward::StateAction(&r),
+                None,
+                budget,
+                gamma,
+                support,
+            )
+            .and_then(|m| m.with_ambiguity(set(sparse)))
+            .and_then(|m| m.with_rectangular(rect))
+            .unwrap()
+        };
+        let m = build(sparse_kernel, true);
+        let sweep = Sweep::new(m, Weights::reward(), &v, &exec).unwrap();
+        let (q, k) = (sweep.q_values(&exec), sweep.worst_case_kernel(&exec));
+        let md = build(Kernel::Dense(&dense), false);
+        let sweep_d = Sweep::new(md, Weights::reward(), &v, &exec).unwrap();
+        let (q_d, k_d) = (sweep_d.q_values(&exec), sweep_d.worst_case_kernel(&exec));
+        let z: Vec<f64> = v.iter().map(|x| gamma * x).collect();
+        for row in 0..s_n * a_n {
+            let pbar = &dense[row * s_n..(row + 1) * s_n];
+            let tag = format!("seed {seed}, kind {kind}, row {row}, {support:?}, psi {psi}");
+            let allowed: Vec<bool> = match support {
+                Support::Nominal => pbar.iter().map(|&x| x > 0.0).collect(),
+                Support::Simplex => vec![true; s_n],
+            };
+            let at = |x: &[f64]| x[row * s_n..(row + 1) * s_n].to_vec();
+            let want = match kind {
+                0 | 1 => {
+                    let lo: Vec<f64> = pbar.iter().map(|&x| (x - psi).max(0.0)).collect();
+                    let hi: Vec<f64> = (0..s_n)
+                        .map(|j| {
+                            if allowed[j] {
+                                (pbar[j] + psi).min(1.0)
+                            } else {
+                                0.0
+                            }
+                        })
+                        .collect();
+                    Some(interval_dual(&z, &lo, &hi))
+                }
+                2 => Some(weighted_l1_dual(pbar, &z, &at(&dense_w), psi, &allowed)),
+                3 => Some(interval_dual(&z, &at(&dense_lo), &at(&dense_hi))),
+                _ => None,
+            };
+            if let Some(want) = want {
+                assert!(
+                    (q[row] - r[row] - want).abs() <= 1e-9,
+                    "{tag}: q {} != dual {}",
+                    q[row],
+                    r[row] + want
+                );
+            }
+            assert!(
+                (q[row] - q_d[row]).abs() <= 1e-12,
+                "{tag}: sparse q {} != dense q {}",
+                q[row],
+                q_d[row]
+            );
+            let densify = |k: &rcmdp_core::Csr| {
+                let mut p = vec![0.0; s_n];
+                for e in k.indptr[row] as usize..k.indptr[row + 1] as usize {
+                    p[k.indices[e] as usize] += k.data[e];
+                }
+                p
+            };
+            let (p, p_d) = (densify(&k), densify(&k_d));
+            let mass: f64 = p.iter().sum();
+            assert!((mass - 1.0).abs() <= 1e-12, "{tag}: mass {mass}");
+            assert!(p.iter().all(|&x| x >= 0.0), "{tag}: negative entry");
+            assert!(
+                (0..s_n).all(|j| allowed[j] || p[j] == 0.0),
+                "{tag}: mass outside the support"
+            );
+            let gap = (0..s_n).map(|j| (p[j] - p_d[j]).abs()).fold(0.0, f64::max);
+            assert!(
+                gap <= 1e-15,
+                "{tag}: sparse and dense kernels differ by {gap}"
+            );
+            if indptr[row + 1] - indptr[row] > 16 {
+                checked_long += 1;
+            }
+        }
+    }
+    assert!(checked_long > 1000, "long rows checked: {checked_long}");
+}

@@ -772,37 +772,70 @@ impl<'m, 'v> Sweep<'m, 'v> {
         record: bool,
     ) -> f64 {
         let g = self.model.gamma;
+        let n = cols.len();
         let (mut value, mut mass) = (0.0, 0.0);
-        let (zs, bits) = (&mut scr.z, &mut scr.keys);
-        zs.clear();
-        bits.clear();
-        for (&c, &x) in cols.iter().zip(vals) {
-            let v = self.v[c as usize];
-            let z = g * v;
-            let lo = (x - psi).max(0.0);
-            value += lo * z;
-            mass += lo;
-            zs.push(z);
-            bits.push(ordered_bits(v));
-        }
-        sparse_order(bits, &mut scr.wide_keys, &mut scr.pos);
-        let mut rest = 1.0 - mass;
         let p = &mut scr.cand.p;
         if record {
             p.clear();
             p.extend(vals.iter().map(|&x| (x - psi).max(0.0)));
         }
-        for &k in scr.pos.iter() {
-            if rest <= 0.0 {
-                break;
-            }
-            let k = k as usize;
+        // Raises entry `k` (with `z`) from its lower bound by what the remaining mass allows.
+        let mut raise = |k: usize, z: f64, value: &mut f64, rest: &mut f64| {
             let x = vals[k];
-            let add = ((x + psi).min(1.0) - (x - psi).max(0.0)).min(rest);
-            value += add * zs[k];
-            rest -= add;
+            let add = ((x + psi).min(1.0) - (x - psi).max(0.0)).min(*rest);
+            *value += add * z;
+            *rest -= add;
             if record {
                 p[k] += add;
+            }
+        };
+        if n <= SHORT_ROW {
+            // On the stack; the entries in increasing (v, position) picked by scans until the
+            // mass runs out (usually after a few): the minimum keeps the first of equal keys,
+            // and `u64::MAX` (above every finite v) marks a position already taken.
+            let (mut bits, mut zs) = ([u64::MAX; SHORT_ROW], [0.0; SHORT_ROW]);
+            for k in 0..n {
+                let v = self.v[cols[k] as usize];
+                zs[k] = g * v;
+                let lo = (vals[k] - psi).max(0.0);
+                value += lo * zs[k];
+                mass += lo;
+                bits[k] = ordered_bits(v);
+            }
+            let mut rest = 1.0 - mass;
+            while rest > 0.0 {
+                let (mut low, mut at) = (u64::MAX, SHORT_ROW);
+                for (k, &b) in bits[..n].iter().enumerate() {
+                    if b < low {
+                        (low, at) = (b, k);
+                    }
+                }
+                if at == SHORT_ROW {
+                    break;
+                }
+                bits[at] = u64::MAX;
+                raise(at, zs[at], &mut value, &mut rest);
+            }
+        } else {
+            let (zs, bits) = (&mut scr.z, &mut scr.keys);
+            zs.clear();
+            bits.clear();
+            for (&c, &x) in cols.iter().zip(vals) {
+                let v = self.v[c as usize];
+                let z = g * v;
+                let lo = (x - psi).max(0.0);
+                value += lo * z;
+                mass += lo;
+                zs.push(z);
+                bits.push(ordered_bits(v));
+            }
+            sparse_order(bits, &mut scr.wide_keys, &mut scr.pos);
+            let mut rest = 1.0 - mass;
+            for &k in scr.pos.iter() {
+                if rest <= 0.0 {
+                    break;
+                }
+                raise(k as usize, zs[k as usize], &mut value, &mut rest);
             }
         }
         if record {

@@ -608,8 +608,11 @@ impl InnerProblem for Interval<'_> {
 /// vertex) take the Halley solve: two passes without exponentials (range and moments of `z`
 /// under `pbar`, which give a start from the fourth-order expansion of `KL(q_t)` at `t = 0`),
 /// one pass of vectorised exponentials ([`exp_nonpositive`]) per Halley step (its sums give
-/// the second derivative too: cubic convergence, usually two steps), and a last pass without
-/// exponentials that moves the tilt by Halley's final tiny step and normalises it.
+/// the second derivative too: cubic convergence), and a last pass without exponentials that
+/// moves the tilt by a final step below `1e-5` of the scale and normalises it: that step is
+/// fifth-order, from the tilt's sums of `y^k`, `k <= 5` ([`quintic_step`]), so that the second
+/// pass of exponentials usually ends the solve (the Halley step alone had to fall below `1e-8`,
+/// which took a third pass on most rows of ten entries).
 #[derive(Clone, Copy, Debug)]
 pub struct Kl {
     pub psi: f64,
@@ -736,6 +739,7 @@ impl KlRoot<'_> {
             let skew = m3 - 3.0 * mean * m2 + 2.0 * mean * mean * mean;
             // dKL/dt and d2KL/dt2.
             let (d1, d2) = (t * var, var - t * skew);
+            let cumulants = [var, skew, s[4] / mass, s[5] / mass];
             // Without an upper end yet, a step grows t at most fourfold (flat KL would
             // otherwise throw a step far out, where bisection back would take many steps).
             let inside = |x: f64| x > lo && x < hi.min(4.0 * t);
@@ -756,16 +760,57 @@ impl KlRoot<'_> {
             if tight || step.abs() <= 2.0 * f64::EPSILON * t {
                 break;
             }
-            if cubic && step.abs() <= 1e-8 * t.min(1.0 / self.range) {
-                // After a Halley step this small, `next` is the root to rounding (the error is
-                // of order step^3): move the tilt there by a Taylor step, not a pass of
-                // exponentials.
-                mass = retilt(z, zmin, step, p);
-                break;
+            if cubic && step.abs() <= 1e-5 * t.min(1.0 / self.range) {
+                // Near the root: the fifth-order step from the tilt's cumulants has an error
+                // of order step^5 (1e-25 of the scale), so it lands on the root to rounding:
+                // move the tilt there by a Taylor step, not a pass of exponentials.
+                let fine = quintic_step(t, f, mean, cumulants, step);
+                if fine.abs() <= 1e-5 * t.min(1.0 / self.range) {
+                    mass = retilt(z, zmin, fine, p);
+                    break;
+                }
             }
             t = next;
         }
         normalise_dot(z, mass, p)
+    }
+}
+
+/// The root `d` of `f + F(d)`, `F(d) = KL(t + d) - KL(t)` to fifth order in `d`: `KL' = t k2`
+/// and `k2(t + x) = k2 - k3 x + k4 x^2 / 2 - k5 x^3 / 6` (`k` the cumulants of `y` under the
+/// tilt at `t`), by Newton from Halley's step `d0`; `raw = [k2, k3, m4, m5]` with `m` the
+/// tilt's raw moments, `mean` its first.
+fn quintic_step(t: f64, f: f64, mean: f64, raw: [f64; 4], d0: f64) -> f64 {
+    let [k2, k3, m4, m5] = raw;
+    // Raw moments back from the mean, k2 and k3, then k4 and k5.
+    let (a, m2) = (mean, k2 + mean * mean);
+    let m3 = k3 + 3.0 * a * m2 - 2.0 * a * a * a;
+    let a2 = a * a;
+    let k4 = m4 - 4.0 * a * m3 - 3.0 * m2 * m2 + 12.0 * a2 * m2 - 6.0 * a2 * a2;
+    let k5 = m5 - 5.0 * m4 * a - 10.0 * m3 * m2 + 20.0 * m3 * a2 + 30.0 * m2 * m2 * a
+        - 60.0 * m2 * a2 * a
+        + 24.0 * a2 * a2 * a;
+    // F(d) = c1 d + c2 d^2 + c3 d^3 + c4 d^4 + c5 d^5, F' the integrand t k2 at t + d.
+    let c = [
+        t * k2,
+        0.5 * (k2 - t * k3),
+        (0.5 * t * k4 - k3) / 3.0,
+        0.25 * (0.5 * k4 - t * k5 / 6.0),
+        -k5 / 30.0,
+    ];
+    let mut d = d0;
+    for _ in 0..3 {
+        let value = f + d * (c[0] + d * (c[1] + d * (c[2] + d * (c[3] + d * c[4]))));
+        let slope = c[0] + d * (2.0 * c[1] + d * (3.0 * c[2] + d * (4.0 * c[3] + d * 5.0 * c[4])));
+        if slope.is_nan() || slope <= 0.0 {
+            return d0;
+        }
+        d -= value / slope;
+    }
+    if d.is_finite() {
+        d
+    } else {
+        d0
     }
 }
 
@@ -1422,25 +1467,29 @@ fn tilt_lane(
     zmin: f64,
     t: f64,
     out: &mut f64,
-    acc: &mut [[f64; LANES]; 4],
+    acc: &mut [[f64; LANES]; 6],
     k: usize,
 ) {
     let y = zj - zmin;
     let e = pj * exp_nonpositive(-t * y);
     *out = e;
     let ey = e * y;
+    let ey2 = ey * y;
+    let y2 = y * y;
     acc[0][k] += e;
     acc[1][k] += ey;
-    acc[2][k] += ey * y;
-    acc[3][k] += ey * (y * y);
+    acc[2][k] += ey2;
+    acc[3][k] += ey * y2;
+    acc[4][k] += ey2 * y2;
+    acc[5][k] += ey * (y2 * y2);
 }
 
 /// The unnormalised tilt `e = pbar exp(-t y)`, `y = z - zmin`, into `e`; returns
-/// `[sum e y^k for k = 0..=3]`. Entries with `pbar = 0` get 0.
+/// `[sum e y^k for k = 0..=5]`. Entries with `pbar = 0` get 0.
 #[inline(always)]
-fn tilt_portable(pbar: &[f64], z: &[f64], zmin: f64, t: f64, e: &mut [f64]) -> [f64; 4] {
+fn tilt_portable(pbar: &[f64], z: &[f64], zmin: f64, t: f64, e: &mut [f64]) -> [f64; 6] {
     let n = pbar.len();
-    let mut acc = [[0.0; LANES]; 4];
+    let mut acc = [[0.0; LANES]; 6];
     let (mut pc, mut zc) = (pbar.chunks_exact(LANES), z[..n].chunks_exact(LANES));
     let mut ec = e[..n].chunks_exact_mut(LANES);
     for ((pb, zb), eb) in (&mut pc).zip(&mut zc).zip(&mut ec) {
@@ -1456,18 +1505,19 @@ fn tilt_portable(pbar: &[f64], z: &[f64], zmin: f64, t: f64, e: &mut [f64]) -> [
 }
 
 avx2_dispatch!(
-    fn tilt(pbar: &[f64], z: &[f64], zmin: f64, t: f64, e: &mut [f64]) -> [f64; 4] => tilt_portable
+    fn tilt(pbar: &[f64], z: &[f64], zmin: f64, t: f64, e: &mut [f64]) -> [f64; 6] => tilt_portable
 );
 
 #[inline(always)]
 fn retilt_lane(zj: f64, zmin: f64, d: f64, ej: &mut f64, acc: &mut [f64; LANES], k: usize) {
+    const SIXTH: f64 = 1.0 / 6.0;
     let x = -d * (zj - zmin);
-    *ej *= 1.0 + x * (1.0 + 0.5 * x);
+    *ej *= 1.0 + x * (1.0 + x * (0.5 + x * SIXTH));
     acc[k] += *ej;
 }
 
-/// Moves the tilt `e` from `t` to `t + d` for a step so small (`|d y| <= 1e-8`) that
-/// `exp(-d y) = 1 - d y + (d y)^2 / 2` to 2e-25; returns the new `sum e`.
+/// Moves the tilt `e` from `t` to `t + d` for a step so small (`|d y| <= 1e-5`) that
+/// `exp(-d y) = 1 - d y + (d y)^2 / 2 - (d y)^3 / 6` to 5e-22; returns the new `sum e`.
 #[inline(always)]
 fn retilt_portable(z: &[f64], zmin: f64, d: f64, e: &mut [f64]) -> f64 {
     let n = e.len();

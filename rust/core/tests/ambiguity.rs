@@ -540,3 +540,44 @@ fn shared_kl_matches_the_per_row_solve_and_its_dual() {
     }
     assert!(taken > declined, "taken {taken}, declined {declined}");
 }
+
+/// Rows of 2 to 63 entries (the per-row Halley solve, ended by the fifth-order step and a
+/// Taylor move of the tilt) with continuous `z` and budgets from tiny to near the vertex: the
+/// constraint is met to rounding and the value is the dual's.
+#[test]
+fn kl_on_short_rows_spends_the_budget_to_rounding() {
+    let mut rng = Rng(77);
+    for case in 0..4000 {
+        let n = 2 + case % 62;
+        let pbar = rng.distribution(n, [0.0, 0.3][case % 2]);
+        let scale = [0.1, 1.0, 30.0][case % 3];
+        let z: Vec<f64> = (0..n).map(|_| scale * (rng.next() * 2.0 - 1.0)).collect();
+        let psi = [1e-8, 1e-4, 0.01, 0.1, 0.5, 2.0][case % 6] * (0.5 + rng.next());
+        let (p, value) = worst_case(&pbar, &z, psi, RowSet::Kl, None).unwrap();
+        let support: Vec<bool> = pbar.iter().map(|&x| x > 0.0).collect();
+        check_distribution(&p, &support);
+        assert!((dot(&p, &z) - value).abs() <= 1e-12 * scale);
+        let zmin = (0..n)
+            .filter(|&j| support[j])
+            .map(|j| z[j])
+            .fold(f64::INFINITY, f64::min);
+        let argmin: f64 = (0..n)
+            .filter(|&j| support[j] && z[j] == zmin)
+            .map(|j| pbar[j])
+            .sum();
+        let d = kl(&p, &pbar);
+        if psi < -argmin.ln() {
+            assert!(
+                (d - psi).abs() <= 1e-12 * psi.max(1.0),
+                "case {case} n {n} psi {psi}: kl {d}"
+            );
+        } else {
+            assert!(d <= psi + 1e-12);
+        }
+        let dual = kl_dual_max(&pbar, &z, psi);
+        assert!(
+            (value - dual).abs() <= 1e-8 * scale,
+            "case {case} psi {psi}: {value} vs dual {dual}"
+        );
+    }
+}

@@ -102,20 +102,38 @@ def assert_sigint_stops(script: str, wait: float, usable: str) -> None:
     check it stops within one second and exits cleanly."""
     import signal
     import subprocess
+    import threading
     import time
 
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-X", "faulthandler", "-c", script],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdout.readline().strip() == "ready"
     time.sleep(wait)  # well inside the work, which would run for hours
     sent = time.perf_counter()
     proc.send_signal(signal.SIGINT)
     line = proc.stdout.readline().strip()
     latency = time.perf_counter() - sent
-    rest = proc.communicate(timeout=60)[0]
-    assert line == "interrupted"
+    # The rest of stdout through the same buffered reader: readline may already hold the next
+    # lines, which communicate() (reading the pipe itself) would never see.
+    tail = []
+    reader = threading.Thread(target=lambda: tail.append(proc.stdout.read()), daemon=True)
+    reader.start()
+    reader.join(60)
+    if reader.is_alive():
+        proc.kill()
+        raise AssertionError("the process did not exit within 60 s of the interrupt")
+    proc.wait(timeout=10)
+    rest, err = tail[0], proc.stderr.read()
+    # The exit status and stderr say how a process that printed nothing more ended.
+    why = f"exit status {proc.returncode}, stderr: {err[-2000:]!r}"
+    assert line == "interrupted", why
     assert latency < 1.0, f"took {latency:.2f} s to stop"
-    assert usable in rest
-    assert proc.returncode == 0
+    assert usable in rest, why
+    assert proc.returncode == 0, why
 
 
 @pytest.fixture

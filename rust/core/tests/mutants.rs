@@ -801,3 +801,26 @@ fn dense_worst_case_kernels_store_their_nonzeros_only() {
         assert_close(&k.data, &[1.0, 1.0, 1.0]);
     }
 }
+
+#[test]
+fn row_sampler_scales_the_draw_by_the_rows_own_total() {
+    // Rows may sum to 1 within 1e-9: row 0 is (0.5, 0.5 + 5e-10). The draw u is scaled by the
+    // row's total (u * 1.0000000005), so u = 0.5 - 1e-10 lands at 0.50000000015: state 1.
+    // Dividing instead would land at 0.49999999965: state 0.
+    let p = vec![0.5, 0.5 + 5e-10, 0.0, 1.0];
+    let r = vec![0.0, 0.0];
+    let m = Model::new(
+        2,
+        1,
+        Kernel::Dense(&p),
+        Reward::StateAction(&r),
+        None,
+        Budget::Uniform(0.0),
+        0.9,
+        Support::Simplex,
+    )
+    .unwrap();
+    let k = RowSampler::from_model(&m);
+    assert_eq!(k.sample(0, 0.5 - 1e-10), 1);
+    assert_eq!(k.sample(0, 0.5 - 6e-10), 0);
+}

@@ -93,6 +93,25 @@ pub struct Csr {
 }
 
 impl Csr {
+    /// No rows yet (rows are added by [`Csr::append`]); `n_rows` is what they will number.
+    pub(crate) fn empty(n_rows: usize, n_cols: usize) -> Self {
+        Csr {
+            n_rows,
+            n_cols,
+            indptr: vec![0],
+            indices: Vec::new(),
+            data: Vec::new(),
+        }
+    }
+
+    /// Appends rows given as their entries and each row's end within them.
+    pub(crate) fn append(&mut self, entries: &[(u32, f64)], ends: &[u64]) {
+        let base = self.indices.len() as u64;
+        self.indptr.extend(ends.iter().map(|e| base + e));
+        self.indices.extend(entries.iter().map(|e| e.0));
+        self.data.extend(entries.iter().map(|e| e.1));
+    }
+
     pub(crate) fn from_rows(n_cols: usize, rows: Vec<Vec<(u32, f64)>>) -> Self {
         let nnz = rows.iter().map(Vec::len).sum();
         let mut out = Csr {
@@ -167,10 +186,8 @@ pub struct Scratch {
     wide_keys: Vec<u128>,
     /// A sparse row's z, one per stored entry.
     z: Vec<f64>,
-    /// Filled by [`Sweep::row`] when asked to record: mass taken, as (state, amount).
-    removed: Vec<(u32, f64)>,
-    /// The state that received mass, and how much.
-    dest: (u32, f64),
+    /// Filled by [`Sweep::row`] when asked to record: how the L1 greedy changed `pbar`.
+    moves: Moves,
     /// Sets other than L1: the row's candidates (state, pbar, z, weight), in increasing z
     /// when the set reads the order.
     cand: Candidates,
@@ -328,6 +345,26 @@ struct RowGreedy<'a, Z> {
     z: Z,
     first: usize,
     psi: f64,
+}
+
+impl<'a, Z: Fn(usize) -> f64> RowGreedy<'a, Z> {
+    fn new(cols: &'a [u32], vals: &'a [f64], z: Z, first: usize, psi: f64) -> Self {
+        RowGreedy {
+            cols,
+            vals,
+            z,
+            first,
+            psi,
+        }
+    }
+}
+
+/// The L1 greedy's change to `pbar`: the mass taken, as (state, amount), and the state that
+/// received it, with how much.
+#[derive(Default)]
+struct Moves {
+    removed: Vec<(u32, f64)>,
+    dest: (u32, f64),
 }
 
 /// Maps `x` to an integer with the order of `f64::total_cmp`.
@@ -505,7 +542,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
     }
 
     /// The robust q-value of row `row = s*A + a`: `r'_sa + min_p p . (r'_sas' + gamma v)`.
-    /// With `record`, `scr.dest` and `scr.removed` describe the minimiser's change to `pbar`.
+    /// With `record`, `scr.moves.dest` and `scr.moves.removed` describe the minimiser's change to `pbar`.
     pub fn row(&self, row: usize, scr: &mut Scratch, record: bool) -> f64 {
         self.row_at(row, self.model.psi(row), scr, record)
     }
@@ -513,8 +550,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
     /// [`Sweep::row`] with the budget `psi` (s-rectangular rows take their allocated share).
     fn row_at(&self, row: usize, psi: f64, scr: &mut Scratch, record: bool) -> f64 {
         // Cleared first: callers that record read these even on the nominal fast path.
-        scr.removed.clear();
-        scr.dest = (0, 0.0);
+        scr.moves.removed.clear();
+        scr.moves.dest = (0, 0.0);
         let mut c = self.model.reward_sa(self.w, row);
         if !self.offset.is_empty() {
             c += self.offset[row / self.model.n_actions];
@@ -1002,7 +1039,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         };
         let eps = moved_mass(psi, p[dest]);
         value += eps * z(dest);
-        let removed = &mut scr.removed;
+        let removed = &mut scr.moves.removed;
         take_from_top(
             eps,
             dest,
@@ -1015,7 +1052,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             },
         );
         if record {
-            scr.dest = (dest as u32, eps);
+            scr.moves.dest = (dest as u32, eps);
         }
         value
     }
@@ -1052,22 +1089,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let first = keys[0] as u32 as usize;
         let top_down = keys.iter().rev().map(|&key| key as u32 as usize);
         let z = |k: usize| g * self.v[cols[k] as usize];
-        let greedy = RowGreedy {
-            cols,
-            vals,
-            z,
-            first,
-            psi,
-        };
+        let greedy = RowGreedy::new(cols, vals, z, first, psi);
         let value = g * value;
-        self.sparse_greedy(
-            greedy,
-            value,
-            top_down,
-            &mut scr.removed,
-            &mut scr.dest,
-            record,
-        )
+        self.sparse_greedy(greedy, value, top_down, &mut scr.moves, record)
     }
 
     /// A short sparse row against the shared order, held on the stack: its maxima are picked
@@ -1113,21 +1137,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
             Some(top)
         });
         let z = |k: usize| g * self.v[cols[k] as usize];
-        let greedy = RowGreedy {
-            cols,
-            vals,
-            z,
-            first,
-            psi,
-        };
-        self.sparse_greedy(
-            greedy,
-            value,
-            top_down,
-            &mut scr.removed,
-            &mut scr.dest,
-            record,
-        )
+        let greedy = RowGreedy::new(cols, vals, z, first, psi);
+        self.sparse_greedy(greedy, value, top_down, &mut scr.moves, record)
     }
 
     /// A sparse row whose entries are sorted by their own z (rewards on the next state, or
@@ -1166,21 +1177,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let first = pos[0] as usize;
         let top_down = pos.iter().rev().map(|&k| k as usize);
         let z = |k: usize| zs[k];
-        let greedy = RowGreedy {
-            cols,
-            vals,
-            z,
-            first,
-            psi,
-        };
-        self.sparse_greedy(
-            greedy,
-            value,
-            top_down,
-            &mut scr.removed,
-            &mut scr.dest,
-            record,
-        )
+        let greedy = RowGreedy::new(cols, vals, z, first, psi);
+        self.sparse_greedy(greedy, value, top_down, &mut scr.moves, record)
     }
 
     /// The L1 greedy on a sparse row: nature moves `psi / 2` of mass (at most what the
@@ -1190,8 +1188,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         row: RowGreedy<'_, impl Fn(usize) -> f64>,
         mut value: f64,
         top_down: impl Iterator<Item = usize>,
-        removed: &mut Vec<(u32, f64)>,
-        dest: &mut (u32, f64),
+        moves: &mut Moves,
         record: bool,
     ) -> f64 {
         let RowGreedy {
@@ -1228,11 +1225,11 @@ impl<'m, 'v> Sweep<'m, 'v> {
         take_from_top(eps, dest_pos, top_down, |k, amount| {
             value -= amount * z(k);
             if record {
-                removed.push((cols[k], amount));
+                moves.removed.push((cols[k], amount));
             }
         });
         if record {
-            *dest = (dest_state, eps);
+            moves.dest = (dest_state, eps);
         }
         value
     }
@@ -1257,18 +1254,18 @@ impl<'m, 'v> Sweep<'m, 'v> {
             RowView::Dense(p) => {
                 out.extend(p.iter().enumerate().map(|(j, &x)| (j as u32, weight * x)));
                 let seg = &mut out[start..];
-                seg[scr.dest.0 as usize].1 += weight * scr.dest.1;
-                for &(j, amount) in &scr.removed {
+                seg[scr.moves.dest.0 as usize].1 += weight * scr.moves.dest.1;
+                for &(j, amount) in &scr.moves.removed {
                     seg[j as usize].1 -= weight * amount;
                 }
             }
             RowView::Sparse { cols, vals, .. } => {
                 out.extend(cols.iter().zip(vals).map(|(&c, &x)| (c, weight * x)));
-                for &(j, amount) in &scr.removed {
+                for &(j, amount) in &scr.moves.removed {
                     let k = cols.binary_search(&j).expect("removed from a stored entry");
                     out[start + k].1 -= weight * amount;
                 }
-                let (dest, eps) = scr.dest;
+                let (dest, eps) = scr.moves.dest;
                 if eps > 0.0 {
                     match cols.binary_search(&dest) {
                         Ok(k) => out[start + k].1 += weight * eps,
@@ -1346,17 +1343,11 @@ impl<'m, 'v> Sweep<'m, 'v> {
         if self.model.is_s_rectangular() {
             return self.s_greedy(exec).2;
         }
-        let rows = exec.run(|| {
-            (0..self.model.n_rows())
-                .into_par_iter()
-                .map_init(Scratch::default, |scr, row| {
-                    let mut out = Vec::new();
-                    self.push_row_kernel(row, self.model.psi(row), 1.0, scr, &mut out);
-                    out
-                })
-                .collect()
-        });
-        Csr::from_rows(self.model.n_states, rows)
+        let rows = self.model.n_rows();
+        let fill = |row, scr: &mut Scratch, out: &mut Vec<(u32, f64)>| {
+            self.push_row_kernel(row, self.model.psi(row), 1.0, scr, out)
+        };
+        assemble(rows, self.model.n_states, exec, fill).0
     }
 
     /// The worst-case kernel of `policy` (`S x S`, rows mixed over the policy's actions) and
@@ -1366,38 +1357,71 @@ impl<'m, 'v> Sweep<'m, 'v> {
             return self.s_policy_kernel(policy, exec);
         }
         let a_n = self.model.n_actions;
-        let (rows, tv): (Vec<Vec<(u32, f64)>>, Vec<f64>) = exec.run(|| {
-            (0..self.model.n_states)
-                .into_par_iter()
-                .map_init(Scratch::default, |scr, s| {
-                    let mut out = Vec::new();
-                    let mut total = 0.0;
-                    let mut n_played = 0;
-                    policy.for_actions(s, a_n, |a, w| {
-                        let row = s * a_n + a;
-                        let psi = self.model.psi(row);
-                        total += w * self.push_row_kernel(row, psi, w, scr, &mut out);
-                        n_played += 1;
-                    });
-                    if n_played > 1 {
-                        merge_duplicates(&mut out);
-                    }
-                    (out, total)
-                })
-                .unzip()
-        });
-        (Csr::from_rows(self.model.n_states, rows), tv)
+        let fill = |s, scr: &mut Scratch, out: &mut Vec<(u32, f64)>| {
+            let start = out.len();
+            let mut total = 0.0;
+            let mut n_played = 0;
+            policy.for_actions(s, a_n, |a, w| {
+                let row = s * a_n + a;
+                let psi = self.model.psi(row);
+                total += w * self.push_row_kernel(row, psi, w, scr, out);
+                n_played += 1;
+            });
+            if n_played > 1 {
+                merge_duplicates(out, start);
+            }
+            total
+        };
+        assemble(self.model.n_states, self.model.n_states, exec, fill)
     }
 }
 
-fn merge_duplicates(row: &mut Vec<(u32, f64)>) {
-    row.sort_by_key(|e| e.0);
-    let mut merged: Vec<(u32, f64)> = Vec::with_capacity(row.len());
-    for &(c, x) in row.iter() {
-        match merged.last_mut() {
-            Some(last) if last.0 == c => last.1 += x,
-            _ => merged.push((c, x)),
+/// Rows this many at a time share one buffer in [`assemble`].
+const ASSEMBLY_BLOCK: usize = 1024;
+
+/// A CSR of `n_rows` rows and every row's value: `fill(row, scratch, out)` appends the row's
+/// entries (sorted by state) to `out` and returns its value. Blocks of rows are built in
+/// parallel, each into one buffer, and joined in order: a vector per row and a sequential join
+/// cost about as much as the sweep itself on sparse rows.
+pub(crate) fn assemble<F>(n_rows: usize, n_cols: usize, exec: &Exec<'_>, fill: F) -> (Csr, Vec<f64>)
+where
+    F: Fn(usize, &mut Scratch, &mut Vec<(u32, f64)>) -> f64 + Sync,
+{
+    type Block = (Vec<(u32, f64)>, Vec<u64>, Vec<f64>);
+    let blocks: Vec<Block> = exec.run(|| {
+        (0..n_rows.div_ceil(ASSEMBLY_BLOCK))
+            .into_par_iter()
+            .map_init(Scratch::default, |scr, blk| {
+                let rows = blk * ASSEMBLY_BLOCK..((blk + 1) * ASSEMBLY_BLOCK).min(n_rows);
+                let mut block: Block = (Vec::new(), Vec::with_capacity(rows.len()), Vec::new());
+                for row in rows {
+                    block.2.push(fill(row, scr, &mut block.0));
+                    block.1.push(block.0.len() as u64);
+                }
+                block
+            })
+            .collect()
+    });
+    let mut csr = Csr::empty(n_rows, n_cols);
+    let mut values = Vec::with_capacity(n_rows);
+    for (entries, ends, vals) in blocks {
+        csr.append(&entries, &ends);
+        values.extend(vals);
+    }
+    (csr, values)
+}
+
+/// Sorts `row[start..]` by state and adds up the entries of the same state.
+fn merge_duplicates(row: &mut Vec<(u32, f64)>, start: usize) {
+    row[start..].sort_by_key(|e| e.0);
+    let mut kept = start;
+    for k in start..row.len() {
+        if kept > start && row[kept - 1].0 == row[k].0 {
+            row[kept - 1].1 += row[k].1;
+        } else {
+            row[kept] = row[k];
+            kept += 1;
         }
     }
-    *row = merged;
+    row.truncate(kept);
 }

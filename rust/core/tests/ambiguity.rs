@@ -7,7 +7,7 @@ use rcmdp_core::ambiguity::{
 };
 
 mod common;
-use common::{interval_min, weighted_l1_min, Rng};
+use common::{interval_min, weighted_l1_dual, weighted_l1_min, Rng};
 
 fn l1_dist(p: &[f64], q: &[f64], w: &[f64]) -> f64 {
     p.iter()
@@ -237,38 +237,6 @@ fn long_rows() -> Vec<(Vec<f64>, Vec<f64>)> {
 const LONG_BUDGETS: [f64; 6] = [0.0, 1e-6, 0.01, 0.1, 0.7, 40.0];
 
 /// `max_lam g(lam)` for weighted L1 with `mu` eliminated:
-/// `g(lam) = -lam psi + e(lam) + sum_j pbar_j min(lam w_j, z_j - e(lam))`,
-/// `e(lam) = min_{allowed j} z_j + lam w_j` (concave: golden section on a bracket holding
-/// every donor threshold).
-fn weighted_l1_dual(pbar: &[f64], z: &[f64], w: &[f64], psi: f64, allowed: &[bool]) -> f64 {
-    let env = |lam: f64| {
-        (0..z.len())
-            .filter(|&j| allowed[j])
-            .map(|j| z[j] + lam * w[j])
-            .fold(f64::INFINITY, f64::min)
-    };
-    let g = |lam: f64| {
-        let e = env(lam);
-        let inner: f64 = (0..z.len())
-            .map(|j| pbar[j] * (lam * w[j]).min(z[j] - e))
-            .sum();
-        -lam * psi + e + inner
-    };
-    let spread = z.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b)) - env(0.0);
-    let wmin = w.iter().fold(f64::INFINITY, |a, &b| a.min(b));
-    let (mut a, mut b) = (0.0, spread / (2.0 * wmin) + 1.0);
-    let r = 0.5 * (5f64.sqrt() - 1.0);
-    for _ in 0..200 {
-        let (c, d) = (b - r * (b - a), a + r * (b - a));
-        if g(c) > g(d) {
-            b = d;
-        } else {
-            a = c;
-        }
-    }
-    g(0.5 * (a + b)).max(g(0.0))
-}
-
 #[test]
 fn weighted_l1_on_long_rows_meets_its_dual_bound() {
     let mut rng = Rng(5);

@@ -14,7 +14,7 @@
 use rcmdp_core::{Budget, Exec, Kernel, Model, Reward, Support, Sweep, Weights};
 
 mod common;
-use common::Rng;
+use common::{weighted_l1_dual, Rng};
 
 fn dual_value(pbar: &[f64], z: &[f64], allowed: &[bool], psi: f64) -> f64 {
     let zmin = (0..z.len())
@@ -35,6 +35,37 @@ fn dual_value(pbar: &[f64], z: &[f64], allowed: &[bool], psi: f64) -> f64 {
         .map(at)
         .fold(f64::NEG_INFINITY, f64::max)
 }
+/// `n_rows` random rows over `s_n` states, row `i` with `len(i)` distinct sorted columns and
+/// positive probabilities: the CSR arrays `(indptr, indices, data)` and the same rows dense.
+fn random_rows(
+    rng: &mut Rng,
+    s_n: usize,
+    n_rows: usize,
+    len: impl Fn(usize) -> usize,
+) -> (Vec<u64>, Vec<u32>, Vec<f64>, Vec<f64>) {
+    let (mut indptr, mut indices, mut data) = (vec![0u64], vec![], vec![]);
+    let mut dense = vec![0.0; n_rows * s_n];
+    for row in 0..n_rows {
+        let len = len(row);
+        let mut cols: Vec<u32> = Vec::new();
+        while cols.len() < len {
+            let c = (rng.next() * s_n as f64) as u32 % s_n as u32;
+            if !cols.contains(&c) {
+                cols.push(c);
+            }
+        }
+        cols.sort_unstable();
+        let w: Vec<f64> = (0..len).map(|_| 0.05 + rng.next()).collect();
+        let total: f64 = w.iter().sum();
+        for (c, x) in cols.iter().zip(&w) {
+            indices.push(*c);
+            data.push(x / total);
+            dense[row * s_n + *c as usize] = x / total;
+        }
+        indptr.push(indices.len() as u64);
+    }
+    (indptr, indices, data, dense)
+}
 
 #[test]
 fn sparse_l1_rows_of_every_length_match_the_lp_dual() {
@@ -50,27 +81,9 @@ fn sparse_l1_rows_of_every_length_match_the_lp_dual() {
         };
         let psi = [0.05, 0.3, 1.0, 2.5][(seed / 2 % 4) as usize];
         // Row lengths 1..=40, each row's columns distinct and sorted.
-        let (mut indptr, mut indices, mut data) = (vec![0u64], vec![], vec![]);
-        let mut dense = vec![0.0; s_n * a_n * s_n];
-        for row in 0..s_n * a_n {
-            let len = 1 + (row + seed as usize) % 40;
-            let mut cols: Vec<u32> = Vec::new();
-            while cols.len() < len {
-                let c = (rng.next() * s_n as f64) as u32 % s_n as u32;
-                if !cols.contains(&c) {
-                    cols.push(c);
-                }
-            }
-            cols.sort_unstable();
-            let w: Vec<f64> = (0..len).map(|_| 0.05 + rng.next()).collect();
-            let total: f64 = w.iter().sum();
-            for (c, x) in cols.iter().zip(&w) {
-                indices.push(*c);
-                data.push(x / total);
-                dense[row * s_n + *c as usize] = x / total;
-            }
-            indptr.push(indices.len() as u64);
-        }
+        let (indptr, indices, data, dense) = random_rows(&mut rng, s_n, s_n * a_n, |row| {
+            1 + (row + seed as usize) % 40
+        });
         let r: Vec<f64> = (0..s_n * a_n).map(|_| rng.next()).collect();
         // Values on a coarse grid: many ties, which the sweep breaks by state index.
         let v = rng.z(s_n);
@@ -176,38 +189,6 @@ fn interval_dual(z: &[f64], lower: &[f64], upper: &[f64]) -> f64 {
     z.iter().map(|&mu| g(mu)).fold(f64::NEG_INFINITY, f64::max)
 }
 
-/// `g(lam) = -lam psi + e(lam) + sum_j pbar_j min(lam w_j, z_j - e(lam))`, `e(lam) = min_{allowed
-/// j} z_j + lam w_j`: the weighted-L1 dual (concave: golden section on a bracket holding every
-/// donor threshold).
-fn weighted_l1_dual(pbar: &[f64], z: &[f64], w: &[f64], psi: f64, allowed: &[bool]) -> f64 {
-    let env = |lam: f64| {
-        (0..z.len())
-            .filter(|&j| allowed[j])
-            .map(|j| z[j] + lam * w[j])
-            .fold(f64::INFINITY, f64::min)
-    };
-    let g = |lam: f64| {
-        let e = env(lam);
-        let inner: f64 = (0..z.len())
-            .map(|j| pbar[j] * (lam * w[j]).min(z[j] - e))
-            .sum();
-        -lam * psi + e + inner
-    };
-    let spread = z.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b)) - env(0.0);
-    let wmin = w.iter().fold(f64::INFINITY, |a, &b| a.min(b));
-    let (mut a, mut b) = (0.0, spread / (2.0 * wmin) + 1.0);
-    let r = 0.5 * (5f64.sqrt() - 1.0);
-    for _ in 0..200 {
-        let (c, d) = (b - r * (b - a), a + r * (b - a));
-        if g(c) > g(d) {
-            b = d;
-        } else {
-            a = c;
-        }
-    }
-    g(0.5 * (a + b)).max(g(0.0))
-}
-
 /// The sets other than L1 on sparse rows of every length (1 to 40 stored entries: the short
 /// rows ordered by counting, the longer ones sorted), with ties in `v`: L-infinity in both
 /// supports, weighted L1 and explicit bounds in nominal support, and s-rectangular L1 and
@@ -230,27 +211,9 @@ fn sparse_set_rows_of_every_length_match_their_duals_and_the_dense_layout() {
             Support::Nominal
         };
         let psi = [0.02, 0.15, 0.6, 1.5][(seed / 6 % 4) as usize];
-        let (mut indptr, mut indices, mut data) = (vec![0u64], vec![], vec![]);
-        let mut dense = vec![0.0; s_n * a_n * s_n];
-        for row in 0..s_n * a_n {
-            let len = 1 + (row * 7 + seed as usize) % 40;
-            let mut cols: Vec<u32> = Vec::new();
-            while cols.len() < len {
-                let c = (rng.next() * s_n as f64) as u32 % s_n as u32;
-                if !cols.contains(&c) {
-                    cols.push(c);
-                }
-            }
-            cols.sort_unstable();
-            let w: Vec<f64> = (0..len).map(|_| 0.05 + rng.next()).collect();
-            let total: f64 = w.iter().sum();
-            for (c, x) in cols.iter().zip(&w) {
-                indices.push(*c);
-                data.push(x / total);
-                dense[row * s_n + *c as usize] = x / total;
-            }
-            indptr.push(indices.len() as u64);
-        }
+        let (indptr, indices, data, dense) = random_rows(&mut rng, s_n, s_n * a_n, |row| {
+            1 + (row * 7 + seed as usize) % 40
+        });
         let nnz = data.len();
         // Weights and bounds per stored entry, and the same at the dense positions.
         let weights: Vec<f64> = (0..nnz)

@@ -2,7 +2,7 @@
 //! state is solved as a whole (see [`crate::srect`]): the responses of its rows, then the
 //! optimal randomised policy or nature's allocation against a given one, then (for kernels)
 //! each row's minimiser at its allocated budget from the set's own inner problem.
-use super::{merge_duplicates, Csr, Policy, Scratch, Sweep};
+use super::{assemble, merge_duplicates, Csr, Policy, Scratch, Sweep};
 use crate::exec::Exec;
 use crate::model::{Ambiguity, RowView, Support};
 use crate::srect::{allocate, optimal_policy, Knots, Norm};
@@ -212,21 +212,15 @@ impl Sweep<'_, '_> {
     /// s-rectangular [`Sweep::policy_kernel`]: nature's `S x S` answer to `policy` and `T_pi v`.
     pub(super) fn s_policy_kernel(&self, policy: &Policy<'_>, exec: &Exec<'_>) -> (Csr, Vec<f64>) {
         let a_n = self.model.n_actions;
-        let (rows, tv): (Vec<Vec<(u32, f64)>>, Vec<f64>) = exec.run(|| {
-            (0..self.model.n_states)
-                .into_par_iter()
-                .map_init(Scratch::default, |scr, s| {
-                    let pi = policy_row(policy, s, a_n);
-                    self.state_allocation(s, &pi, scr);
-                    let (mut out, mut q) = (Vec::new(), Vec::new());
-                    self.allocated_rows(s, |a| pi[a], scr, &mut out, &mut q);
-                    merge_duplicates(&mut out);
-                    let total: f64 = pi.iter().zip(&q).map(|(w, x)| w * x).sum();
-                    (out, total)
-                })
-                .unzip()
-        });
-        (Csr::from_rows(self.model.n_states, rows), tv)
+        let fill = |s, scr: &mut Scratch, out: &mut Vec<(u32, f64)>| {
+            let pi = policy_row(policy, s, a_n);
+            self.state_allocation(s, &pi, scr);
+            let (start, mut q) = (out.len(), Vec::new());
+            self.allocated_rows(s, |a| pi[a], scr, out, &mut q);
+            merge_duplicates(out, start);
+            pi.iter().zip(&q).map(|(w, x)| w * x).sum()
+        };
+        assemble(self.model.n_states, self.model.n_states, exec, fill)
     }
 }
 

@@ -163,6 +163,20 @@ fn dense_lu(k: &Csr, gamma: f64, b: &[f64]) -> Vec<f64> {
     (0..n).map(|i| x[(i, 0)]).collect()
 }
 
+/// Positions per parallel block when the Gauss-Seidel splitting is built.
+const SPLIT_BLOCK: usize = 4096;
+
+/// The split rows of a block of positions: entries `(state, gamma * K)` towards earlier and
+/// later positions, each list's end after every row, and the inverted diagonals.
+#[derive(Default)]
+struct Split {
+    lower: Vec<(u32, f64)>,
+    lower_ends: Vec<u64>,
+    upper: Vec<(u32, f64)>,
+    upper_ends: Vec<u64>,
+    inv_diag: Vec<f64>,
+}
+
 /// One symmetric Gauss-Seidel sweep for `(I - gamma K) y = z` in a fixed order of the states
 /// (forward, then backward): `M = (I - gamma (D + L)) (I - gamma D)^{-1} (I - gamma (D + U))`,
 /// `L` the entries towards states earlier in the order, `U` towards later ones. The backward
@@ -193,36 +207,41 @@ impl GaussSeidel {
         for (i, &s) in order.iter().enumerate() {
             pos[s as usize] = i as u32;
         }
-        let mut lower = Csr {
-            n_rows: n,
-            n_cols: n,
-            indptr: Vec::with_capacity(n + 1),
-            indices: Vec::new(),
-            data: Vec::new(),
-        };
-        lower.indptr.push(0);
-        let mut upper = lower.clone();
-        let mut inv_diag = Vec::with_capacity(n);
-        for (i, &s) in order.iter().enumerate() {
-            let (lo, hi) = (
-                k.indptr[s as usize] as usize,
-                k.indptr[s as usize + 1] as usize,
-            );
-            let mut diag = 1.0;
-            for (&c, &p) in k.indices[lo..hi].iter().zip(&k.data[lo..hi]) {
-                if c == s {
-                    diag -= gamma * p;
-                } else if (pos[c as usize] as usize) < i {
-                    lower.indices.push(c);
-                    lower.data.push(gamma * p);
-                } else {
-                    upper.indices.push(c);
-                    upper.data.push(gamma * p);
+        // The split rows of a block of positions are built in parallel and joined in order.
+        let parts: Vec<Split> = order
+            .par_chunks(SPLIT_BLOCK)
+            .enumerate()
+            .map(|(blk, states)| {
+                let mut part = Split::default();
+                for (o, &s) in states.iter().enumerate() {
+                    let i = blk * SPLIT_BLOCK + o;
+                    let (lo, hi) = (
+                        k.indptr[s as usize] as usize,
+                        k.indptr[s as usize + 1] as usize,
+                    );
+                    let mut diag = 1.0;
+                    for (&c, &p) in k.indices[lo..hi].iter().zip(&k.data[lo..hi]) {
+                        if c == s {
+                            diag -= gamma * p;
+                        } else if (pos[c as usize] as usize) < i {
+                            part.lower.push((c, gamma * p));
+                        } else {
+                            part.upper.push((c, gamma * p));
+                        }
+                    }
+                    part.inv_diag.push(1.0 / diag);
+                    part.lower_ends.push(part.lower.len() as u64);
+                    part.upper_ends.push(part.upper.len() as u64);
                 }
-            }
-            inv_diag.push(1.0 / diag);
-            lower.indptr.push(lower.indices.len() as u64);
-            upper.indptr.push(upper.indices.len() as u64);
+                part
+            })
+            .collect();
+        let (mut lower, mut upper) = (Csr::empty(n, n), Csr::empty(n, n));
+        let mut inv_diag = Vec::with_capacity(n);
+        for part in parts {
+            lower.append(&part.lower, &part.lower_ends);
+            upper.append(&part.upper, &part.upper_ends);
+            inv_diag.extend(part.inv_diag);
         }
         GaussSeidel {
             order,

@@ -89,9 +89,13 @@ pub(crate) fn evaluate_policy_with(
             });
         }
         // r_K = T_pi u - gamma K u: the expected reward under the worst-case kernel.
-        let mut ku = vec![0.0; u.len()];
-        exec.run(|| k.matvec(&u, &mut ku));
-        let r_k: Vec<f64> = tu.iter().zip(&ku).map(|(t, x)| t - gamma * x).collect();
+        let mut r_k = vec![0.0; u.len()];
+        exec.run(|| {
+            k.matvec(&u, &mut r_k);
+            r_k.par_iter_mut()
+                .zip(&tu)
+                .for_each(|(x, t)| *x = t - gamma * *x);
+        });
         u = solver.solve(&k, gamma, &r_k, tu, 0.01 * tol.min(bound), None, exec)?;
         previous = Some(k);
     }

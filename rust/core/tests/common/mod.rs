@@ -144,3 +144,35 @@ pub fn interval_min(z: &[f64], lower: &[f64], upper: &[f64]) -> f64 {
     }
     vertex_min(z, &a, &b)
 }
+
+/// `g(lam) = -lam psi + e(lam) + sum_j pbar_j min(lam w_j, z_j - e(lam))`,
+/// `e(lam) = min_{allowed j} z_j + lam w_j` (concave: golden section on a bracket holding
+/// every donor threshold).
+pub fn weighted_l1_dual(pbar: &[f64], z: &[f64], w: &[f64], psi: f64, allowed: &[bool]) -> f64 {
+    let env = |lam: f64| {
+        (0..z.len())
+            .filter(|&j| allowed[j])
+            .map(|j| z[j] + lam * w[j])
+            .fold(f64::INFINITY, f64::min)
+    };
+    let g = |lam: f64| {
+        let e = env(lam);
+        let inner: f64 = (0..z.len())
+            .map(|j| pbar[j] * (lam * w[j]).min(z[j] - e))
+            .sum();
+        -lam * psi + e + inner
+    };
+    let spread = z.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b)) - env(0.0);
+    let wmin = w.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+    let (mut a, mut b) = (0.0, spread / (2.0 * wmin) + 1.0);
+    let r = 0.5 * (5f64.sqrt() - 1.0);
+    for _ in 0..200 {
+        let (c, d) = (b - r * (b - a), a + r * (b - a));
+        if g(c) > g(d) {
+            b = d;
+        } else {
+            a = c;
+        }
+    }
+    g(0.5 * (a + b)).max(g(0.0))
+}

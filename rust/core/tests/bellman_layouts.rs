@@ -25,9 +25,12 @@ struct Case {
     d_tr: Vec<f64>,    // S*A*S
     budget: Vec<f64>,  // S*A
     weights: Vec<f64>, // S*A*S, weighted L1
-    phi: Vec<f64>,     // S, shaping potential
-    v: Vec<f64>,       // S
-    pi: Vec<f64>,      // S*A, a randomised policy
+    /// Weighted L1 on a dense kernel with one weight per next state, `(S,)` (every row of
+    /// `weights` is then the same).
+    per_state_weights: bool,
+    phi: Vec<f64>, // S, shaping potential
+    v: Vec<f64>,   // S
+    pi: Vec<f64>,  // S*A, a randomised policy
     sparse: bool,
     transition: bool, // rewards per transition
     uniform: bool,    // one budget for every pair
@@ -59,7 +62,8 @@ fn case(seed: u64) -> Case {
     } else {
         Support::Simplex
     };
-    Case {
+    let per_state_weights = !sparse && set == 1 && seed >= 108;
+    let mut c = Case {
         s,
         a,
         r_sa: (0..rows).map(|_| grid(&mut rng, -1.0, 5.0)).collect(),
@@ -81,7 +85,15 @@ fn case(seed: u64) -> Case {
         set,
         shaping: [None, Some(0.9), Some(1.0)][(seed / 2 % 3) as usize],
         gamma: 0.9,
+        per_state_weights,
+    };
+    if per_state_weights {
+        let first: Vec<f64> = c.weights[..s].to_vec();
+        for row in c.weights.chunks_exact_mut(s) {
+            row.copy_from_slice(&first);
+        }
     }
+    c
 }
 
 /// The CSR form of the dense kernel (zeros dropped) and the map from (row, column) to its
@@ -224,7 +236,11 @@ fn check(c: &Case, seed: u64) {
     } else {
         Budget::PerStateAction(&c.budget)
     };
-    let weights = in_layout(&c.weights, &pos, c.sparse);
+    let weights = if c.per_state_weights {
+        c.weights[..c.s].to_vec()
+    } else {
+        in_layout(&c.weights, &pos, c.sparse)
+    };
     let set = match c.set {
         0 => Ambiguity::L1,
         1 => Ambiguity::WeightedL1(&weights),
@@ -324,7 +340,8 @@ fn check(c: &Case, seed: u64) {
 #[test]
 fn sweeps_match_the_row_by_row_brute_force_in_every_layout() {
     // seeds cycle through S (3), A (3), the set (3), the kernel's storage (2) and the support
-    // (2): 108 combinations, with rewards, budgets and shaping varying within them
+    // (2): 108 combinations, with rewards, budgets and shaping varying within them; the second
+    // 108 give the dense weighted-L1 cases one weight per next state
     for seed in 0..216 {
         check(&case(seed), seed);
     }

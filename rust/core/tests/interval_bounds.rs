@@ -65,6 +65,9 @@ fn sweep_rows_match_vertex_enumeration_of_the_box() {
         let sparse = seed % 2 == 1;
         // Dense rows in nominal support gather their candidates (pbar > 0) with their bounds.
         let dense_nominal = !sparse && seed / 2 % 2 == 1;
+        // Sparse rows with rewards per transition sort their gathered candidates by z.
+        let transition = sparse && seed / 2 % 2 == 1;
+        let r_tr: Vec<f64> = (0..S * A * S).map(|_| rng.next() - 0.5).collect();
         if sparse || dense_nominal {
             // Off the pattern nature has no room: the reference box is [0, 0] there.
             for k in 0..p.len() {
@@ -73,7 +76,7 @@ fn sweep_rows_match_vertex_enumeration_of_the_box() {
                 }
             }
         }
-        let (indptr, indices, vals) = to_csr(&p, &[&lower, &upper]);
+        let (indptr, indices, vals) = to_csr(&p, &[&lower, &upper, &r_tr]);
         let (kernel, set, support) = if sparse {
             let kernel = Kernel::Sparse {
                 indptr: &indptr,
@@ -97,11 +100,16 @@ fn sweep_rows_match_vertex_enumeration_of_the_box() {
             };
             (Kernel::Dense(&p), set, support)
         };
+        let reward = if transition {
+            Reward::Transition(&vals[3])
+        } else {
+            Reward::StateAction(&r)
+        };
         let m = Model::new(
             S,
             A,
             kernel,
-            Reward::StateAction(&r),
+            reward,
             None,
             Budget::Uniform(0.0),
             GAMMA,
@@ -114,9 +122,12 @@ fn sweep_rows_match_vertex_enumeration_of_the_box() {
         let q = sweep.q_values(&exec);
         let k = sweep.worst_case_kernel(&exec);
         for row in 0..S * A {
-            let z: Vec<f64> = v.iter().map(|x| GAMMA * x).collect();
             let span = row * S..(row + 1) * S;
-            let want = r[row] + interval_min(&z, &lower[span.clone()], &upper[span.clone()]);
+            let z: Vec<f64> = (0..S)
+                .map(|j| if transition { r_tr[row * S + j] } else { 0.0 } + GAMMA * v[j])
+                .collect();
+            let r_row = if transition { 0.0 } else { r[row] };
+            let want = r_row + interval_min(&z, &lower[span.clone()], &upper[span.clone()]);
             assert!(
                 close(q[row], want),
                 "seed {seed} row {row}: {} != {want}",
@@ -133,7 +144,7 @@ fn sweep_rows_match_vertex_enumeration_of_the_box() {
                     "seed {seed} {dist:?}"
                 );
             }
-            let value: f64 = r[row] + dist.iter().zip(&z).map(|(a, b)| a * b).sum::<f64>();
+            let value: f64 = r_row + dist.iter().zip(&z).map(|(a, b)| a * b).sum::<f64>();
             assert!(
                 close(value, q[row]),
                 "seed {seed} row {row}: kernel value {value}"

@@ -176,3 +176,55 @@ pub fn weighted_l1_dual(pbar: &[f64], z: &[f64], w: &[f64], psi: f64, allowed: &
     }
     g(0.5 * (a + b)).max(g(0.0))
 }
+
+/// `KL(p || q)`.
+pub fn kl(p: &[f64], q: &[f64]) -> f64 {
+    p.iter()
+        .zip(q)
+        .filter(|e| *e.0 > 0.0)
+        .map(|(a, b)| a * (a / b).ln())
+        .sum()
+}
+
+/// `max_lam -lam psi - lam log sum pbar exp(-z / lam)` on a log grid, refined by golden section.
+pub fn kl_dual_max(pbar: &[f64], z: &[f64], psi: f64) -> f64 {
+    let zmin = z
+        .iter()
+        .zip(pbar)
+        .filter(|e| *e.1 > 0.0)
+        .map(|e| *e.0)
+        .fold(f64::INFINITY, f64::min);
+    let g = |lam: f64| {
+        let s: f64 = pbar
+            .iter()
+            .zip(z)
+            .filter(|e| *e.0 > 0.0)
+            .map(|(p, x)| p * (-(x - zmin) / lam).exp())
+            .sum();
+        zmin - lam * psi - lam * s.ln()
+    };
+    let grid: Vec<f64> = (0..=2000)
+        .map(|k| 10f64.powf(-8.0 + 12.0 * k as f64 / 2000.0))
+        .collect();
+    let k = (0..grid.len())
+        .max_by(|&i, &j| g(grid[i]).total_cmp(&g(grid[j])))
+        .unwrap();
+    let (mut a, mut b) = (grid[k.saturating_sub(1)], grid[(k + 1).min(grid.len() - 1)]);
+    let r = 0.5 * (5f64.sqrt() - 1.0);
+    for _ in 0..200 {
+        let (c, d) = (b - r * (b - a), a + r * (b - a));
+        if g(c) > g(d) {
+            b = d;
+        } else {
+            a = c;
+        }
+    }
+    // The limits lam -> 0 (min z) and, for psi = 0, lam -> infinity (pbar . z) are lower
+    // bounds too.
+    let limit = if psi == 0.0 {
+        pbar.iter().zip(z).map(|(p, x)| p * x).sum()
+    } else {
+        zmin
+    };
+    g(0.5 * (a + b)).max(zmin).max(limit)
+}

@@ -198,9 +198,16 @@ fn in_set(c: &Case, row: usize, p: &[f64]) -> bool {
     }
 }
 
+/// Row `row` of a kernel, dense; its stored states must increase (the kernels' CSR contract).
 fn dense_row(k: &Csr, row: usize) -> Vec<f64> {
+    let (lo, hi) = (k.indptr[row] as usize, k.indptr[row + 1] as usize);
+    assert!(
+        k.indices[lo..hi].windows(2).all(|w| w[0] < w[1]),
+        "row {row}: states {:?} not increasing",
+        &k.indices[lo..hi]
+    );
     let mut out = vec![0.0; k.n_cols];
-    for e in k.indptr[row] as usize..k.indptr[row + 1] as usize {
+    for e in lo..hi {
         out[k.indices[e] as usize] += k.data[e];
     }
     out

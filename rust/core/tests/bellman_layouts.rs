@@ -285,11 +285,9 @@ fn check(c: &Case, seed: u64) {
                 .map(|a| want[s * c.a + a])
                 .fold(f64::NEG_INFINITY, f64::max);
             assert!(close(tv[s], best), "{tag}: T v {tv:?}");
-            assert_eq!(
-                q[s * c.a + greedy[s] as usize],
-                tv[s],
-                "{tag}: greedy {greedy:?}"
-            );
+            // the documented tie rule: the first maximiser
+            let first = (0..c.a).find(|&a| q[s * c.a + a] == tv[s]);
+            assert_eq!(first, Some(greedy[s] as usize), "{tag}: greedy {greedy:?}");
         }
         // a randomised policy: each state's own weights
         let policy = Policy::Randomized(&c.pi);

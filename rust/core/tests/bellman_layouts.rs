@@ -307,6 +307,17 @@ fn check(c: &Case, seed: u64) {
                 (p.iter().sum::<f64>() - 1.0).abs() < 1e-12,
                 "{tag}: row {row} {p:?}"
             );
+            if c.sparse && c.set == 0 {
+                // A sparse L1 row stores P's entries, and nature's destination off P's
+                // pattern only when it gives it mass.
+                for e in k.indptr[row] as usize..k.indptr[row + 1] as usize {
+                    let j = k.indices[e] as usize;
+                    assert!(
+                        c.p[row * c.s + j] > 0.0 || k.data[e] > 0.0,
+                        "{tag}: row {row} stores an empty state {j} off the pattern"
+                    );
+                }
+            }
             let ok = allowed(c, row);
             for j in 0..c.s {
                 assert!(

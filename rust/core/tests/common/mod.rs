@@ -164,17 +164,7 @@ pub fn weighted_l1_dual(pbar: &[f64], z: &[f64], w: &[f64], psi: f64, allowed: &
     };
     let spread = z.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b)) - env(0.0);
     let wmin = w.iter().fold(f64::INFINITY, |a, &b| a.min(b));
-    let (mut a, mut b) = (0.0, spread / (2.0 * wmin) + 1.0);
-    let r = 0.5 * (5f64.sqrt() - 1.0);
-    for _ in 0..200 {
-        let (c, d) = (b - r * (b - a), a + r * (b - a));
-        if g(c) > g(d) {
-            b = d;
-        } else {
-            a = c;
-        }
-    }
-    g(0.5 * (a + b)).max(g(0.0))
+    g(golden_max(&g, 0.0, spread / (2.0 * wmin) + 1.0)).max(g(0.0))
 }
 
 /// `KL(p || q)`.
@@ -209,7 +199,23 @@ pub fn kl_dual_max(pbar: &[f64], z: &[f64], psi: f64) -> f64 {
     let k = (0..grid.len())
         .max_by(|&i, &j| g(grid[i]).total_cmp(&g(grid[j])))
         .unwrap();
-    let (mut a, mut b) = (grid[k.saturating_sub(1)], grid[(k + 1).min(grid.len() - 1)]);
+    let lam = golden_max(
+        &g,
+        grid[k.saturating_sub(1)],
+        grid[(k + 1).min(grid.len() - 1)],
+    );
+    // The limits lam -> 0 (min z) and, for psi = 0, lam -> infinity (pbar . z) are lower
+    // bounds too.
+    let limit = if psi == 0.0 {
+        pbar.iter().zip(z).map(|(p, x)| p * x).sum()
+    } else {
+        zmin
+    };
+    g(lam).max(zmin).max(limit)
+}
+
+/// The maximiser of a concave `g` on `[a, b]`: 200 golden-section steps.
+pub fn golden_max(g: &impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
     let r = 0.5 * (5f64.sqrt() - 1.0);
     for _ in 0..200 {
         let (c, d) = (b - r * (b - a), a + r * (b - a));
@@ -219,12 +225,5 @@ pub fn kl_dual_max(pbar: &[f64], z: &[f64], psi: f64) -> f64 {
             a = c;
         }
     }
-    // The limits lam -> 0 (min z) and, for psi = 0, lam -> infinity (pbar . z) are lower
-    // bounds too.
-    let limit = if psi == 0.0 {
-        pbar.iter().zip(z).map(|(p, x)| p * x).sum()
-    } else {
-        zmin
-    };
-    g(0.5 * (a + b)).max(zmin).max(limit)
+    0.5 * (a + b)
 }

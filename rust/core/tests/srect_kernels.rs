@@ -1,0 +1,172 @@
+//! s-rectangular L1 sets (`Rectangular::State`) seen through a fixed policy: `Sweep::evaluation`
+//! (`T_pi v`) and `Sweep::policy_kernel` (nature's `S x S` answer to the policy, which policy
+//! evaluation solves with), on dense and sparse kernels, both supports, randomised and
+//! deterministic policies.
+//!
+//! The reference is independent of the s-rectangular code (`srect.rs`): with two actions,
+//! nature's problem for policy `pi` in state `s` is
+//! `min_{x in [0, kappa]} pi_0 f_0(x) + pi_1 f_1(kappa - x)`, where `f_a(x)` is the
+//! s,a-rectangular worst case of row `(s, a)` with budget `x` (the dense oracle
+//! `oracle::worst_case_l1`, checked against vertex enumeration in `tests/core.rs`). Each
+//! `f_a` is convex in `x`, so golden section finds the minimum. The kernel's rows must be
+//! distributions, stay on the played rows' support (nominal support), lie within `kappa` of the
+//! policy's nominal row in L1, and reproduce `T_pi v` as `r_pi + gamma K_pi v`.
+#![allow(clippy::needless_range_loop)]
+use rcmdp_core::model::Rectangular;
+use rcmdp_core::oracle::worst_case_l1;
+use rcmdp_core::{Budget, Exec, Kernel, Model, Policy, Reward, Support, Sweep, Weights};
+
+mod common;
+use common::{golden_max, Rng};
+
+const S: usize = 12;
+const A: usize = 2;
+const GAMMA: f64 = 0.9;
+
+/// `r + gamma * min { p.v : ||p - pbar||_1 <= x }`, on pbar's support when `nominal`.
+fn sa_worst(pbar: &[f64], v: &[f64], r: f64, x: f64, nominal: bool) -> f64 {
+    let mask: Vec<bool> = pbar.iter().map(|&p| p > 0.0).collect();
+    let mask = if nominal { Some(&mask[..]) } else { None };
+    r + GAMMA * worst_case_l1(pbar, v, x, mask).unwrap().1
+}
+
+#[test]
+fn s_rectangular_policy_kernels_match_the_budget_split_and_reproduce_t_pi() {
+    let exec = Exec::default();
+    let mut case = 0;
+    for sparse in [false, true] {
+        for support in [Support::Nominal, Support::Simplex] {
+            for kappa in [0.05, 0.4, 2.5] {
+                for deterministic in [false, true] {
+                    case += 1;
+                    check_case(case, sparse, support, kappa, deterministic, &exec);
+                }
+            }
+        }
+    }
+}
+
+fn check_case(
+    case: u64,
+    sparse: bool,
+    support: Support,
+    kappa: f64,
+    deterministic: bool,
+    exec: &Exec<'_>,
+) {
+    let mut rng = Rng(500 + case);
+    let p: Vec<f64> = (0..S * A).flat_map(|_| rng.distribution(S, 0.4)).collect();
+    let r: Vec<f64> = (0..S * A).map(|_| rng.next() - 0.5).collect();
+    let v: Vec<f64> = (0..S).map(|_| 4.0 * rng.next() - 2.0).collect();
+    let actions: Vec<u32> = (0..S).map(|s| (s % A) as u32).collect();
+    // Randomised rows include pure ones (a played action next to one of weight 0).
+    let pi: Vec<f64> = (0..S)
+        .flat_map(|s| {
+            let w = if s % 4 == 3 { 1.0 } else { rng.next() };
+            [w, 1.0 - w]
+        })
+        .collect();
+    let policy = if deterministic {
+        Policy::Deterministic(&actions)
+    } else {
+        Policy::Randomized(&pi)
+    };
+    let weight = |s: usize, a: usize| {
+        if deterministic {
+            f64::from(u8::from(actions[s] as usize == a))
+        } else {
+            pi[s * A + a]
+        }
+    };
+    let (mut indptr, mut indices, mut data) = (vec![0u64], vec![], vec![]);
+    for row in 0..S * A {
+        for j in 0..S {
+            if p[row * S + j] > 0.0 {
+                indices.push(j as u32);
+                data.push(p[row * S + j]);
+            }
+        }
+        indptr.push(indices.len() as u64);
+    }
+    let kernel = if sparse {
+        Kernel::Sparse {
+            indptr: &indptr,
+            indices: &indices,
+            data: &data,
+        }
+    } else {
+        Kernel::Dense(&p)
+    };
+    let model = Model::new(
+        S,
+        A,
+        kernel,
+        Reward::StateAction(&r),
+        None,
+        Budget::Uniform(kappa),
+        GAMMA,
+        support,
+    )
+    .and_then(|m| m.with_rectangular(Rectangular::State))
+    .unwrap();
+    assert!(model.is_s_rectangular());
+    let sweep = Sweep::new(model, Weights::reward(), &v, exec).unwrap();
+    let tv = sweep.evaluation(&policy, exec);
+    let (k, tv_k) = sweep.policy_kernel(&policy, exec);
+    assert_eq!(
+        k.indptr.len(),
+        S + 1,
+        "case {case}: one kernel row per state"
+    );
+    let nominal = support == Support::Nominal;
+    for s in 0..S {
+        let tag = format!(
+            "case {case} (sparse {sparse}, {support:?}, kappa {kappa}, deterministic {deterministic}), state {s}"
+        );
+        let row = |a: usize| &p[(s * A + a) * S..(s * A + a + 1) * S];
+        let (w0, w1) = (weight(s, 0), weight(s, 1));
+        let split = |x: f64| {
+            -(w0 * sa_worst(row(0), &v, r[s * A], x, nominal)
+                + w1 * sa_worst(row(1), &v, r[s * A + 1], kappa - x, nominal))
+        };
+        let x = golden_max(&split, 0.0, kappa);
+        let want = -split(x).max(split(0.0)).max(split(kappa));
+        assert!(
+            (tv[s] - want).abs() <= 1e-9,
+            "{tag}: T_pi v {} != budget split {want}",
+            tv[s]
+        );
+        assert!(
+            (tv_k[s] - tv[s]).abs() <= 1e-12,
+            "{tag}: policy_kernel's T_pi v {} != evaluation {}",
+            tv_k[s],
+            tv[s]
+        );
+        let mut ks = [0.0; S];
+        for e in k.indptr[s] as usize..k.indptr[s + 1] as usize {
+            ks[k.indices[e] as usize] += k.data[e];
+        }
+        let mass: f64 = ks.iter().sum();
+        assert!((mass - 1.0).abs() <= 1e-12, "{tag}: kernel row mass {mass}");
+        assert!(ks.iter().all(|&x| x >= 0.0), "{tag}: negative kernel entry");
+        let pbar_pi: Vec<f64> = (0..S).map(|j| w0 * row(0)[j] + w1 * row(1)[j]).collect();
+        let moved: f64 = ks.iter().zip(&pbar_pi).map(|(a, b)| (a - b).abs()).sum();
+        assert!(moved <= kappa + 1e-12, "{tag}: moved {moved} > kappa");
+        if nominal {
+            for j in 0..S {
+                assert!(
+                    ks[j] == 0.0 || pbar_pi[j] > 0.0,
+                    "{tag}: mass {} at {j}, off the played rows' support",
+                    ks[j]
+                );
+            }
+        }
+        let r_pi = w0 * r[s * A] + w1 * r[s * A + 1];
+        let via_k = r_pi + GAMMA * ks.iter().zip(&v).map(|(a, b)| a * b).sum::<f64>();
+        assert!(
+            (via_k - tv[s]).abs() <= 1e-12,
+            "{tag}: r_pi + gamma K_pi v = {via_k} != T_pi v {}",
+            tv[s]
+        );
+    }
+}

@@ -824,3 +824,73 @@ fn row_sampler_scales_the_draw_by_the_rows_own_total() {
     assert_eq!(k.sample(0, 0.5 - 1e-10), 1);
     assert_eq!(k.sample(0, 0.5 - 6e-10), 0);
 }
+
+/// Kernels are assembled in blocks of 1024 rows built in parallel and joined in order
+/// (`bellman::assemble`): with 1100 rows the second block must hold rows 1024..1100, each equal
+/// to the dense oracle's worst case of its own row (continuous `v`: no ties, one minimiser).
+#[test]
+fn kernels_of_more_rows_than_one_assembly_block_keep_every_row_in_place() {
+    const N: usize = 1100;
+    let mut rng = Rng::new(7, 0);
+    let (mut indptr, mut indices, mut data) = (vec![0u64], vec![], vec![]);
+    let mut dense = vec![0.0; N * N];
+    for row in 0..N {
+        let mut cols = [row, (row * 7 + 3) % N, (row * 13 + 5) % N];
+        cols.sort_unstable();
+        let mut kept: Vec<usize> = cols.to_vec();
+        kept.dedup();
+        let w: Vec<f64> = kept.iter().map(|_| 0.1 + rng.uniform()).collect();
+        let total: f64 = w.iter().sum();
+        for (&c, x) in kept.iter().zip(&w) {
+            indices.push(c as u32);
+            data.push(x / total);
+            dense[row * N + c] = x / total;
+        }
+        indptr.push(indices.len() as u64);
+    }
+    let r: Vec<f64> = (0..N).map(|s| (s % 5) as f64).collect();
+    let v: Vec<f64> = (0..N).map(|_| rng.uniform()).collect();
+    let (psi, gamma) = (0.3, 0.9);
+    let model = Model::new(
+        N,
+        1,
+        Kernel::Sparse {
+            indptr: &indptr,
+            indices: &indices,
+            data: &data,
+        },
+        Reward::StateAction(&r),
+        None,
+        Budget::Uniform(psi),
+        gamma,
+        Support::Simplex,
+    )
+    .unwrap();
+    let exec = Exec::default();
+    let sweep = rcmdp_core::Sweep::new(model, Weights::reward(), &v, &exec).unwrap();
+    let kernel = sweep.worst_case_kernel(&exec);
+    let actions = vec![0u32; N];
+    let (k_pi, tv) = sweep.policy_kernel(&rcmdp_core::Policy::Deterministic(&actions), &exec);
+    for k in [&kernel, &k_pi] {
+        assert_eq!(k.indptr.len(), N + 1);
+        assert_eq!(k.indptr[N] as usize, k.indices.len());
+    }
+    for row in 0..N {
+        let (want, value) = worst_case_l1(&dense[row * N..(row + 1) * N], &v, psi, None).unwrap();
+        for k in [&kernel, &k_pi] {
+            let mut got = vec![0.0; N];
+            for e in k.indptr[row] as usize..k.indptr[row + 1] as usize {
+                got[k.indices[e] as usize] += k.data[e];
+            }
+            for j in 0..N {
+                assert!((got[j] - want[j]).abs() < 1e-12, "row {row}, state {j}");
+            }
+        }
+        let q = r[row] + gamma * value;
+        assert!(
+            (tv[row] - q).abs() < 1e-12,
+            "row {row}: T_pi v {} != {q}",
+            tv[row]
+        );
+    }
+}

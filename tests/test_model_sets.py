@@ -224,6 +224,23 @@ def test_per_next_state_weights_on_dense_rows_against_lps(support, trans):
                 assert rsa + p @ z == pytest.approx(q[s, a], abs=1e-10)
 
 
+def test_dense_weights_with_equal_rows_take_the_shared_form():
+    """(S, A, S) weights whose rows are all equal are stored as (S,) (the shared sweep); one
+    differing entry keeps the per-row layout. Values against the LP reference either way."""
+    _, P, r, budget, _ = small_model(6, sparse=False, ambiguity="l1", support="simplex")
+    w = np.array([0.5, 1.0, 2.0, 0.5, 1.0])
+    tiled = np.tile(w, (S, A, 1))
+    odd = tiled.copy()
+    odd[S - 1, A - 1, 0] = 3.0
+    v = np.random.default_rng(8).normal(size=S)
+    for weights, shape in ((tiled, (S,)), (odd, (S * A * S,))):
+        m = rcmdp.RCMDP(P, r, GAMMA, budget, ambiguity="l1w", weights=weights)
+        assert m._set_weights.shape == shape
+        assert m.weights is weights  # the user's array is what the model reports
+        ref = reference_q(P, r, budget, weights, v, "l1w", lambda s, a: None)
+        np.testing.assert_allclose(m.q(v), ref, atol=1e-8)
+
+
 def test_kl_on_longer_dense_rows_against_the_dual():
     # Dense rows share z = gamma v: the sweep tabulates the exponentials once (one pass per
     # row where the roots are alike) and declines rows near the vertex to the per-row solve.

@@ -252,6 +252,65 @@ def test_rcpg_exact_step_follows_the_documented_update(worst_case, lam_kp, direc
     assert res.lam == pytest.approx(lam1, rel=1e-7)
 
 
+def _trajectory(model, iterations, **kw):
+    return rcmdp.algorithms.rcpg(model, iterations=iterations, seed=0, select="last",
+                                 progress=False, **kw).theta  # fmt: skip
+
+
+def test_rcpg_step_doubles_while_no_multiplier_acts_and_the_return_rises():
+    """``grow=2`` (default) against the constant step (``grow=1``), without constraint (RPG):
+    the first step is the same (no rise seen yet); the second, taken after the robust return
+    of ``r`` rose, is twice the constant one from the same policy. Softmax policies are
+    compared (the boosted iterate is recentred per state)."""
+    model = _cmdp()
+    kw = dict(constrained=False, worst_case="r")
+    one = _trajectory(model, 1, **kw)
+    np.testing.assert_array_equal(_trajectory(model, 1, grow=2.0, **kw), one)
+    values = [model.robust_return(softmax(t), reward="r") for t in (np.zeros((4, 3)), one)]
+    assert values[1] > values[0]
+    constant_step = _trajectory(model, 2, grow=1.0, **kw) - one
+    boosted = _trajectory(model, 2, grow=2.0, **kw)
+    np.testing.assert_allclose(softmax(boosted), softmax(one + 2.0 * constant_step), rtol=1e-12)
+    assert not np.allclose(softmax(boosted), softmax(one + constant_step), rtol=1e-6)
+    assert np.all(boosted.max(axis=1) == 0.0)
+
+
+def test_rcpg_step_stays_constant_while_a_multiplier_acts():
+    """With every iterate violating the constraint (``beta`` above any return) the damped
+    multiplier ``lam + kp (beta - g_d)`` is positive at every step, so ``grow`` changes
+    nothing: the trajectories are bit-identical."""
+    model = _cmdp()
+    model = model.replace(beta=float(model.p0 @ model.replace(r=model.d).solve(method="pi").v)
+                          + 1.0)  # fmt: skip
+    np.testing.assert_array_equal(_trajectory(model, 6, grow=2.0), _trajectory(model, 6, grow=1.0))
+
+
+@pytest.mark.parametrize("grow,exc", [(0.5, ValueError), (-1.0, ValueError),
+                                      (float("nan"), ValueError), ("2", TypeError)])  # fmt: skip
+def test_rcpg_grow_is_checked(grow, exc):
+    with pytest.raises(exc, match="grow"):
+        rcmdp.train(_cmdp(), "rcpg", iterations=1, seed=0, progress=False, grow=grow)
+
+
+def test_rcpg_default_reaches_the_optimum_of_a_slack_constraint_fast():
+    """The inventory experiment's failure in small: with the constraint slack the multiplier
+    stays 0 and the problem is the robust MDP of ``r``, whose optimum policy iteration gives
+    (independent of the gradients). The default (growing) step reaches it to 1e-6 in 150
+    iterations; the constant step is measurably further."""
+    model = random_cmdp(30, 4, budget=0.2, seed=11)
+    model = model.replace(beta=-1e3)
+    best = float(model.p0 @ model.solve(method="pi").v)
+
+    def gap(**kw):
+        res = rcmdp.train(model, "rcpg", iterations=150, seed=0, progress=False, **kw)
+        assert res.satisfied(model)
+        return (best - model.robust_return(res.policy, reward="r")) / abs(best)
+
+    default, constant = gap(), gap(grow=1.0)
+    assert -1e-9 <= default <= 1e-6
+    assert constant > 10 * max(default, 1e-7)
+
+
 # -- _common: the default horizon, the history, the best iterate ----------------------------------
 
 

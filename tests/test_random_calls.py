@@ -400,6 +400,7 @@ KINDS: dict[str, Kind] = {
     "lam0": Kind(_const(0.0, 1.0)),
     "lam_max": Kind(_const(None, 0.0, 10.0)),
     "lam_kp": Kind(_const(0.0, 0.5)),
+    "grow": Kind(_const(1.0, 2.0), odd(0.99)),
     "normalize": Kind(_const(True, False)),
     "constrained": Kind(_const(True, False)),
     "worst_case": Kind(_const(*rcpg.NATURES), odd("worst")),
@@ -523,7 +524,11 @@ def _train(alg):
                    if p.kind == p.KEYWORD_ONLY and p.name not in ("iterations", "seed")]  # fmt: skip
     optional = tuple(dict.fromkeys(["shaping"] + [p.name for p in params]))
     names = tuple(inspect.signature(fn).parameters) + tuple(inspect.signature(rcpg.rcpg).parameters)
-    return Spec(f"train[{alg}]", ("model", "algorithm"), optional, keyword=("iterations", "seed"),
+    # lrcpg takes exactly one of lyapunov and goal: lyapunov is always passed (valid or odd), so
+    # that valid calls are not refused half of the time for drawing both or neither.
+    keyword = ("iterations", "seed") + (("lyapunov",) if alg == "lrcpg" else ())
+    optional = tuple(p for p in optional if p not in keyword)
+    return Spec(f"train[{alg}]", ("model", "algorithm"), optional, keyword=keyword,
                 kinds={"algorithm": Kind(_const(alg), odd("PG"))}, names=names)  # fmt: skip
 
 
@@ -1053,6 +1058,8 @@ TRAINING_CASES = {
     "lam0_str": _train_case("rcpg", TE, "lam0", lam0="x"),
     "lam_max_negative": _train_case("rcpg", VE, "lam_max", lam_max=-1.0),
     "lam_kp_inf": _train_case("rcpg", VE, "lam_kp", lam_kp=INF),
+    "grow_below_one": _train_case("cpg", VE, "grow", grow=0.5),
+    "grow_str": _train_case("rcpg", TE, "grow", grow="2"),
     "normalize_str": _train_case("cpg", TE, "normalize", normalize="no"),
     "robust_array": _train_case("rcac", TE, "robust", robust=np.array([True])),
     "callback_int": _train_case("pg", TE, "callback", callback=3),

@@ -24,7 +24,8 @@ same kernel; Danskin's theorem makes it the robust gradient when nature minimise
 objective itself); ``lam_kp``, a proportional term on the constraint violation that damps the
 primal-dual oscillation (Stooke, Achiam & Abbeel 2020): the multiplier used in step 4's theta
 update is ``clip(lam + lam_kp (beta - g_d), 0, lam_max)``, while ``lam`` integrates as in the
-paper.
+paper. ``grow``: with exact natural steps, while that multiplier is 0, the step grows
+geometrically (robust natural policy gradient on ``r`` alone converges linearly so; Xiao 2022).
 
 A finding worth knowing: with the shared Lagrangian worst case (the default, Proposition 2)
 the multiplier sees ``rho(pi, p_w, d)`` on the kernel that minimises ``r + lam d``, which can
@@ -156,6 +157,41 @@ def _natural(parts, weights, gamma):
     return total / np.maximum(mix, floor)[:, None]
 
 
+#: Largest logit change of one boosted step (``grow``), and the floor of the recentred logits:
+#: an action ``LOGIT_FLOOR`` below its state's best has probability below 1e-26.
+MAX_BOOSTED_STEP = 10.0
+LOGIT_FLOOR = -60.0
+
+
+def _growth(grow, gradient, direction):
+    grow = finite_nonnegative(grow, "grow")
+    if grow < 1.0:
+        raise ValueError(f"grow: expected a factor >= 1 (1: a constant step), got {grow!r}")
+    # Only the exact natural step improves monotonically at any size (Agarwal et al. 2021).
+    return grow if gradient == "exact" and direction == "natural" else 1.0
+
+
+def _boost(boost, grow, lam_theta, value_r, last_r, base_step):
+    """The step's factor: multiplied by ``grow`` after every iteration in which no multiplier
+    acts and the robust return of ``r`` did not fall, reset to 1 otherwise. With every
+    multiplier at 0 the iteration is robust natural policy gradient on ``r`` alone, which
+    converges linearly with geometrically growing steps (Xiao 2022; Li, Zhao & Lan 2022 for
+    robust MDPs) where a constant step converges as 1/k; the multiplier's dynamics keep the
+    base step. Capped so that one step moves no logit by more than ``MAX_BOOSTED_STEP``."""
+    if np.any(lam_theta > 0.0) or not value_r > last_r:
+        return 1.0, value_r
+    cap = MAX_BOOSTED_STEP / base_step if base_step > 0.0 else boost
+    return max(1.0, min(boost * grow, cap)), value_r
+
+
+def _floor_logits(theta):
+    """After a boosted step: recentre every state's logits at 0 and floor them at
+    ``LOGIT_FLOOR``. The policy moves by less than 1e-26, and a later multiplier can still
+    revive an action the boosted steps discarded."""
+    theta = theta - theta.max(axis=1, keepdims=True)
+    return np.maximum(theta, LOGIT_FLOOR)
+
+
 def rcpg(
     model: RCMDP,
     *,
@@ -175,6 +211,7 @@ def rcpg(
     reward_to_go: bool = True,
     baseline: bool = True,
     lam_kp: float = 0.5,
+    grow: float = 2.0,
     select: str = "best",
     theta0=None,
     terminal=None,
@@ -198,7 +235,12 @@ def rcpg(
     return of ``r`` among those meeting every robust constraint, else the last one). Default
     steps with exact gradients: ``zeta_theta = 1`` (constant: there is no noise to average
     out) and ``zeta_lam = EXACT_ZETA_LAM = Schedule(4, 0.6, 100)``; with Monte-Carlo ones the
-    A2 schedules below (and the vanilla direction).
+    A2 schedules below (and the vanilla direction). While no multiplier acts (every constraint
+    slack, or none: PG, RPG) the exact natural step doubles after every iteration that raised
+    the robust return of ``r`` (``grow=2``; :func:`_boost`, at most ``MAX_BOOSTED_STEP`` logits
+    a step, logits floored ``LOGIT_FLOOR`` below their state's best); ``grow=1`` is the
+    constant step. On the inventory experiment's estimate (slack constraint) the constant step
+    ended 1.77% below the optimum after 2000 iterations, the growing one at it.
 
     **The paper's literal variant** is ``gradient="mc", direction="vanilla",
     worst_case="lagrangian", reward_to_go=False, baseline=False, lam_kp=0, select="last",
@@ -268,6 +310,8 @@ def rcpg(
     else:
         part_nature = [keys[0] if worst_case == "d" else worst_case] * (K + 1)
     nominal_sampler = Sampler(model) if "nominal" in part_nature and gradient == "mc" else None
+    grow = _growth(grow, gradient, direction)
+    boost, last_r = 1.0, np.nan  # no rise seen yet
     v_hat = {}  # nature's exact values, kept to warm-start the next evaluation
     recorder = Recorder(report_on or model, iterations, record_every, callback, progress, label,
                         objective="nominal" if worst_case == "nominal" else "robust",
@@ -300,7 +344,12 @@ def rcpg(
         else:
             step = sum(w * g for w, g in zip(weights, [dir_r, *dir_d]))
         scale = units.theta_divisor(float(np.sum(lam_theta)) if K else 0.0)
-        theta = check_actor(theta + zeta_theta(k) * step / scale, k)
+        if grow > 1.0:
+            boost, last_r = _boost(boost, grow, lam_theta, parts[0].value, last_r,
+                                   zeta_theta(k) * np.abs(step).max() / scale)  # fmt: skip
+        theta = check_actor(theta + boost * zeta_theta(k) * step / scale, k)
+        if boost > 1.0:
+            theta = _floor_logits(theta)
         if constrained:
             lam = np.clip(lam - zeta_lam(k) * units.lam_factor() * (g_d - beta), 0.0, lam_max)
         if recorder(k, theta, model_lam(lam)):
@@ -318,7 +367,7 @@ def rcpg(
             episodes=episodes, horizon=horizon, zeta_theta=zeta_theta, zeta_lam=zeta_lam,
             lam0=lam0, lam_max=lam_max, worst_case=worst_case, constrained=constrained,
             gradient=gradient, direction=direction, reward_to_go=reward_to_go,
-            baseline=baseline, lam_kp=lam_kp, select=select,
+            baseline=baseline, lam_kp=lam_kp, grow=grow, select=select,
             selected_iteration=recorder.best_iteration if select == "best" else None,
         ),  # fmt: skip
     )

@@ -167,13 +167,15 @@ def _growth(grow, gradient, direction):
     grow = finite_nonnegative(grow, "grow")
     if grow < 1.0:
         raise ValueError(f"grow: expected a factor >= 1 (1: a constant step), got {grow!r}")
-    # Only the exact natural step improves monotonically at any size (Agarwal et al. 2021).
+    # On a nominal MDP the exact natural step improves monotonically at any size (Agarwal et
+    # al. 2021); on a robust one _boost checks the rise. Noisy or plain steps keep their size.
     return grow if gradient == "exact" and direction == "natural" else 1.0
 
 
 def _boost(boost, grow, lam_theta, value_r, last_r, base_step):
     """The step's factor: multiplied by ``grow`` after every iteration in which no multiplier
-    acts and the robust return of ``r`` did not fall, reset to 1 otherwise. With every
+    acts and the robust return of ``r`` rose, reset to 1 otherwise (so also before a first
+    rise has been seen: ``last_r`` starts as NaN). With every
     multiplier at 0 the iteration is robust natural policy gradient on ``r`` alone, which
     converges linearly with geometrically growing steps (Xiao 2022; Li, Zhao & Lan 2022 for
     robust MDPs) where a constant step converges as 1/k; the multiplier's dynamics keep the

@@ -378,14 +378,22 @@ def bench_threads(results):
         ("robust vi solve", lambda th: model.solve(method="vi", tol=1e-6, threads=th)),
         ("robust pi solve", lambda th: model.solve(method="pi", tol=1e-6, threads=th)),
     ):
-        repeat = 15 if name == "robust sweep" else 3
+        repeat = 15 if name == "robust sweep" else 5
         f(1), f(2)
-        t1, a = timed(lambda f=f: f(1), repeat)
-        t2, b = timed(lambda f=f: f(2), repeat)
+        # 1 and 2 threads alternate, and each pair gives one ratio: the machine's speed drifts
+        # (a lone busy core may run faster, other tenants come and go), which separate blocks
+        # of 1-thread and 2-thread runs turn into a wrong speed-up.
+        pairs = [(timed(lambda f=f: f(1)), timed(lambda f=f: f(2))) for _ in range(repeat)]
+        (_, a), (_, b) = pairs[-1]
+        t1 = statistics.median(p[0][0] for p in pairs)
+        t2 = statistics.median(p[1][0] for p in pairs)
+        ratios = sorted(p[0][0] / p[1][0] for p in pairs)
+        speedup = statistics.median(ratios)
         same = np.array_equal(a[0], b[0]) if isinstance(a, tuple) else np.array_equal(a.v, b.v)
-        out[name] = dict(t1=t1, t2=t2, speedup=t1 / t2, identical=bool(same))
-        print(f"[threads] {name:<16} 1 thread {t1:.3f} s, 2 threads {t2:.3f} s: "
-              f"speed-up {t1 / t2:.2f}, identical results: {same}")  # fmt: skip
+        out[name] = dict(t1=t1, t2=t2, speedup=speedup, ratios=ratios, identical=bool(same))
+        print(f"[threads] {name:<16} 1 thread {t1:.3f} s, 2 threads {t2:.3f} s: speed-up "
+              f"{speedup:.2f} (median of {repeat} alternating pairs, range {ratios[0]:.2f}-"
+              f"{ratios[-1]:.2f}), identical results: {same}")  # fmt: skip
     results["threads"] = out
 
 

@@ -8,7 +8,7 @@ use rcmdp_core::{
 };
 
 mod common;
-use common::Rng;
+use common::{dense_to_csr, Rng};
 
 /// Minimum of p . z over a grid of the 3-simplex intersected with the ball.
 fn grid_min(pbar: &[f64], z: &[f64], psi: f64, steps: usize) -> f64 {
@@ -247,16 +247,7 @@ fn robust_vi_and_pi_agree_and_evaluation_is_consistent() {
 #[test]
 fn sparse_equals_dense() {
     let d = random_model(6, 30, 3, 0.7);
-    let (mut indptr, mut indices, mut data) = (vec![0u64], vec![], vec![]);
-    for row in d.p.chunks_exact(d.s) {
-        for (j, &x) in row.iter().enumerate() {
-            if x > 0.0 {
-                indices.push(j as u32);
-                data.push(x);
-            }
-        }
-        indptr.push(indices.len() as u64);
-    }
+    let (indptr, indices, data) = dense_to_csr(&d.p, d.s);
     let exec = Exec::default();
     let opts = Options {
         tol: 1e-10,

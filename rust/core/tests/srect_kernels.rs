@@ -17,7 +17,7 @@ use rcmdp_core::oracle::worst_case_l1;
 use rcmdp_core::{Budget, Exec, Kernel, Model, Policy, Reward, Support, Sweep, Weights};
 
 mod common;
-use common::{golden_max, Rng};
+use common::{dense_to_csr, golden_max, Rng};
 
 const S: usize = 12;
 const A: usize = 2;
@@ -78,16 +78,7 @@ fn check_case(
             pi[s * A + a]
         }
     };
-    let (mut indptr, mut indices, mut data) = (vec![0u64], vec![], vec![]);
-    for row in 0..S * A {
-        for j in 0..S {
-            if p[row * S + j] > 0.0 {
-                indices.push(j as u32);
-                data.push(p[row * S + j]);
-            }
-        }
-        indptr.push(indices.len() as u64);
-    }
+    let (indptr, indices, data) = dense_to_csr(&p, S);
     let kernel = if sparse {
         Kernel::Sparse {
             indptr: &indptr,

@@ -227,3 +227,18 @@ pub fn golden_max(g: &impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
     }
     0.5 * (a + b)
 }
+
+/// The CSR of a dense row-major matrix of `n_cols` columns: its nonzero entries, row by row.
+pub fn dense_to_csr(p: &[f64], n_cols: usize) -> (Vec<u64>, Vec<u32>, Vec<f64>) {
+    let (mut indptr, mut indices, mut data) = (vec![0u64], vec![], vec![]);
+    for row in p.chunks_exact(n_cols) {
+        for (j, &x) in row.iter().enumerate() {
+            if x != 0.0 {
+                indices.push(j as u32);
+                data.push(x);
+            }
+        }
+        indptr.push(indices.len() as u64);
+    }
+    (indptr, indices, data)
+}

@@ -6,6 +6,9 @@ defaults where they still miss 1%"): the inventory experiment's estimate (seed 1
     python benches/bench_rcpg_step.py --grow     # grow=1 (constant step) against grow=2
                                                  # (default) for pg, rpg, cpg, rcpg on the
                                                  # cases of bench_algorithms --only defaults
+    python benches/bench_rcpg_step.py --scenario # rcpg and rpg on kitamura_garnet seeds 0-3:
+                                                 # the scenario defaults against the general
+                                                 # ones and against smooth=0 alone
 
 The inventory gap is to the better of ``solve_constrained("epigraph")`` and ``"lagrangian"``;
 the garnet's to the best of four SLSQP runs of the smooth epigraph programme (the tests'
@@ -80,11 +83,47 @@ def grow_table() -> None:
                   f"{cells[0][1]:.2f}% / {cells[1][1]:.2f}% |", flush=True)  # fmt: skip
 
 
+#: The general defaults (what a scenario set got before it had its own), and the scenario
+#: defaults without the soft minimum.
+GENERAL = dict(smooth=0.0, zeta_theta=Schedule(1.0), lam_kp=0.5, grow=2.0)
+DANSKIN = dict(smooth=0.0)
+
+
+def scenario_table(seeds=(0, 1, 2, 3), iterations=2000) -> None:
+    """Gap to the best of four SLSQP runs (constrained for rcpg, unconstrained for rpg),
+    feasibility and wall time, three settings side by side, seed 0 of the algorithm."""
+    import numpy as np
+
+    print("| garnet seed | algorithm | general defaults | scenario defaults, smooth=0 | "
+          "scenario defaults |")  # fmt: skip
+    print("| --- | --- | --- | --- | --- |")
+    for seed in seeds:
+        m = kitamura_garnet(seed=seed)
+        for algorithm in ("rcpg", "rpg"):
+            ds, beta = (m.d, m.beta) if algorithm == "rcpg" else ([], np.zeros(0))
+            ref, _ = slsqp_scenario_cmdp(m.Ps, m.r, ds, beta, m.gamma, m.p0)
+            cells = []
+            for kw in (GENERAL, DANSKIN, {}):
+                t0 = time.perf_counter()
+                res = rcmdp.train(m, algorithm, iterations=iterations, seed=0, progress=False,
+                                  **kw)  # fmt: skip
+                wall = time.perf_counter() - t0
+                got = scenario_returns(m.Ps, m.r, m.gamma, m.p0, res.policy).min()
+                ok = "" if algorithm == "rpg" or res.satisfied(m) else ", infeasible"
+                cells.append(f"{100 * (ref - got) / abs(ref):.2f}%{ok} ({wall:.0f} s)")
+            print(f"| {seed} | {algorithm} | " + " | ".join(cells) + " |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--grow", action="store_true", help="the grow=1 / grow=2 table")
-    if ap.parse_args().grow:
+    ap.add_argument("--scenario", action="store_true", help="the scenario-defaults table")
+    args = ap.parse_args()
+    if args.grow:
         grow_table()
+        return
+    if args.scenario:
+        scenario_table()
         return
     for z in STEPS:
         for name, case in (("inventory", inventory), ("garnet", garnet)):

@@ -401,6 +401,7 @@ KINDS: dict[str, Kind] = {
     "lam_max": Kind(_const(None, 0.0, 10.0)),
     "lam_kp": Kind(_const(0.0, 0.5)),
     "grow": Kind(_const(1.0, 2.0), odd(0.99)),
+    "smooth": Kind(_const(0.0, 1e-3), odd(-1e-3)),
     "normalize": Kind(_const(True, False)),
     "constrained": Kind(_const(True, False)),
     "worst_case": Kind(_const(*rcpg.NATURES), odd("worst")),
@@ -524,10 +525,12 @@ def _train(alg):
                    if p.kind == p.KEYWORD_ONLY and p.name not in ("iterations", "seed")]  # fmt: skip
     optional = tuple(dict.fromkeys(["shaping"] + [p.name for p in params]))
     names = tuple(inspect.signature(fn).parameters) + tuple(inspect.signature(rcpg.rcpg).parameters)
-    # lrcpg takes exactly one of lyapunov and goal: lyapunov is always passed (valid or odd), so
-    # that valid calls are not refused half of the time for drawing both or neither.
+    # lrcpg takes exactly one of lyapunov and goal: lyapunov is always passed (valid or odd) and
+    # goal never, so that valid calls are not refused for drawing both or neither (goal's own
+    # checks are the explicit cases goal_out_of_range and goal_float below).
     keyword = ("iterations", "seed") + (("lyapunov",) if alg == "lrcpg" else ())
-    optional = tuple(p for p in optional if p not in keyword)
+    skip = keyword + (("goal",) if alg == "lrcpg" else ())
+    optional = tuple(p for p in optional if p not in skip)
     return Spec(f"train[{alg}]", ("model", "algorithm"), optional, keyword=keyword,
                 kinds={"algorithm": Kind(_const(alg), odd("PG"))}, names=names)  # fmt: skip
 

@@ -325,13 +325,87 @@ def test_epirc_defaults_reach_the_reference_on_garnet_seed_1():
     assert got >= value - 0.005 * abs(value)
 
 
-def test_rcpg_defaults_meet_the_constraints_on_the_garnet():
-    """gamma = 0.995: with the occupancy-preconditioned plain gradient ``pi (q - v)`` the
-    softmax saturated in the first iterations and the violated constraints stayed violated;
-    the natural gradient (advantages) does not vanish there."""
-    m = kitamura_garnet(seed=0)
-    res = rcmdp.train(m, "rcpg", iterations=300, seed=0, progress=False)
+def test_rcpg_defaults_reach_the_reference_on_the_garnet(garnet_reference):
+    """gamma = 0.995, five constraints, five scenarios. With the occupancy-preconditioned plain
+    gradient ``pi (q - v)`` the softmax saturated in the first iterations and the violated
+    constraints stayed violated (the natural gradient does not vanish there). With Danskin's
+    gradient of the one minimising scenario the iterates zigzagged between tied scenarios and
+    the best feasible one ended 2.1% below the reference after 2000 iterations (1% is the
+    issue's bar); the soft minimum over the scenarios (``smooth``) reaches it."""
+    m, value, _, bound = garnet_reference
+    res = rcmdp.train(m, "rcpg", iterations=1000, seed=0, progress=False)
     assert _robustly_feasible(m, res.policy)
+    got = scenario_returns(m.Ps, m.r, m.gamma, m.p0, res.policy).min()
+    assert value - 0.01 * abs(value) <= got <= bound + 1e-6
+
+
+def test_rpg_defaults_reach_the_robust_optimum_on_the_garnet():
+    """``max_pi min_k rho_k(pi, r)`` without constraints, against the best of four SLSQP runs
+    of its epigraph programme (the growing step of rectangular models overshot here: 0.66%
+    below with ``grow=2``)."""
+    m = kitamura_garnet(seed=0)
+    value, _ = slsqp_scenario_cmdp(m.Ps, m.r, [], np.zeros(0), m.gamma, m.p0)
+    res = rcmdp.train(m, "rpg", iterations=2000, seed=0, progress=False)
+    got = scenario_returns(m.Ps, m.r, m.gamma, m.p0, res.policy).min()
+    assert value - 0.01 * abs(value) <= got <= value + 1e-6 * abs(value)
+
+
+@pytest.mark.parametrize("key", ["r", ("d", 1)])
+def test_soft_minimum_gradient_matches_finite_differences(key):
+    """The step's direction on a scenario set: the gradient in the logits of the soft minimum
+    ``-tau log sum_k exp(-rho_k / tau)``, against central differences of that function computed
+    by numpy's linear solves on each kernel; as ``tau -> 0`` it is the minimising scenario's."""
+    from rcmdp.algorithms.rcpg import _SoftMin
+
+    model, Ps, r, ds, p0 = _model(seed=3)
+    R = r if key == "r" else ds[1]
+    rng = np.random.default_rng(1)
+    theta = rng.normal(size=(4, 3))
+
+    def soft(th, tau):
+        rho = scenario_returns(Ps, R, model.gamma, p0, softmax(th))
+        return -tau * np.log(np.sum(np.exp(-(rho - rho.min()) / tau))) + rho.min()
+
+    for tau in (0.05, 0.5):
+        got = _SoftMin.of(model, softmax(theta), key, tau, None)
+        fd = np.zeros_like(theta)
+        for i in np.ndindex(theta.shape):
+            e = np.zeros_like(theta)
+            e[i] = 1e-6
+            fd[i] = (soft(theta + e, tau) - soft(theta - e, tau)) / 2e-6
+        np.testing.assert_allclose(got.grad, fd, atol=1e-7)
+        assert got.value == pytest.approx(scenario_returns(Ps, R, model.gamma, p0,
+                                                           softmax(theta)).min(), rel=1e-10)  # fmt: skip
+        assert 1 <= len(got.members) <= 3
+        assert sum(w for _, w in got.members) == pytest.approx(1.0)
+    rho = scenario_returns(Ps, R, model.gamma, p0, softmax(theta))
+    tiny = _SoftMin.of(model, softmax(theta), key, 1e-9 * np.ptp(rho), None)
+    assert len(tiny.members) == 1  # no tie here: the minimising scenario's gradient alone
+    danskin = model.policy_gradient(softmax(theta), reward=key)
+    np.testing.assert_allclose(tiny.grad, danskin.grad, rtol=1e-9, atol=1e-12)
+
+
+def test_scenario_defaults_differ_where_nature_picks_scenarios():
+    """The scenario defaults (soft minimum, step 0.1, ``lam_kp=20``, constant step) apply where
+    nature picks scenarios; ``pg`` and ``cpg`` run on the mixture kernel with the general ones,
+    and an explicit value wins."""
+    from rcmdp.algorithms._common import Schedule
+
+    model, *_ = _model()
+    hp = rcmdp.train(model, "rcpg", iterations=2, seed=0, progress=False).hyperparameters
+    assert (hp["lam_kp"], hp["grow"], hp["zeta_theta"]) == (20.0, 1.0, Schedule(0.1))
+    hp = rcmdp.train(model, "cpg", iterations=2, seed=0, progress=False).hyperparameters
+    assert (hp["lam_kp"], hp["grow"], hp["zeta_theta"]) == (0.5, 2.0, Schedule(1.0))
+    hp = rcmdp.train(model, "rcpg", iterations=2, seed=0, progress=False, lam_kp=1.0, grow=3.0,
+                     zeta_theta=Schedule(0.5)).hyperparameters  # fmt: skip
+    assert (hp["lam_kp"], hp["grow"], hp["zeta_theta"]) == (1.0, 3.0, Schedule(0.5))
+
+
+@pytest.mark.parametrize("smooth", [-1e-3, float("nan"), "0.1"])
+def test_smooth_is_checked(smooth):
+    model, *_ = _model()
+    with pytest.raises((TypeError, ValueError), match=r"^smooth"):
+        rcmdp.train(model, "rcpg", iterations=1, seed=0, progress=False, smooth=smooth)
 
 
 def test_rcpg_defaults_reach_the_lp_optimum_on_one_garnet_kernel():

@@ -24,7 +24,8 @@ same kernel; Danskin's theorem makes it the robust gradient when nature minimise
 objective itself); ``lam_kp``, a proportional term on the constraint violation that damps the
 primal-dual oscillation (Stooke, Achiam & Abbeel 2020): the multiplier used in step 4's theta
 update is ``clip(lam + lam_kp (beta - g_d), 0, lam_max)``, while ``lam`` integrates as in the
-paper. ``grow``: with exact natural steps, while that multiplier is 0, the step grows
+paper. ``smooth``: on a scenario set, the soft minimum over the scenarios that the exact
+steps follow (:class:`_SoftMin`). ``grow``: with exact natural steps, while that multiplier is 0, the step grows
 geometrically (robust natural policy gradient on ``r`` alone converges linearly so; Xiao 2022).
 
 A finding worth knowing: with the shared Lagrangian worst case (the default, Proposition 2)
@@ -73,6 +74,22 @@ EXACT_ZETA_THETA = Schedule(1.0)
 #: violates the constraint by 1.6%; scales 3 to 5 meet it, 2 does not; the single-kernel
 #: garnet (gamma 0.995) ends 0.33%, 0.27% and 0.46% from its LP at 3, 4 and 5.
 EXACT_ZETA_LAM = Schedule(4.0, 0.6, 100.0)
+#: Defaults on a scenario set (:class:`~rcmdp.ScenarioRCMDP`, exact gradients), measured on
+#: ``kitamura_garnet`` seeds 0-3 (``benches/bench_rcpg_step.py --scenario``): the soft-minimum
+#: temperature over the scenarios (:class:`_SoftMin`, relative to the function's scale
+#: ``max|x| / (1 - gamma)``), a smaller theta step and a stiffer damping of the multiplier.
+#: The general defaults ended 0.9-2.1% below the optimum there, these 0.08-0.37%.
+SCENARIO_SMOOTH = 1e-3
+SCENARIO_ZETA_THETA = Schedule(0.1)
+SCENARIO_LAM_KP = 20.0
+#: Growth of the exact natural step while no multiplier acts (:func:`_boost`): linear
+#: convergence with growing steps is a property of rectangular sets (Li, Zhao & Lan 2022), and
+#: on a scenario set the growing step overshot (``rpg`` on the garnet, seeds 0 and 1: 0.66% and
+#: 0.59% below the SLSQP optimum with ``grow=2``, 0.17% and 0.46% with the constant step).
+GROW = 2.0
+SCENARIO_GROW = 1.0
+#: Default damping of the multiplier elsewhere.
+LAM_KP = 0.5
 #: Accuracy of the exact robust values the algorithm computes (step 1).
 VALUE_TOL = 1e-8
 
@@ -130,16 +147,61 @@ def constraint_steps(model, k, episodes) -> np.ndarray:
     return np.where(steps, out, 0.0)
 
 
-def _exact_parts(model, pi, lam, part_nature, keys, threads):
+def _exact_parts(model, pi, lam, part_nature, keys, threads, smooth=0.0, units=None):
     """Step 3 in expectation (the core, exact): the gradients of r and every d_k, each on the
     kernel ``part_nature`` gives it (:class:`~rcmdp.PolicyGradient`: gradient, occupancy,
-    value on that kernel)."""
+    value on that kernel). On a scenario set with ``smooth > 0`` each part on its own worst case
+    is a :class:`_SoftMin` of the scenarios' gradients instead."""
     out = []
     for key, nature in zip(["r"] + keys, part_nature):
+        own = nature == "separate" or nature == key  # the part on its own worst case
+        if smooth > 0.0 and own and isinstance(model, ScenarioRCMDP) and model.n_scenarios > 1:
+            scale = units.r_max if key == "r" else units.d_max
+            out.append(_SoftMin.of(model, pi, key, smooth * scale * units.horizon, threads))
+            continue
         out.append(model.policy_gradient(pi, lam=lam, reward=key,
                                          nature="same" if nature == "separate" else nature,
                                          tol=VALUE_TOL, threads=threads))  # fmt: skip
     return out
+
+
+class _SoftMin:
+    """One function's gradient on a scenario set, smoothed. The robust return
+    ``min_m rho(pi, P_m, x)`` is not differentiable where two scenarios tie, and the optimum of
+    a constrained scenario problem sits on such ties (on ``kitamura_garnet(seed=0)`` the
+    objective and two constraints each have two scenarios within 0.01 of each other there):
+    Danskin's gradient of one minimising scenario then zigzags between them. The step follows
+    the soft minimum ``-tau log sum_m exp(-rho_m / tau)`` instead, whose gradient mixes the
+    scenarios' gradients with weights ``softmax(-rho / tau)`` (Nesterov 2005's smoothing of a
+    max). ``value`` stays the exact robust return (the minimum), which the multiplier and the
+    record see."""
+
+    def __init__(self, members, value):
+        self.members, self.value = members, value  # [(PolicyGradient, weight)], min_m rho_m
+
+    @classmethod
+    def of(cls, model, pi, key, tau, threads):
+        grads = [m.policy_gradient(pi, reward=key, tol=VALUE_TOL, threads=threads)
+                 for m in model.scenarios]  # fmt: skip
+        rho = np.array([g.value for g in grads])
+        w = np.exp(-(rho - rho.min()) / tau)
+        w /= w.sum()
+        # weights below 1e-12 change the step by less than rounding: skip their parts
+        members = [(g, float(x)) for g, x in zip(grads, w) if x > 1e-12]
+        return cls(members, float(rho.min()))
+
+    @property
+    def grad(self):
+        return sum(w * g.grad for g, w in self.members)
+
+
+def _flat_parts(parts, weights):
+    """Every (part, weight) pair, a :class:`_SoftMin` spread over its scenarios."""
+    for part, w in zip(parts, weights):
+        if isinstance(part, _SoftMin):
+            yield from ((g, w * x) for g, x in part.members)
+        else:
+            yield part, w
 
 
 def _natural(parts, weights, gamma):
@@ -147,12 +209,13 @@ def _natural(parts, weights, gamma):
     ``A(s, a) = q(s, a) - v(s)``, up to ``1 / (1 - gamma)``: Agarwal, Kakade, Lee & Mahajan 2021)
     for a Lagrangian whose parts (``r``, ``d_k``) live on different kernels: each part's
     advantage weighed by its multiplier and its occupancy ``x_p(s)``, divided by the weighted
-    mix of the occupancies. Unlike the plain gradient ``x(s) pi(a|s) A(s, a)`` it does not starve
+    mix of the occupancies (a :class:`_SoftMin` part counts as its scenarios' parts). Unlike the plain gradient ``x(s) pi(a|s) A(s, a)`` it does not starve
     rarely visited states, and it does not vanish where the softmax has saturated: an action of
     probability ~0 still moves by its advantage, so a policy that has become deterministic can
     still answer a growing multiplier."""
-    total = sum(w * p.occupancy[:, None] * (p.q - p.v[:, None]) for w, p in zip(weights, parts))
-    mix = sum(w * p.occupancy for w, p in zip(weights, parts)) / sum(weights)
+    pairs = list(_flat_parts(parts, weights))
+    total = sum(w * p.occupancy[:, None] * (p.q - p.v[:, None]) for p, w in pairs)
+    mix = sum(w * p.occupancy for p, w in pairs) / sum(weights)
     floor = 1e-12 / (1.0 - gamma)
     return total / np.maximum(mix, floor)[:, None]
 
@@ -212,8 +275,9 @@ def rcpg(
     direction: str = "natural",
     reward_to_go: bool = True,
     baseline: bool = True,
-    lam_kp: float = 0.5,
-    grow: float = 2.0,
+    lam_kp: float | None = None,
+    grow: float | None = None,
+    smooth: float | None = None,
     select: str = "best",
     theta0=None,
     terminal=None,
@@ -244,6 +308,16 @@ def rcpg(
     constant step. On the inventory experiment's estimate (slack constraint) the constant step
     ended 1.77% below the optimum after 2000 iterations, the growing one at it.
 
+    **On a scenario set** (:class:`~rcmdp.ScenarioRCMDP`, exact gradients) each part's step
+    follows the soft minimum over the scenarios (``smooth=1e-3``, the temperature relative to
+    the function's scale ``max|x| / (1 - gamma)``; :class:`_SoftMin`) rather than the gradient
+    of the one minimising scenario, which zigzags where scenarios tie, as they do at a
+    constrained optimum; the values the multiplier and the records see stay the exact minima.
+    The defaults there are ``zeta_theta = SCENARIO_ZETA_THETA = Schedule(0.1)`` and
+    ``lam_kp = 20`` (measured on ``kitamura_garnet`` seeds 0-3: 0.08-0.37% below the SLSQP
+    optimum after 2000 iterations, where the general defaults ended 0.9-2.1% below).
+    ``smooth=0`` is Danskin's gradient of the minimising scenario.
+
     **The paper's literal variant** is ``gradient="mc", direction="vanilla",
     worst_case="lagrangian", reward_to_go=False, baseline=False, lam_kp=0, select="last",
     normalize=False, zeta_theta=ZETA_THETA, zeta_lam=ZETA_LAM`` (Proposition 2's shared worst
@@ -262,6 +336,17 @@ def rcpg(
     iterations = check_count(iterations, "iterations")
     episodes = check_count(episodes, "episodes")
     model._check_discounted()
+    # nature picks among several scenarios (pg and cpg run on the mixture kernel, and one
+    # scenario is an ordinary MDP)
+    scenario = (isinstance(model, ScenarioRCMDP) and model.n_scenarios > 1
+                and worst_case != "nominal")  # fmt: skip
+    if lam_kp is None:
+        lam_kp = SCENARIO_LAM_KP if scenario and gradient == "exact" else LAM_KP
+    if smooth is None:
+        smooth = SCENARIO_SMOOTH
+    if grow is None:
+        grow = SCENARIO_GROW if scenario else GROW
+    smooth = finite_nonnegative(smooth, "smooth")
     horizon = default_horizon(model.gamma) if horizon is None else check_count(horizon, "horizon")
     check_options(model, lam0=lam0, lam_max=lam_max, lam_kp=lam_kp, normalize=normalize,
                   constrained=constrained, reward_to_go=reward_to_go, baseline=baseline,
@@ -283,6 +368,7 @@ def rcpg(
         direction = "vanilla"  # the preconditioner needs the occupancies of exact gradients
     if zeta_theta is None:
         zeta_theta = EXACT_ZETA_THETA if gradient == "exact" else ZETA_THETA
+        zeta_theta = SCENARIO_ZETA_THETA if scenario and gradient == "exact" else zeta_theta
     if zeta_lam is None:
         zeta_lam = EXACT_ZETA_LAM if gradient == "exact" else ZETA_LAM
     zeta_theta, zeta_lam = schedule(zeta_theta, "zeta_theta"), schedule(zeta_lam, "zeta_lam")
@@ -292,6 +378,7 @@ def rcpg(
     if theta.shape != (S, A) or not np.all(np.isfinite(theta)):
         raise ValueError(f"theta0: expected finite values of shape ({S}, {A})")
     units = Units.of(model) if normalize else Units.raw()
+    scales = Units.of(model)  # the soft minimum's temperature is in reward units either way
     lam_max = units.lam_max() if lam_max is None else finite_nonnegative(lam_max, "lam_max")
     lam = np.zeros(K)
     if constrained:
@@ -326,7 +413,8 @@ def rcpg(
         recorder.start()
         pi = softmax(theta)
         if gradient == "exact":
-            parts = _exact_parts(model, pi, model_lam(lam), part_nature, keys, threads)
+            parts = _exact_parts(model, pi, model_lam(lam), part_nature, keys, threads,
+                                 smooth, scales)  # fmt: skip
             dir_r, dir_d = parts[0].grad, [p.grad for p in parts[1:]]
             g_d = np.array([p.value for p in parts[1:]])
         else:
@@ -369,7 +457,7 @@ def rcpg(
             episodes=episodes, horizon=horizon, zeta_theta=zeta_theta, zeta_lam=zeta_lam,
             lam0=lam0, lam_max=lam_max, worst_case=worst_case, constrained=constrained,
             gradient=gradient, direction=direction, reward_to_go=reward_to_go,
-            baseline=baseline, lam_kp=lam_kp, grow=grow, select=select,
+            baseline=baseline, lam_kp=lam_kp, grow=grow, smooth=smooth, select=select,
             selected_iteration=recorder.best_iteration if select == "best" else None,
         ),  # fmt: skip
     )

@@ -78,14 +78,15 @@ EXACT_ZETA_LAM = Schedule(4.0, 0.6, 100.0)
 #: ``kitamura_garnet`` seeds 0-3 (``benches/bench_rcpg_step.py --scenario``): the soft-minimum
 #: temperature over the scenarios (:class:`_SoftMin`, relative to the function's scale
 #: ``max|x| / (1 - gamma)``), a smaller theta step and a stiffer damping of the multiplier.
-#: The general defaults ended 0.9-2.1% below the optimum there, these 0.08-0.37%.
+#: The general defaults ended 0.75-2.20% below the optimum there (rcpg), these 0.08-0.37%.
 SCENARIO_SMOOTH = 1e-3
 SCENARIO_ZETA_THETA = Schedule(0.1)
 SCENARIO_LAM_KP = 20.0
 #: Growth of the exact natural step while no multiplier acts (:func:`_boost`): linear
 #: convergence with growing steps is a property of rectangular sets (Li, Zhao & Lan 2022), and
-#: on a scenario set the growing step overshot (``rpg`` on the garnet, seeds 0 and 1: 0.66% and
-#: 0.59% below the SLSQP optimum with ``grow=2``, 0.17% and 0.46% with the constant step).
+#: on a scenario set the growing step overshot (``rpg`` with the soft minimum on the garnet,
+#: seeds 0 and 1: 0.66% and 0.59% below the SLSQP optimum with ``grow=2``, 0.17% and 0.46%
+#: with the constant step).
 GROW = 2.0
 SCENARIO_GROW = 1.0
 #: Default damping of the multiplier elsewhere.
@@ -315,7 +316,7 @@ def rcpg(
     constrained optimum; the values the multiplier and the records see stay the exact minima.
     The defaults there are ``zeta_theta = SCENARIO_ZETA_THETA = Schedule(0.1)`` and
     ``lam_kp = 20`` (measured on ``kitamura_garnet`` seeds 0-3: 0.08-0.37% below the SLSQP
-    optimum after 2000 iterations, where the general defaults ended 0.9-2.1% below).
+    optimum after 2000 iterations, where the general defaults ended 0.75-2.20% below).
     ``smooth=0`` is Danskin's gradient of the minimising scenario.
 
     **The paper's literal variant** is ``gradient="mc", direction="vanilla",

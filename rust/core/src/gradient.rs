@@ -131,19 +131,23 @@ pub fn softmax_gradient(
     if !(tol.is_finite() && tol > 0.0) {
         return Err(Error::invalid("tol", "expected a finite number > 0"));
     }
-    let kernel = match nature {
-        Nature::Nominal => nominal_kernel(model),
+    // The kernel, and where the value solve below starts: nature's robust value of the policy
+    // is that kernel's value to `tol` already, so GMRES starting there has little left to do
+    // (from `r_pi` it repeated most of nature's last solve; direct solves ignore the start).
+    let (kernel, start) = match nature {
+        Nature::Nominal => (nominal_kernel(model), None),
         Nature::WorstCase(w) => {
             model.check_weights(w)?;
             let zeros = vec![0.0; n];
             let ev = evaluate_policy(model, w, &policy, &zeros, tol, DEFAULT_MAX_ITER, exec)?;
             let sweep = Sweep::new(*model, w, &ev.v, exec)?;
-            if model.is_s_rectangular() {
+            let kernel = if model.is_s_rectangular() {
                 // Nature's answer depends on the policy: the rows of its allocation.
                 sweep.s_policy_rows(&policy, exec).0
             } else {
                 sweep.worst_case_kernel(exec)
-            }
+            };
+            (kernel, Some(ev.v))
         }
     };
     let gamma = model.gamma;
@@ -165,7 +169,8 @@ pub fn softmax_gradient(
     let r_pi: Vec<f64> = (0..n)
         .map(|s| (0..a_n).map(|a| pi[s * a_n + a] * rbar[s * a_n + a]).sum())
         .collect();
-    let v = solve_evaluation(&k_pi, gamma, &r_pi, r_pi.clone(), tol, exec)?;
+    let start = start.unwrap_or_else(|| r_pi.clone());
+    let v = solve_evaluation(&k_pi, gamma, &r_pi, start, tol, exec)?;
     let mut kv = vec![0.0; model.n_rows()];
     exec.run(|| kernel.matvec(&v, &mut kv));
     let q: Vec<f64> = rbar.iter().zip(&kv).map(|(r, x)| r + gamma * x).collect();

@@ -10,8 +10,11 @@ Sections (``--only NAME``):
 * ``rcpg``: one RCPG iteration (Algorithm 1) with 256 episodes of 200 steps on S = 10^4, split
   into its parts (robust evaluation, worst-case kernel, sampler build, sampling, gradient and
   updates in numpy); the "Python share" is the time not spent inside Rust calls.
+* ``exact``: the Rust part of one iteration of ``rcmdp.train(model, "rcpg")`` with its default
+  exact gradients on the same model: ``model.policy_gradient`` of ``r`` and of ``d``, each on
+  its own worst case (``worst_case="separate"``), median of 7.
 
-Usage: ``python benches/bench_train.py [--only sampling|rcpg] [--json FILE]``.
+Usage: ``python benches/bench_train.py [--only sampling|rcpg|exact] [--json FILE]``.
 """
 
 from __future__ import annotations
@@ -174,9 +177,25 @@ def bench_rcpg(results):
     results["rcpg"] = row
 
 
+def bench_exact(results, repeat=7):
+    model = navigation(n=100, budget=0.2, seed=0).replace(beta=-5.0)
+    pi = softmax(np.random.default_rng(0).normal(size=(model.n_states, model.n_actions)))
+    row = {"S": model.n_states}
+    for part in ("r", "d"):
+        times = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            model.policy_gradient(pi, reward=part, tol=1e-8)  # rcpg's VALUE_TOL
+            times.append(time.perf_counter() - t0)
+        row[f"policy_gradient_{part}_s"] = float(np.median(times))
+        print(f"exact rcpg part {part!r} S={model.n_states}: policy_gradient "
+              f"{row[f'policy_gradient_{part}_s'] * 1e3:.1f} ms (median of {repeat})")  # fmt: skip
+    results["exact"] = row
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", choices=["sampling", "rcpg"])
+    ap.add_argument("--only", choices=["sampling", "rcpg", "exact"])
     ap.add_argument("--json")
     args = ap.parse_args()
     results = {"threads_available": rcmdp.get_num_threads()}
@@ -184,6 +203,8 @@ def main():
         bench_sampling(results)
     if args.only in (None, "rcpg"):
         bench_rcpg(results)
+    if args.only in (None, "exact"):
+        bench_exact(results)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)

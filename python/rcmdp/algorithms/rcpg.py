@@ -152,11 +152,12 @@ def _exact_parts(model, pi, lam, part_nature, keys, threads, smooth=0.0, units=N
     """Step 3 in expectation (the core, exact): the gradients of r and every d_k, each on the
     kernel ``part_nature`` gives it (:class:`~rcmdp.PolicyGradient`: gradient, occupancy,
     value on that kernel). On a scenario set with ``smooth > 0`` each part on its own worst case
-    is a :class:`_SoftMin` of the scenarios' gradients instead."""
+    is a :class:`_SoftMin` of the scenarios' gradients instead (the caller passes ``smooth=0``
+    on any other model)."""
     out = []
     for key, nature in zip(["r"] + keys, part_nature):
         own = nature == "separate" or nature == key  # the part on its own worst case
-        if smooth > 0.0 and own and isinstance(model, ScenarioRCMDP) and model.n_scenarios > 1:
+        if smooth > 0.0 and own:
             scale = units.r_max if key == "r" else units.d_max
             out.append(_SoftMin.of(model, pi, key, smooth * scale * units.horizon, threads))
             continue
@@ -415,7 +416,7 @@ def rcpg(
         pi = softmax(theta)
         if gradient == "exact":
             parts = _exact_parts(model, pi, model_lam(lam), part_nature, keys, threads,
-                                 smooth, scales)  # fmt: skip
+                                 smooth if scenario else 0.0, scales)  # fmt: skip
             dir_r, dir_d = parts[0].grad, [p.grad for p in parts[1:]]
             g_d = np.array([p.value for p in parts[1:]])
         else:

@@ -25,8 +25,8 @@ objective itself); ``lam_kp``, a proportional term on the constraint violation t
 primal-dual oscillation (Stooke, Achiam & Abbeel 2020): the multiplier used in step 4's theta
 update is ``clip(lam + lam_kp (beta - g_d), 0, lam_max)``, while ``lam`` integrates as in the
 paper. ``smooth``: on a scenario set, the soft minimum over the scenarios that the exact
-steps follow (:class:`_SoftMin`). ``grow``: with exact natural steps, while that multiplier is 0, the step grows
-geometrically (robust natural policy gradient on ``r`` alone converges linearly so; Xiao 2022).
+steps follow (:class:`_SoftMin`). ``grow``: with exact natural steps, while that multiplier
+is 0, the step grows geometrically (robust natural policy gradient on ``r`` alone converges linearly so; Xiao 2022).
 
 A finding worth knowing: with the shared Lagrangian worst case (the default, Proposition 2)
 the multiplier sees ``rho(pi, p_w, d)`` on the kernel that minimises ``r + lam d``, which can
@@ -211,8 +211,8 @@ def _natural(parts, weights, gamma):
     ``A(s, a) = q(s, a) - v(s)``, up to ``1 / (1 - gamma)``: Agarwal, Kakade, Lee & Mahajan 2021)
     for a Lagrangian whose parts (``r``, ``d_k``) live on different kernels: each part's
     advantage weighed by its multiplier and its occupancy ``x_p(s)``, divided by the weighted
-    mix of the occupancies (a :class:`_SoftMin` part counts as its scenarios' parts). Unlike the plain gradient ``x(s) pi(a|s) A(s, a)`` it does not starve
-    rarely visited states, and it does not vanish where the softmax has saturated: an action of
+    mix of the occupancies (a :class:`_SoftMin` part counts as its scenarios' parts). Unlike
+    the plain gradient ``x(s) pi(a|s) A(s, a)`` it does not starve rarely visited states, and it does not vanish where the softmax has saturated: an action of
     probability ~0 still moves by its advantage, so a policy that has become deterministic can
     still answer a growing multiplier."""
     pairs = list(_flat_parts(parts, weights))
@@ -315,8 +315,8 @@ def rcpg(
     the function's scale ``max|x| / (1 - gamma)``; :class:`_SoftMin`) rather than the gradient
     of the one minimising scenario, which zigzags where scenarios tie, as they do at a
     constrained optimum; the values the multiplier and the records see stay the exact minima.
-    The defaults there are ``zeta_theta = SCENARIO_ZETA_THETA = Schedule(0.1)`` and
-    ``lam_kp = 20`` (measured on ``kitamura_garnet`` seeds 0-3: 0.08-0.37% below the SLSQP
+    The defaults there are ``zeta_theta = SCENARIO_ZETA_THETA = Schedule(0.1)``,
+    ``lam_kp = 20`` and ``grow = 1`` (measured on ``kitamura_garnet`` seeds 0-3: 0.08-0.37% below the SLSQP
     optimum after 2000 iterations, where the general defaults ended 0.75-2.20% below).
     ``smooth=0`` is Danskin's gradient of the minimising scenario.
 

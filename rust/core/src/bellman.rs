@@ -1303,6 +1303,32 @@ impl<'m, 'v> Sweep<'m, 'v> {
         })
     }
 
+    /// The values of [`Sweep::optimality`] written into `out` (one per state), without the
+    /// greedy policy: value iteration's sweep, which reuses its vectors.
+    pub fn optimal_values_into(&self, out: &mut [f64], exec: &Exec<'_>) {
+        let a_n = self.model.n_actions;
+        assert_eq!(out.len(), self.model.n_states, "one value per state");
+        if self.model.is_s_rectangular() {
+            out.copy_from_slice(&self.s_optimality(exec).0);
+            return;
+        }
+        exec.run(|| {
+            out.par_iter_mut()
+                .enumerate()
+                .for_each_init(Scratch::default, |scr, (s, out)| {
+                    let mut best = f64::NEG_INFINITY;
+                    for a in 0..a_n {
+                        // As in `optimality`: the first maximiser, whatever the sign of a zero.
+                        let q = self.row(s * a_n + a, scr, false);
+                        if q > best {
+                            best = q;
+                        }
+                    }
+                    *out = best;
+                })
+        });
+    }
+
     /// All robust q-values, `(S, A)` row-major. s-rectangular models: the q-values under
     /// nature's answer to the optimal randomised policy ([`Sweep::s_greedy`]).
     pub fn q_values(&self, exec: &Exec<'_>) -> Vec<f64> {

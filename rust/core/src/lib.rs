@@ -19,6 +19,7 @@ pub mod bellman;
 pub mod error;
 pub mod exec;
 pub mod gradient;
+mod memory;
 pub mod model;
 pub mod oracle;
 pub mod sample;

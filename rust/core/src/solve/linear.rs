@@ -20,7 +20,7 @@
 //! unchanged.
 use crate::bellman::Csr;
 use crate::error::Result;
-use crate::exec::{det_dot, Exec};
+use crate::exec::{axpy_dot, det_dot, Exec};
 use faer::linalg::solvers::Solve;
 use faer::Mat;
 use rayon::prelude::*;
@@ -166,14 +166,39 @@ fn dense_lu(k: &Csr, gamma: f64, b: &[f64]) -> Vec<f64> {
 /// Positions per parallel block when the Gauss-Seidel splitting is built.
 const SPLIT_BLOCK: usize = 4096;
 
-/// The split rows of a block of positions: entries `(state, gamma * K)` towards earlier and
-/// later positions, each list's end after every row, and the inverted diagonals.
+/// One half of a block's split rows: entries `(state, gamma * K)`, each row's end.
+#[derive(Default)]
+struct Half {
+    at: Vec<u32>,
+    coef: Vec<f64>,
+    ends: Vec<u32>,
+}
+
+impl Half {
+    fn push(&mut self, at: u32, coef: f64) {
+        self.at.push(at);
+        self.coef.push(coef);
+    }
+
+    /// Row `o` of the block: `acc + sum gamma K(s, s') y(s')` over its entries, in order.
+    #[inline]
+    fn row_sum(&self, o: usize, mut acc: f64, y: &[f64]) -> f64 {
+        let lo = if o == 0 { 0 } else { self.ends[o - 1] as usize };
+        let hi = self.ends[o] as usize;
+        for (&c, &g) in self.at[lo..hi].iter().zip(&self.coef[lo..hi]) {
+            acc += g * y[c as usize];
+        }
+        acc
+    }
+}
+
+/// The split rows of a block of [`SPLIT_BLOCK`] positions, towards earlier and later
+/// positions, and their inverted diagonals. Kept per block (no join into one matrix: on the
+/// 316 x 316 grid the join cost as much as the split).
 #[derive(Default)]
 struct Split {
-    lower: Vec<(u32, f64)>,
-    lower_ends: Vec<u64>,
-    upper: Vec<(u32, f64)>,
-    upper_ends: Vec<u64>,
+    lower: Half,
+    upper: Half,
     inv_diag: Vec<f64>,
 }
 
@@ -184,12 +209,7 @@ struct Split {
 /// 2.5x against the forward sweep alone, at twice the cost per application.
 struct GaussSeidel {
     order: Vec<u32>,
-    /// `1 / (1 - gamma K(s, s))`, by position in `order`.
-    inv_diag: Vec<f64>,
-    /// Row `i` (the state `order[i]`): `(state, gamma * K)` towards earlier states.
-    lower: Csr,
-    /// The same towards later states (the backward sweep of the symmetric variant).
-    upper: Csr,
+    blocks: Vec<Split>,
 }
 
 impl GaussSeidel {
@@ -207,8 +227,7 @@ impl GaussSeidel {
         for (i, &s) in order.iter().enumerate() {
             pos[s as usize] = i as u32;
         }
-        // The split rows of a block of positions are built in parallel and joined in order.
-        let parts: Vec<Split> = order
+        let blocks: Vec<Split> = order
             .par_chunks(SPLIT_BLOCK)
             .enumerate()
             .map(|(blk, states)| {
@@ -224,53 +243,38 @@ impl GaussSeidel {
                         if c == s {
                             diag -= gamma * p;
                         } else if (pos[c as usize] as usize) < i {
-                            part.lower.push((c, gamma * p));
+                            part.lower.push(c, gamma * p);
                         } else {
-                            part.upper.push((c, gamma * p));
+                            part.upper.push(c, gamma * p);
                         }
                     }
                     part.inv_diag.push(1.0 / diag);
-                    part.lower_ends.push(part.lower.len() as u64);
-                    part.upper_ends.push(part.upper.len() as u64);
+                    part.lower.ends.push(part.lower.at.len() as u32);
+                    part.upper.ends.push(part.upper.at.len() as u32);
                 }
                 part
             })
             .collect();
-        let (mut lower, mut upper) = (Csr::empty(n, n), Csr::empty(n, n));
-        let mut inv_diag = Vec::with_capacity(n);
-        for part in parts {
-            lower.append(&part.lower, &part.lower_ends);
-            upper.append(&part.upper, &part.upper_ends);
-            inv_diag.extend(part.inv_diag);
-        }
-        GaussSeidel {
-            order,
-            inv_diag,
-            lower,
-            upper,
-        }
+        GaussSeidel { order, blocks }
     }
 
     /// `y = M^{-1} z`: forward `(I - gamma (D + L)) y = z`, then backward.
     fn apply(&self, z: &[f64], y: &mut [f64]) {
-        let l = &self.lower;
-        for (i, &s) in self.order.iter().enumerate() {
-            let (lo, hi) = (l.indptr[i] as usize, l.indptr[i + 1] as usize);
-            let mut acc = z[s as usize];
-            for (&c, &g) in l.indices[lo..hi].iter().zip(&l.data[lo..hi]) {
-                acc += g * y[c as usize];
+        let mut i = 0;
+        for part in &self.blocks {
+            for (o, &inv) in part.inv_diag.iter().enumerate() {
+                let s = self.order[i] as usize;
+                y[s] = part.lower.row_sum(o, z[s], y) * inv;
+                i += 1;
             }
-            y[s as usize] = acc * self.inv_diag[i];
         }
         // y <- (D - U)^{-1} D y, backwards.
-        let u = &self.upper;
-        for (i, &s) in self.order.iter().enumerate().rev() {
-            let (lo, hi) = (u.indptr[i] as usize, u.indptr[i + 1] as usize);
-            let mut acc = y[s as usize] / self.inv_diag[i];
-            for (&c, &g) in u.indices[lo..hi].iter().zip(&u.data[lo..hi]) {
-                acc += g * y[c as usize];
+        for part in self.blocks.iter().rev() {
+            for (o, &inv) in part.inv_diag.iter().enumerate().rev() {
+                i -= 1;
+                let s = self.order[i] as usize;
+                y[s] = part.upper.row_sum(o, y[s] / inv, y) * inv;
             }
-            y[s as usize] = acc * self.inv_diag[i];
         }
     }
 }
@@ -349,15 +353,14 @@ fn gmres_cycle(
                 }
                 None => apply(k, gamma, &basis[j], &mut w),
             }
+            // Modified Gram-Schmidt, each update fused with the next inner product (the
+            // squared norm after the last), with the rounding of the unfused loop.
+            let mut hij = det_dot(&w, &basis[0]);
             for (i, vi) in basis.iter().enumerate() {
-                let hij = det_dot(&w, vi);
                 h[i][j] = hij;
-                w.par_iter_mut()
-                    .with_min_len(MIN_LEN)
-                    .zip(vi)
-                    .for_each(|(wk, &vk)| *wk -= hij * vk);
+                hij = axpy_dot(&mut w, hij, vi, basis.get(i + 1).map(|v| v.as_slice()));
             }
-            norm(&w)
+            hij.sqrt()
         });
         h[j + 1][j] = hnext;
         for i in 0..j {

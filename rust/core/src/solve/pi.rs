@@ -69,9 +69,25 @@ pub(crate) fn evaluate_policy_with(
     let mut u = u0.to_vec();
     let mut previous: Option<crate::bellman::Csr> = None;
     let mut stall = Stall::default();
+    // A nominal model's kernel does not depend on `u`: after one solve it can only repeat, so
+    // the certificate needs `T_pi u` alone, not the kernel built again (on the 316 x 316
+    // grid that assembly was about a tenth of a policy-iteration step).
+    let fixed_kernel = model.is_nominal() && !model.is_s_rectangular();
     for it in 1..=max_iter {
         exec.check()?;
-        let (k, tu) = Sweep::new(*model, w, &u, exec)?.policy_kernel(policy, exec);
+        let sweep = Sweep::new(*model, w, &u, exec)?;
+        if fixed_kernel && previous.is_some() {
+            let tu = sweep.evaluation(policy, exec);
+            let c = certificate(gamma, &u, &tu);
+            let v = tu.iter().map(|x| x + c.shift).collect();
+            return Ok(Evaluation {
+                v,
+                iterations: it,
+                residual: c.bound,
+                converged: c.bound <= tol,
+            });
+        }
+        let (k, tu) = sweep.policy_kernel(policy, exec);
         let c = certificate(gamma, &u, &tu);
         let bound = c.bound;
         // Nature's policy iteration has terminated when its kernel repeats (`u` is then that

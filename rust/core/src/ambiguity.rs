@@ -259,6 +259,96 @@ impl WeightedL1<'_> {
     }
 }
 
+/// Most cutting-plane steps of [`WeightedL1::value`] before it defers to the homotopy.
+const DUAL_STEPS: usize = 64;
+
+impl WeightedL1<'_> {
+    /// The value alone (no minimiser), from the Lagrangian dual, for rows whose every entry is a
+    /// candidate: `max_{lam >= 0} g(lam)` with
+    ///
+    /// `g(lam) = -lam psi + sum_j pbar_j min(z_j, c(lam) + lam w_j)`, `c(lam) = min_k z_k + lam w_k`
+    ///
+    /// (each donor `j` moves its mass to the receiver of `c` when that is cheaper than keeping
+    /// it: the homotopy's Lagrangian solution). `g` is concave and piecewise linear, so the
+    /// maximiser is found by cutting planes: the tangents at a point of positive and one of
+    /// negative slope meet at the next point, which is optimal once `g` reaches the tangents
+    /// there, and otherwise reveals a new piece (finitely many). No order of `z` is needed, so
+    /// a sparse row reads its stored entries in place: on rows of ten entries this costs a
+    /// few passes over them, where the homotopy copied, ranked and partitioned them. Returns
+    /// `None` if rounding stalls the steps; the caller then solves the homotopy.
+    ///
+    /// The bracket: at `lam = 0` (right derivative) the receiver is the cheapest minimiser of `z`
+    /// and every entry above `z_min` donates; if that spends no more than `psi`, the vertex
+    /// (all mass on `argmin z`) is the answer. Above `(z_max - z_min) / (2 w_min)` nothing
+    /// donates, since a donor needs `z_j - z_min > lam (w_j + w_min)`; `g` falls there at
+    /// slope `-psi`.
+    pub fn value(&self, pbar: &[f64], z: &[f64]) -> Option<f64> {
+        let n = z.len();
+        let (w, pbar, psi) = (&self.w[..n], &pbar[..n], self.psi);
+        let (mut zmin, mut zmax, mut wmin, mut w_recv) = (z[0], z[0], w[0], w[0]);
+        let mut mass = 0.0;
+        for j in 0..n {
+            mass += pbar[j];
+            wmin = wmin.min(w[j]);
+            zmax = zmax.max(z[j]);
+            if z[j] < zmin || (z[j] == zmin && w[j] < w_recv) {
+                (zmin, w_recv) = (z[j], w[j]);
+            }
+        }
+        let mut slope0 = -psi;
+        for j in 0..n {
+            if z[j] > zmin {
+                slope0 += pbar[j] * (w[j] + w_recv);
+            }
+        }
+        if slope0 <= 0.0 {
+            return Some(zmin * mass);
+        }
+        // Branch-free passes (selects, not jumps: which entries donate is data-dependent).
+        let dual = |lam: f64| {
+            let (mut c, mut w_r) = (f64::INFINITY, 0.0);
+            for (&zk, &wk) in z.iter().zip(w) {
+                let t = zk + lam * wk;
+                let better = t < c;
+                c = if better { t } else { c };
+                w_r = if better { wk } else { w_r };
+            }
+            let (mut g, mut slope) = (-lam * psi, -psi);
+            for ((&pj, &zj), &wj) in pbar.iter().zip(z).zip(w) {
+                let t = c + lam * wj;
+                let gives = t < zj;
+                g += pj * if gives { t } else { zj };
+                slope += if gives { pj * (wj + w_r) } else { 0.0 };
+            }
+            (g, slope)
+        };
+        let hi = (zmax - zmin) / (2.0 * wmin);
+        let nominal: f64 = (0..n).map(|j| pbar[j] * z[j]).sum();
+        let (mut a, mut ga, mut sa) = (0.0, zmin * mass, slope0);
+        let (mut b, mut gb, mut sb) = (hi, nominal - hi * psi, -psi);
+        // Rounding in g: a few ulps of the values it sums.
+        let tol = 32.0 * f64::EPSILON * (zmin.abs().max(zmax.abs()) + hi * psi);
+        for _ in 0..DUAL_STEPS {
+            // Where the tangents at a and b meet (inside [a, b]: sa > 0 > sb).
+            let lam = ((gb - ga + sa * a - sb * b) / (sa - sb)).clamp(a, b);
+            let upper = ga + sa * (lam - a);
+            let (g, slope) = dual(lam);
+            if g >= upper - tol || slope == 0.0 {
+                return Some(g);
+            }
+            if !(lam > a && lam < b) {
+                return None;
+            }
+            if slope > 0.0 {
+                (a, ga, sa) = (lam, g, slope);
+            } else {
+                (b, gb, sb) = (lam, g, slope);
+            }
+        }
+        None
+    }
+}
+
 /// [`WeightedL1`] on dense rows that share `z` and the weights (one per next state, no
 /// per-transition reward): the lower envelope, every candidate's donor threshold and the
 /// events sorted by decreasing multiplier depend on `z` and `w` only, so a sweep builds them

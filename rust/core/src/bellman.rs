@@ -647,6 +647,16 @@ impl<'m, 'v> Sweep<'m, 'v> {
             }
             _ => None,
         };
+        if let (Some((cols, vals, lo)), Ambiguity::WeightedL1(w), false) = (in_place, set, record) {
+            // The value alone needs no order of the row: its dual, read in place.
+            let set = WeightedL1 {
+                psi,
+                w: &w[lo..lo + cols.len()],
+            };
+            if let Some(value) = self.sparse_value_by_dual(cols, vals, set, &mut scr.z) {
+                return value;
+            }
+        }
         if let Some((cols, vals, lo)) = in_place {
             self.copy_sparse_row(cols, vals, lo, sorted, cand);
         } else {
@@ -693,6 +703,29 @@ impl<'m, 'v> Sweep<'m, 'v> {
             }
         }
         value
+    }
+
+    /// [`WeightedL1::value`] on a sparse row's stored entries (`z = gamma v`, on the stack for
+    /// short rows).
+    fn sparse_value_by_dual(
+        &self,
+        cols: &[u32],
+        vals: &[f64],
+        set: WeightedL1<'_>,
+        buf: &mut Vec<f64>,
+    ) -> Option<f64> {
+        let g = self.model.gamma;
+        let n = cols.len();
+        if n <= SHORT_ROW {
+            let mut z = [0.0; SHORT_ROW];
+            for (zk, &c) in z.iter_mut().zip(cols) {
+                *zk = g * self.v[c as usize];
+            }
+            return set.value(vals, &z[..n]);
+        }
+        buf.clear();
+        buf.extend(cols.iter().map(|&c| g * self.v[c as usize]));
+        set.value(vals, buf)
     }
 
     /// A dense row in simplex support against the shared sort: the set reads the row, `gamma u`

@@ -502,3 +502,101 @@ fn kl_on_short_rows_spends_the_budget_to_rounding() {
         );
     }
 }
+
+/// The value-only dual of weighted L1 (sparse rows of a sweep) against vertex enumeration of
+/// the polytope and against the homotopy (which also returns the minimiser), on rows with
+/// ties (integer `z`), zeros in `pbar`, equal and spread weights, budgets from 0 to past the
+/// vertex, and continuous `z` (no ties).
+#[test]
+fn weighted_l1_value_by_dual_matches_vertex_enumeration() {
+    use rcmdp_core::ambiguity::WeightedL1;
+    let mut rng = Rng(29);
+    let mut deferred = 0;
+    for case in 0..6000 {
+        let n = 1 + case % 4;
+        let pbar = rng.distribution(n, 0.3);
+        let z: Vec<f64> = if case % 2 == 0 {
+            rng.z(n)
+        } else {
+            (0..n).map(|_| rng.next() * 10.0 - 5.0).collect()
+        };
+        let psi = match case % 6 {
+            0 => 0.0,
+            1 => 20.0,
+            2 => rng.next() * 0.05,
+            _ => rng.next() * 3.0,
+        };
+        let w: Vec<f64> = match case % 3 {
+            0 => vec![1.0; n],
+            1 => (0..n)
+                .map(|_| 0.2 + 2.0 * (rng.next() * 3.0).floor())
+                .collect(),
+            _ => (0..n).map(|_| 0.1 + 4.0 * rng.next()).collect(),
+        };
+        let set = WeightedL1 { psi, w: &w };
+        let Some(value) = set.value(&pbar, &z) else {
+            deferred += 1;
+            continue;
+        };
+        let want = weighted_l1_min(&pbar, &z, &w, psi, &vec![true; n]);
+        assert!(
+            (value - want).abs() < 1e-9,
+            "case {case}: {value} vs {want}"
+        );
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        order.sort_by(|&i, &j| z[i as usize].total_cmp(&z[j as usize]).then(i.cmp(&j)));
+        let mut p = vec![0.0; n];
+        let homotopy = set.solve(&pbar, &z, &order, &mut p);
+        assert!(
+            (value - homotopy).abs() <= 1e-12 * (1.0 + want.abs()),
+            "case {case}"
+        );
+    }
+    // Deferring to the homotopy is for rounding stalls, not the rule.
+    assert!(deferred <= 6, "{deferred} rows deferred");
+}
+
+/// The same dual on rows of 5 to 40 entries (beyond vertex enumeration) against the homotopy,
+/// whose minimiser is checked to attain its value within the budget.
+#[test]
+fn weighted_l1_value_by_dual_matches_the_homotopy_on_long_rows() {
+    use rcmdp_core::ambiguity::WeightedL1;
+    let mut rng = Rng(31);
+    let mut deferred = 0;
+    for case in 0..4000 {
+        let n = 5 + case % 36;
+        let pbar = rng.distribution(n, 0.3);
+        let z: Vec<f64> = if case % 2 == 0 {
+            rng.z(n)
+        } else {
+            (0..n).map(|_| rng.next() * 10.0 - 5.0).collect()
+        };
+        let psi = match case % 4 {
+            0 => 20.0,
+            1 => rng.next() * 0.05,
+            _ => rng.next() * 3.0,
+        };
+        let w: Vec<f64> = match case % 3 {
+            0 => vec![1.0; n],
+            1 => (0..n)
+                .map(|_| 0.2 + 2.0 * (rng.next() * 3.0).floor())
+                .collect(),
+            _ => (0..n).map(|_| 0.1 + 4.0 * rng.next()).collect(),
+        };
+        let set = WeightedL1 { psi, w: &w };
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        order.sort_by(|&i, &j| z[i as usize].total_cmp(&z[j as usize]).then(i.cmp(&j)));
+        let mut p = vec![0.0; n];
+        let homotopy = set.solve(&pbar, &z, &order, &mut p);
+        assert!((dot(&p, &z) - homotopy).abs() < 1e-12);
+        assert!(l1_dist(&p, &pbar, &w) <= psi + 1e-9);
+        match set.value(&pbar, &z) {
+            Some(value) => assert!(
+                (value - homotopy).abs() <= 1e-12 * (1.0 + homotopy.abs()),
+                "case {case}: {value} vs {homotopy}"
+            ),
+            None => deferred += 1,
+        }
+    }
+    assert!(deferred <= 4, "{deferred} rows deferred");
+}

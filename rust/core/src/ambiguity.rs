@@ -286,20 +286,19 @@ impl WeightedL1<'_> {
         let n = z.len();
         let (w, pbar, psi) = (&self.w[..n], &pbar[..n], self.psi);
         let (mut zmin, mut zmax, mut wmin, mut w_recv) = (z[0], z[0], w[0], w[0]);
-        let mut mass = 0.0;
-        for j in 0..n {
-            mass += pbar[j];
-            wmin = wmin.min(w[j]);
-            zmax = zmax.max(z[j]);
-            if z[j] < zmin || (z[j] == zmin && w[j] < w_recv) {
-                (zmin, w_recv) = (z[j], w[j]);
-            }
+        let (mut mass, mut nominal) = (0.0, 0.0);
+        for ((&pj, &zj), &wj) in pbar.iter().zip(z).zip(w) {
+            mass += pj;
+            nominal += pj * zj;
+            wmin = wmin.min(wj);
+            zmax = zmax.max(zj);
+            let better = zj < zmin || (zj == zmin && wj < w_recv);
+            zmin = if better { zj } else { zmin };
+            w_recv = if better { wj } else { w_recv };
         }
         let mut slope0 = -psi;
-        for j in 0..n {
-            if z[j] > zmin {
-                slope0 += pbar[j] * (w[j] + w_recv);
-            }
+        for ((&pj, &zj), &wj) in pbar.iter().zip(z).zip(w) {
+            slope0 += if zj > zmin { pj * (wj + w_recv) } else { 0.0 };
         }
         if slope0 <= 0.0 {
             return Some(zmin * mass);
@@ -323,7 +322,6 @@ impl WeightedL1<'_> {
             (g, slope)
         };
         let hi = (zmax - zmin) / (2.0 * wmin);
-        let nominal: f64 = (0..n).map(|j| pbar[j] * z[j]).sum();
         let (mut a, mut ga, mut sa) = (0.0, zmin * mass, slope0);
         let (mut b, mut gb, mut sb) = (hi, nominal - hi * psi, -psi);
         // Rounding in g: a few ulps of the values it sums.

@@ -303,34 +303,45 @@ impl WeightedL1<'_> {
         if slope0 <= 0.0 {
             return Some(zmin * mass);
         }
-        // Branch-free passes (selects, not jumps: which entries donate is data-dependent).
-        let dual = |lam: f64| {
-            let (mut c, mut w_r) = (f64::INFINITY, 0.0);
-            for (&zk, &wk) in z.iter().zip(w) {
+        // The piece of g at `lam` as a line, `intercept + slope * lam` (its value at 0 summed
+        // directly, not as `g - slope * lam`: tangents taken far from the answer must not
+        // cancel), in branch-free passes (selects, not jumps: which entries donate is
+        // data-dependent).
+        let piece = |lam: f64| {
+            // The receiver by index: two selects per entry stay branch-free, three did not.
+            let (mut c, mut r) = (f64::INFINITY, 0);
+            for (k, (&zk, &wk)) in z.iter().zip(w).enumerate() {
                 let t = zk + lam * wk;
                 let better = t < c;
                 c = if better { t } else { c };
-                w_r = if better { wk } else { w_r };
+                r = if better { k } else { r };
             }
-            let (mut g, mut slope) = (-lam * psi, -psi);
+            let (z_r, w_r) = (z[r], w[r]);
+            // `intercept = pbar . z + sum over donors pbar_j (z_r - z_j)`. The donor test as a
+            // factor 0 or 1 (exact): as a select, the compiler branched on it.
+            let (mut moved, mut slope) = (0.0, -psi);
             for ((&pj, &zj), &wj) in pbar.iter().zip(z).zip(w) {
-                let t = c + lam * wj;
-                let gives = t < zj;
-                g += pj * if gives { t } else { zj };
-                slope += if gives { pj * (wj + w_r) } else { 0.0 };
+                let gives = f64::from(u8::from(c + lam * wj < zj));
+                moved += gives * (pj * (z_r - zj));
+                slope += gives * (pj * (wj + w_r));
             }
-            (g, slope)
+            (nominal + moved, slope)
         };
         let hi = (zmax - zmin) / (2.0 * wmin);
-        let (mut a, mut ga, mut sa) = (0.0, zmin * mass, slope0);
-        let (mut b, mut gb, mut sb) = (hi, nominal - hi * psi, -psi);
-        // Rounding in g: a few ulps of the values it sums.
-        let tol = 32.0 * f64::EPSILON * (zmin.abs().max(zmax.abs()) + hi * psi);
+        if !hi.is_finite() {
+            return None;
+        }
+        // Tangents at a (slope > 0) and b (slope < 0); above `hi` g is `pbar . z - lam psi`.
+        let (mut a, mut ia, mut sa) = (0.0, zmin * mass, slope0);
+        let (mut b, mut ib, mut sb) = (hi, nominal, -psi);
+        // Rounding in g: a few ulps of the values.
+        let tol = 64.0 * f64::EPSILON * zmin.abs().max(zmax.abs());
         for _ in 0..DUAL_STEPS {
-            // Where the tangents at a and b meet (inside [a, b]: sa > 0 > sb).
-            let lam = ((gb - ga + sa * a - sb * b) / (sa - sb)).clamp(a, b);
-            let upper = ga + sa * (lam - a);
-            let (g, slope) = dual(lam);
+            // Where the tangents meet; the maximum of g lies below that point's height.
+            let lam = ((ib - ia) / (sa - sb)).clamp(a, b);
+            let upper = ia + sa * lam;
+            let (i, slope) = piece(lam);
+            let g = i + slope * lam;
             if g >= upper - tol || slope == 0.0 {
                 return Some(g);
             }
@@ -338,9 +349,9 @@ impl WeightedL1<'_> {
                 return None;
             }
             if slope > 0.0 {
-                (a, ga, sa) = (lam, g, slope);
+                (a, ia, sa) = (lam, i, slope);
             } else {
-                (b, gb, sb) = (lam, g, slope);
+                (b, ib, sb) = (lam, i, slope);
             }
         }
         None

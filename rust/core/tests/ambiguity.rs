@@ -600,3 +600,40 @@ fn weighted_l1_value_by_dual_matches_the_homotopy_on_long_rows() {
     }
     assert!(deferred <= 4, "{deferred} rows deferred");
 }
+
+/// Extreme scales: weights down to 1e-300 and values up to 1e300 make the dual's bracket
+/// overflow or its rounding coarse; the value must then still be right (deferring to the
+/// homotopy is allowed) and never a loose or non-finite number.
+#[test]
+fn weighted_l1_value_by_dual_survives_extreme_scales() {
+    use rcmdp_core::ambiguity::WeightedL1;
+    let mut rng = Rng(37);
+    for case in 0..2000 {
+        let n = 2 + case % 9;
+        let pbar = rng.distribution(n, 0.2);
+        let zscale = [1.0, 1e-200, 1e150, 1e300][case % 4];
+        let wscale = [1.0, 1e-300, 1e-8, 1e8][(case / 4) % 4];
+        let z: Vec<f64> = (0..n).map(|_| (rng.next() - 0.5) * zscale).collect();
+        let mut w: Vec<f64> = (0..n).map(|_| (0.5 + rng.next()) * wscale).collect();
+        let mut psi = [0.1, 1.0, 1e-12][(case / 16) % 3] * wscale.min(1.0);
+        if case % 5 == 0 {
+            // One nearly free entry: the bracket reaches far beyond the answer.
+            w = (0..n).map(|_| 0.5 + rng.next()).collect();
+            w[case % n] = 1e-9;
+            psi = 0.05 + 0.5 * rng.next();
+        }
+        let set = WeightedL1 { psi, w: &w };
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        order.sort_by(|&i, &j| z[i as usize].total_cmp(&z[j as usize]).then(i.cmp(&j)));
+        let mut p = vec![0.0; n];
+        let homotopy = set.solve(&pbar, &z, &order, &mut p);
+        if let Some(value) = set.value(&pbar, &z) {
+            assert!(value.is_finite(), "case {case}");
+            let scale = z.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            assert!(
+                (value - homotopy).abs() <= 1e-12 * scale,
+                "case {case}: {value} vs {homotopy} pbar {pbar:?} z {z:?} w {w:?} psi {psi:?} p {p:?}"
+            );
+        }
+    }
+}

@@ -503,10 +503,40 @@ fn kl_on_short_rows_spends_the_budget_to_rounding() {
     }
 }
 
+/// A random weighted-L1 row for case `case`: `z` with ties (integers) or without, weights
+/// equal, from a few levels or spread, budgets 0, past the vertex, small or moderate.
+fn weighted_case(rng: &mut Rng, n: usize, case: usize) -> (Vec<f64>, Vec<f64>, Vec<f64>, f64) {
+    let pbar = rng.distribution(n, 0.3);
+    let z: Vec<f64> = if case % 2 == 0 {
+        rng.z(n)
+    } else {
+        (0..n).map(|_| rng.next() * 10.0 - 5.0).collect()
+    };
+    let psi = match case % 6 {
+        0 => 0.0,
+        1 => 20.0,
+        2 => rng.next() * 0.05,
+        _ => rng.next() * 3.0,
+    };
+    let w: Vec<f64> = match case % 3 {
+        0 => vec![1.0; n],
+        1 => (0..n)
+            .map(|_| 0.2 + 2.0 * (rng.next() * 3.0).floor())
+            .collect(),
+        _ => (0..n).map(|_| 0.1 + 4.0 * rng.next()).collect(),
+    };
+    (pbar, z, w, psi)
+}
+
+/// Positions in increasing `(z, position)`: the homotopy's `order`.
+fn z_order(z: &[f64]) -> Vec<u32> {
+    let mut order: Vec<u32> = (0..z.len() as u32).collect();
+    order.sort_by(|&i, &j| z[i as usize].total_cmp(&z[j as usize]).then(i.cmp(&j)));
+    order
+}
+
 /// The value-only dual of weighted L1 (sparse rows of a sweep) against vertex enumeration of
-/// the polytope and against the homotopy (which also returns the minimiser), on rows with
-/// ties (integer `z`), zeros in `pbar`, equal and spread weights, budgets from 0 to past the
-/// vertex, and continuous `z` (no ties).
+/// the polytope and against the homotopy (which also returns the minimiser).
 #[test]
 fn weighted_l1_value_by_dual_matches_vertex_enumeration() {
     use rcmdp_core::ambiguity::WeightedL1;
@@ -514,25 +544,7 @@ fn weighted_l1_value_by_dual_matches_vertex_enumeration() {
     let mut deferred = 0;
     for case in 0..6000 {
         let n = 1 + case % 4;
-        let pbar = rng.distribution(n, 0.3);
-        let z: Vec<f64> = if case % 2 == 0 {
-            rng.z(n)
-        } else {
-            (0..n).map(|_| rng.next() * 10.0 - 5.0).collect()
-        };
-        let psi = match case % 6 {
-            0 => 0.0,
-            1 => 20.0,
-            2 => rng.next() * 0.05,
-            _ => rng.next() * 3.0,
-        };
-        let w: Vec<f64> = match case % 3 {
-            0 => vec![1.0; n],
-            1 => (0..n)
-                .map(|_| 0.2 + 2.0 * (rng.next() * 3.0).floor())
-                .collect(),
-            _ => (0..n).map(|_| 0.1 + 4.0 * rng.next()).collect(),
-        };
+        let (pbar, z, w, psi) = weighted_case(&mut rng, n, case);
         let set = WeightedL1 { psi, w: &w };
         let Some(value) = set.value(&pbar, &z) else {
             deferred += 1;
@@ -543,10 +555,8 @@ fn weighted_l1_value_by_dual_matches_vertex_enumeration() {
             (value - want).abs() < 1e-9,
             "case {case}: {value} vs {want}"
         );
-        let mut order: Vec<u32> = (0..n as u32).collect();
-        order.sort_by(|&i, &j| z[i as usize].total_cmp(&z[j as usize]).then(i.cmp(&j)));
         let mut p = vec![0.0; n];
-        let homotopy = set.solve(&pbar, &z, &order, &mut p);
+        let homotopy = set.solve(&pbar, &z, &z_order(&z), &mut p);
         assert!(
             (value - homotopy).abs() <= 1e-12 * (1.0 + want.abs()),
             "case {case}"
@@ -565,29 +575,10 @@ fn weighted_l1_value_by_dual_matches_the_homotopy_on_long_rows() {
     let mut deferred = 0;
     for case in 0..4000 {
         let n = 5 + case % 36;
-        let pbar = rng.distribution(n, 0.3);
-        let z: Vec<f64> = if case % 2 == 0 {
-            rng.z(n)
-        } else {
-            (0..n).map(|_| rng.next() * 10.0 - 5.0).collect()
-        };
-        let psi = match case % 4 {
-            0 => 20.0,
-            1 => rng.next() * 0.05,
-            _ => rng.next() * 3.0,
-        };
-        let w: Vec<f64> = match case % 3 {
-            0 => vec![1.0; n],
-            1 => (0..n)
-                .map(|_| 0.2 + 2.0 * (rng.next() * 3.0).floor())
-                .collect(),
-            _ => (0..n).map(|_| 0.1 + 4.0 * rng.next()).collect(),
-        };
+        let (pbar, z, w, psi) = weighted_case(&mut rng, n, case);
         let set = WeightedL1 { psi, w: &w };
-        let mut order: Vec<u32> = (0..n as u32).collect();
-        order.sort_by(|&i, &j| z[i as usize].total_cmp(&z[j as usize]).then(i.cmp(&j)));
         let mut p = vec![0.0; n];
-        let homotopy = set.solve(&pbar, &z, &order, &mut p);
+        let homotopy = set.solve(&pbar, &z, &z_order(&z), &mut p);
         assert!((dot(&p, &z) - homotopy).abs() < 1e-12);
         assert!(l1_dist(&p, &pbar, &w) <= psi + 1e-9);
         match set.value(&pbar, &z) {
@@ -623,10 +614,8 @@ fn weighted_l1_value_by_dual_survives_extreme_scales() {
             psi = 0.05 + 0.5 * rng.next();
         }
         let set = WeightedL1 { psi, w: &w };
-        let mut order: Vec<u32> = (0..n as u32).collect();
-        order.sort_by(|&i, &j| z[i as usize].total_cmp(&z[j as usize]).then(i.cmp(&j)));
         let mut p = vec![0.0; n];
-        let homotopy = set.solve(&pbar, &z, &order, &mut p);
+        let homotopy = set.solve(&pbar, &z, &z_order(&z), &mut p);
         if let Some(value) = set.value(&pbar, &z) {
             assert!(value.is_finite(), "case {case}");
             let scale = z.iter().fold(0.0f64, |m, x| m.max(x.abs()));

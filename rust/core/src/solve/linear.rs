@@ -169,14 +169,14 @@ const SPLIT_BLOCK: usize = 4096;
 /// One half of a block's split rows: entries `(state, gamma * K)`, each row's end.
 #[derive(Default)]
 struct Half {
-    at: Vec<u32>,
+    states: Vec<u32>,
     coef: Vec<f64>,
     ends: Vec<u32>,
 }
 
 impl Half {
-    fn push(&mut self, at: u32, coef: f64) {
-        self.at.push(at);
+    fn push(&mut self, state: u32, coef: f64) {
+        self.states.push(state);
         self.coef.push(coef);
     }
 
@@ -185,7 +185,7 @@ impl Half {
     fn row_sum(&self, o: usize, mut acc: f64, y: &[f64]) -> f64 {
         let lo = if o == 0 { 0 } else { self.ends[o - 1] as usize };
         let hi = self.ends[o] as usize;
-        for (&c, &g) in self.at[lo..hi].iter().zip(&self.coef[lo..hi]) {
+        for (&c, &g) in self.states[lo..hi].iter().zip(&self.coef[lo..hi]) {
             acc += g * y[c as usize];
         }
         acc
@@ -249,8 +249,8 @@ impl GaussSeidel {
                         }
                     }
                     part.inv_diag.push(1.0 / diag);
-                    part.lower.ends.push(part.lower.at.len() as u32);
-                    part.upper.ends.push(part.upper.at.len() as u32);
+                    part.lower.ends.push(part.lower.states.len() as u32);
+                    part.upper.ends.push(part.upper.states.len() as u32);
                 }
                 part
             })

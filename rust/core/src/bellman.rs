@@ -1322,24 +1322,27 @@ impl<'m, 'v> Sweep<'m, 'v> {
         exec.run(|| {
             (0..self.model.n_states)
                 .into_par_iter()
-                .map_init(Scratch::default, |scr, s| {
-                    let mut best = (f64::NEG_INFINITY, 0u32);
-                    for a in 0..a_n {
-                        let q = self.row(s * a_n + a, scr, false);
-                        if q > best.0 {
-                            best = (q, a as u32);
-                        }
-                    }
-                    best
-                })
+                .map_init(Scratch::default, |scr, s| self.best_action(s, scr))
                 .unzip()
         })
+    }
+
+    /// State `s`'s best robust q-value and its first maximiser (whatever the sign of a zero).
+    fn best_action(&self, s: usize, scr: &mut Scratch) -> (f64, u32) {
+        let a_n = self.model.n_actions;
+        let mut best = (f64::NEG_INFINITY, 0u32);
+        for a in 0..a_n {
+            let q = self.row(s * a_n + a, scr, false);
+            if q > best.0 {
+                best = (q, a as u32);
+            }
+        }
+        best
     }
 
     /// The values of [`Sweep::optimality`] written into `out` (one per state), without the
     /// greedy policy: value iteration's sweep, which reuses its vectors.
     pub fn optimal_values_into(&self, out: &mut [f64], exec: &Exec<'_>) {
-        let a_n = self.model.n_actions;
         assert_eq!(out.len(), self.model.n_states, "one value per state");
         if self.model.is_s_rectangular() {
             out.copy_from_slice(&self.s_optimality(exec).0);
@@ -1349,15 +1352,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             out.par_iter_mut()
                 .enumerate()
                 .for_each_init(Scratch::default, |scr, (s, out)| {
-                    let mut best = f64::NEG_INFINITY;
-                    for a in 0..a_n {
-                        // As in `optimality`: the first maximiser, whatever the sign of a zero.
-                        let q = self.row(s * a_n + a, scr, false);
-                        if q > best {
-                            best = q;
-                        }
-                    }
-                    *out = best;
+                    *out = self.best_action(s, scr).0;
                 })
         });
     }

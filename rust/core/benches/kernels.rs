@@ -260,9 +260,61 @@ fn bench_solve(c: &mut Criterion) {
     group.finish();
 }
 
+/// Weighted L1's value by its dual on rows of ten entries (a sparse sweep's rows), one row at
+/// a time against four side by side (`weighted_l1_values`, as a sweep solves a state's
+/// actions); throughput counts rows.
+fn bench_weighted_l1_rows(c: &mut Criterion) {
+    use rcmdp_core::ambiguity::{weighted_l1_values, WeightedL1, DUAL_LANES};
+    let mut group = c.benchmark_group("weighted_l1_rows");
+    let (rows, n) = (4096usize, 10usize);
+    let mut rng = SplitMix64(7);
+    let levels = [0.5, 1.0, 2.0];
+    let data: Vec<(Vec<f64>, Vec<f64>, Vec<f64>)> = (0..rows)
+        .map(|_| {
+            let w = (0..n).map(|_| levels[rng.below(3)]).collect();
+            (random_distribution(&mut rng, n), rng.uniform_vec(n), w)
+        })
+        .collect();
+    let batches: Vec<[Vec<[f64; DUAL_LANES]>; 3]> = data
+        .chunks_exact(DUAL_LANES)
+        .map(|b| {
+            std::array::from_fn(|k| {
+                (0..n)
+                    .map(|j| std::array::from_fn(|l| [&b[l].0, &b[l].1, &b[l].2][k][j]))
+                    .collect()
+            })
+        })
+        .collect();
+    group.throughput(Throughput::Elements(rows as u64));
+    group.bench_function("one_by_one", |b| {
+        b.iter(|| {
+            data.iter()
+                .map(|(pbar, z, w)| {
+                    WeightedL1 { psi: PSI, w }
+                        .value(black_box(pbar), z)
+                        .unwrap()
+                })
+                .sum::<f64>()
+        })
+    });
+    group.bench_function("side_by_side", |b| {
+        b.iter(|| {
+            batches
+                .iter()
+                .map(|[pbar, z, w]| {
+                    let v = weighted_l1_values([PSI; DUAL_LANES], black_box(pbar), z, w);
+                    v.iter().map(|x| x.unwrap()).sum::<f64>()
+                })
+                .sum::<f64>()
+        })
+    });
+    group.finish();
+}
+
 criterion_group!(
     benches,
     bench_oracle,
+    bench_weighted_l1_rows,
     bench_sweep_dense,
     bench_sweep_sparse,
     bench_solve

@@ -14,6 +14,9 @@
 use std::cell::RefCell;
 use std::sync::OnceLock;
 
+mod lanes;
+pub use lanes::{weighted_l1_values, Lanes, DUAL_LANES};
+
 use crate::bellman::dot;
 use crate::error::{Error, Result};
 use crate::oracle::{moved_mass, take_from_top};

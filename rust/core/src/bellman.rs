@@ -7,7 +7,10 @@
 //! When `r'` does not depend on `s'`, the order of `z = r' + gamma v` over next states is the
 //! order of `v` for every row, so a sweep sorts once ([`Sweep::new`]) and each row pays its
 //! nonzeros plus the greedy walk. Rows whose reward depends on `s'` sort on their own.
-use crate::ambiguity::{InnerProblem, Interval, Kl, SharedKl, SharedWeightedL1, WeightedL1};
+use crate::ambiguity::{
+    weighted_l1_values, InnerProblem, Interval, Kl, SharedKl, SharedWeightedL1, WeightedL1,
+    DUAL_LANES,
+};
 use crate::error::{Error, Result};
 use crate::exec::Exec;
 use crate::model::{Ambiguity, Kernel, Model, RowView, Support, Weights};
@@ -195,6 +198,8 @@ pub struct Scratch {
     minimiser: Vec<(u32, f64)>,
     /// s-rectangular models: the responses, policy and allocation of one state.
     state: srows::StateScratch,
+    /// Rows solved side by side ([`Sweep::dual_rows`]): `pbar`, `z` and `w`, entry-major.
+    lanes: [[[f64; DUAL_LANES]; SHORT_ROW]; 3],
 }
 
 #[derive(Default)]
@@ -647,12 +652,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
             }
             _ => None,
         };
-        if let (Some((cols, vals, lo)), Ambiguity::WeightedL1(w), false) = (in_place, set, record) {
+        if let (Some((cols, vals, w)), false) = (self.dual_row(view, psi), record) {
             // The value alone needs no order of the row: its dual, read in place.
-            let set = WeightedL1 {
-                psi,
-                w: &w[lo..lo + cols.len()],
-            };
+            let set = WeightedL1 { psi, w };
             if let Some(value) = self.sparse_value_by_dual(cols, vals, set, &mut scr.z) {
                 return value;
             }
@@ -703,6 +705,92 @@ impl<'m, 'v> Sweep<'m, 'v> {
             }
         }
         value
+    }
+
+    /// A row whose value [`WeightedL1::value`] reads in place, when no minimiser is wanted:
+    /// weighted L1 on a sparse row in nominal support without a per-transition reward (`z` is
+    /// `gamma v` at the stored columns). Its columns, nominal probabilities and weights.
+    fn dual_row<'r>(&self, view: RowView<'r>, psi: f64) -> Option<(&'r [u32], &'r [f64], &'r [f64])>
+    where
+        'm: 'r,
+    {
+        match (view, self.model.ambiguity) {
+            (RowView::Sparse { cols, vals, lo }, Ambiguity::WeightedL1(w))
+                if self.uses_set(psi)
+                    && !self.per_row_sort
+                    && self.model.support == Support::Nominal =>
+            {
+                Some((cols, vals, &w[lo..lo + cols.len()]))
+            }
+            _ => None,
+        }
+    }
+
+    /// The q-values of the `k <= DUAL_LANES` rows from `first` by [`weighted_l1_values`], side
+    /// by side, where every one of them is a short [`Sweep::dual_row`]; lane `i` is None where
+    /// its dual declined (the row then takes [`Sweep::row`]). The same values as
+    /// [`Sweep::row`] bit for bit: the lanes repeat the scalar solve.
+    fn dual_rows(
+        &self,
+        first: usize,
+        k: usize,
+        scr: &mut Scratch,
+    ) -> Option<[Option<f64>; DUAL_LANES]> {
+        let cheap = self.robust
+            && !self.per_row_sort
+            && self.model.support == Support::Nominal
+            && matches!(self.model.ambiguity, Ambiguity::WeightedL1(_))
+            && matches!(self.model.kernel, Kernel::Sparse { .. });
+        if !cheap || !(2..=DUAL_LANES).contains(&k) {
+            return None;
+        }
+        let mut rows = [(&[][..], &[][..], &[][..]); DUAL_LANES];
+        let mut psi = [0.0; DUAL_LANES];
+        let mut n = 0;
+        for l in 0..DUAL_LANES {
+            // Unused lanes repeat the last row (any finite row will do).
+            let row = first + l.min(k - 1);
+            psi[l] = self.model.psi(row);
+            rows[l] = self.dual_row(self.model.row_view(row), psi[l])?;
+            n = n.max(rows[l].0.len());
+        }
+        if n > SHORT_ROW {
+            return None;
+        }
+        for row in first..first + k {
+            self.prefetch_row(row + PREFETCH_AHEAD);
+        }
+        let (g, v) = (self.model.gamma, &self.v[..]);
+        let [pbar, z, w] = &mut scr.lanes;
+        let (pbar, z, w) = (&mut pbar[..n], &mut z[..n], &mut w[..n]);
+        for (l, &(cols, vals, wts)) in rows.iter().enumerate() {
+            let len = cols.len();
+            let entries = cols.iter().zip(vals).zip(wts);
+            for (((p, zj), wj), ((&c, &pj), &wt)) in pbar
+                .iter_mut()
+                .zip(z.iter_mut())
+                .zip(w.iter_mut())
+                .zip(entries)
+            {
+                (p[l], zj[l], wj[l]) = (pj, g * v[c as usize], wt);
+            }
+            // Padding: the first entry's z and w with pbar 0 (see `weighted_l1_values`).
+            let (z0, w0) = (z[0][l], w[0][l]);
+            for ((p, zj), wj) in pbar[len..].iter_mut().zip(&mut z[len..]).zip(&mut w[len..]) {
+                (p[l], zj[l], wj[l]) = (0.0, z0, w0);
+            }
+        }
+        let values = weighted_l1_values(psi, pbar, z, w);
+        Some(std::array::from_fn(|l| {
+            if l >= k {
+                return None;
+            }
+            let mut c = self.model.reward_sa(self.w, first + l);
+            if !self.offset.is_empty() {
+                c += self.offset[(first + l) / self.model.n_actions];
+            }
+            values[l].map(|x| c + x)
+        }))
     }
 
     /// [`WeightedL1::value`] on a sparse row's stored entries (`z = gamma v`, on the stack for
@@ -1319,25 +1407,62 @@ impl<'m, 'v> Sweep<'m, 'v> {
             let (tv, pi) = self.s_optimality(exec);
             return (tv, crate::solve::greedy(&pi, a_n));
         }
+        let (mut tv, mut policy) = (
+            vec![0.0; self.model.n_states],
+            vec![0u32; self.model.n_states],
+        );
+        let chunk = self.states_per_task();
         exec.run(|| {
-            (0..self.model.n_states)
-                .into_par_iter()
-                .map_init(Scratch::default, |scr, s| self.best_action(s, scr))
-                .unzip()
-        })
+            tv.par_chunks_mut(chunk)
+                .zip(policy.par_chunks_mut(chunk))
+                .enumerate()
+                .for_each_init(Scratch::default, |scr, (i, (tv, policy))| {
+                    self.best_actions(i * chunk, tv, Some(policy), scr)
+                })
+        });
+        (tv, policy)
     }
 
-    /// State `s`'s best robust q-value and its first maximiser (whatever the sign of a zero).
-    fn best_action(&self, s: usize, scr: &mut Scratch) -> (f64, u32) {
+    /// States per parallel task of the optimality sweeps: enough for `DUAL_LANES` rows, so
+    /// that [`Sweep::dual_rows`] can fill its lanes from consecutive states.
+    fn states_per_task(&self) -> usize {
+        (DUAL_LANES / self.model.n_actions).max(1)
+    }
+
+    /// The best robust q-value of each state from `s0` into `values` and, when given, its first
+    /// maximiser into `policy` (whatever the sign of a zero). The states' rows are taken in
+    /// order, `DUAL_LANES` at a time side by side where [`Sweep::dual_rows`] takes them.
+    fn best_actions(
+        &self,
+        s0: usize,
+        values: &mut [f64],
+        mut policy: Option<&mut [u32]>,
+        scr: &mut Scratch,
+    ) {
         let a_n = self.model.n_actions;
+        let rows = s0 * a_n..(s0 + values.len()) * a_n;
         let mut best = (f64::NEG_INFINITY, 0u32);
-        for a in 0..a_n {
-            let q = self.row(s * a_n + a, scr, false);
-            if q > best.0 {
-                best = (q, a as u32);
+        for first in rows.clone().step_by(DUAL_LANES) {
+            let k = DUAL_LANES.min(rows.end - first);
+            let side_by_side = self.dual_rows(first, k, scr);
+            for (i, row) in (first..first + k).enumerate() {
+                let q = match side_by_side.and_then(|q| q[i]) {
+                    Some(q) => q,
+                    None => self.row(row, scr, false),
+                };
+                let a = row % a_n;
+                if a == 0 || q > best.0 {
+                    best = (q, a as u32);
+                }
+                if a + 1 == a_n {
+                    let s = row / a_n - s0;
+                    values[s] = best.0;
+                    if let Some(policy) = policy.as_deref_mut() {
+                        policy[s] = best.1;
+                    }
+                }
             }
         }
-        best
     }
 
     /// The values of [`Sweep::optimality`] written into `out` (one per state), without the
@@ -1348,11 +1473,12 @@ impl<'m, 'v> Sweep<'m, 'v> {
             out.copy_from_slice(&self.s_optimality(exec).0);
             return;
         }
+        let chunk = self.states_per_task();
         exec.run(|| {
-            out.par_iter_mut()
+            out.par_chunks_mut(chunk)
                 .enumerate()
-                .for_each_init(Scratch::default, |scr, (s, out)| {
-                    *out = self.best_action(s, scr).0;
+                .for_each_init(Scratch::default, |scr, (i, out)| {
+                    self.best_actions(i * chunk, out, None, scr)
                 })
         });
     }

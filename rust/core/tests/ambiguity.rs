@@ -626,3 +626,113 @@ fn weighted_l1_value_by_dual_survives_extreme_scales() {
         }
     }
 }
+
+use rcmdp_core::ambiguity::{Lanes, DUAL_LANES};
+
+/// A weighted-L1 row: `(pbar, z, w, psi)`.
+type WeightedRow = (Vec<f64>, Vec<f64>, Vec<f64>, f64);
+
+/// Rows in the lane layout of `weighted_l1_values`: entry `j` of lane `l` at `[j][l]`, each
+/// row padded to the longest with its first entry's `z` and `w` and `pbar = 0`.
+fn to_lanes(rows: &[WeightedRow]) -> (Vec<Lanes>, Vec<Lanes>, Vec<Lanes>, Lanes) {
+    let n = rows.iter().map(|r| r.0.len()).max().unwrap();
+    let lanes = vec![[0.0; DUAL_LANES]; n];
+    let (mut pbar, mut z, mut w) = (lanes.clone(), lanes.clone(), lanes);
+    for (l, (p, zl, wl, _)) in rows.iter().enumerate() {
+        for j in 0..n {
+            let at = if j < p.len() { j } else { 0 };
+            pbar[j][l] = if j < p.len() { p[j] } else { 0.0 };
+            z[j][l] = zl[at];
+            w[j][l] = wl[at];
+        }
+    }
+    (pbar, z, w, std::array::from_fn(|l| rows[l].3))
+}
+
+/// `DUAL_LANES` rows solved side by side (a sweep's actions) give each row's scalar dual value bit for
+/// bit, whatever the other lanes hold and however rows of different lengths are padded; on
+/// rows of up to four entries the values also match vertex enumeration.
+#[test]
+fn weighted_l1_values_side_by_side_equal_each_rows_own_solve() {
+    use rcmdp_core::ambiguity::{weighted_l1_values, WeightedL1};
+    let mut rng = Rng(41);
+    let (mut compared, mut enumerated) = (0, 0);
+    for batch in 0..3000 {
+        let rows: Vec<_> = (0..DUAL_LANES)
+            .map(|l| {
+                let case = batch * DUAL_LANES + l;
+                // Mixed lengths in a batch (1 to 16 entries), or all short for enumeration.
+                let n = if batch % 3 == 0 {
+                    1 + (case * 7) % 4
+                } else {
+                    1 + (case * 5 + batch) % 16
+                };
+                weighted_case(&mut rng, n, case)
+            })
+            .collect();
+        let (pbar, z, w, psi) = to_lanes(&rows);
+        let got = weighted_l1_values(psi, &pbar, &z, &w);
+        for (l, (p, zl, wl, psi)) in rows.iter().enumerate() {
+            let own = WeightedL1 { psi: *psi, w: wl }.value(p, zl);
+            assert_eq!(
+                got[l].map(f64::to_bits),
+                own.map(f64::to_bits),
+                "batch {batch} lane {l}: {:?} vs {own:?}",
+                got[l]
+            );
+            compared += 1;
+            if let (Some(value), true) = (got[l], p.len() <= 4) {
+                let want = weighted_l1_min(p, zl, wl, *psi, &vec![true; p.len()]);
+                assert!((value - want).abs() < 1e-9, "batch {batch} lane {l}");
+                enumerated += 1;
+            }
+        }
+    }
+    assert!(
+        compared == 3000 * DUAL_LANES && enumerated > 3000,
+        "{enumerated} enumerated"
+    );
+}
+
+/// The same at extreme scales (bracket overflow, near-free weights): lanes whose scalar solve
+/// defers defer too, and the others still agree bit for bit.
+#[test]
+fn weighted_l1_values_side_by_side_at_extreme_scales() {
+    use rcmdp_core::ambiguity::{weighted_l1_values, WeightedL1};
+    let mut rng = Rng(43);
+    let mut deferred = 0;
+    for batch in 0..800 {
+        let rows: Vec<_> = (0..DUAL_LANES)
+            .map(|l| {
+                let case = batch * DUAL_LANES + l;
+                let n = 2 + case % 9;
+                let pbar = rng.distribution(n, 0.2);
+                let zscale = [1.0, 1e-200, 1e150, 1e300][case % 4];
+                let wscale = [1.0, 1e-300, 1e-8, 1e8][(case / 4) % 4];
+                let z: Vec<f64> = (0..n).map(|_| (rng.next() - 0.5) * zscale).collect();
+                let mut w: Vec<f64> = (0..n).map(|_| (0.5 + rng.next()) * wscale).collect();
+                if case % 5 == 0 {
+                    w[case % n] = 1e-9;
+                }
+                let psi = [0.1, 1.0, 1e-12][(case / 16) % 3] * wscale.min(1.0);
+                (pbar, z, w, psi)
+            })
+            .collect();
+        let (pbar, z, w, psi) = to_lanes(&rows);
+        let got = weighted_l1_values(psi, &pbar, &z, &w);
+        for (l, (p, zl, wl, psi)) in rows.iter().enumerate() {
+            let own = WeightedL1 { psi: *psi, w: wl }.value(p, zl);
+            assert_eq!(
+                got[l].map(f64::to_bits),
+                own.map(f64::to_bits),
+                "batch {batch} lane {l}"
+            );
+            deferred += usize::from(own.is_none());
+        }
+    }
+    // The scales make some rows defer (the point of this test), not most.
+    assert!(
+        (1..400 * DUAL_LANES).contains(&deferred),
+        "{deferred} deferred"
+    );
+}

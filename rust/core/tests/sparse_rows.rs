@@ -354,3 +354,89 @@ fn sparse_set_rows_of_every_length_match_their_duals_and_the_dense_layout() {
     }
     assert!(checked_long > 1000, "long rows checked: {checked_long}");
 }
+
+/// Weighted L1 on sparse rows in nominal support: a sweep solves a state's actions side by
+/// side (four rows at a time, rows of up to 16 entries, budgets above 0); every other row one
+/// by one. The optimality sweep must give the per-row q-values' maximum and first maximiser
+/// bit for bit, for every number of actions (a last, partial group of lanes), mixed row
+/// lengths (short rows padded, long rows taking the row path) and budgets with zeros among
+/// them, and the q-values must match the set's dual (golden-section search, no shared code).
+#[test]
+fn weighted_l1_states_solved_side_by_side_equal_their_rows() {
+    use rcmdp_core::Ambiguity;
+    let (s_n, gamma) = (40usize, 0.9);
+    let exec = Exec::default();
+    let mut side_by_side = 0;
+    for (seed, a_n) in [1usize, 2, 3, 4, 5, 7, 8, 9].into_iter().enumerate() {
+        let mut rng = Rng(seed as u64 * 6_271 + 17);
+        let rows = s_n * a_n;
+        let (indptr, indices, data, dense) =
+            random_rows(&mut rng, s_n, rows, |row| 1 + (row * 5 + seed) % 20);
+        let weights: Vec<f64> = (0..data.len())
+            .map(|_| [0.5, 1.0, 2.0, 0.3 + rng.next()][(rng.next() * 4.0) as usize % 4])
+            .collect();
+        // Budgets per pair: zeros (the row path), small, and past the vertex.
+        let psi: Vec<f64> = (0..rows)
+            .map(|row| [0.0, 0.05, 0.4, 1.2, 3.0][(row * 3 + seed) % 5])
+            .collect();
+        let r: Vec<f64> = (0..rows).map(|_| rng.next()).collect();
+        let v = rng.z(s_n);
+        let m = Model::new(
+            s_n,
+            a_n,
+            Kernel::Sparse {
+                indptr: &indptr,
+                indices: &indices,
+                data: &data,
+            },
+            Reward::StateAction(&r),
+            None,
+            Budget::PerStateAction(&psi),
+            gamma,
+            Support::Nominal,
+        )
+        .and_then(|m| m.with_ambiguity(Ambiguity::WeightedL1(&weights)))
+        .unwrap();
+        let sweep = Sweep::new(m, Weights::reward(), &v, &exec).unwrap();
+        let (tv, policy) = sweep.optimality(&exec);
+        let q = sweep.q_values(&exec);
+        let z: Vec<f64> = v.iter().map(|x| gamma * x).collect();
+        for s in 0..s_n {
+            let qs = &q[s * a_n..(s + 1) * a_n];
+            let best = (0..a_n).fold(0, |b, a| if qs[a] > qs[b] { a } else { b });
+            let tag = format!("A {a_n}, state {s}");
+            assert_eq!(
+                tv[s].to_bits(),
+                qs[best].to_bits(),
+                "{tag}: {} vs {}",
+                tv[s],
+                qs[best]
+            );
+            assert_eq!(policy[s] as usize, best, "{tag}");
+            let short = (0..a_n).filter(|&a| {
+                let row = s * a_n + a;
+                psi[row] > 0.0 && indptr[row + 1] - indptr[row] <= 16
+            });
+            if a_n > 1 && short.count() == a_n {
+                side_by_side += 1;
+            }
+            for a in 0..a_n {
+                let row = s * a_n + a;
+                let pbar = &dense[row * s_n..(row + 1) * s_n];
+                let allowed: Vec<bool> = pbar.iter().map(|&x| x > 0.0).collect();
+                let mut w = vec![1.0; s_n];
+                for e in indptr[row] as usize..indptr[row + 1] as usize {
+                    w[indices[e] as usize] = weights[e];
+                }
+                let want = r[row] + weighted_l1_dual(pbar, &z, &w, psi[row], &allowed);
+                assert!(
+                    (qs[a] - want).abs() <= 1e-9,
+                    "{tag}, action {a}: {} vs {want}",
+                    qs[a]
+                );
+            }
+        }
+    }
+    // Some states have every action on the side-by-side path (the rest mix in the row path).
+    assert!(side_by_side > 0, "no state solved side by side");
+}

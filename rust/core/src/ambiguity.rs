@@ -14,7 +14,9 @@
 use std::cell::RefCell;
 use std::sync::OnceLock;
 
+mod kl_lanes;
 mod lanes;
+pub use kl_lanes::{kl_values, KL_LANE_ROW};
 pub use lanes::{weighted_l1_values, Lanes, DUAL_LANES};
 
 use crate::bellman::dot;
@@ -726,6 +728,9 @@ impl InnerProblem for Kl {
     }
 
     fn solve(&self, pbar: &[f64], z: &[f64], _order: &[u32], p: &mut [f64]) -> f64 {
+        if pbar.len() <= KL_LANE_ROW {
+            return self.short_row(pbar, z, Some(p));
+        }
         if let Some(value) = kl_series_row(self.psi, pbar, z, Some(p)) {
             return value;
         }
@@ -735,12 +740,40 @@ impl InnerProblem for Kl {
 
 impl Kl {
     /// The value of [`InnerProblem::solve`] without writing the minimiser (where the series
-    /// passes take the row; the same value either way).
+    /// passes or the lanes take the row; the same value either way).
     pub fn value(&self, pbar: &[f64], z: &[f64], p: &mut [f64]) -> f64 {
+        if pbar.len() <= KL_LANE_ROW {
+            return self.short_row(pbar, z, None);
+        }
         match kl_series_row(self.psi, pbar, z, None) {
             Some(value) => value,
             None => self.solve_per_row(pbar, z, p),
         }
+    }
+
+    /// A row of at most [`KL_LANE_ROW`] entries by [`kl_values`], the row in every lane: the
+    /// same bits as the row's lane when a sweep solves it beside others.
+    fn short_row(&self, pbar: &[f64], z: &[f64], p: Option<&mut [f64]>) -> f64 {
+        let n = pbar.len();
+        let mut lanes = [[[0.0; DUAL_LANES]; KL_LANE_ROW]; 3];
+        for j in 0..n {
+            lanes[0][j] = [pbar[j]; DUAL_LANES];
+            lanes[1][j] = [z[j]; DUAL_LANES];
+        }
+        let [pb, zl, out] = &mut lanes;
+        let want = p.is_some();
+        let value = kl_values(
+            [self.psi; DUAL_LANES],
+            &pb[..n],
+            &zl[..n],
+            want.then_some(&mut out[..n]),
+        )[0];
+        if let Some(p) = p {
+            for (pj, o) in p.iter_mut().zip(&out[..n]) {
+                *pj = o[0];
+            }
+        }
+        value
     }
 
     /// The safeguarded Halley solve on the row's tilts (every budget, the vertex included).
@@ -778,6 +811,7 @@ impl Kl {
 /// `k2 t^2 / 2 - k3 t^3 / 3 + k4 t^4 / 8` (`k` the cumulants of `y` under `pbar`, from the raw
 /// moments `m`), by scalar Newton from the quadratic's root; that root where the quartic
 /// misbehaves.
+#[inline(always)]
 fn series_start(mass: f64, m: &[f64; 5], psi: f64) -> f64 {
     let [a, b, c, d] = [m[0] / mass, m[1] / mass, m[2] / mass, m[3] / mass];
     let k2 = b - a * a;
@@ -882,6 +916,7 @@ impl KlRoot<'_> {
 /// and `k2(t + x) = k2 - k3 x + k4 x^2 / 2 - k5 x^3 / 6` (`k` the cumulants of `y` under the
 /// tilt at `t`), by Newton from Halley's step `d0`; `raw = [k2, k3, m4, m5]` with `m` the
 /// tilt's raw moments, `mean` its first.
+#[inline(always)]
 fn quintic_step(t: f64, f: f64, mean: f64, raw: [f64; 4], d0: f64) -> f64 {
     let [k2, k3, m4, m5] = raw;
     // Raw moments back from the mean, k2 and k3, then k4 and k5.

@@ -8,8 +8,8 @@
 //! order of `v` for every row, so a sweep sorts once ([`Sweep::new`]) and each row pays its
 //! nonzeros plus the greedy walk. Rows whose reward depends on `s'` sort on their own.
 use crate::ambiguity::{
-    weighted_l1_values, InnerProblem, Interval, Kl, SharedKl, SharedWeightedL1, WeightedL1,
-    DUAL_LANES,
+    kl_values, weighted_l1_values, InnerProblem, Interval, Kl, SharedKl, SharedWeightedL1,
+    WeightedL1, DUAL_LANES, KL_LANE_ROW,
 };
 use crate::error::{Error, Result};
 use crate::exec::Exec;
@@ -726,20 +726,42 @@ impl<'m, 'v> Sweep<'m, 'v> {
         }
     }
 
-    /// The q-values of the `k <= DUAL_LANES` rows from `first` by [`weighted_l1_values`], side
-    /// by side, where every one of them is a short [`Sweep::dual_row`]; lane `i` is None where
-    /// its dual declined (the row then takes [`Sweep::row`]). The same values as
-    /// [`Sweep::row`] bit for bit: the lanes repeat the scalar solve.
+    /// A sparse KL row whose value a sweep may take from [`kl_values`] beside others (no
+    /// per-transition reward, budget above 0, no minimiser wanted): its columns and nominal
+    /// probabilities (KL keeps `pbar`'s support, whatever the model's support).
+    fn kl_lane_row<'r>(&self, view: RowView<'r>, psi: f64) -> Option<(&'r [u32], &'r [f64])>
+    where
+        'm: 'r,
+    {
+        match (view, self.model.ambiguity) {
+            (RowView::Sparse { cols, vals, .. }, Ambiguity::Kl)
+                if self.uses_set(psi) && !self.per_row_sort =>
+            {
+                Some((cols, vals))
+            }
+            _ => None,
+        }
+    }
+
+    /// The q-values of the `k <= DUAL_LANES` rows from `first`, side by side, where every one
+    /// of them is a short [`Sweep::dual_row`] ([`weighted_l1_values`]) or a short
+    /// [`Sweep::kl_lane_row`] ([`kl_values`]); lane `i` is None where the weighted-L1 dual
+    /// declined (the row then takes [`Sweep::row`]). The same values as [`Sweep::row`] bit for
+    /// bit: the weighted-L1 lanes repeat the scalar solve, and short KL rows take the lanes
+    /// either way.
     fn dual_rows(
         &self,
         first: usize,
         k: usize,
         scr: &mut Scratch,
     ) -> Option<[Option<f64>; DUAL_LANES]> {
+        let kl = matches!(self.model.ambiguity, Ambiguity::Kl);
+        let set = kl
+            || (matches!(self.model.ambiguity, Ambiguity::WeightedL1(_))
+                && self.model.support == Support::Nominal);
         let cheap = self.robust
             && !self.per_row_sort
-            && self.model.support == Support::Nominal
-            && matches!(self.model.ambiguity, Ambiguity::WeightedL1(_))
+            && set
             && matches!(self.model.kernel, Kernel::Sparse { .. });
         if !cheap || !(2..=DUAL_LANES).contains(&k) {
             return None;
@@ -751,10 +773,17 @@ impl<'m, 'v> Sweep<'m, 'v> {
             // Unused lanes repeat the last row (any finite row will do).
             let row = first + l.min(k - 1);
             psi[l] = self.model.psi(row);
-            rows[l] = self.dual_row(self.model.row_view(row), psi[l])?;
+            let view = self.model.row_view(row);
+            rows[l] = if kl {
+                // KL reads no weights: the columns stand in for them (never read).
+                let (cols, vals) = self.kl_lane_row(view, psi[l])?;
+                (cols, vals, vals)
+            } else {
+                self.dual_row(view, psi[l])?
+            };
             n = n.max(rows[l].0.len());
         }
-        if n > SHORT_ROW {
+        if n > SHORT_ROW.min(KL_LANE_ROW) {
             return None;
         }
         for row in first..first + k {
@@ -780,7 +809,11 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 (p[l], zj[l], wj[l]) = (0.0, z0, w0);
             }
         }
-        let values = weighted_l1_values(psi, pbar, z, w);
+        let values = if kl {
+            kl_values(psi, pbar, z, None).map(Some)
+        } else {
+            weighted_l1_values(psi, pbar, z, w)
+        };
         Some(std::array::from_fn(|l| {
             if l >= k {
                 return None;

@@ -736,3 +736,64 @@ fn weighted_l1_values_side_by_side_at_extreme_scales() {
         "{deferred} deferred"
     );
 }
+
+/// KL rows solved side by side (`kl_values`, a sweep's short rows): each lane's value and
+/// minimiser are the bits of the row solved alone, whatever the other lanes hold and however
+/// the rows are padded (zeros of `pbar` at a copy of the first `z`), and match the dual.
+#[test]
+fn kl_values_side_by_side_equal_each_rows_own_solve() {
+    use rcmdp_core::ambiguity::{kl_values, Kl};
+    let mut rng = Rng(47);
+    for batch in 0..800 {
+        let rows: Vec<(Vec<f64>, Vec<f64>, f64)> = (0..DUAL_LANES)
+            .map(|l| {
+                let case = batch * DUAL_LANES + l;
+                let n = 1 + (case * 5 + batch) % 16;
+                let pbar = rng.distribution(n, [0.0, 0.3][case % 2]);
+                let z = if case % 3 == 0 {
+                    rng.z(n) // ties
+                } else {
+                    let scale = [0.1, 30.0][case % 2];
+                    (0..n).map(|_| scale * (rng.next() * 2.0 - 1.0)).collect()
+                };
+                let psi = [0.0, 1e-6, 0.02, 0.1, 0.7, 5.0][(case / 2) % 6] * (0.5 + rng.next());
+                (pbar, z, psi)
+            })
+            .collect();
+        let n = rows.iter().map(|r| r.0.len()).max().unwrap();
+        let (mut pbar, mut z) = (vec![[0.0; DUAL_LANES]; n], vec![[0.0; DUAL_LANES]; n]);
+        for (l, (p, zl, _)) in rows.iter().enumerate() {
+            for j in 0..n {
+                pbar[j][l] = if j < p.len() { p[j] } else { 0.0 };
+                z[j][l] = zl[if j < p.len() { j } else { 0 }];
+            }
+        }
+        let mut p = vec![[0.0; DUAL_LANES]; n];
+        let psi: Lanes = std::array::from_fn(|l| rows[l].2);
+        let values = kl_values(psi, &pbar, &z, Some(&mut p));
+        for (l, (pb, zl, psi)) in rows.iter().enumerate() {
+            let tag = format!("batch {batch} lane {l} n {} psi {psi}", pb.len());
+            let alone = Kl { psi: *psi }.value(pb, zl, &mut vec![0.0; pb.len()]);
+            assert_eq!(
+                values[l].to_bits(),
+                alone.to_bits(),
+                "{tag}: {} vs {alone}",
+                values[l]
+            );
+            let (q, v1) = worst_case(pb, zl, *psi, RowSet::Kl, None).unwrap();
+            assert_eq!(v1.to_bits(), alone.to_bits(), "{tag}");
+            for j in 0..n {
+                let want = if j < pb.len() { q[j] } else { 0.0 };
+                assert_eq!(p[j][l].to_bits(), want.to_bits(), "{tag}, entry {j}");
+            }
+            let dual = kl_dual_max(pb, zl, *psi);
+            let scale = zl.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+            assert!(
+                (values[l] - dual).abs() <= 1e-8 * scale,
+                "{tag}: {} vs {dual}",
+                values[l]
+            );
+            assert!(kl(&q, pb) <= psi + 1e-12 * psi.max(1.0), "{tag}");
+        }
+    }
+}

@@ -14,7 +14,7 @@
 use rcmdp_core::{Budget, Exec, Kernel, Model, Reward, Support, Sweep, Weights};
 
 mod common;
-use common::{weighted_l1_dual, Rng};
+use common::{kl_dual_max, weighted_l1_dual, Rng};
 
 fn dual_value(pbar: &[f64], z: &[f64], allowed: &[bool], psi: f64) -> f64 {
     let zmin = (0..z.len())
@@ -439,4 +439,72 @@ fn weighted_l1_states_solved_side_by_side_equal_their_rows() {
     }
     // Some states have every action on the side-by-side path (the rest mix in the row path).
     assert!(side_by_side > 0, "no state solved side by side");
+}
+
+/// KL on sparse rows (any support: KL keeps `pbar`'s): the optimality sweep solves a state's
+/// short rows side by side and must give the per-row q-values' maximum and first maximiser bit
+/// for bit, for every number of actions, mixed lengths (rows over 16 entries take the
+/// row-by-row solve), zeros among the budgets, and q-values that match the 1-D dual.
+#[test]
+fn kl_states_solved_side_by_side_equal_their_rows() {
+    use rcmdp_core::Ambiguity;
+    let (s_n, gamma) = (40usize, 0.9);
+    let exec = Exec::default();
+    for (seed, a_n) in [1usize, 2, 3, 4, 5, 7, 8, 9].into_iter().enumerate() {
+        let mut rng = Rng(seed as u64 * 7_919 + 29);
+        let rows = s_n * a_n;
+        let (indptr, indices, data, _) =
+            random_rows(&mut rng, s_n, rows, |row| 1 + (row * 5 + seed) % 20);
+        let psi: Vec<f64> = (0..rows)
+            .map(|row| [0.0, 0.01, 0.1, 0.8, 4.0][(row * 3 + seed) % 5])
+            .collect();
+        let r: Vec<f64> = (0..rows).map(|_| rng.next()).collect();
+        let v = rng.z(s_n);
+        let support = [Support::Nominal, Support::Simplex][seed % 2];
+        let m = Model::new(
+            s_n,
+            a_n,
+            Kernel::Sparse {
+                indptr: &indptr,
+                indices: &indices,
+                data: &data,
+            },
+            Reward::StateAction(&r),
+            None,
+            Budget::PerStateAction(&psi),
+            gamma,
+            support,
+        )
+        .and_then(|m| m.with_ambiguity(Ambiguity::Kl))
+        .unwrap();
+        let sweep = Sweep::new(m, Weights::reward(), &v, &exec).unwrap();
+        let (tv, policy) = sweep.optimality(&exec);
+        let q = sweep.q_values(&exec);
+        let z: Vec<f64> = v.iter().map(|x| gamma * x).collect();
+        for s in 0..s_n {
+            let qs = &q[s * a_n..(s + 1) * a_n];
+            let best = (0..a_n).fold(0, |b, a| if qs[a] > qs[b] { a } else { b });
+            let tag = format!("A {a_n}, state {s}");
+            assert_eq!(
+                tv[s].to_bits(),
+                qs[best].to_bits(),
+                "{tag}: {} vs {}",
+                tv[s],
+                qs[best]
+            );
+            assert_eq!(policy[s] as usize, best, "{tag}");
+            for a in 0..a_n {
+                let row = s * a_n + a;
+                let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
+                let pbar: Vec<f64> = data[lo..hi].to_vec();
+                let zr: Vec<f64> = indices[lo..hi].iter().map(|&c| z[c as usize]).collect();
+                let want = r[row] + kl_dual_max(&pbar, &zr, psi[row]);
+                assert!(
+                    (qs[a] - want).abs() <= 1e-8,
+                    "{tag}, action {a}: {} vs {want}",
+                    qs[a]
+                );
+            }
+        }
+    }
 }

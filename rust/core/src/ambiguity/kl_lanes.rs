@@ -11,7 +11,7 @@
 //! depends on the other lanes. Short rows solved alone take this solve too (their row in
 //! every lane), so that a row's value is the same bits whichever way it is computed.
 use super::lanes::{Lanes, DUAL_LANES};
-use super::{exp_nonpositive, quintic_step, series_start};
+use super::{exp_nonpositive, quintic_step};
 
 /// Rows up to this length take [`kl_values`] (longer ones the row-by-row solve).
 pub const KL_LANE_ROW: usize = 16;
@@ -119,6 +119,45 @@ fn tilt(pbar: &[Lanes], z: &[Lanes], zmin: Lanes, t: Lanes, e: &mut [Lanes]) -> 
     s
 }
 
+/// [`super::series_start`] on every lane, its steps as selects (a lane whose slope fails
+/// keeps the quadratic's root, as the scalar function returns it): the same values, and the
+/// lanes' divisions and square roots vectorise.
+#[inline(always)]
+fn series_starts(mass: Lanes, m: &[Lanes; 5], psi: Lanes) -> Lanes {
+    let mut out = [0.0; DUAL_LANES];
+    let mut t = [0.0; DUAL_LANES];
+    let mut failed = [false; DUAL_LANES];
+    let mut k = [[0.0; DUAL_LANES]; 3];
+    let mut quadratic = [0.0; DUAL_LANES];
+    for l in 0..DUAL_LANES {
+        let [a, b, c, d] = [0, 1, 2, 3].map(|i| m[i][l] / mass[l]);
+        let k2 = b - a * a;
+        let k3 = c - 3.0 * a * b + 2.0 * a * a * a;
+        let k4 = (d - 4.0 * a * c + 6.0 * a * a * b - 3.0 * a * a * a * a) - 3.0 * k2 * k2;
+        (k[0][l], k[1][l], k[2][l]) = (k2, k3, k4);
+        quadratic[l] = (2.0 * psi[l] / k2).sqrt();
+        t[l] = quadratic[l];
+    }
+    for _ in 0..4 {
+        for l in 0..DUAL_LANES {
+            let (k2, k3, k4, tl) = (k[0][l], k[1][l], k[2][l], t[l]);
+            let slope = tl * (k2 - tl * (k3 - tl * k4 / 2.0));
+            let g = tl * tl * (k2 / 2.0 - tl * (k3 / 3.0 - tl * k4 / 8.0)) - psi[l];
+            failed[l] |= slope.is_nan() | (slope <= 0.0);
+            t[l] = if failed[l] { tl } else { tl - g / slope };
+        }
+    }
+    for l in 0..DUAL_LANES {
+        let (q, tl) = (quadratic[l], t[l]);
+        out[l] = if !failed[l] & (tl > 0.5 * q) & (tl < 2.0 * q) {
+            tl
+        } else {
+            q
+        };
+    }
+    out
+}
+
 /// A lane's Halley iteration: its bracket, its point and how it ended.
 #[derive(Clone, Copy)]
 struct Lane {
@@ -193,8 +232,9 @@ fn solve(psi: Lanes, pbar: &[Lanes], z: &[Lanes], e: &mut [Lanes]) -> Lanes {
     let vertex = each(|l| psi[l] >= (nominal_mass[l] / argmin_mass[l]).ln());
     let nominal = each(|l| !vertex[l] && psi[l] == 0.0);
     let range = each(|l| zmax[l] - zmin[l]);
+    let start = series_starts(nominal_mass, &m, psi);
     let mut lanes = each(|l| {
-        let start = series_start(nominal_mass[l], &[0, 1, 2, 3, 4].map(|k| m[k][l]), psi[l]);
+        let start = start[l];
         Lane {
             t: if start > 0.0 && start.is_finite() {
                 start
@@ -265,4 +305,49 @@ fn solve(psi: Lanes, pbar: &[Lanes], z: &[Lanes], e: &mut [Lanes]) -> Lanes {
         }
     }
     each(|l| if vertex[l] { zmin[l] } else { value[l] })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ambiguity::series_start;
+
+    /// The lanes' start is the scalar start, bit for bit, including the lanes whose Newton
+    /// steps fail (a slope that is not positive) and fall back to the quadratic's root.
+    #[test]
+    fn series_starts_equal_the_scalar_start() {
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for case in 0..4000 {
+            let rows: [(Vec<f64>, Vec<f64>); DUAL_LANES] = std::array::from_fn(|_| {
+                let n = 2 + case % 9;
+                let w: Vec<f64> = (0..n).map(|_| next()).collect();
+                let total: f64 = w.iter().sum();
+                let scale = [0.01, 1.0, 40.0][case % 3];
+                let y: Vec<f64> = (0..n).map(|_| scale * next() * next()).collect();
+                (w.iter().map(|v| v / total).collect(), y)
+            });
+            let psi: Lanes = std::array::from_fn(|_| [1e-6, 0.05, 0.5, 3.0][case % 4] * next());
+            let mut m = [[0.0; DUAL_LANES]; 5];
+            let mut mass = [0.0; DUAL_LANES];
+            for (l, (p, y)) in rows.iter().enumerate() {
+                for (&pj, &yj) in p.iter().zip(y) {
+                    mass[l] += pj;
+                    for (k, mk) in m.iter_mut().take(4).enumerate() {
+                        mk[l] += pj * yj.powi(k as i32 + 1);
+                    }
+                }
+            }
+            let got = series_starts(mass, &m, psi);
+            for l in 0..DUAL_LANES {
+                let want = series_start(mass[l], &[0, 1, 2, 3, 4].map(|k| m[k][l]), psi[l]);
+                assert_eq!(got[l].to_bits(), want.to_bits(), "case {case} lane {l}");
+            }
+        }
+    }
 }

@@ -298,6 +298,9 @@ pub struct Sweep<'m, 'v> {
     shared_l1w: Option<SharedWeightedL1>,
     /// KL on dense rows: the exponentials of the shared `z` (see [`SharedKl`]).
     shared_kl: Option<SharedKl>,
+    /// Sparse rows of weighted L1 (nominal support) or KL, whose values the optimality
+    /// sweeps may solve side by side ([`Sweep::dual_rows`]).
+    side_by_side: bool,
 }
 
 /// How many rows ahead a sparse sweep prefetches `v` (a few rows' worth of random reads in
@@ -530,6 +533,14 @@ impl<'m, 'v> Sweep<'m, 'v> {
             }),
             _ => None,
         };
+        let side_by_side = robust
+            && !per_row_sort
+            && matches!(model.kernel, Kernel::Sparse { .. })
+            && match model.ambiguity {
+                Ambiguity::Kl => true,
+                Ambiguity::WeightedL1(_) => model.support == Support::Nominal,
+                _ => false,
+            };
         Ok(Sweep {
             model,
             w,
@@ -543,6 +554,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             gz,
             shared_l1w,
             shared_kl,
+            side_by_side,
         })
     }
 
@@ -755,17 +767,10 @@ impl<'m, 'v> Sweep<'m, 'v> {
         k: usize,
         scr: &mut Scratch,
     ) -> Option<[Option<f64>; DUAL_LANES]> {
-        let kl = matches!(self.model.ambiguity, Ambiguity::Kl);
-        let set = kl
-            || (matches!(self.model.ambiguity, Ambiguity::WeightedL1(_))
-                && self.model.support == Support::Nominal);
-        let cheap = self.robust
-            && !self.per_row_sort
-            && set
-            && matches!(self.model.kernel, Kernel::Sparse { .. });
-        if !cheap || !(2..=DUAL_LANES).contains(&k) {
+        if !self.side_by_side || !(2..=DUAL_LANES).contains(&k) {
             return None;
         }
+        let kl = matches!(self.model.ambiguity, Ambiguity::Kl);
         let mut rows = [(&[][..], &[][..], &[][..]); DUAL_LANES];
         let mut psi = [0.0; DUAL_LANES];
         let mut n = 0;
@@ -1473,8 +1478,28 @@ impl<'m, 'v> Sweep<'m, 'v> {
         scr: &mut Scratch,
     ) {
         let a_n = self.model.n_actions;
+        if !self.side_by_side {
+            // One row at a time (the loop below costs the nominal sweep a fifth more).
+            for (i, value) in values.iter_mut().enumerate() {
+                let mut best = (f64::NEG_INFINITY, 0u32);
+                for a in 0..a_n {
+                    let q = self.row((s0 + i) * a_n + a, scr, false);
+                    if q > best.0 {
+                        best = (q, a as u32);
+                    }
+                }
+                *value = best.0;
+                if let Some(policy) = policy.as_deref_mut() {
+                    policy[i] = best.1;
+                }
+            }
+            return;
+        }
         let rows = s0 * a_n..(s0 + values.len()) * a_n;
         let mut best = (f64::NEG_INFINITY, 0u32);
+        // The state and action of the current row, counted (a division per row showed in the
+        // nominal sweep's time).
+        let (mut s, mut a) = (0, 0);
         for first in rows.clone().step_by(DUAL_LANES) {
             let k = DUAL_LANES.min(rows.end - first);
             let side_by_side = self.dual_rows(first, k, scr);
@@ -1483,16 +1508,16 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     Some(q) => q,
                     None => self.row(row, scr, false),
                 };
-                let a = row % a_n;
                 if a == 0 || q > best.0 {
                     best = (q, a as u32);
                 }
-                if a + 1 == a_n {
-                    let s = row / a_n - s0;
+                a += 1;
+                if a == a_n {
                     values[s] = best.0;
                     if let Some(policy) = policy.as_deref_mut() {
                         policy[s] = best.1;
                     }
+                    (s, a) = (s + 1, 0);
                 }
             }
         }

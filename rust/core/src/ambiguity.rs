@@ -848,67 +848,115 @@ impl KlRoot<'_> {
     /// Writes `q_t` for the `t > 0` with `KL(q_t || pbar) = psi` (`0 < psi < -log M`, to
     /// machine precision) into `p`; returns `q_t . z`.
     fn tilt_at_root(&self, start: f64, p: &mut [f64]) -> f64 {
-        let (z, zmin, psi) = (self.z, self.zmin, self.psi);
-        let mut t = if start > 0.0 && start.is_finite() {
-            start
-        } else {
-            1.0 / self.range
-        };
-        // The bracket [lo, hi] grows from [0, inf); `mass` is the sum of the tilt in `p`.
-        let (mut lo, mut hi) = (0.0, f64::INFINITY);
-        let mut mass = 1.0;
+        let (z, zmin) = (self.z, self.zmin);
+        let mut root = KlHalley::new(start, self.range);
         for _ in 0..400 {
-            let s = tilt(self.pbar, z, zmin, t, p);
-            mass = s[0];
-            let mean = s[1] / mass;
-            let f = -t * mean - mass.ln() - psi;
-            if f == 0.0 {
+            let s = tilt(self.pbar, z, zmin, root.t, p);
+            root.step(s, self.psi, self.range);
+            if !root.active {
                 break;
             }
-            if f < 0.0 {
-                lo = t;
-            } else {
-                hi = t;
-            }
-            let (m2, m3) = (s[2] / mass, s[3] / mass);
-            let var = (m2 - mean * mean).max(0.0);
-            let skew = m3 - 3.0 * mean * m2 + 2.0 * mean * mean * mean;
-            // dKL/dt and d2KL/dt2.
-            let (d1, d2) = (t * var, var - t * skew);
-            let cumulants = [var, skew, s[4] / mass, s[5] / mass];
-            // Without an upper end yet, a step grows t at most fourfold (flat KL would
-            // otherwise throw a step far out, where bisection back would take many steps).
-            let inside = |x: f64| x > lo && x < hi.min(4.0 * t);
-            let halley = t - 2.0 * f * d1 / (2.0 * d1 * d1 - f * d2);
-            let newton = t - f / d1;
-            let (next, cubic) = if d1 > 0.0 && inside(halley) {
-                (halley, true)
-            } else if d1 > 0.0 && inside(newton) {
-                (newton, false)
-            } else if hi.is_finite() {
-                (0.5 * (lo + hi), false)
-            } else {
-                (4.0 * t, false)
-            };
-            let step = next - t;
-            // The iterates converge from one side: the bracket alone would not say when to stop.
-            let tight = hi.is_finite() && hi - lo <= 4.0 * f64::EPSILON * hi;
-            if tight || step.abs() <= 2.0 * f64::EPSILON * t {
-                break;
-            }
-            if cubic && step.abs() <= 1e-5 * t.min(1.0 / self.range) {
-                // Near the root: the fifth-order step from the tilt's cumulants has an error
-                // of order step^5 (1e-25 of the scale), so it lands on the root to rounding:
-                // move the tilt there by a Taylor step, not a pass of exponentials.
-                let fine = quintic_step(t, f, mean, cumulants, step);
-                if fine.abs() <= 1e-5 * t.min(1.0 / self.range) {
-                    mass = retilt(z, zmin, fine, p);
-                    break;
-                }
-            }
-            t = next;
         }
+        let mass = match root.fine {
+            Some(fine) => retilt(z, zmin, fine, p),
+            None => root.mass,
+        };
         normalise_dot(z, mass, p)
+    }
+}
+
+/// The safeguarded Halley iteration on `KL(q_t || pbar) = psi` of one row (the row-by-row
+/// solve and each lane of [`kl_values`] run it alike): the bracket `[lo, hi]`, which grows from
+/// `[0, inf)`, the point `t`, and how it ended.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct KlHalley {
+    pub t: f64,
+    lo: f64,
+    hi: f64,
+    /// The sum of the tilt at the last `t` (of the tilt moved by `fine`, once applied).
+    pub mass: f64,
+    /// The final fifth-order Taylor step to apply to the last tilt, if the iteration ended
+    /// with one.
+    pub fine: Option<f64>,
+    pub active: bool,
+}
+
+impl KlHalley {
+    /// From `start` (or `1 / range` where it is not a positive number).
+    #[inline(always)]
+    pub fn new(start: f64, range: f64) -> Self {
+        KlHalley {
+            t: if start > 0.0 && start.is_finite() {
+                start
+            } else {
+                1.0 / range
+            },
+            lo: 0.0,
+            hi: f64::INFINITY,
+            mass: 1.0,
+            fine: None,
+            active: true,
+        }
+    }
+
+    /// One step from the tilt's sums `s = [sum e y^k, k = 0..=5]` at `t`: moves `t`, or ends
+    /// the iteration (`active = false`, with `fine` set when the tilt is still to be moved).
+    #[inline(always)]
+    pub fn step(&mut self, s: [f64; 6], psi: f64, range: f64) {
+        let t = self.t;
+        let mass = s[0];
+        self.mass = mass;
+        let mean = s[1] / mass;
+        let f = -t * mean - mass.ln() - psi;
+        if f == 0.0 {
+            self.active = false;
+            return;
+        }
+        if f < 0.0 {
+            self.lo = t;
+        } else {
+            self.hi = t;
+        }
+        let (lo, hi) = (self.lo, self.hi);
+        let (m2, m3) = (s[2] / mass, s[3] / mass);
+        let var = (m2 - mean * mean).max(0.0);
+        let skew = m3 - 3.0 * mean * m2 + 2.0 * mean * mean * mean;
+        // dKL/dt and d2KL/dt2.
+        let (d1, d2) = (t * var, var - t * skew);
+        let cumulants = [var, skew, s[4] / mass, s[5] / mass];
+        // Without an upper end yet, a step grows t at most fourfold (flat KL would otherwise
+        // throw a step far out, where bisection back would take many steps).
+        let inside = |x: f64| x > lo && x < hi.min(4.0 * t);
+        let halley = t - 2.0 * f * d1 / (2.0 * d1 * d1 - f * d2);
+        let newton = t - f / d1;
+        let (next, cubic) = if d1 > 0.0 && inside(halley) {
+            (halley, true)
+        } else if d1 > 0.0 && inside(newton) {
+            (newton, false)
+        } else if hi.is_finite() {
+            (0.5 * (lo + hi), false)
+        } else {
+            (4.0 * t, false)
+        };
+        let step = next - t;
+        // The iterates converge from one side: the bracket alone would not say when to stop.
+        let tight = hi.is_finite() && hi - lo <= 4.0 * f64::EPSILON * hi;
+        if tight || step.abs() <= 2.0 * f64::EPSILON * t {
+            self.active = false;
+            return;
+        }
+        if cubic && step.abs() <= 1e-5 * t.min(1.0 / range) {
+            // Near the root: the fifth-order step from the tilt's cumulants has an error of
+            // order step^5 (1e-25 of the scale), so it lands on the root to rounding: move the
+            // tilt there by a Taylor step, not a pass of exponentials.
+            let fine = quintic_step(t, f, mean, cumulants, step);
+            if fine.abs() <= 1e-5 * t.min(1.0 / range) {
+                self.fine = Some(fine);
+                self.active = false;
+                return;
+            }
+        }
+        self.t = next;
     }
 }
 

@@ -649,12 +649,29 @@ fn to_lanes(rows: &[WeightedRow]) -> (Vec<Lanes>, Vec<Lanes>, Vec<Lanes>, Lanes)
     (pbar, z, w, std::array::from_fn(|l| rows[l].3))
 }
 
+/// `weighted_l1_values` on `rows` side by side, each lane checked bit for bit against the row's
+/// own `WeightedL1::value`; returns the lanes' values.
+fn side_by_side_equals_own_solves(rows: &[WeightedRow], batch: usize) -> Vec<Option<f64>> {
+    use rcmdp_core::ambiguity::{weighted_l1_values, WeightedL1};
+    let (pbar, z, w, psi) = to_lanes(rows);
+    let got = weighted_l1_values(psi, &pbar, &z, &w);
+    for (l, (p, zl, wl, psi)) in rows.iter().enumerate() {
+        let own = WeightedL1 { psi: *psi, w: wl }.value(p, zl);
+        assert_eq!(
+            got[l].map(f64::to_bits),
+            own.map(f64::to_bits),
+            "batch {batch} lane {l}: {:?} vs {own:?}",
+            got[l]
+        );
+    }
+    got.to_vec()
+}
+
 /// `DUAL_LANES` rows solved side by side (a sweep's actions) give each row's scalar dual value bit for
 /// bit, whatever the other lanes hold and however rows of different lengths are padded; on
 /// rows of up to four entries the values also match vertex enumeration.
 #[test]
 fn weighted_l1_values_side_by_side_equal_each_rows_own_solve() {
-    use rcmdp_core::ambiguity::{weighted_l1_values, WeightedL1};
     let mut rng = Rng(41);
     let (mut compared, mut enumerated) = (0, 0);
     for batch in 0..3000 {
@@ -670,16 +687,8 @@ fn weighted_l1_values_side_by_side_equal_each_rows_own_solve() {
                 weighted_case(&mut rng, n, case)
             })
             .collect();
-        let (pbar, z, w, psi) = to_lanes(&rows);
-        let got = weighted_l1_values(psi, &pbar, &z, &w);
+        let got = side_by_side_equals_own_solves(&rows, batch);
         for (l, (p, zl, wl, psi)) in rows.iter().enumerate() {
-            let own = WeightedL1 { psi: *psi, w: wl }.value(p, zl);
-            assert_eq!(
-                got[l].map(f64::to_bits),
-                own.map(f64::to_bits),
-                "batch {batch} lane {l}: {:?} vs {own:?}",
-                got[l]
-            );
             compared += 1;
             if let (Some(value), true) = (got[l], p.len() <= 4) {
                 let want = weighted_l1_min(p, zl, wl, *psi, &vec![true; p.len()]);
@@ -698,7 +707,6 @@ fn weighted_l1_values_side_by_side_equal_each_rows_own_solve() {
 /// defers defer too, and the others still agree bit for bit.
 #[test]
 fn weighted_l1_values_side_by_side_at_extreme_scales() {
-    use rcmdp_core::ambiguity::{weighted_l1_values, WeightedL1};
     let mut rng = Rng(43);
     let mut deferred = 0;
     for batch in 0..800 {
@@ -718,16 +726,9 @@ fn weighted_l1_values_side_by_side_at_extreme_scales() {
                 (pbar, z, w, psi)
             })
             .collect();
-        let (pbar, z, w, psi) = to_lanes(&rows);
-        let got = weighted_l1_values(psi, &pbar, &z, &w);
-        for (l, (p, zl, wl, psi)) in rows.iter().enumerate() {
-            let own = WeightedL1 { psi: *psi, w: wl }.value(p, zl);
-            assert_eq!(
-                got[l].map(f64::to_bits),
-                own.map(f64::to_bits),
-                "batch {batch} lane {l}"
-            );
-            deferred += usize::from(own.is_none());
+        let got = side_by_side_equals_own_solves(&rows, batch);
+        for value in got {
+            deferred += usize::from(value.is_none());
         }
     }
     // The scales make some rows defer (the point of this test), not most.

@@ -355,6 +355,28 @@ fn sparse_set_rows_of_every_length_match_their_duals_and_the_dense_layout() {
     assert!(checked_long > 1000, "long rows checked: {checked_long}");
 }
 
+/// `Sweep::optimality` against the per-row `q_values`: each state's value and action are the
+/// maximum and first maximiser of its rows' q-values, bit for bit. Returns the q-values.
+fn optimality_equals_its_rows(sweep: &Sweep<'_, '_>, exec: &Exec<'_>) -> Vec<f64> {
+    let (s_n, a_n) = (sweep.model.n_states, sweep.model.n_actions);
+    let (tv, policy) = sweep.optimality(exec);
+    let q = sweep.q_values(exec);
+    for s in 0..s_n {
+        let qs = &q[s * a_n..(s + 1) * a_n];
+        let best = (0..a_n).fold(0, |b, a| if qs[a] > qs[b] { a } else { b });
+        let tag = format!("A {a_n}, state {s}");
+        assert_eq!(
+            tv[s].to_bits(),
+            qs[best].to_bits(),
+            "{tag}: {} vs {}",
+            tv[s],
+            qs[best]
+        );
+        assert_eq!(policy[s] as usize, best, "{tag}");
+    }
+    q
+}
+
 /// Weighted L1 on sparse rows in nominal support: a sweep solves a state's actions side by
 /// side (four rows at a time, rows of up to 16 entries, budgets above 0); every other row one
 /// by one. The optimality sweep must give the per-row q-values' maximum and first maximiser
@@ -398,21 +420,11 @@ fn weighted_l1_states_solved_side_by_side_equal_their_rows() {
         .and_then(|m| m.with_ambiguity(Ambiguity::WeightedL1(&weights)))
         .unwrap();
         let sweep = Sweep::new(m, Weights::reward(), &v, &exec).unwrap();
-        let (tv, policy) = sweep.optimality(&exec);
-        let q = sweep.q_values(&exec);
+        let q = optimality_equals_its_rows(&sweep, &exec);
         let z: Vec<f64> = v.iter().map(|x| gamma * x).collect();
         for s in 0..s_n {
             let qs = &q[s * a_n..(s + 1) * a_n];
-            let best = (0..a_n).fold(0, |b, a| if qs[a] > qs[b] { a } else { b });
             let tag = format!("A {a_n}, state {s}");
-            assert_eq!(
-                tv[s].to_bits(),
-                qs[best].to_bits(),
-                "{tag}: {} vs {}",
-                tv[s],
-                qs[best]
-            );
-            assert_eq!(policy[s] as usize, best, "{tag}");
             let short = (0..a_n).filter(|&a| {
                 let row = s * a_n + a;
                 psi[row] > 0.0 && indptr[row + 1] - indptr[row] <= 16
@@ -478,21 +490,11 @@ fn kl_states_solved_side_by_side_equal_their_rows() {
         .and_then(|m| m.with_ambiguity(Ambiguity::Kl))
         .unwrap();
         let sweep = Sweep::new(m, Weights::reward(), &v, &exec).unwrap();
-        let (tv, policy) = sweep.optimality(&exec);
-        let q = sweep.q_values(&exec);
+        let q = optimality_equals_its_rows(&sweep, &exec);
         let z: Vec<f64> = v.iter().map(|x| gamma * x).collect();
         for s in 0..s_n {
             let qs = &q[s * a_n..(s + 1) * a_n];
-            let best = (0..a_n).fold(0, |b, a| if qs[a] > qs[b] { a } else { b });
             let tag = format!("A {a_n}, state {s}");
-            assert_eq!(
-                tv[s].to_bits(),
-                qs[best].to_bits(),
-                "{tag}: {} vs {}",
-                tv[s],
-                qs[best]
-            );
-            assert_eq!(policy[s] as usize, best, "{tag}");
             for a in 0..a_n {
                 let row = s * a_n + a;
                 let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);

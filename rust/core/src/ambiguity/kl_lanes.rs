@@ -11,7 +11,7 @@
 //! depends on the other lanes. Short rows solved alone take this solve too (their row in
 //! every lane), so that a row's value is the same bits whichever way it is computed.
 use super::lanes::{Lanes, DUAL_LANES};
-use super::{exp_nonpositive, quintic_step};
+use super::{exp_nonpositive, KlHalley};
 
 /// Rows up to this length take [`kl_values`] (longer ones the row-by-row solve).
 pub const KL_LANE_ROW: usize = 16;
@@ -158,72 +158,6 @@ fn series_starts(mass: Lanes, m: &[Lanes; 5], psi: Lanes) -> Lanes {
     out
 }
 
-/// A lane's Halley iteration: its bracket, its point and how it ended.
-#[derive(Clone, Copy)]
-struct Lane {
-    t: f64,
-    lo: f64,
-    hi: f64,
-    /// The tilt's mass where the lane stopped (after the final Taylor step if it took one).
-    mass: f64,
-    /// The final Taylor step to apply to the last tilt, if the lane ended with one.
-    fine: Option<f64>,
-    active: bool,
-}
-
-/// One Halley step of a lane from its tilt's sums `s` at `t` (the body of the row-by-row
-/// solve's loop, to the letter): moves `t` or stops the lane.
-#[inline(always)]
-fn step(lane: &mut Lane, s: [f64; 6], psi: f64, range: f64) {
-    let t = lane.t;
-    let mass = s[0];
-    lane.mass = mass;
-    let mean = s[1] / mass;
-    let f = -t * mean - mass.ln() - psi;
-    if f == 0.0 {
-        lane.active = false;
-        return;
-    }
-    if f < 0.0 {
-        lane.lo = t;
-    } else {
-        lane.hi = t;
-    }
-    let (lo, hi) = (lane.lo, lane.hi);
-    let (m2, m3) = (s[2] / mass, s[3] / mass);
-    let var = (m2 - mean * mean).max(0.0);
-    let skew = m3 - 3.0 * mean * m2 + 2.0 * mean * mean * mean;
-    let (d1, d2) = (t * var, var - t * skew);
-    let cumulants = [var, skew, s[4] / mass, s[5] / mass];
-    let inside = |x: f64| x > lo && x < hi.min(4.0 * t);
-    let halley = t - 2.0 * f * d1 / (2.0 * d1 * d1 - f * d2);
-    let newton = t - f / d1;
-    let (next, cubic) = if d1 > 0.0 && inside(halley) {
-        (halley, true)
-    } else if d1 > 0.0 && inside(newton) {
-        (newton, false)
-    } else if hi.is_finite() {
-        (0.5 * (lo + hi), false)
-    } else {
-        (4.0 * t, false)
-    };
-    let delta = next - t;
-    let tight = hi.is_finite() && hi - lo <= 4.0 * f64::EPSILON * hi;
-    if tight || delta.abs() <= 2.0 * f64::EPSILON * t {
-        lane.active = false;
-        return;
-    }
-    if cubic && delta.abs() <= 1e-5 * t.min(1.0 / range) {
-        let fine = quintic_step(t, f, mean, cumulants, delta);
-        if fine.abs() <= 1e-5 * t.min(1.0 / range) {
-            lane.fine = Some(fine);
-            lane.active = false;
-            return;
-        }
-    }
-    lane.t = next;
-}
-
 #[inline(always)]
 fn solve(psi: Lanes, pbar: &[Lanes], z: &[Lanes], e: &mut [Lanes]) -> Lanes {
     let [zmin, zmax, nominal_mass] = support_range(pbar, z);
@@ -233,20 +167,9 @@ fn solve(psi: Lanes, pbar: &[Lanes], z: &[Lanes], e: &mut [Lanes]) -> Lanes {
     let nominal = each(|l| !vertex[l] && psi[l] == 0.0);
     let range = each(|l| zmax[l] - zmin[l]);
     let start = series_starts(nominal_mass, &m, psi);
-    let mut lanes = each(|l| {
-        let start = start[l];
-        Lane {
-            t: if start > 0.0 && start.is_finite() {
-                start
-            } else {
-                1.0 / range[l]
-            },
-            lo: 0.0,
-            hi: f64::INFINITY,
-            mass: 1.0,
-            fine: None,
-            active: !vertex[l] && !nominal[l],
-        }
+    let mut lanes = each(|l| KlHalley {
+        active: !vertex[l] && !nominal[l],
+        ..KlHalley::new(start[l], range[l])
     });
     for _ in 0..400 {
         if !lanes.iter().any(|x| x.active) {
@@ -255,7 +178,7 @@ fn solve(psi: Lanes, pbar: &[Lanes], z: &[Lanes], e: &mut [Lanes]) -> Lanes {
         let s = tilt(pbar, z, zmin, each(|l| lanes[l].t), e);
         for (l, lane) in lanes.iter_mut().enumerate() {
             if lane.active {
-                step(lane, [0, 1, 2, 3, 4, 5].map(|k| s[k][l]), psi[l], range[l]);
+                lane.step([0, 1, 2, 3, 4, 5].map(|k| s[k][l]), psi[l], range[l]);
             }
         }
     }

@@ -706,10 +706,12 @@ impl InnerProblem for Interval<'_> {
 /// mass of `pbar` on `argmin z`. Safeguarded Halley on `KL(q_t) = psi` inside a bracket; past
 /// `-log M` the answer is the vertex `pbar` restricted to `argmin z`. Zeros of `pbar` stay zero.
 ///
-/// Cost: rows of 64 entries or more first try the series passes of [`SharedKl`] with the
-/// row's own scaling (range, sums of powers, then usually one pass of exponentials with its
-/// sums; the minimiser, when wanted, one more). Shorter rows and the rows those decline (the
-/// vertex) take the Halley solve: two passes without exponentials (range and moments of `z`
+/// Cost: rows of at most [`KL_LANE_ROW`] entries take the Halley solve below in vector lanes
+/// ([`kl_values`]; a sweep solves four such rows side by side). Rows of 64 entries or more
+/// first try the series passes of [`SharedKl`] with the row's own scaling (range, sums of
+/// powers, then usually one pass of exponentials with its sums; the minimiser, when wanted,
+/// one more). The rows between and the rows the series decline (the vertex) take the Halley
+/// solve row by row: two passes without exponentials (range and moments of `z`
 /// under `pbar`, which give a start from the fourth-order expansion of `KL(q_t)` at `t = 0`),
 /// one pass of vectorised exponentials ([`exp_nonpositive`]) per Halley step (its sums give
 /// the second derivative too: cubic convergence), and a last pass without exponentials that

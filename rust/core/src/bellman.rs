@@ -780,7 +780,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             psi[l] = self.model.psi(row);
             let view = self.model.row_view(row);
             rows[l] = if kl {
-                // KL reads no weights: the columns stand in for them (never read).
+                // KL reads no weights: the probabilities stand in for them (copied, never read).
                 let (cols, vals) = self.kl_lane_row(view, psi[l])?;
                 (cols, vals, vals)
             } else {

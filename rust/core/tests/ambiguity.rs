@@ -592,6 +592,25 @@ fn weighted_l1_value_by_dual_matches_the_homotopy_on_long_rows() {
     assert!(deferred <= 4, "{deferred} rows deferred");
 }
 
+/// A weighted-L1 row at an extreme scale for case `case`: values up to 1e300, weights down to
+/// 1e-300, and every fifth case one nearly free entry (the bracket reaches far beyond the
+/// answer).
+fn extreme_weighted_case(rng: &mut Rng, case: usize) -> WeightedRow {
+    let n = 2 + case % 9;
+    let pbar = rng.distribution(n, 0.2);
+    let zscale = [1.0, 1e-200, 1e150, 1e300][case % 4];
+    let wscale = [1.0, 1e-300, 1e-8, 1e8][(case / 4) % 4];
+    let z: Vec<f64> = (0..n).map(|_| (rng.next() - 0.5) * zscale).collect();
+    let mut w: Vec<f64> = (0..n).map(|_| (0.5 + rng.next()) * wscale).collect();
+    let mut psi = [0.1, 1.0, 1e-12][(case / 16) % 3] * wscale.min(1.0);
+    if case % 5 == 0 {
+        w = (0..n).map(|_| 0.5 + rng.next()).collect();
+        w[case % n] = 1e-9;
+        psi = 0.05 + 0.5 * rng.next();
+    }
+    (pbar, z, w, psi)
+}
+
 /// Extreme scales: weights down to 1e-300 and values up to 1e300 make the dual's bracket
 /// overflow or its rounding coarse; the value must then still be right (deferring to the
 /// homotopy is allowed) and never a loose or non-finite number.
@@ -600,19 +619,8 @@ fn weighted_l1_value_by_dual_survives_extreme_scales() {
     use rcmdp_core::ambiguity::WeightedL1;
     let mut rng = Rng(37);
     for case in 0..2000 {
-        let n = 2 + case % 9;
-        let pbar = rng.distribution(n, 0.2);
-        let zscale = [1.0, 1e-200, 1e150, 1e300][case % 4];
-        let wscale = [1.0, 1e-300, 1e-8, 1e8][(case / 4) % 4];
-        let z: Vec<f64> = (0..n).map(|_| (rng.next() - 0.5) * zscale).collect();
-        let mut w: Vec<f64> = (0..n).map(|_| (0.5 + rng.next()) * wscale).collect();
-        let mut psi = [0.1, 1.0, 1e-12][(case / 16) % 3] * wscale.min(1.0);
-        if case % 5 == 0 {
-            // One nearly free entry: the bracket reaches far beyond the answer.
-            w = (0..n).map(|_| 0.5 + rng.next()).collect();
-            w[case % n] = 1e-9;
-            psi = 0.05 + 0.5 * rng.next();
-        }
+        let (pbar, z, w, psi) = extreme_weighted_case(&mut rng, case);
+        let n = pbar.len();
         let set = WeightedL1 { psi, w: &w };
         let mut p = vec![0.0; n];
         let homotopy = set.solve(&pbar, &z, &z_order(&z), &mut p);
@@ -711,20 +719,7 @@ fn weighted_l1_values_side_by_side_at_extreme_scales() {
     let mut deferred = 0;
     for batch in 0..800 {
         let rows: Vec<_> = (0..DUAL_LANES)
-            .map(|l| {
-                let case = batch * DUAL_LANES + l;
-                let n = 2 + case % 9;
-                let pbar = rng.distribution(n, 0.2);
-                let zscale = [1.0, 1e-200, 1e150, 1e300][case % 4];
-                let wscale = [1.0, 1e-300, 1e-8, 1e8][(case / 4) % 4];
-                let z: Vec<f64> = (0..n).map(|_| (rng.next() - 0.5) * zscale).collect();
-                let mut w: Vec<f64> = (0..n).map(|_| (0.5 + rng.next()) * wscale).collect();
-                if case % 5 == 0 {
-                    w[case % n] = 1e-9;
-                }
-                let psi = [0.1, 1.0, 1e-12][(case / 16) % 3] * wscale.min(1.0);
-                (pbar, z, w, psi)
-            })
+            .map(|l| extreme_weighted_case(&mut rng, batch * DUAL_LANES + l))
             .collect();
         let got = side_by_side_equals_own_solves(&rows, batch);
         for value in got {

@@ -58,13 +58,24 @@ def random_sparse(S, A, nnz, seed):
 
 
 # -- 1. one sweep: robust (budget 0.1) vs numpy's nominal sweep ------------------------------
-def bench_sweep(results):
-    S, A, gamma = 2000, 8, 0.95
-    rng = np.random.default_rng(1)
-    P = rng.random((S, A, S))
-    P /= P.sum(axis=2, keepdims=True)
-    R = rng.random((S, A))
-    v = rng.random(S)
+SWEEP_ROWS = {
+    "uniform": lambda rng, S, A: rng.random((S, A, S)),
+    # Concentrated rows: most of a row's mass on a few entries, many entries near zero.
+    "dirichlet(0.02)": lambda rng, S, A: rng.dirichlet(np.full(S, 0.02), size=(S, A)),
+}
+
+
+def _sweep_block(f, repeat=10):
+    """Median of `repeat` calls, then a pause: OpenBLAS's workers spin for about 0.1 s after a
+    call and would take the 2 cores from whatever is timed next."""
+    f()
+    t, _ = timed(f, repeat)
+    time.sleep(0.3)
+    return t
+
+
+def _bench_sweep_rows(rows, P, R, v, gamma, rounds, results):
+    S, A = R.shape
     model = rcmdp.RCMDP(P, R, gamma, 0.1)
     nominal = model.with_budget(0.0)
     P2, Rf = P.reshape(S * A, S), R.reshape(-1)
@@ -72,14 +83,34 @@ def bench_sweep(results):
     def numpy_sweep():
         return (Rf + gamma * (P2 @ v)).reshape(S, A).max(axis=1)
 
-    numpy_sweep(), model.bellman(v)  # warm up
-    t_np, _ = timed(numpy_sweep, 30)
-    t_ours, _ = timed(lambda: model.bellman(v), 30)
-    t_nom, _ = timed(lambda: nominal.bellman(v), 30)
-    results["sweep"] = dict(S=S, A=A, numpy_nominal_s=t_np, rcmdp_robust_s=t_ours,
-                            rcmdp_nominal_s=t_nom, ratio_robust_to_numpy=t_ours / t_np)  # fmt: skip
-    print(f"[sweep] dense S={S} A={A}: numpy nominal {t_np * 1e3:.2f} ms, rcmdp robust(0.1) "
-          f"{t_ours * 1e3:.2f} ms (ratio {t_ours / t_np:.2f}), rcmdp nominal {t_nom * 1e3:.2f} ms")  # fmt: skip
+    calls = {"numpy": numpy_sweep, "robust": lambda: model.bellman(v),
+             "nominal": lambda: nominal.bellman(v)}  # fmt: skip
+    # Rounds of one block each, so that the host's slow spells fall on all three.
+    t = {k: [] for k in calls}
+    for _ in range(rounds):
+        for k, f in calls.items():
+            t[k].append(_sweep_block(f))
+    ratios = [r / n for r, n in zip(t["robust"], t["numpy"])]
+    med = {k: statistics.median(x) for k, x in t.items()}
+    results[f"sweep_{rows}"] = dict(
+        S=S, A=A, numpy_nominal_s=med["numpy"], rcmdp_robust_s=med["robust"],
+        rcmdp_nominal_s=med["nominal"], ratio_robust_to_numpy=med["robust"] / med["numpy"],
+        ratio_rounds=[min(ratios), max(ratios)])  # fmt: skip
+    print(f"[sweep] dense S={S} A={A}, {rows} rows: numpy nominal {med['numpy'] * 1e3:.2f} ms, "
+          f"rcmdp robust(0.1) {med['robust'] * 1e3:.2f} ms (ratio {med['robust'] / med['numpy']:.2f}, "
+          f"rounds {min(ratios):.2f}-{max(ratios):.2f}), "
+          f"rcmdp nominal {med['nominal'] * 1e3:.2f} ms")  # fmt: skip
+
+
+def bench_sweep(results, rounds=6):
+    S, A, gamma = 2000, 8, 0.95
+    rng = np.random.default_rng(1)
+    R = rng.random((S, A))
+    v = rng.random(S)
+    for rows, draw in SWEEP_ROWS.items():
+        P = draw(rng, S, A)
+        P /= P.sum(axis=2, keepdims=True)
+        _bench_sweep_rows(rows, P, R, v, gamma, rounds, results)
 
 
 # -- 1b. one sweep per ambiguity set, side by side with the L1 sweep --------------------------

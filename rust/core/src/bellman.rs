@@ -301,6 +301,9 @@ pub struct Sweep<'m, 'v> {
     /// Sparse rows of weighted L1 (nominal support) or KL, whose values the optimality
     /// sweeps may solve side by side ([`Sweep::dual_rows`]).
     side_by_side: bool,
+    /// Dense rows whose only use of `v` is `pbar . v` (L1, or no set): the optimality sweeps
+    /// take it for `DUAL_LANES` rows side by side ([`Sweep::dense_rows`]).
+    dense_dots: bool,
 }
 
 /// How many rows ahead a sparse sweep prefetches `v` (a few rows' worth of random reads in
@@ -392,39 +395,101 @@ fn ordered_bits(x: f64) -> u64 {
 /// lane does the same multiply and add as the portable build: bit-identical results).
 #[inline]
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    dots([&a[..n]], &b[..n])[0]
+}
+
+/// [`dot`] of `ROWS` rows with one `b`, each row's result bit-identical to its own [`dot`]:
+/// the rows are streamed side by side, so that several reads from memory are in flight (a
+/// dense sweep is bound by them). Every row must have `b`'s length.
+#[inline]
+pub fn dots<const ROWS: usize>(rows: [&[f64]; ROWS], b: &[f64]) -> [f64; ROWS] {
+    assert!(
+        rows.iter().all(|r| r.len() == b.len()),
+        "rows of b's length"
+    );
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked just above.
-        return unsafe { dot_avx2(a, b) };
+        return unsafe { dots_avx2(rows, b) };
     }
-    dot_portable(a, b)
+    dots_portable(rows, b)
 }
 
+/// [`dots_portable`] in AVX2 registers (the compiler spills `ROWS` arrays of accumulators):
+/// lanes 0-3 and 4-7 of each row's eight accumulators, the same multiply and add per lane.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn dot_avx2(a: &[f64], b: &[f64]) -> f64 {
-    dot_portable(a, b)
+unsafe fn dots_avx2<const ROWS: usize>(rows: [&[f64]; ROWS], b: &[f64]) -> [f64; ROWS] {
+    use std::arch::x86_64::*;
+    let n = b.len();
+    let body = n / 8 * 8;
+    let mut acc = [[_mm256_setzero_pd(); 2]; ROWS];
+    let mut at = 0;
+    while at < body {
+        // SAFETY: `at + 8 <= body <= n`, and every row has `n` entries (asserted by `dots`).
+        let y = [
+            _mm256_loadu_pd(b.as_ptr().add(at)),
+            _mm256_loadu_pd(b.as_ptr().add(at + 4)),
+        ];
+        for (acc, row) in acc.iter_mut().zip(&rows) {
+            if ROWS > 1 {
+                prefetch_read(row.as_ptr().wrapping_add(at + DOT_PREFETCH));
+            }
+            for half in 0..2 {
+                let x = _mm256_loadu_pd(row.as_ptr().add(at + 4 * half));
+                acc[half] = _mm256_add_pd(acc[half], _mm256_mul_pd(x, y[half]));
+            }
+        }
+        at += 8;
+    }
+    std::array::from_fn(|r| {
+        let mut lanes = [0.0f64; 8];
+        // SAFETY: `lanes` holds eight values, two vectors of four.
+        unsafe {
+            _mm256_storeu_pd(lanes.as_mut_ptr(), acc[r][0]);
+            _mm256_storeu_pd(lanes.as_mut_ptr().add(4), acc[r][1]);
+        }
+        finish(&lanes, &rows[r][body..], &b[body..])
+    })
 }
 
+/// How far ahead (in entries) [`dots`] asks for each row: six cache lines.
+#[cfg(target_arch = "x86_64")]
+const DOT_PREFETCH: usize = 48;
+
 #[inline(always)]
-fn dot_portable(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
-    let mut acc = [0.0f64; 8];
-    let ca = a.chunks_exact(8);
-    let cb = b.chunks_exact(8);
-    let tail: f64 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            acc[k] += x[k] * y[k];
+fn dots_portable<const ROWS: usize>(rows: [&[f64]; ROWS], b: &[f64]) -> [f64; ROWS] {
+    let body = b.len() / 8 * 8;
+    std::array::from_fn(|r| {
+        let mut acc = [0.0f64; 8];
+        for (x, y) in rows[r][..body]
+            .chunks_exact(8)
+            .zip(b[..body].chunks_exact(8))
+        {
+            for k in 0..8 {
+                acc[k] += x[k] * y[k];
+            }
         }
-    }
+        finish(&acc, &rows[r][body..], &b[body..])
+    })
+}
+
+/// The eight accumulators' sum plus the tail's products, in that order.
+#[inline(always)]
+fn finish(acc: &[f64; 8], x: &[f64], y: &[f64]) -> f64 {
+    let tail: f64 = x.iter().zip(y).map(|(x, y)| x * y).sum();
     acc.iter().sum::<f64>() + tail
+}
+
+/// A hint to the cache; it reads nothing and never faults, whatever the address.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn prefetch_read(at: *const f64) {
+    // SAFETY: a prefetch is a hint: it reads nothing and never faults.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(at as *const i8)
+    };
 }
 
 impl<'m, 'v> Sweep<'m, 'v> {
@@ -541,6 +606,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 Ambiguity::WeightedL1(_) => model.support == Support::Nominal,
                 _ => false,
             };
+        let dense_dots = matches!(model.kernel, Kernel::Dense(_))
+            && (!robust || matches!(model.ambiguity, Ambiguity::L1));
         Ok(Sweep {
             model,
             w,
@@ -555,6 +622,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             shared_l1w,
             shared_kl,
             side_by_side,
+            dense_dots,
         })
     }
 
@@ -566,6 +634,18 @@ impl<'m, 'v> Sweep<'m, 'v> {
 
     /// [`Sweep::row`] with the budget `psi` (s-rectangular rows take their allocated share).
     fn row_at(&self, row: usize, psi: f64, scr: &mut Scratch, record: bool) -> f64 {
+        self.row_given(row, psi, None, scr, record)
+    }
+
+    /// [`Sweep::row_at`] where a dense row's `pbar . v` may be given (`pv`, from [`dots`]).
+    fn row_given(
+        &self,
+        row: usize,
+        psi: f64,
+        pv: Option<f64>,
+        scr: &mut Scratch,
+        record: bool,
+    ) -> f64 {
         // Cleared first: callers that record read these even on the nominal fast path.
         scr.moves.removed.clear();
         scr.moves.dest = (0, 0.0);
@@ -579,7 +659,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             // Nominal fast path: the expectation of gamma v under pbar, nothing to record.
             let g = self.model.gamma;
             return c + g * match view {
-                RowView::Dense(p) => dot(p, &self.v),
+                RowView::Dense(p) => pv.unwrap_or_else(|| dot(p, &self.v)),
                 RowView::Sparse { cols, vals, .. } => cols
                     .iter()
                     .zip(vals)
@@ -592,7 +672,10 @@ impl<'m, 'v> Sweep<'m, 'v> {
             return c + self.set_row(view, row, psi, scr, record);
         }
         c + match view {
-            RowView::Dense(p) => self.dense_row(p, row, psi, scr, record),
+            RowView::Dense(p) => {
+                let pv = pv.unwrap_or_else(|| dot(p, &self.v));
+                self.dense_row(p, pv, row, psi, scr, record)
+            }
             RowView::Sparse { cols, vals, lo } => self.sparse_row(cols, vals, lo, psi, scr, record),
         }
     }
@@ -609,11 +692,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             if row + 1 < indptr.len() {
                 let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
                 for &c in &indices[lo..hi] {
-                    let at = self.v.as_ptr().wrapping_add(c as usize) as *const i8;
-                    // SAFETY: a prefetch is a hint: it reads nothing and never faults.
-                    unsafe {
-                        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(at)
-                    };
+                    prefetch_read(self.v.as_ptr().wrapping_add(c as usize));
                 }
             }
         }
@@ -828,6 +907,29 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 c += self.offset[(first + l) / self.model.n_actions];
             }
             values[l].map(|x| c + x)
+        }))
+    }
+
+    /// The q-values of the `k <= DUAL_LANES` dense rows from `first`, whose `pbar . v` are
+    /// taken side by side ([`dots`]; unused lanes repeat the last row, whose reads are then
+    /// cached).
+    fn dense_rows(
+        &self,
+        first: usize,
+        k: usize,
+        scr: &mut Scratch,
+    ) -> Option<[Option<f64>; DUAL_LANES]> {
+        let mut rows = [&[][..]; DUAL_LANES];
+        for (l, row) in rows.iter_mut().enumerate() {
+            *row = match self.model.row_view(first + l.min(k - 1)) {
+                RowView::Dense(p) => p,
+                RowView::Sparse { .. } => return None,
+            };
+        }
+        let pv = dots(rows, &self.v);
+        Some(std::array::from_fn(|l| {
+            let row = first + l;
+            (l < k).then(|| self.row_given(row, self.model.psi(row), Some(pv[l]), scr, false))
         }))
     }
 
@@ -1156,8 +1258,16 @@ impl<'m, 'v> Sweep<'m, 'v> {
         cand.permute(&idx);
     }
 
-    /// `p` is the row's `S` probabilities.
-    fn dense_row(&self, p: &[f64], row: usize, psi: f64, scr: &mut Scratch, record: bool) -> f64 {
+    /// `p` is the row's `S` probabilities, `pv` their expectation of `v`.
+    fn dense_row(
+        &self,
+        p: &[f64],
+        pv: f64,
+        row: usize,
+        psi: f64,
+        scr: &mut Scratch,
+        record: bool,
+    ) -> f64 {
         let n = self.model.n_states;
         let base = row * n;
         let g = self.model.gamma;
@@ -1170,7 +1280,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             }
         };
         let z = |j: usize| t(j) + g * self.v[j];
-        let mut value = g * dot(p, &self.v);
+        let mut value = g * pv;
         if trans {
             value += (0..n).map(|j| p[j] * t(j)).sum::<f64>();
         }
@@ -1198,6 +1308,14 @@ impl<'m, 'v> Sweep<'m, 'v> {
         };
         let eps = moved_mass(psi, p[dest]);
         value += eps * z(dest);
+        if !trans && !record {
+            // The common case in a loop of its own: nothing recorded, `z` read from `v` alone.
+            let top_down = order.iter().rev().map(|&j| (j as usize, p[j as usize]));
+            take_from_top(eps, dest, top_down, |j, amount| {
+                value -= amount * (0.0 + g * self.v[j])
+            });
+            return value;
+        }
         let removed = &mut scr.moves.removed;
         take_from_top(
             eps,
@@ -1464,6 +1582,11 @@ impl<'m, 'v> Sweep<'m, 'v> {
     /// States per parallel task of the optimality sweeps: enough for `DUAL_LANES` rows, so
     /// that [`Sweep::dual_rows`] can fill its lanes from consecutive states.
     fn states_per_task(&self) -> usize {
+        if self.dense_dots {
+            // Whole groups of rows whatever the number of actions (a state's dense rows are
+            // long: a task of a few states is still large).
+            return DUAL_LANES;
+        }
         (DUAL_LANES / self.model.n_actions).max(1)
     }
 
@@ -1478,7 +1601,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         scr: &mut Scratch,
     ) {
         let a_n = self.model.n_actions;
-        if !self.side_by_side {
+        if !self.side_by_side && !self.dense_dots {
             // One row at a time (the loop below costs the nominal sweep a fifth more).
             for (i, value) in values.iter_mut().enumerate() {
                 let mut best = (f64::NEG_INFINITY, 0u32);
@@ -1502,7 +1625,11 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let (mut s, mut a) = (0, 0);
         for first in rows.clone().step_by(DUAL_LANES) {
             let k = DUAL_LANES.min(rows.end - first);
-            let side_by_side = self.dual_rows(first, k, scr);
+            let side_by_side = if self.dense_dots {
+                self.dense_rows(first, k, scr)
+            } else {
+                self.dual_rows(first, k, scr)
+            };
             for (i, row) in (first..first + k).enumerate() {
                 let q = match side_by_side.and_then(|q| q[i]) {
                     Some(q) => q,

@@ -35,9 +35,15 @@ where
         if pos == dest || mass <= 0.0 {
             continue;
         }
-        let amount = mass.min(rest);
-        take(pos, amount);
-        rest -= amount;
+        // `take(pos, mass.min(rest))`, with the last state met taking the rest: as a branch,
+        // the loop's carried dependence is one subtraction, not a minimum and a subtraction.
+        if mass < rest {
+            take(pos, mass);
+            rest -= mass;
+        } else {
+            take(pos, rest);
+            break;
+        }
     }
 }
 

@@ -574,3 +574,96 @@ fn rounding_stall_stops_nature_early() {
     assert!(ev.iterations <= 50, "{} nature iterations", ev.iterations);
     assert!(ev.v.iter().all(|x| x.is_finite()));
 }
+
+/// The documented arithmetic of `dot`, written out: eight accumulators over blocks of eight,
+/// summed in order, then the tail's products (what every machine computes, vectors or not).
+fn eight_accumulator_dot(x: &[f64], y: &[f64]) -> f64 {
+    let body = x.len() / 8 * 8;
+    let mut acc = [0.0f64; 8];
+    for i in 0..body {
+        acc[i % 8] += x[i] * y[i];
+    }
+    let tail: f64 = (body..x.len()).map(|i| x[i] * y[i]).sum();
+    acc.iter().sum::<f64>() + tail
+}
+
+#[test]
+fn dots_side_by_side_equal_each_rows_own_dot() {
+    use rcmdp_core::bellman::{dot, dots};
+    let mut rng = Rng(17);
+    // lengths below, at and above the eight-entry blocks, and rows long enough to prefetch
+    for n in [0, 1, 7, 8, 9, 15, 16, 17, 63, 64, 65, 200, 1001] {
+        // real values of mixed signs and scales, whose sums round differently in another order
+        let mut draw = |n: usize| -> Vec<f64> {
+            (0..n)
+                .map(|_| (rng.next() - 0.4) * 10f64.powi((rng.next() * 6.0) as i32 - 3))
+                .collect()
+        };
+        let b: Vec<f64> = draw(n);
+        let rows: Vec<Vec<f64>> = (0..4).map(|_| draw(n)).collect();
+        let four = dots([&rows[0][..], &rows[1], &rows[2], &rows[3]], &b);
+        let two = dots([&rows[2][..], &rows[3]], &b);
+        for (r, row) in rows.iter().enumerate() {
+            let own = dot(row, &b);
+            assert_eq!(four[r].to_bits(), own.to_bits(), "n {n}, row {r}");
+            let written_out = eight_accumulator_dot(row, &b);
+            assert_eq!(own.to_bits(), written_out.to_bits(), "n {n}, row {r}");
+            // and against the plain sum, to rounding
+            let plain: f64 = row.iter().zip(&b).map(|(x, y)| x * y).sum();
+            let scale: f64 = row.iter().zip(&b).map(|(x, y)| (x * y).abs()).sum();
+            assert!(
+                (own - plain).abs() <= 1e-13 * scale,
+                "n {n}: {own} vs {plain}"
+            );
+        }
+        assert_eq!(two[0].to_bits(), four[2].to_bits());
+        assert_eq!(two[1].to_bits(), four[3].to_bits());
+    }
+}
+
+#[test]
+fn dense_optimality_sweep_equals_the_oracle_row_by_row() {
+    // rows taken four at a time whatever A (tails of groups, of states, of the blocks of `dot`)
+    let exec = Exec::default();
+    for (seed, (s, a)) in [(37, 3), (50, 1), (21, 8), (9, 5), (1, 2)]
+        .into_iter()
+        .enumerate()
+    {
+        let d = random_model(40 + seed as u64, s, a, 0.3);
+        let v: Vec<f64> = Rng(90 + seed as u64).z(s);
+        for support in [Support::Simplex, Support::Nominal] {
+            for psi in [0.0, 0.2, 2.5] {
+                let model = dense(&d, psi, 0.9, support);
+                let sweep = Sweep::new(model, Weights::reward(), &v, &exec).unwrap();
+                let (tv, greedy) = sweep.optimality(&exec);
+                let q = sweep.q_values(&exec); // one row at a time
+                let z: Vec<f64> = v.iter().map(|x| 0.9 * x).collect();
+                for st in 0..s {
+                    let rows = st * a..(st + 1) * a;
+                    let best = rows
+                        .clone()
+                        .map(|row| q[row])
+                        .fold(f64::NEG_INFINITY, f64::max);
+                    assert_eq!(
+                        tv[st].to_bits(),
+                        best.to_bits(),
+                        "S {s} A {a} {support:?} {psi}"
+                    );
+                    let first = rows.clone().position(|row| q[row] == best).unwrap();
+                    assert_eq!(greedy[st] as usize, first);
+                    for row in rows {
+                        let p = &d.p[row * s..(row + 1) * s];
+                        let mask: Vec<bool> = p.iter().map(|&x| x > 0.0).collect();
+                        let mask = (support == Support::Nominal).then_some(&mask[..]);
+                        let want = d.r[row] + worst_case_l1(p, &z, psi, mask).unwrap().1;
+                        assert!(
+                            (q[row] - want).abs() <= 1e-12 * (1.0 + want.abs()),
+                            "S {s} A {a} {support:?} psi {psi} row {row}: {} vs {want}",
+                            q[row]
+                        );
+                    }
+                }
+            }
+        }
+    }
+}

@@ -14,8 +14,10 @@
 use std::cell::RefCell;
 use std::sync::OnceLock;
 
+mod interval_lanes;
 mod kl_lanes;
 mod lanes;
+pub use interval_lanes::{interval_values, INTERVAL_LANE_ROW};
 pub use kl_lanes::{kl_values, KL_LANE_ROW};
 pub use lanes::{weighted_l1_values, Lanes, DUAL_LANES};
 

@@ -8,8 +8,8 @@
 //! order of `v` for every row, so a sweep sorts once ([`Sweep::new`]) and each row pays its
 //! nonzeros plus the greedy walk. Rows whose reward depends on `s'` sort on their own.
 use crate::ambiguity::{
-    kl_values, weighted_l1_values, InnerProblem, Interval, Kl, SharedKl, SharedWeightedL1,
-    WeightedL1, DUAL_LANES, KL_LANE_ROW,
+    interval_values, kl_values, weighted_l1_values, InnerProblem, Interval, Kl, SharedKl,
+    SharedWeightedL1, WeightedL1, DUAL_LANES, INTERVAL_LANE_ROW, KL_LANE_ROW,
 };
 use crate::error::{Error, Result};
 use crate::exec::Exec;
@@ -603,7 +603,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             && matches!(model.kernel, Kernel::Sparse { .. })
             && match model.ambiguity {
                 Ambiguity::Kl => true,
-                Ambiguity::WeightedL1(_) => model.support == Support::Nominal,
+                Ambiguity::WeightedL1(_) | Ambiguity::Linf => model.support == Support::Nominal,
                 _ => false,
             };
         let dense_dots = matches!(model.kernel, Kernel::Dense(_))
@@ -817,16 +817,23 @@ impl<'m, 'v> Sweep<'m, 'v> {
         }
     }
 
-    /// A sparse KL row whose value a sweep may take from [`kl_values`] beside others (no
-    /// per-transition reward, budget above 0, no minimiser wanted): its columns and nominal
-    /// probabilities (KL keeps `pbar`'s support, whatever the model's support).
-    fn kl_lane_row<'r>(&self, view: RowView<'r>, psi: f64) -> Option<(&'r [u32], &'r [f64])>
+    /// A sparse KL or L-infinity row whose value a sweep may take from [`kl_values`] or
+    /// [`interval_values`] beside others (no per-transition reward, budget above 0, no
+    /// minimiser wanted): its columns and nominal probabilities (KL keeps `pbar`'s support,
+    /// whatever the model's support; L-infinity rows in nominal support).
+    fn lane_row<'r>(&self, view: RowView<'r>, psi: f64) -> Option<(&'r [u32], &'r [f64])>
     where
         'm: 'r,
     {
+        let nominal = self.model.support == Support::Nominal;
         match (view, self.model.ambiguity) {
             (RowView::Sparse { cols, vals, .. }, Ambiguity::Kl)
                 if self.uses_set(psi) && !self.per_row_sort =>
+            {
+                Some((cols, vals))
+            }
+            (RowView::Sparse { cols, vals, .. }, Ambiguity::Linf)
+                if self.uses_set(psi) && !self.per_row_sort && nominal =>
             {
                 Some((cols, vals))
             }
@@ -850,6 +857,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             return None;
         }
         let kl = matches!(self.model.ambiguity, Ambiguity::Kl);
+        let linf = matches!(self.model.ambiguity, Ambiguity::Linf);
         let mut rows = [(&[][..], &[][..], &[][..]); DUAL_LANES];
         let mut psi = [0.0; DUAL_LANES];
         let mut n = 0;
@@ -858,16 +866,17 @@ impl<'m, 'v> Sweep<'m, 'v> {
             let row = first + l.min(k - 1);
             psi[l] = self.model.psi(row);
             let view = self.model.row_view(row);
-            rows[l] = if kl {
-                // KL reads no weights: the probabilities stand in for them (copied, never read).
-                let (cols, vals) = self.kl_lane_row(view, psi[l])?;
+            rows[l] = if kl || linf {
+                // KL and L-infinity read no weights: the probabilities stand in for them
+                // (copied; L-infinity's lanes hold 1 there instead, 0 in the padding).
+                let (cols, vals) = self.lane_row(view, psi[l])?;
                 (cols, vals, vals)
             } else {
                 self.dual_row(view, psi[l])?
             };
             n = n.max(rows[l].0.len());
         }
-        if n > SHORT_ROW.min(KL_LANE_ROW) {
+        if n > SHORT_ROW.min(KL_LANE_ROW).min(INTERVAL_LANE_ROW) {
             return None;
         }
         for row in first..first + k {
@@ -885,16 +894,19 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 .zip(w.iter_mut())
                 .zip(entries)
             {
-                (p[l], zj[l], wj[l]) = (pj, g * v[c as usize], wt);
+                (p[l], zj[l], wj[l]) = (pj, g * v[c as usize], if linf { 1.0 } else { wt });
             }
-            // Padding: the first entry's z and w with pbar 0 (see `weighted_l1_values`).
-            let (z0, w0) = (z[0][l], w[0][l]);
+            // Padding: the first entry's z and w with pbar 0 (see `weighted_l1_values`), and
+            // for L-infinity no room (`live = 0`, see `interval_values`).
+            let (z0, w0) = (z[0][l], if linf { 0.0 } else { w[0][l] });
             for ((p, zj), wj) in pbar[len..].iter_mut().zip(&mut z[len..]).zip(&mut w[len..]) {
                 (p[l], zj[l], wj[l]) = (0.0, z0, w0);
             }
         }
         let values = if kl {
             kl_values(psi, pbar, z, None).map(Some)
+        } else if linf {
+            interval_values(psi, pbar, z, w).map(Some)
         } else {
             weighted_l1_values(psi, pbar, z, w)
         };
@@ -1071,6 +1083,19 @@ impl<'m, 'v> Sweep<'m, 'v> {
     ) -> f64 {
         let g = self.model.gamma;
         let n = cols.len();
+        if !record && n <= INTERVAL_LANE_ROW {
+            // The value alone: the dual, as the sweeps' lanes take it (the row in every lane,
+            // so the same bits either way).
+            let [pbar, z, live] = &mut scr.lanes;
+            for (k, (&c, &x)) in cols.iter().zip(vals).enumerate() {
+                (pbar[k], z[k], live[k]) = (
+                    [x; DUAL_LANES],
+                    [g * self.v[c as usize]; DUAL_LANES],
+                    [1.0; DUAL_LANES],
+                );
+            }
+            return interval_values([psi; DUAL_LANES], &pbar[..n], &z[..n], &live[..n])[0];
+        }
         let (mut value, mut mass) = (0.0, 0.0);
         let p = &mut scr.cand.p;
         if record {

@@ -793,3 +793,91 @@ fn kl_values_side_by_side_equal_each_rows_own_solve() {
         }
     }
 }
+
+/// The interval set's value in closed form, written out here: fill from the lower bounds in
+/// increasing `z` (ties in either order give the same value) up to the upper bounds.
+fn interval_greedy(pbar: &[f64], z: &[f64], psi: f64) -> f64 {
+    let lo: Vec<f64> = pbar.iter().map(|&p| (p - psi).max(0.0)).collect();
+    let up: Vec<f64> = pbar.iter().map(|&p| (p + psi).min(1.0)).collect();
+    let mut order: Vec<usize> = (0..z.len()).collect();
+    order.sort_by(|&i, &j| z[i].total_cmp(&z[j]));
+    let mut rest = 1.0 - lo.iter().sum::<f64>();
+    let mut value: f64 = lo.iter().zip(z).map(|(l, z)| l * z).sum();
+    for j in order {
+        let add = (up[j] - lo[j]).min(rest.max(0.0));
+        value += add * z[j];
+        rest -= add;
+    }
+    value
+}
+
+/// `interval_values` (the dual's largest value at a breakpoint) on four rows of mixed lengths
+/// side by side: each lane against the greedy written out above, against vertex enumeration on
+/// short rows, and bit for bit against the same row alone in every lane (no padding).
+#[test]
+fn interval_values_match_the_greedy_and_vertex_enumeration() {
+    use rcmdp_core::ambiguity::{interval_values, INTERVAL_LANE_ROW};
+    let mut rng = Rng(4_447);
+    let budgets = [0.01, 0.05, 0.3, 1.0, 2.5];
+    for case in 0..3000 {
+        let rows: Vec<(Vec<f64>, Vec<f64>, f64)> = (0..DUAL_LANES)
+            .map(|l| {
+                let n = 1 + (case * 7 + l * 5) % INTERVAL_LANE_ROW;
+                // zeros in pbar, ties in z (a coarse grid) and scales far from 1
+                let pbar = rng.distribution(n, 0.3);
+                let scale = [1.0, 1e-3, 1e4][(case + l) % 3];
+                let z: Vec<f64> = rng
+                    .z(n)
+                    .iter()
+                    .map(|x| scale * (x + 0.25 * rng.next()))
+                    .collect();
+                let z = if case % 4 == 0 { rng.z(n) } else { z };
+                (pbar, z, budgets[(case + 2 * l) % 5])
+            })
+            .collect();
+        let n = rows.iter().map(|r| r.0.len()).max().unwrap();
+        let mut pbar = vec![[0.0; DUAL_LANES]; n];
+        let (mut z, mut live) = (pbar.clone(), pbar.clone());
+        for (l, (p, zl, _)) in rows.iter().enumerate() {
+            for j in 0..n {
+                let real = j < p.len();
+                (pbar[j][l], z[j][l], live[j][l]) = if real {
+                    (p[j], zl[j], 1.0)
+                } else {
+                    (0.0, zl[0], 0.0)
+                };
+            }
+        }
+        let psi: Lanes = std::array::from_fn(|l| rows[l].2);
+        let got = interval_values(psi, &pbar, &z, &live);
+        for (l, (p, zl, psi)) in rows.iter().enumerate() {
+            let want = interval_greedy(p, zl, *psi);
+            let scale = zl.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+            let tag = format!("case {case}, lane {l}: {p:?} {zl:?} {psi}");
+            assert!(
+                (got[l] - want).abs() <= 1e-13 * scale,
+                "{tag}: {} vs {want}",
+                got[l]
+            );
+            if p.len() <= 5 {
+                let lower: Vec<f64> = p.iter().map(|&x| (x - psi).max(0.0)).collect();
+                let upper: Vec<f64> = p.iter().map(|&x| (x + psi).min(1.0)).collect();
+                let vertex = interval_min(zl, &lower, &upper);
+                assert!(
+                    (got[l] - vertex).abs() <= 1e-12 * scale,
+                    "{tag}: {} vs {vertex}",
+                    got[l]
+                );
+            }
+            let alone: Vec<Lanes> = p.iter().map(|&x| [x; DUAL_LANES]).collect();
+            let z_alone: Vec<Lanes> = zl.iter().map(|&x| [x; DUAL_LANES]).collect();
+            let own = interval_values(
+                [*psi; DUAL_LANES],
+                &alone,
+                &z_alone,
+                &vec![[1.0; DUAL_LANES]; p.len()],
+            );
+            assert_eq!(got[l].to_bits(), own[0].to_bits(), "{tag}");
+        }
+    }
+}

@@ -510,3 +510,99 @@ fn kl_states_solved_side_by_side_equal_their_rows() {
         }
     }
 }
+
+/// L-infinity on sparse rows in nominal support: a sweep takes a state's short rows side by
+/// side (the dual at its breakpoints, `interval_values`) and must give the per-row q-values'
+/// maximum and first maximiser bit for bit, for every number of actions, mixed lengths (rows
+/// over 16 entries take the greedy), zeros in `pbar` (stored entries, which nature may raise)
+/// and zeros among the budgets; the q-values match the greedy written out here, and the
+/// worst-case kernel (the greedy's minimiser) attains them.
+#[test]
+fn linf_states_solved_side_by_side_equal_their_rows() {
+    use rcmdp_core::Ambiguity;
+    let (s_n, gamma) = (40usize, 0.9);
+    let exec = Exec::default();
+    let mut side_by_side = 0;
+    for (seed, a_n) in [1usize, 2, 3, 4, 5, 7, 8, 9].into_iter().enumerate() {
+        let mut rng = Rng(seed as u64 * 3_571 + 11);
+        let rows = s_n * a_n;
+        let (indptr, indices, mut data, _) =
+            random_rows(&mut rng, s_n, rows, |row| 1 + (row * 5 + seed) % 20);
+        // stored zeros: every third entry of rows with three or more (renormalised)
+        for row in 0..rows {
+            let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
+            if hi - lo >= 3 {
+                for e in (lo..hi).step_by(3) {
+                    data[e] = 0.0;
+                }
+                let total: f64 = data[lo..hi].iter().sum();
+                data[lo..hi].iter_mut().for_each(|x| *x /= total);
+            }
+        }
+        let psi: Vec<f64> = (0..rows)
+            .map(|row| [0.0, 0.02, 0.1, 0.6, 2.0][(row * 3 + seed) % 5])
+            .collect();
+        let r: Vec<f64> = (0..rows).map(|_| rng.next()).collect();
+        let v: Vec<f64> = (0..s_n).map(|_| rng.z(1)[0] + 0.5 * rng.next()).collect();
+        let m = Model::new(
+            s_n,
+            a_n,
+            Kernel::Sparse {
+                indptr: &indptr,
+                indices: &indices,
+                data: &data,
+            },
+            Reward::StateAction(&r),
+            None,
+            Budget::PerStateAction(&psi),
+            gamma,
+            Support::Nominal,
+        )
+        .and_then(|m| m.with_ambiguity(Ambiguity::Linf))
+        .unwrap();
+        let sweep = Sweep::new(m, Weights::reward(), &v, &exec).unwrap();
+        let q = optimality_equals_its_rows(&sweep, &exec);
+        let kernel = sweep.worst_case_kernel(&exec);
+        side_by_side += (0..s_n)
+            .filter(|s| {
+                a_n > 1
+                    && (s * a_n..(s + 1) * a_n)
+                        .all(|row| psi[row] > 0.0 && indptr[row + 1] - indptr[row] <= 16)
+            })
+            .count();
+        let z: Vec<f64> = v.iter().map(|x| gamma * x).collect();
+        for row in 0..rows {
+            let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
+            let (pbar, cols) = (&data[lo..hi], &indices[lo..hi]);
+            let zr: Vec<f64> = cols.iter().map(|&c| z[c as usize]).collect();
+            let mut order: Vec<usize> = (0..zr.len()).collect();
+            order.sort_by(|&i, &j| zr[i].total_cmp(&zr[j]));
+            let lower: Vec<f64> = pbar.iter().map(|&x| (x - psi[row]).max(0.0)).collect();
+            let mut rest = 1.0 - lower.iter().sum::<f64>();
+            let mut want = r[row] + lower.iter().zip(&zr).map(|(l, z)| l * z).sum::<f64>();
+            for j in order {
+                let add = ((pbar[j] + psi[row]).min(1.0) - lower[j]).min(rest.max(0.0));
+                want += add * zr[j];
+                rest -= add;
+            }
+            let tag = format!("A {a_n}, row {row}");
+            assert!(
+                (q[row] - want).abs() <= 1e-12,
+                "{tag}: {} vs {want}",
+                q[row]
+            );
+            let (klo, khi) = (kernel.indptr[row] as usize, kernel.indptr[row + 1] as usize);
+            let attained = r[row]
+                + (klo..khi)
+                    .map(|e| kernel.data[e] * z[kernel.indices[e] as usize])
+                    .sum::<f64>();
+            assert!(
+                (attained - q[row]).abs() <= 1e-12,
+                "{tag}: kernel {attained} vs {}",
+                q[row]
+            );
+        }
+    }
+    // Some states have every action on the side-by-side path (the rest mix in the rows).
+    assert!(side_by_side > 0, "no state solved side by side");
+}

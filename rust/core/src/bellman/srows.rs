@@ -2,7 +2,7 @@
 //! state is solved as a whole (see [`crate::srect`]): the responses of its rows, then the
 //! optimal randomised policy or nature's allocation against a given one, then (for kernels)
 //! each row's minimiser at its allocated budget from the set's own inner problem.
-use super::{assemble, merge_duplicates, Csr, Policy, Scratch, Sweep};
+use super::{assemble, merge_duplicates, ordered_bits, Csr, Policy, Scratch, Sweep, SHORT_ROW};
 use crate::exec::Exec;
 use crate::model::{Ambiguity, RowView, Support};
 use crate::srect::{allocate, optimal_policy, Knots, Norm};
@@ -39,7 +39,13 @@ impl Sweep<'_, '_> {
             let view = self.model.row_view(row);
             let knots = &mut state.knots[a];
             let in_place = !self.gz.is_empty() && self.model.support == Support::Simplex;
+            let short_l1 = matches!(self.model.ambiguity, Ambiguity::L1)
+                && self.model.support == Support::Nominal
+                && !self.per_row_sort;
             match view {
+                RowView::Sparse { cols, vals, .. } if short_l1 && cols.len() <= SHORT_ROW => {
+                    self.short_l1_response(cols, vals, kappa, knots);
+                }
                 RowView::Dense(p) if in_place => {
                     let norm = match self.model.ambiguity {
                         Ambiguity::WeightedL1(w) => {
@@ -75,6 +81,40 @@ impl Sweep<'_, '_> {
             }
             knots.shift(c);
         }
+    }
+
+    /// The L1 response of a short sparse row in nominal support, from the stack: the entries
+    /// in the shared order of `v` (by rank counts, as `sparse_order` takes them), the same
+    /// `pbar` and `z` in the same order as the candidates [`Sweep::gather`] would collect,
+    /// so the same knots bit for bit, without the candidates' vectors.
+    fn short_l1_response(&self, cols: &[u32], vals: &[f64], kappa: f64, knots: &mut Knots) {
+        const IOTA: [u32; SHORT_ROW] = {
+            let mut iota = [0; SHORT_ROW];
+            let mut k = 0;
+            while k < SHORT_ROW {
+                iota[k] = k as u32;
+                k += 1;
+            }
+            iota
+        };
+        let (n, g) = (cols.len(), self.model.gamma);
+        let (mut bits, mut zs) = ([0u64; SHORT_ROW], [0.0; SHORT_ROW]);
+        for (k, &c) in cols.iter().enumerate() {
+            let v = self.v[c as usize];
+            (bits[k], zs[k]) = (ordered_bits(v), 0.0 + g * v);
+        }
+        let (mut pbar, mut z) = ([0.0; SHORT_ROW], [0.0; SHORT_ROW]);
+        for k in 0..n {
+            let b = bits[k];
+            // Entries before k come first when not greater, those after it when smaller.
+            let before = bits[..k].iter().map(|&x| (x <= b) as usize).sum::<usize>();
+            let after = bits[k + 1..n]
+                .iter()
+                .map(|&x| (x < b) as usize)
+                .sum::<usize>();
+            (pbar[before + after], z[before + after]) = (vals[k], zs[k]);
+        }
+        Norm::L1.response(&pbar[..n], &z[..n], &IOTA[..n], kappa, knots);
     }
 
     /// `(T v)(s)` of state `s`; its optimal policy is left in `scr.state.pi`.

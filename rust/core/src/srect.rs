@@ -39,6 +39,9 @@ pub struct Knots {
     pub xi: Vec<f64>,
     pub q: Vec<f64>,
     pub complete: bool,
+    /// The last knot while the response is built, in registers rather than read back from
+    /// the vectors (that read was a dependence on the previous push).
+    last: (f64, f64),
 }
 
 impl Knots {
@@ -48,16 +51,18 @@ impl Knots {
         self.xi.push(0.0);
         self.q.push(q0);
         self.complete = false;
+        self.last = (0.0, q0);
     }
 
     /// Appends a knot unless it adds no decrease (an empty piece, or rounding within one;
     /// a flat piece of a convex response only follows its minimum, which the builders detect
     /// from their slopes).
     fn push(&mut self, xi: f64, q: f64) {
-        let (last_xi, last_q) = (self.xi[self.xi.len() - 1], self.q[self.q.len() - 1]);
+        let (last_xi, last_q) = self.last;
         if xi > last_xi && q < last_q {
             self.xi.push(xi);
             self.q.push(q);
+            self.last = (xi, q);
         }
     }
 
@@ -556,6 +561,7 @@ mod tests {
             xi: points.iter().map(|p| p.0).collect(),
             q: points.iter().map(|p| p.1).collect(),
             complete: true,
+            last: *points.last().unwrap(),
         }
     }
 

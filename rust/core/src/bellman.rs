@@ -1815,3 +1815,39 @@ fn merge_duplicates(row: &mut Vec<(u32, f64)>, start: usize) {
     }
     row.truncate(kept);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The AVX2 build of [`dots`] and the portable one (what CPUs without AVX2 run) give the
+    /// same bits, for every length around the eight-entry blocks and every number of rows.
+    #[test]
+    fn dots_in_avx2_equal_the_portable_dots() {
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        let mut draw = |n: usize| -> Vec<f64> {
+            (0..n)
+                .map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    let u = (x >> 11) as f64 / (1u64 << 53) as f64;
+                    (u - 0.4) * 10f64.powi((x % 7) as i32 - 3)
+                })
+                .collect()
+        };
+        for n in [0, 1, 5, 8, 13, 16, 31, 100, 257] {
+            let b = draw(n);
+            let rows: Vec<Vec<f64>> = (0..4).map(|_| draw(n)).collect();
+            let four = [&rows[0][..], &rows[1], &rows[2], &rows[3]];
+            let portable = dots_portable(four, &b);
+            assert_eq!(
+                dots(four, &b).map(f64::to_bits),
+                portable.map(f64::to_bits),
+                "n {n}"
+            );
+            let one = dots_portable([&rows[1][..]], &b);
+            assert_eq!(dot(&rows[1], &b).to_bits(), one[0].to_bits(), "n {n}");
+        }
+    }
+}

@@ -67,6 +67,38 @@ fn random_rows(
     (indptr, indices, data, dense)
 }
 
+/// A CSR model of `s_n` states and `a_n` actions with rewards and budgets per pair, in `set`.
+#[allow(clippy::too_many_arguments)]
+fn sparse_model<'a>(
+    s_n: usize,
+    a_n: usize,
+    (indptr, indices, data): (&'a [u64], &'a [u32], &'a [f64]),
+    r: &'a [f64],
+    psi: &'a [f64],
+    gamma: f64,
+    support: Support,
+    set: rcmdp_core::Ambiguity<'a>,
+) -> Model<'a> {
+    let kernel = Kernel::Sparse {
+        indptr,
+        indices,
+        data,
+    };
+    let budget = Budget::PerStateAction(psi);
+    Model::new(
+        s_n,
+        a_n,
+        kernel,
+        Reward::StateAction(r),
+        None,
+        budget,
+        gamma,
+        support,
+    )
+    .and_then(|m| m.with_ambiguity(set))
+    .unwrap()
+}
+
 #[test]
 fn sparse_l1_rows_of_every_length_match_the_lp_dual() {
     let (s_n, a_n, gamma) = (60usize, 2usize, 0.9);
@@ -403,22 +435,16 @@ fn weighted_l1_states_solved_side_by_side_equal_their_rows() {
             .collect();
         let r: Vec<f64> = (0..rows).map(|_| rng.next()).collect();
         let v = rng.z(s_n);
-        let m = Model::new(
+        let m = sparse_model(
             s_n,
             a_n,
-            Kernel::Sparse {
-                indptr: &indptr,
-                indices: &indices,
-                data: &data,
-            },
-            Reward::StateAction(&r),
-            None,
-            Budget::PerStateAction(&psi),
+            (&indptr, &indices, &data),
+            &r,
+            &psi,
             gamma,
             Support::Nominal,
-        )
-        .and_then(|m| m.with_ambiguity(Ambiguity::WeightedL1(&weights)))
-        .unwrap();
+            Ambiguity::WeightedL1(&weights),
+        );
         let sweep = Sweep::new(m, Weights::reward(), &v, &exec).unwrap();
         let q = optimality_equals_its_rows(&sweep, &exec);
         let z: Vec<f64> = v.iter().map(|x| gamma * x).collect();
@@ -473,22 +499,16 @@ fn kl_states_solved_side_by_side_equal_their_rows() {
         let r: Vec<f64> = (0..rows).map(|_| rng.next()).collect();
         let v = rng.z(s_n);
         let support = [Support::Nominal, Support::Simplex][seed % 2];
-        let m = Model::new(
+        let m = sparse_model(
             s_n,
             a_n,
-            Kernel::Sparse {
-                indptr: &indptr,
-                indices: &indices,
-                data: &data,
-            },
-            Reward::StateAction(&r),
-            None,
-            Budget::PerStateAction(&psi),
+            (&indptr, &indices, &data),
+            &r,
+            &psi,
             gamma,
             support,
-        )
-        .and_then(|m| m.with_ambiguity(Ambiguity::Kl))
-        .unwrap();
+            Ambiguity::Kl,
+        );
         let sweep = Sweep::new(m, Weights::reward(), &v, &exec).unwrap();
         let q = optimality_equals_its_rows(&sweep, &exec);
         let z: Vec<f64> = v.iter().map(|x| gamma * x).collect();
@@ -544,22 +564,16 @@ fn linf_states_solved_side_by_side_equal_their_rows() {
             .collect();
         let r: Vec<f64> = (0..rows).map(|_| rng.next()).collect();
         let v: Vec<f64> = (0..s_n).map(|_| rng.z(1)[0] + 0.5 * rng.next()).collect();
-        let m = Model::new(
+        let m = sparse_model(
             s_n,
             a_n,
-            Kernel::Sparse {
-                indptr: &indptr,
-                indices: &indices,
-                data: &data,
-            },
-            Reward::StateAction(&r),
-            None,
-            Budget::PerStateAction(&psi),
+            (&indptr, &indices, &data),
+            &r,
+            &psi,
             gamma,
             Support::Nominal,
-        )
-        .and_then(|m| m.with_ambiguity(Ambiguity::Linf))
-        .unwrap();
+            Ambiguity::Linf,
+        );
         let sweep = Sweep::new(m, Weights::reward(), &v, &exec).unwrap();
         let q = optimality_equals_its_rows(&sweep, &exec);
         let kernel = sweep.worst_case_kernel(&exec);

@@ -298,8 +298,8 @@ pub struct Sweep<'m, 'v> {
     shared_l1w: Option<SharedWeightedL1>,
     /// KL on dense rows: the exponentials of the shared `z` (see [`SharedKl`]).
     shared_kl: Option<SharedKl>,
-    /// Sparse rows of weighted L1 (nominal support) or KL, whose values the optimality
-    /// sweeps may solve side by side ([`Sweep::dual_rows`]).
+    /// Sparse rows of weighted L1 or L-infinity (nominal support) or KL, whose values the
+    /// optimality sweeps may solve side by side ([`Sweep::dual_rows`]).
     side_by_side: bool,
     /// Dense rows whose only use of `v` is `pbar . v` (L1, or no set): the optimality sweeps
     /// take it for `DUAL_LANES` rows side by side ([`Sweep::dense_rows`]).
@@ -843,10 +843,10 @@ impl<'m, 'v> Sweep<'m, 'v> {
 
     /// The q-values of the `k <= DUAL_LANES` rows from `first`, side by side, where every one
     /// of them is a short [`Sweep::dual_row`] ([`weighted_l1_values`]) or a short
-    /// [`Sweep::kl_lane_row`] ([`kl_values`]); lane `i` is None where the weighted-L1 dual
-    /// declined (the row then takes [`Sweep::row`]). The same values as [`Sweep::row`] bit for
-    /// bit: the weighted-L1 lanes repeat the scalar solve, and short KL rows take the lanes
-    /// either way.
+    /// [`Sweep::lane_row`] ([`kl_values`], [`interval_values`]); lane `i` is None where the
+    /// weighted-L1 dual declined (the row then takes [`Sweep::row`]). The same values as
+    /// [`Sweep::row`] bit for bit: the weighted-L1 lanes repeat the scalar solve, and short KL
+    /// and L-infinity rows take the lanes either way.
     fn dual_rows(
         &self,
         first: usize,

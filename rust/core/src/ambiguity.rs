@@ -14,6 +14,7 @@
 use std::cell::RefCell;
 use std::sync::OnceLock;
 
+mod f64x4;
 mod interval_lanes;
 mod kl_lanes;
 mod lanes;
@@ -709,7 +710,8 @@ impl InnerProblem for Interval<'_> {
 /// `-log M` the answer is the vertex `pbar` restricted to `argmin z`. Zeros of `pbar` stay zero.
 ///
 /// Cost: rows of at most [`KL_LANE_ROW`] entries take the Halley solve below in vector lanes
-/// ([`kl_values`]; a sweep solves four such rows side by side). Rows of 64 entries or more
+/// ([`kl_values`]; a sweep solves four such rows side by side; its final fifth-order step
+/// starts from up to `1e-3` of the scale, with a fifth-order move of the tilt). Rows of 64 entries or more
 /// first try the series passes of [`SharedKl`] with the row's own scaling (range, sums of
 /// powers, then usually one pass of exponentials with its sums; the minimiser, when wanted,
 /// one more). The rows between and the rows the series decline (the vertex) take the Halley
@@ -1454,6 +1456,51 @@ fn exp_nonpositive(x: f64) -> f64 {
     q * pow2(k1) * pow2(k - k1)
 }
 
+/// [`exp_nonpositive`] with fused multiply-adds and the polynomial by Estrin's scheme (a
+/// latency of four levels, not thirteen dependent steps): the same range reduction, a
+/// different rounding, within two ulp of libm too. `mul_add` is one instruction where the
+/// caller is compiled with FMA, a libm call (the same bits) otherwise.
+#[inline(always)]
+pub(crate) fn exp_nonpositive_fma(x: f64) -> f64 {
+    const ROUND: f64 = 6_755_399_441_055_744.0;
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    const LN2_HI: f64 = 0.693_147_180_369_123_8;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    // 1 / k! for k = 0..=13.
+    const C: [f64; 14] = [
+        1.0,
+        1.0,
+        0.5,
+        1.666_666_666_666_666_6e-1,
+        4.166_666_666_666_666_4e-2,
+        8.333_333_333_333_333e-3,
+        1.388_888_888_888_889e-3,
+        1.984_126_984_126_984e-4,
+        2.480_158_730_158_73e-5,
+        2.755_731_922_398_589_3e-6,
+        2.755_731_922_398_589e-7,
+        2.505_210_838_544_172e-8,
+        2.087_675_698_786_81e-9,
+        1.605_904_383_682_161_3e-10,
+    ];
+    let x = x.clamp(-746.0, 0.0);
+    let k = x.mul_add(LOG2E, ROUND) - ROUND;
+    let r = (-k).mul_add(LN2_LO, (-k).mul_add(LN2_HI, x));
+    let r2 = r * r;
+    let r4 = r2 * r2;
+    let r8 = r4 * r4;
+    let pair = |i: usize| C[i + 1].mul_add(r, C[i]);
+    let q0 = pair(2).mul_add(r2, pair(0));
+    let q1 = pair(6).mul_add(r2, pair(4));
+    let q2 = pair(10).mul_add(r2, pair(8));
+    let q3 = pair(12);
+    let low = q1.mul_add(r4, q0);
+    let high = q3.mul_add(r4, q2);
+    let q = high.mul_add(r8, low);
+    let k1 = (k * 0.5 + ROUND) - ROUND;
+    q * pow2(k1) * pow2(k - k1)
+}
+
 /// `2^k` for an integer-valued `k` in `[-1022, 1023]`.
 #[inline(always)]
 fn pow2(k: f64) -> f64 {
@@ -1892,6 +1939,17 @@ mod tests {
 
     #[test]
     fn exp_nonpositive_matches_libm_to_about_an_ulp() {
+        check_exp_against_libm(exp_nonpositive);
+    }
+
+    /// The FMA and Estrin variant is as accurate (its `mul_add` a libm call here, the same
+    /// bits as the instruction).
+    #[test]
+    fn exp_nonpositive_fma_matches_libm_to_about_an_ulp() {
+        check_exp_against_libm(exp_nonpositive_fma);
+    }
+
+    fn check_exp_against_libm(exp_nonpositive: fn(f64) -> f64) {
         let mut worst: f64 = 0.0;
         for k in 0..=400_000 {
             // Dense near 0, reaching into the subnormals and past the underflow.

@@ -4,14 +4,27 @@
 //! arithmetic: a pass of exponentials over eight entries and a scalar tail of two, horizontal
 //! sums, and scalar steps in between. Here `DUAL_LANES` rows (a state's actions, in a sweep)
 //! take every pass together, entry by entry across the lanes, so the exponentials and sums
-//! vectorise without tails or reductions, and the lanes' scalar steps overlap. The solve is
-//! the same algorithm (start from the fourth-order expansion of `KL(q_t)`, safeguarded Halley,
-//! a fifth-order Taylor step at the end); a finished lane is frozen while the others go on,
-//! and its last tilt is recomputed unchanged at its frozen `t`, so a lane's result never
-//! depends on the other lanes. Short rows solved alone take this solve too (their row in
-//! every lane), so that a row's value is the same bits whichever way it is computed.
+//! vectorise without tails or reductions. The steps between the passes (the Halley step with
+//! its logarithm and divisions, the fifth-order step, the start and the tests) are written
+//! on [`F4`] with masks and selects, so that they too are vector instructions, not four
+//! scalar chains. The solve is the same algorithm (start from the fourth-order expansion of
+//! `KL(q_t)`, safeguarded Halley, a fifth-order Taylor step at the end), its exponentials by
+//! [`exp_nonpositive_fma`] and its sums with fused multiply-adds (the build for AVX2 and FMA
+//! and the portable build give the same bits, tested); a finished lane is frozen while the
+//! others go on, and its last tilt is recomputed unchanged at its frozen `t`, so a lane's
+//! result never depends on the other lanes. Short rows solved alone take this solve too
+//! (their row in every lane), so that a row's value is the same bits whichever way it is
+//! computed.
+use super::exp_nonpositive_fma;
+use super::f64x4::{F4, M4};
 use super::lanes::{Lanes, DUAL_LANES};
-use super::{exp_nonpositive, KlHalley};
+
+/// The largest final step, relative to `min(t, 1 / range)`, that the lanes take by the
+/// fifth-order step and a Taylor move of the tilt instead of a pass of exponentials: the
+/// step's error is of order `FINE^5 / 6!` of it and the move's `FINE^6 / 6!`, both below
+/// rounding. (The row-by-row solve stops at `1e-5` with a third-order move; `1e-3` spares the
+/// lanes the third pass that a group of four rows otherwise needs about once in three.)
+const FINE: f64 = 1e-3;
 
 /// Rows up to this length take [`kl_values`] (longer ones the row-by-row solve).
 pub const KL_LANE_ROW: usize = 16;
@@ -34,12 +47,12 @@ pub fn kl_values(psi: Lanes, pbar: &[Lanes], z: &[Lanes], p: Option<&mut [Lanes]
     let mut e = [[0.0; DUAL_LANES]; KL_LANE_ROW];
     let e = &mut e[..n];
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        #[target_feature(enable = "avx2")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        #[target_feature(enable = "avx2,fma")]
         fn avx2(psi: Lanes, pbar: &[Lanes], z: &[Lanes], e: &mut [Lanes]) -> Lanes {
             solve(psi, pbar, z, e)
         }
-        // SAFETY: the CPU supports AVX2, checked just above.
+        // SAFETY: the CPU supports AVX2 and FMA, checked just above.
         let value = unsafe { avx2(psi, pbar, z, e) };
         if let Some(p) = p {
             p.copy_from_slice(e);
@@ -56,44 +69,35 @@ pub fn kl_values(psi: Lanes, pbar: &[Lanes], z: &[Lanes], p: Option<&mut [Lanes]
 /// Over `pbar > 0`, per lane: `(min z, max z, sum pbar)`.
 #[inline(always)]
 fn support_range(pbar: &[Lanes], z: &[Lanes]) -> [Lanes; 3] {
-    let (mut lo, mut hi, mut mass) = (
-        [f64::INFINITY; DUAL_LANES],
-        [f64::NEG_INFINITY; DUAL_LANES],
-        [0.0; DUAL_LANES],
-    );
+    let c = F4::splat;
+    let (mut lo, mut hi, mut mass) = (c(f64::INFINITY), c(f64::NEG_INFINITY), c(0.0));
     for (pj, zj) in pbar.iter().zip(z) {
-        for l in 0..DUAL_LANES {
-            let inside = pj[l] > 0.0;
-            let (a, b) = if inside {
-                (zj[l], zj[l])
-            } else {
-                (f64::INFINITY, f64::NEG_INFINITY)
-            };
-            lo[l] = if a < lo[l] { a } else { lo[l] };
-            hi[l] = if b > hi[l] { b } else { hi[l] };
-            mass[l] += if inside { pj[l] } else { 0.0 };
-        }
+        let (pj, zj) = (F4(*pj), F4(*zj));
+        let inside = pj.gt(c(0.0));
+        // `a < lo ? a : lo`: ties and the outside entries (+inf, -inf) keep the bound.
+        lo = inside.select(zj, c(f64::INFINITY)).min(lo);
+        hi = inside.select(zj, c(f64::NEG_INFINITY)).max(hi);
+        mass = mass + inside.select(pj, c(0.0));
     }
-    [lo, hi, mass]
+    [lo.0, hi.0, mass.0]
 }
 
 /// For `y = z - zmin`, per lane: `[sum pbar y^k for k = 1..=4, pbar's mass on y = 0]`.
 #[inline(always)]
 fn moments(pbar: &[Lanes], z: &[Lanes], zmin: Lanes) -> [Lanes; 5] {
-    let mut m = [[0.0; DUAL_LANES]; 5];
+    let (c, zmin) = (F4::splat, F4(zmin));
+    let mut m = [c(0.0); 5];
     for (pj, zj) in pbar.iter().zip(z) {
-        for l in 0..DUAL_LANES {
-            let y = zj[l] - zmin[l];
-            let py = pj[l] * y;
-            let py2 = py * y;
-            m[0][l] += py;
-            m[1][l] += py2;
-            m[2][l] += py2 * y;
-            m[3][l] += py2 * (y * y);
-            m[4][l] += if y == 0.0 { pj[l] } else { 0.0 };
-        }
+        let (pj, y) = (F4(*pj), F4(*zj) - zmin);
+        let py = pj * y;
+        let py2 = py * y;
+        m[0] = m[0] + py;
+        m[1] = m[1] + py2;
+        m[2] = m[2] + py2 * y;
+        m[3] = m[3] + py2 * (y * y);
+        m[4] = m[4] + y.eq(c(0.0)).select(pj, c(0.0));
     }
-    m
+    m.map(|x| x.0)
 }
 
 /// The tilt `e = pbar exp(-t y)` at each lane's `t` into `e`; per lane `[sum e y^k, k = 0..=5]`.
@@ -103,17 +107,17 @@ fn tilt(pbar: &[Lanes], z: &[Lanes], zmin: Lanes, t: Lanes, e: &mut [Lanes]) -> 
     for ((pj, zj), ej) in pbar.iter().zip(z).zip(e.iter_mut()) {
         for l in 0..DUAL_LANES {
             let y = zj[l] - zmin[l];
-            let el = pj[l] * exp_nonpositive(-t[l] * y);
+            let el = pj[l] * exp_nonpositive_fma(-t[l] * y);
             ej[l] = el;
             let ey = el * y;
             let ey2 = ey * y;
             let y2 = y * y;
             s[0][l] += el;
             s[1][l] += ey;
-            s[2][l] += ey2;
-            s[3][l] += ey * y2;
-            s[4][l] += ey2 * y2;
-            s[5][l] += ey * (y2 * y2);
+            s[2][l] = ey.mul_add(y, s[2][l]);
+            s[3][l] = ey.mul_add(y2, s[3][l]);
+            s[4][l] = ey2.mul_add(y2, s[4][l]);
+            s[5][l] = (ey * y2).mul_add(y2, s[5][l]);
         }
     }
     s
@@ -124,38 +128,131 @@ fn tilt(pbar: &[Lanes], z: &[Lanes], zmin: Lanes, t: Lanes, e: &mut [Lanes]) -> 
 /// lanes' divisions and square roots vectorise.
 #[inline(always)]
 fn series_starts(mass: Lanes, m: &[Lanes; 5], psi: Lanes) -> Lanes {
-    let mut out = [0.0; DUAL_LANES];
-    let mut t = [0.0; DUAL_LANES];
-    let mut failed = [false; DUAL_LANES];
-    let mut k = [[0.0; DUAL_LANES]; 3];
-    let mut quadratic = [0.0; DUAL_LANES];
-    for l in 0..DUAL_LANES {
-        let [a, b, c, d] = [0, 1, 2, 3].map(|i| m[i][l] / mass[l]);
-        let k2 = b - a * a;
-        let k3 = c - 3.0 * a * b + 2.0 * a * a * a;
-        let k4 = (d - 4.0 * a * c + 6.0 * a * a * b - 3.0 * a * a * a * a) - 3.0 * k2 * k2;
-        (k[0][l], k[1][l], k[2][l]) = (k2, k3, k4);
-        quadratic[l] = (2.0 * psi[l] / k2).sqrt();
-        t[l] = quadratic[l];
-    }
+    let (c, mass, psi) = (F4::splat, F4(mass), F4(psi));
+    let [a, b, cc, d] = [0, 1, 2, 3].map(|i| F4(m[i]) / mass);
+    let k2 = b - a * a;
+    let k3 = cc - c(3.0) * a * b + c(2.0) * a * a * a;
+    let k4 = (d - c(4.0) * a * cc + c(6.0) * a * a * b - c(3.0) * a * a * a * a) - c(3.0) * k2 * k2;
+    let quadratic = F4((c(2.0) * psi / k2).0.map(f64::sqrt));
+    let mut t = quadratic;
+    let mut failed = M4::splat(false);
     for _ in 0..4 {
-        for l in 0..DUAL_LANES {
-            let (k2, k3, k4, tl) = (k[0][l], k[1][l], k[2][l], t[l]);
-            let slope = tl * (k2 - tl * (k3 - tl * k4 / 2.0));
-            let g = tl * tl * (k2 / 2.0 - tl * (k3 / 3.0 - tl * k4 / 8.0)) - psi[l];
-            failed[l] |= slope.is_nan() | (slope <= 0.0);
-            t[l] = if failed[l] { tl } else { tl - g / slope };
+        let slope = t * (k2 - t * (k3 - t * k4 / c(2.0)));
+        let g = t * t * (k2 / c(2.0) - t * (k3 / c(3.0) - t * k4 / c(8.0))) - psi;
+        failed = failed | slope.nan() | slope.le(c(0.0));
+        t = failed.select(t, t - g / slope);
+    }
+    let near = t.gt(c(0.5) * quadratic) & t.lt(c(2.0) * quadratic);
+    (!failed & near).select(t, quadratic).0
+}
+
+/// [`super::KlHalley`] on every lane, its branches as masks and selects ([`F4`]): a lane's
+/// arithmetic and outcome are the scalar step's, and the four lanes' divisions, logarithms
+/// and fifth-order steps are one chain of vector instructions instead of four scalar chains
+/// one after another. Lanes that are not active keep their state.
+struct HalleyLanes {
+    t: F4,
+    lo: F4,
+    hi: F4,
+    /// The sum of the tilt at the last `t`.
+    mass: F4,
+    /// The final fifth-order step, where `has_fine`.
+    fine: F4,
+    has_fine: M4,
+    active: M4,
+}
+
+impl HalleyLanes {
+    #[inline(always)]
+    fn new(start: F4, range: F4, active: M4) -> Self {
+        let usable = start.gt(F4::splat(0.0)) & start.finite();
+        HalleyLanes {
+            t: usable.select(start, F4::splat(1.0) / range),
+            lo: F4::splat(0.0),
+            hi: F4::splat(f64::INFINITY),
+            mass: F4::splat(1.0),
+            fine: F4::splat(0.0),
+            has_fine: M4::splat(false),
+            active,
         }
     }
-    for l in 0..DUAL_LANES {
-        let (q, tl) = (quadratic[l], t[l]);
-        out[l] = if !failed[l] & (tl > 0.5 * q) & (tl < 2.0 * q) {
-            tl
-        } else {
-            q
-        };
+
+    /// [`super::KlHalley::step`] on every active lane, from the tilts' sums `s[k] = sum e y^k`.
+    #[inline(always)]
+    fn step(&mut self, s: [Lanes; 6], psi: F4, range: F4) {
+        let [s0, s1, s2, s3, s4, s5] = s.map(F4);
+        let (t, mass, zero) = (self.t, s0, F4::splat(0.0));
+        let mean = s1 / mass;
+        let f = -t * mean - mass.ln() - psi;
+        let on = self.active & !f.eq(zero);
+        self.mass = self.active.select(mass, self.mass);
+        let below = f.lt(zero);
+        self.lo = (on & below).select(t, self.lo);
+        self.hi = (on & !below).select(t, self.hi);
+        let (lo, hi) = (self.lo, self.hi);
+        let (m2, m3) = (s2 / mass, s3 / mass);
+        // `f64::max` against 0: 0 for NaN too.
+        let var = (m2 - mean * mean).max(zero);
+        let skew = m3 - F4::splat(3.0) * mean * m2 + F4::splat(2.0) * mean * mean * mean;
+        let (d1, d2) = (t * var, var - t * skew);
+        let two = F4::splat(2.0);
+        let roof = hi.min(F4::splat(4.0) * t);
+        let inside = |x: F4| x.gt(lo) & x.lt(roof);
+        let halley = t - two * f * d1 / (two * d1 * d1 - f * d2);
+        let newton = t - f / d1;
+        let positive = d1.gt(zero);
+        let take_halley = positive & inside(halley);
+        let take_newton = positive & inside(newton);
+        let bounded = hi.finite();
+        let fallback = bounded.select(F4::splat(0.5) * (lo + hi), F4::splat(4.0) * t);
+        let next = take_halley.select(halley, take_newton.select(newton, fallback));
+        let step = next - t;
+        let eps = F4::splat(f64::EPSILON);
+        let tight = bounded & (hi - lo).le(F4::splat(4.0) * eps * hi);
+        let close = tight | step.abs().le(two * eps * t);
+        let scale = F4::splat(FINE) * t.min(F4::splat(1.0) / range);
+        let cumulants = [var, skew, s4 / mass, s5 / mass];
+        let fine = quintic_steps(t, f, mean, cumulants, step);
+        let go_on = on & !close;
+        let finish = go_on & take_halley & step.abs().le(scale) & fine.abs().le(scale);
+        self.fine = finish.select(fine, self.fine);
+        self.has_fine = self.has_fine | finish;
+        self.active = go_on & !finish;
+        self.t = self.active.select(next, t);
     }
-    out
+}
+
+/// [`super::quintic_step`] on every lane, its early returns as selects: a lane whose slope
+/// fails, or whose step is not finite, keeps Halley's step `d0`.
+#[inline(always)]
+fn quintic_steps(t: F4, f: F4, mean: F4, raw: [F4; 4], d0: F4) -> F4 {
+    let [k2, k3, m4, m5] = raw;
+    let c = |x: f64| F4::splat(x);
+    // Raw moments back from the mean, k2 and k3, then k4 and k5.
+    let (a, m2) = (mean, k2 + mean * mean);
+    let m3 = k3 + c(3.0) * a * m2 - c(2.0) * a * a * a;
+    let a2 = a * a;
+    let k4 = m4 - c(4.0) * a * m3 - c(3.0) * m2 * m2 + c(12.0) * a2 * m2 - c(6.0) * a2 * a2;
+    let k5 = m5 - c(5.0) * m4 * a - c(10.0) * m3 * m2 + c(20.0) * m3 * a2 + c(30.0) * m2 * m2 * a
+        - c(60.0) * m2 * a2 * a
+        + c(24.0) * a2 * a2 * a;
+    let q = [
+        t * k2,
+        c(0.5) * (k2 - t * k3),
+        (c(0.5) * t * k4 - k3) / c(3.0),
+        c(0.25) * (c(0.5) * k4 - t * k5 / c(6.0)),
+        -k5 / c(30.0),
+    ];
+    let mut d = d0;
+    let mut failed = M4::splat(false);
+    for _ in 0..3 {
+        let value = f + d * (q[0] + d * (q[1] + d * (q[2] + d * (q[3] + d * q[4]))));
+        let slope = q[0]
+            + d * (c(2.0) * q[1] + d * (c(3.0) * q[2] + d * (c(4.0) * q[3] + d * c(5.0) * q[4])));
+        failed = failed | slope.nan() | slope.le(c(0.0));
+        d = failed.select(d, d - value / slope);
+    }
+    (failed | !d.finite()).select(d0, d)
 }
 
 #[inline(always)]
@@ -163,77 +260,104 @@ fn solve(psi: Lanes, pbar: &[Lanes], z: &[Lanes], e: &mut [Lanes]) -> Lanes {
     let [zmin, zmax, nominal_mass] = support_range(pbar, z);
     let m = moments(pbar, z, zmin);
     let argmin_mass = m[4];
-    let vertex = each(|l| psi[l] >= (nominal_mass[l] / argmin_mass[l]).ln());
-    let nominal = each(|l| !vertex[l] && psi[l] == 0.0);
+    // Past `-ln M` (`M` the mass on `argmin z`) the answer is the vertex.
+    let vertex = (F4(nominal_mass) / F4(argmin_mass)).ln().le(F4(psi));
+    let nominal = !vertex & F4(psi).eq(F4::splat(0.0));
     let range = each(|l| zmax[l] - zmin[l]);
     let start = series_starts(nominal_mass, &m, psi);
-    let mut lanes = each(|l| KlHalley {
-        active: !vertex[l] && !nominal[l],
-        ..KlHalley::new(start[l], range[l])
-    });
+    let mut lanes = HalleyLanes::new(F4(start), F4(range), !vertex & !nominal);
     for _ in 0..400 {
-        if !lanes.iter().any(|x| x.active) {
+        if !lanes.active.any() {
             break;
         }
-        let s = tilt(pbar, z, zmin, each(|l| lanes[l].t), e);
-        for (l, lane) in lanes.iter_mut().enumerate() {
-            if lane.active {
-                lane.step([0, 1, 2, 3, 4, 5].map(|k| s[k][l]), psi[l], range[l]);
-            }
-        }
+        let s = tilt(pbar, z, zmin, lanes.t.0, e);
+        lanes.step(s, F4(psi), F4(range));
     }
     // The final Taylor steps, on the last tilts (every lane's last pass was at its own final
-    // `t`): `exp(-d y)` to third order, `|d y| <= 1e-5`.
-    const SIXTH: f64 = 1.0 / 6.0;
-    let d = each(|l| lanes[l].fine.unwrap_or(0.0));
-    let mut retilted = [0.0; DUAL_LANES];
+    // `t`): `exp(-d y)` to fifth order, `|d y| <= FINE` (a remainder below `FINE^6 / 6!`).
+    let c = F4::splat;
+    let (fine, zmin) = (lanes.has_fine, F4(zmin));
+    let d = fine.select(lanes.fine, c(0.0));
+    let mut retilted = c(0.0);
     for (zj, ej) in z.iter().zip(e.iter_mut()) {
-        for l in 0..DUAL_LANES {
-            let x = -d[l] * (zj[l] - zmin[l]);
-            let moved = ej[l] * (1.0 + x * (1.0 + x * (0.5 + x * SIXTH)));
-            ej[l] = if lanes[l].fine.is_some() {
-                moved
-            } else {
-                ej[l]
-            };
-            retilted[l] += ej[l];
-        }
+        let x = -d * (F4(*zj) - zmin);
+        let taylor = c(1.0 / 24.0) + x * c(1.0 / 120.0);
+        let taylor = c(1.0) + x * (c(1.0) + x * (c(0.5) + x * (c(1.0 / 6.0) + x * taylor)));
+        let moved = F4(*ej) * taylor;
+        let kept = fine.select(moved, F4(*ej));
+        *ej = kept.0;
+        retilted = retilted + kept;
     }
-    let mass = each(|l| {
-        if lanes[l].fine.is_some() {
-            retilted[l]
-        } else {
-            lanes[l].mass
-        }
-    });
+    let mass = fine.select(retilted, lanes.mass);
     // The minimiser (the normalised tilt; the vertex and the nominal row as they are) and
     // its value.
-    let mut value = [0.0; DUAL_LANES];
+    let (vertex, nominal, argmin_mass) = (vertex, nominal, F4(argmin_mass));
+    let mut value = c(0.0);
     for ((pj, zj), ej) in pbar.iter().zip(z).zip(e.iter_mut()) {
-        for l in 0..DUAL_LANES {
-            let at_vertex = if pj[l] > 0.0 && zj[l] == zmin[l] {
-                pj[l] / argmin_mass[l]
-            } else {
-                0.0
-            };
-            let tilted = ej[l] / mass[l];
-            ej[l] = if vertex[l] {
-                at_vertex
-            } else if nominal[l] {
-                pj[l]
-            } else {
-                tilted
-            };
-            value[l] += ej[l] * zj[l];
-        }
+        let (pj, zj) = (F4(*pj), F4(*zj));
+        let on_argmin = pj.gt(c(0.0)) & zj.eq(zmin);
+        let at_vertex = on_argmin.select(pj / argmin_mass, c(0.0));
+        let q = vertex.select(at_vertex, nominal.select(pj, F4(*ej) / mass));
+        *ej = q.0;
+        value = value + q * zj;
     }
-    each(|l| if vertex[l] { zmin[l] } else { value[l] })
+    vertex.select(zmin, value).0
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::ambiguity::series_start;
+
+    /// The solve compiled for AVX2 and FMA (what [`kl_values`] runs here) gives the bits of
+    /// the portable build of the same code (whose `mul_add` is libm's `fma`), on rows with
+    /// zeros, ties, the vertex and the nominal budget among them.
+    #[test]
+    fn kl_values_in_avx2_equal_the_portable_solve() {
+        let mut x = 0x853c_49e6_748f_ea9bu64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for case in 0..3000 {
+            let n = 1 + case % KL_LANE_ROW;
+            let mut pbar = vec![[0.0; DUAL_LANES]; n];
+            let mut z = vec![[0.0; DUAL_LANES]; n];
+            for l in 0..DUAL_LANES {
+                let w: Vec<f64> = (0..n)
+                    .map(|j| if j > 0 && next() < 0.2 { 0.0 } else { next() })
+                    .collect();
+                let total: f64 = w.iter().sum();
+                for j in 0..n {
+                    pbar[j][l] = w[j] / total;
+                    let level = [0.1, 1.0, 30.0][case % 3] * next();
+                    z[j][l] = if case % 4 == 0 { level.round() } else { level };
+                }
+            }
+            let psi: Lanes =
+                std::array::from_fn(|l| [0.0, 1e-6, 0.05, 0.3, 8.0][(case + l) % 5] * next());
+            let mut p = vec![[0.0; DUAL_LANES]; n];
+            let fast = kl_values(psi, &pbar, &z, Some(&mut p));
+            let mut q = vec![[0.0; DUAL_LANES]; n];
+            let portable = solve(psi, &pbar, &z, &mut q);
+            for l in 0..DUAL_LANES {
+                assert_eq!(
+                    fast[l].to_bits(),
+                    portable[l].to_bits(),
+                    "case {case} lane {l}"
+                );
+                for j in 0..n {
+                    assert_eq!(
+                        p[j][l].to_bits(),
+                        q[j][l].to_bits(),
+                        "case {case} entry {j}"
+                    );
+                }
+            }
+        }
+    }
 
     /// The lanes' start is the scalar start, bit for bit, including the lanes whose Newton
     /// steps fail (a slope that is not positive) and fall back to the quadratic's root.

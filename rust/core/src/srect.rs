@@ -13,8 +13,8 @@
 //!
 //! (a saddle point: convex in `xi`, linear in `pi`) is the smallest level `u` whose inverse
 //! budgets `xi_a(u) = min { xi : q_a(xi) <= u }` fit in `kappa`. `sum_a xi_a(u)` is piecewise
-//! linear in `u` with breaks only at knot values, so a binary search over the sorted knot
-//! values finds the segment and one interpolation the exact level ([`optimal_policy`]). The
+//! linear in `u` with breaks only at knot values, and convex, so Newton's method on it finds the
+//! segment and one interpolation the exact level ([`optimal_policy`]). The
 //! optimal policy is randomised: on that segment `pi_a` is proportional to `1 / |q_a'|`, which
 //! equalises every active action's marginal value of budget (the KKT condition of nature's
 //! allocation). For a fixed policy nature's allocation is a fractional knapsack over the
@@ -64,6 +64,11 @@ impl Knots {
             self.q.push(q);
             self.last = (xi, q);
         }
+    }
+
+    /// The nominal value `q0` alone, nothing known at any budget (not complete).
+    pub fn nominal_only(&mut self, q0: f64) {
+        self.start(q0);
     }
 
     /// Adds `c` to every value (the row's own reward).
@@ -378,37 +383,92 @@ pub fn optimal_policy(resp: &[Knots], kappa: f64, pi: &mut [f64]) -> f64 {
     u
 }
 
-/// The segment `[ul, ur]` of consecutive knot values (over all actions) on which the budget
-/// `needed(u)` falls through `kappa`: bisection over the knots, each step halving the knots
-/// of the action with the most of them strictly inside the bracket (`needed` is linear
-/// between consecutive knot values). `O(A^2 log^2 K)` per state, with no sort of the knots.
+/// The segment `[ul, ur]` of consecutive knot values (over all actions, within `[lo, hi]`) on
+/// which the budget `needed(u)` falls through `kappa`: `ul` the largest knot value strictly
+/// inside with `needed(ul) >= kappa` (else `lo`), `ur` the next knot value above it (else
+/// `hi`). `needed` is convex and decreasing (each inverse budget is the inverse of a convex
+/// decreasing response), so Newton's method from `lo` on `needed(u) = kappa`, with the right
+/// derivative, rises monotonically to the root without passing it and ends once an iterate
+/// lands on the pieces of the one before (the linear model was then exact): `O(A log K)` per
+/// step and a few steps, where a bisection over the knots probed `O(log K)` knots per action.
+/// The segment around the last iterate is then checked against `needed` at its ends and
+/// moved knot by knot where rounding put the iterate beside it, so the segment is the one the
+/// definition gives.
 fn level_segment(
     resp: &[Knots],
     kappa: f64,
-    mut lo: f64,
-    mut hi: f64,
+    lo: f64,
+    hi: f64,
     needed: &dyn Fn(f64) -> f64,
 ) -> (f64, f64) {
-    loop {
-        let mut widest: Option<(usize, usize, usize)> = None;
-        for (a, k) in resp.iter().enumerate() {
-            // q decreases: the knots strictly inside (lo, hi) are q[first..end].
-            let first = k.q.partition_point(|&x| x >= hi);
-            let end = k.q.partition_point(|&x| x > lo);
-            if end > first && widest.is_none_or(|(_, f, e)| end - first > e - f) {
-                widest = Some((a, first, end));
+    let inside = |x: f64| x > lo && x < hi;
+    // The knot values just below (at or below) and just above `u`, within `(lo, hi)`.
+    let below = |u: f64| {
+        resp.iter()
+            .filter_map(|k| k.q.get(k.q.partition_point(|&x| x > u)).copied())
+            .filter(|&x| inside(x))
+            .fold(lo, f64::max)
+    };
+    let above = |u: f64| {
+        resp.iter()
+            .filter_map(|k| {
+                let i = k.q.partition_point(|&x| x > u);
+                (i > 0).then(|| k.q[i - 1])
+            })
+            .filter(|&x| inside(x))
+            .fold(hi, f64::min)
+    };
+    let pieces_at = |u: f64| -> Option<(f64, f64)> {
+        // needed(u) and its right derivative, from each action's piece at u.
+        let (mut total, mut slope) = (0.0, 0.0);
+        for k in resp {
+            let i = k.q.partition_point(|&x| x > u);
+            if i == 0 {
+                continue;
+            }
+            let i = i.min(k.q.len() - 1);
+            let (x0, x1, q0, q1) = (k.xi[i - 1], k.xi[i], k.q[i - 1], k.q[i]);
+            total += x0 + (x1 - x0) * ((q0 - u) / (q0 - q1));
+            slope -= (x1 - x0) / (q0 - q1);
+        }
+        (total.is_finite() && slope < 0.0).then_some((total, slope))
+    };
+    let (mut ul, mut ur) = (below(lo), above(lo));
+    if needed(lo) >= kappa {
+        let mut u = lo;
+        for _ in 0..64 {
+            let Some((total, slope)) = pieces_at(u) else {
+                break;
+            };
+            let next = u - (total - kappa) / slope;
+            if !(next > u && next < hi) {
+                break;
+            }
+            let (bn, an) = (below(next), above(next));
+            // The same knots on both sides of the step: no piece changed, `next` is the root.
+            let same = (bn, an) == (ul, ur);
+            (u, ul, ur) = (next, bn, an);
+            if same {
+                break;
             }
         }
-        let Some((a, first, end)) = widest else {
-            return (lo, hi);
-        };
-        let mid = resp[a].q[first + (end - first) / 2];
-        if needed(mid) >= kappa {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
     }
+    // Move the segment to where `needed` crosses `kappa` at its ends.
+    while ur < hi && needed(ur) >= kappa {
+        (ul, ur) = (ur, above(ur));
+    }
+    while ul > lo && needed(ul) < kappa {
+        (ul, ur) = (below_strictly(resp, ul, lo), ul);
+    }
+    (ul, ur)
+}
+
+/// The largest knot value strictly below `u` and strictly above `lo` (else `lo`).
+fn below_strictly(resp: &[Knots], u: f64, lo: f64) -> f64 {
+    resp.iter()
+        .filter_map(|k| k.q.get(k.q.partition_point(|&x| x >= u)).copied())
+        .filter(|&x| x > lo && x < u)
+        .fold(lo, f64::max)
 }
 
 /// Nature's allocation against a fixed policy: `min_{sum xi_a <= kappa} sum_a pi_a q_a(xi_a)`,
@@ -563,6 +623,81 @@ mod tests {
             complete: true,
             last: *points.last().unwrap(),
         }
+    }
+
+    /// The segment by its definition, over every knot value sorted: the largest with
+    /// `needed >= kappa` strictly inside `(lo, hi)` (else `lo`) and the next one above it.
+    fn segment_by_sorting(resp: &[Knots], kappa: f64, lo: f64, hi: f64) -> (f64, f64) {
+        let needed = |u: f64| resp.iter().map(|k| k.budget_for(u)).sum::<f64>();
+        let mut values: Vec<f64> = resp.iter().flat_map(|k| k.q.iter().copied()).collect();
+        values.retain(|&x| x > lo && x < hi);
+        values.sort_by(f64::total_cmp);
+        values.dedup();
+        let ul = values
+            .iter()
+            .copied()
+            .filter(|&x| needed(x) >= kappa)
+            .fold(lo, f64::max);
+        let ur = values.iter().copied().find(|&x| x > ul).unwrap_or(hi);
+        (ul, ur)
+    }
+
+    /// Random convex responses (some sharing knot values across actions, some flat past a
+    /// few pieces), budgets from tiny to past every minimum: Newton's segment is the one the
+    /// definition gives, bit for bit.
+    #[test]
+    fn level_segment_is_the_sorted_definition() {
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut moved = 0;
+        for case in 0..3000 {
+            let actions = 1 + case % 5;
+            let resp: Vec<Knots> = (0..actions)
+                .map(|_| {
+                    let pieces = 1 + (next() * 12.0) as usize;
+                    let (mut xi, mut q, mut slope) = (0.0, 1.0 + next(), -(0.5 + 4.0 * next()));
+                    let mut points = vec![(xi, q)];
+                    for _ in 0..pieces {
+                        let dx = if case % 3 == 0 {
+                            0.125
+                        } else {
+                            0.01 + next() * 0.3
+                        };
+                        xi += dx;
+                        q += slope * dx;
+                        // Coarse values on some cases, so that actions share knot values.
+                        if case % 3 == 0 {
+                            q = (q * 64.0).round() / 64.0;
+                        }
+                        if q < points.last().unwrap().1 {
+                            points.push((xi, q));
+                        }
+                        slope *= 0.3 + 0.6 * next();
+                    }
+                    line(&points)
+                })
+                .collect();
+            let lo = resp
+                .iter()
+                .map(Knots::lowest)
+                .fold(f64::NEG_INFINITY, f64::max);
+            let hi = resp
+                .iter()
+                .map(Knots::nominal)
+                .fold(f64::NEG_INFINITY, f64::max);
+            let needed = |u: f64| resp.iter().map(|k| k.budget_for(u)).sum::<f64>();
+            let kappa = [1e-4, 0.05, 0.3, 1.0, 5.0][case % 5] * next();
+            let got = level_segment(&resp, kappa, lo, hi, &needed);
+            let want = segment_by_sorting(&resp, kappa, lo, hi);
+            assert_eq!(got, want, "case {case} kappa {kappa}");
+            moved += usize::from(got.0 > lo);
+        }
+        assert!(moved > 1000, "{moved} segments above the lowest level");
     }
 
     /// Brute force over a grid of policies and allocations of a two-action state.

@@ -161,3 +161,72 @@ fn check_case(
         );
     }
 }
+
+/// Dense rows in simplex support build only the responses that can matter to the optimal
+/// level (actions by decreasing nominal value, until the next one lies below the level of
+/// those built). With every entry of every row positive, the nominal support is the simplex,
+/// and the nominal-support sweep builds every response from the gathered candidates: the two
+/// give the same values and policies, to rounding, for the three norms and budgets from small
+/// to past every minimum; and in many states some action gets no weight (the actions the
+/// simplex sweep leaves at their nominal value).
+#[test]
+fn dense_responses_built_as_needed_match_every_response() {
+    use rcmdp_core::model::Ambiguity;
+    const S: usize = 30;
+    const A: usize = 6;
+    let exec = Exec::default();
+    let mut unplayed = 0;
+    for (case, kappa) in [0.02, 0.3, 1.2, 6.0].into_iter().enumerate() {
+        for norm in 0..3 {
+            let mut rng = Rng(900 + case as u64);
+            let p: Vec<f64> = (0..S * A).flat_map(|_| rng.distribution(S, 0.0)).collect();
+            assert!(p.iter().all(|&x| x > 0.0));
+            // Rewards spread wider than gamma v, so that some actions lie below the level.
+            let r: Vec<f64> = (0..S * A).map(|_| 3.0 * rng.next()).collect();
+            let v: Vec<f64> = (0..S).map(|_| rng.next()).collect();
+            let w: Vec<f64> = (0..S).map(|s| [0.5, 1.0, 2.0][s % 3]).collect();
+            let solve = |support| {
+                let model = Model::new(
+                    S,
+                    A,
+                    Kernel::Dense(&p),
+                    Reward::StateAction(&r),
+                    None,
+                    Budget::Uniform(kappa),
+                    GAMMA,
+                    support,
+                )
+                .and_then(|m| match norm {
+                    1 => m.with_ambiguity(Ambiguity::WeightedL1(&w)),
+                    2 => m.with_ambiguity(Ambiguity::Linf),
+                    _ => Ok(m),
+                })
+                .and_then(|m| m.with_rectangular(Rectangular::State))
+                .unwrap();
+                Sweep::new(model, Weights::reward(), &v, &exec)
+                    .unwrap()
+                    .s_optimality(&exec)
+            };
+            let (tv, pi) = solve(Support::Simplex);
+            let (tv_all, pi_all) = solve(Support::Nominal);
+            for s in 0..S {
+                let tag = format!("norm {norm} kappa {kappa} state {s}");
+                assert!(
+                    (tv[s] - tv_all[s]).abs() <= 1e-12,
+                    "{tag}: {} vs {}",
+                    tv[s],
+                    tv_all[s]
+                );
+                for a in 0..A {
+                    let (x, y) = (pi[s * A + a], pi_all[s * A + a]);
+                    assert!((x - y).abs() <= 1e-9, "{tag} action {a}: {x} vs {y}");
+                }
+                unplayed += usize::from(pi[s * A..(s + 1) * A].contains(&0.0));
+            }
+        }
+    }
+    assert!(
+        unplayed > 100,
+        "{unplayed} states with an action of weight 0"
+    );
+}

@@ -19,6 +19,8 @@ struct Answer {
 #[derive(Default)]
 pub(super) struct StateScratch {
     knots: Vec<Knots>,
+    /// The responses built so far in decreasing nominal value ([`Sweep::needed_dense_responses`]).
+    ranked: Vec<Knots>,
     pi: Vec<f64>,
     xi: Vec<f64>,
 }
@@ -27,60 +29,130 @@ impl Sweep<'_, '_> {
     /// The responses `q_a(xi)` of the rows of state `s`, each built up to the state's budget.
     fn responses(&self, s: usize, scr: &mut Scratch) {
         let a_n = self.model.n_actions;
-        let kappa = self.model.kappa(s);
-        let Scratch { cand, state, .. } = scr;
-        state.knots.resize_with(a_n, Knots::default);
-        for a in 0..a_n {
-            let row = s * a_n + a;
-            let mut c = self.model.reward_sa(self.w, row);
-            if !self.offset.is_empty() {
-                c += self.offset[s];
-            }
-            let view = self.model.row_view(row);
-            let knots = &mut state.knots[a];
-            let in_place = !self.gz.is_empty() && self.model.support == Support::Simplex;
-            let short_l1 = matches!(self.model.ambiguity, Ambiguity::L1)
-                && self.model.support == Support::Nominal
-                && !self.per_row_sort;
-            match view {
-                RowView::Sparse { cols, vals, .. } if short_l1 && cols.len() <= SHORT_ROW => {
-                    self.short_l1_response(cols, vals, kappa, knots);
-                }
-                RowView::Dense(p) if in_place => {
-                    let norm = match self.model.ambiguity {
-                        Ambiguity::WeightedL1(w) => {
-                            Norm::WeightedL1(self.model.dense_weights(w, row))
-                        }
-                        Ambiguity::Linf => Norm::Linf,
-                        _ => Norm::L1,
-                    };
-                    norm.response(p, &self.gz, &self.order, kappa, knots);
-                }
-                _ => {
-                    // L-infinity lets each off-pattern state take up to kappa; L1 needs only
-                    // the cheapest one.
-                    let reach = match self.model.ambiguity {
-                        Ambiguity::Linf => kappa,
-                        _ => 1.0,
-                    };
-                    self.gather(view, row, reach, true, cand);
-                    if self.per_row_sort {
-                        cand.sort_by_z();
-                    }
-                    let n = cand.states.len();
-                    if cand.iota.len() < n {
-                        cand.iota = (0..n as u32).collect();
-                    }
-                    let norm = match self.model.ambiguity {
-                        Ambiguity::WeightedL1(_) => Norm::WeightedL1(&cand.w),
-                        Ambiguity::Linf => Norm::Linf,
-                        _ => Norm::L1,
-                    };
-                    norm.response(&cand.pbar, &cand.z, &cand.iota[..n], kappa, knots);
-                }
-            }
-            knots.shift(c);
+        scr.state.knots.resize_with(a_n, Knots::default);
+        let mut knots = std::mem::take(&mut scr.state.knots);
+        for (a, k) in knots.iter_mut().enumerate() {
+            self.response(s, a, scr, k);
         }
+        scr.state.knots = knots;
+    }
+
+    /// Dense rows in simplex support: the responses that can matter to the optimal level,
+    /// the others left at their nominal value alone (one knot). An action whose nominal value
+    /// is at or below a level that the actions above it reach with the state's whole budget
+    /// between them is never given budget (more actions sharing `kappa` only raise the
+    /// level), and its knots below the nominal value lie below the level, outside the
+    /// segment [`optimal_policy`] reads; so the actions are taken by decreasing nominal
+    /// value and their responses built until the next one is below the level of those
+    /// built. Each nominal value is the `pbar . z + c` its response starts from (the same
+    /// bits), so the value and the policy are the ones of all the responses.
+    fn needed_dense_responses(&self, s: usize, scr: &mut Scratch) {
+        let (a_n, kappa) = (self.model.n_actions, self.model.kappa(s));
+        let nominal: Vec<f64> = (0..a_n)
+            .map(|a| {
+                let RowView::Dense(p) = self.model.row_view(s * a_n + a) else {
+                    unreachable!("dense rows only");
+                };
+                super::dot(p, &self.gz) + self.state_reward(s, a)
+            })
+            .collect();
+        let mut order: Vec<usize> = (0..a_n).collect();
+        // Decreasing nominal value, ties by action (a stable sort).
+        order.sort_by(|&a, &b| nominal[b].total_cmp(&nominal[a]));
+        let st = &mut scr.state;
+        st.knots.resize_with(a_n, Knots::default);
+        st.ranked.resize_with(a_n, Knots::default);
+        st.pi.resize(a_n, 0.0);
+        let mut ranked = std::mem::take(&mut st.ranked);
+        let mut pi = std::mem::take(&mut st.pi);
+        let mut level = f64::NEG_INFINITY;
+        let mut built = 0;
+        for &a in &order {
+            if nominal[a] <= level {
+                break;
+            }
+            self.response(s, a, scr, &mut ranked[built]);
+            built += 1;
+            level = optimal_policy(&ranked[..built], kappa, &mut pi[..built]);
+        }
+        let st = &mut scr.state;
+        for (i, &a) in order.iter().enumerate() {
+            if i < built {
+                std::mem::swap(&mut st.knots[a], &mut ranked[i]);
+            } else {
+                st.knots[a].nominal_only(nominal[a]);
+            }
+        }
+        (st.ranked, st.pi) = (ranked, pi);
+    }
+
+    /// The reward of row `(s, a)` with the state's offset: the constant a response adds.
+    fn state_reward(&self, s: usize, a: usize) -> f64 {
+        let mut c = self.model.reward_sa(self.w, s * self.model.n_actions + a);
+        if !self.offset.is_empty() {
+            c += self.offset[s];
+        }
+        c
+    }
+
+    /// The response of row `(s, a)` up to the state's budget, into `knots`.
+    fn response(&self, s: usize, a: usize, scr: &mut Scratch, knots: &mut Knots) {
+        let a_n = self.model.n_actions;
+        let kappa = self.model.kappa(s);
+        let row = s * a_n + a;
+        let c = self.state_reward(s, a);
+        let cand = &mut scr.cand;
+        let view = self.model.row_view(row);
+        let in_place = !self.gz.is_empty() && self.model.support == Support::Simplex;
+        let short_l1 = matches!(self.model.ambiguity, Ambiguity::L1)
+            && self.model.support == Support::Nominal
+            && !self.per_row_sort;
+        match view {
+            RowView::Sparse { cols, vals, .. } if short_l1 && cols.len() <= SHORT_ROW => {
+                self.short_l1_response(cols, vals, kappa, knots);
+            }
+            RowView::Dense(p) if in_place => {
+                let norm = match self.model.ambiguity {
+                    Ambiguity::WeightedL1(w) => Norm::WeightedL1(self.model.dense_weights(w, row)),
+                    Ambiguity::Linf => Norm::Linf,
+                    _ => Norm::L1,
+                };
+                norm.response(p, &self.gz, &self.order, kappa, knots);
+            }
+            _ => {
+                // L-infinity lets each off-pattern state take up to kappa; L1 needs only
+                // the cheapest one.
+                let reach = match self.model.ambiguity {
+                    Ambiguity::Linf => kappa,
+                    _ => 1.0,
+                };
+                self.gather(view, row, reach, true, cand);
+                if self.per_row_sort {
+                    cand.sort_by_z();
+                }
+                let n = cand.states.len();
+                if cand.iota.len() < n {
+                    cand.iota = (0..n as u32).collect();
+                }
+                let norm = match self.model.ambiguity {
+                    Ambiguity::WeightedL1(_) => Norm::WeightedL1(&cand.w),
+                    Ambiguity::Linf => Norm::Linf,
+                    _ => Norm::L1,
+                };
+                norm.response(&cand.pbar, &cand.z, &cand.iota[..n], kappa, knots);
+            }
+        }
+        knots.shift(c);
+    }
+
+    /// Are the rows of state `s` dense, with responses built in place on the shared `z`?
+    fn dense_in_place(&self, s: usize) -> bool {
+        !self.gz.is_empty()
+            && self.model.support == Support::Simplex
+            && matches!(
+                self.model.row_view(s * self.model.n_actions),
+                RowView::Dense(_)
+            )
     }
 
     /// The L1 response of a short sparse row in nominal support, from the stack: the entries
@@ -119,7 +191,11 @@ impl Sweep<'_, '_> {
 
     /// `(T v)(s)` of state `s`; its optimal policy is left in `scr.state.pi`.
     fn state_optimal(&self, s: usize, scr: &mut Scratch) -> f64 {
-        self.responses(s, scr);
+        if self.model.kappa(s) > 0.0 && self.dense_in_place(s) {
+            self.needed_dense_responses(s, scr);
+        } else {
+            self.responses(s, scr);
+        }
         let st = &mut scr.state;
         st.pi.resize(self.model.n_actions, 0.0);
         optimal_policy(&st.knots, self.model.kappa(s), &mut st.pi)

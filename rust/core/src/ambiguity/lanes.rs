@@ -35,7 +35,7 @@ fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
 /// [`super::WeightedL1::value`] of `DUAL_LANES` rows: lane `l` is the row with entries
 /// `pbar[j][l]`, `z[j][l]`, `w[j][l]` (`j < pbar.len()`) and budget `psi[l]`. Rows of
 /// different lengths are padded to the longest with copies of their first entry's `z` and
-/// `w` and `pbar = 0`, which changes no sum, minimum or test of the solve; at most 16 entries. Unused lanes
+/// `w` and `pbar = 0`, which changes no sum, minimum or test of the solve. Unused lanes
 /// may hold any finite row (a copy of another lane, for example). `None` where the scalar
 /// solve returns `None`.
 pub fn weighted_l1_values(
@@ -45,8 +45,8 @@ pub fn weighted_l1_values(
     w: &[Lanes],
 ) -> [Option<f64>; DUAL_LANES] {
     assert!(
-        (1..=TREE).contains(&pbar.len()) && z.len() == pbar.len() && w.len() == pbar.len(),
-        "rows of equal length, 1 to {TREE} entries"
+        !pbar.is_empty() && z.len() == pbar.len() && w.len() == pbar.len(),
+        "rows of equal, positive length"
     );
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
@@ -104,28 +104,6 @@ fn first_passes(psi: Lanes, pbar: &[Lanes], z: &[Lanes], w: &[Lanes]) -> [Lanes;
     [zmin, zmax, wmin, w_recv, mass, nominal, slope0]
 }
 
-/// The longest row the receiver's tree of minima takes (rows are at most `SHORT_ROW`
-/// entries in a sweep's lanes).
-const TREE: usize = 16;
-
-/// The least of the (up to) `TREE` values on each lane, by halving: `min` is exact, so this is
-/// the least value whatever the order (`x < y ? x : y`; the values are not NaN).
-#[inline(always)]
-fn tree_min(t: &[Lanes; TREE]) -> Lanes {
-    let mut m = *t;
-    let mut half = TREE / 2;
-    while half > 0 {
-        let (low, high) = m.split_at_mut(half);
-        for (x, y) in low.iter_mut().zip(&high[..half]) {
-            for (xl, &yl) in x.iter_mut().zip(y) {
-                *xl = if *xl < yl { *xl } else { yl };
-            }
-        }
-        half /= 2;
-    }
-    m[0]
-}
-
 /// The dual's piece at `lam` on every lane, `(intercept, slope)`: the scalar solve's
 /// `piece`, with the receiver's `z` and `w` carried instead of its index (the same values).
 #[inline(always)]
@@ -137,23 +115,14 @@ fn pieces(
     z: &[Lanes],
     w: &[Lanes],
 ) -> (Lanes, Lanes) {
-    // The receiver is the first entry attaining the least `t = z + lam w` (the scalar scan
-    // takes a new one only where `t` is strictly smaller): the least `t` by a tree of minima
-    // (exact, so in any order), then the first entry equal to it by a scan from the end
-    // whose selects do not wait on one another's comparisons.
-    let mut t = [[f64::INFINITY; DUAL_LANES]; TREE];
-    for ((tk, zk), wk) in t.iter_mut().zip(z).zip(w) {
+    let (mut c, mut z_r, mut w_r) = ([f64::INFINITY; DUAL_LANES], z[0], w[0]);
+    for (zk, wk) in z.iter().zip(w) {
         for l in 0..DUAL_LANES {
-            tk[l] = zk[l] + lam[l] * wk[l];
-        }
-    }
-    let c = tree_min(&t);
-    let (mut z_r, mut w_r) = (z[0], w[0]);
-    for ((tk, zk), wk) in t[..z.len()].iter().zip(z).zip(w).rev() {
-        for l in 0..DUAL_LANES {
-            let hit = tk[l] == c[l];
-            z_r[l] = if hit { zk[l] } else { z_r[l] };
-            w_r[l] = if hit { wk[l] } else { w_r[l] };
+            let t = zk[l] + lam[l] * wk[l];
+            let better = t < c[l];
+            c[l] = if better { t } else { c[l] };
+            z_r[l] = if better { zk[l] } else { z_r[l] };
+            w_r[l] = if better { wk[l] } else { w_r[l] };
         }
     }
     let (mut moved, mut slope) = ([0.0; DUAL_LANES], each(|l| -psi[l]));
@@ -231,19 +200,14 @@ fn pieces_avx2(
     // SAFETY: a `Lanes` is four f64, one unaligned vector.
     let load = |x: &Lanes| unsafe { _mm256_loadu_pd(x.as_ptr()) };
     let lam = load(&lam);
-    // The receiver as in `pieces`: the least `t` by a tree, then the first entry equal to it.
-    let mut t = [[f64::INFINITY; DUAL_LANES]; TREE];
-    for ((tk, zk), wk) in t.iter_mut().zip(z).zip(w) {
-        let tv = _mm256_add_pd(load(zk), _mm256_mul_pd(lam, load(wk)));
-        // SAFETY: `tk` is four f64, one unaligned vector.
-        unsafe { _mm256_storeu_pd(tk.as_mut_ptr(), tv) };
-    }
-    let c = load(&tree_min(&t));
-    let (mut z_r, mut w_r) = (load(&z[0]), load(&w[0]));
-    for ((tk, zk), wk) in t[..z.len()].iter().zip(z).zip(w).rev() {
-        let hit = _mm256_cmp_pd::<_CMP_EQ_OQ>(load(tk), c);
-        z_r = _mm256_blendv_pd(z_r, load(zk), hit);
-        w_r = _mm256_blendv_pd(w_r, load(wk), hit);
+    let (mut c, mut z_r, mut w_r) = (_mm256_set1_pd(f64::INFINITY), load(&z[0]), load(&w[0]));
+    for (zk, wk) in z.iter().zip(w) {
+        let (zk, wk) = (load(zk), load(wk));
+        let t = _mm256_add_pd(zk, _mm256_mul_pd(lam, wk));
+        let better = _mm256_cmp_pd::<_CMP_LT_OQ>(t, c);
+        c = _mm256_blendv_pd(c, t, better);
+        z_r = _mm256_blendv_pd(z_r, zk, better);
+        w_r = _mm256_blendv_pd(w_r, wk, better);
     }
     let (mut moved, mut slope) = (
         _mm256_setzero_pd(),
@@ -334,7 +298,7 @@ mod tests {
         };
         let mut solved = 0;
         for case in 0..4000 {
-            let n = 1 + case % TREE;
+            let n = 1 + case % 16;
             let (mut pbar, mut z, mut w) = (
                 vec![[0.0; DUAL_LANES]; n],
                 vec![[0.0; DUAL_LANES]; n],

@@ -5,10 +5,12 @@ from second to second, the L1 sweep (memory-bound) and the sets' sweeps (compute
 be timed at different speeds, and their ratio moves with it. Here every round sweeps each
 model once, in a fixed order, and the medians over the rounds give the ratios.
 
-    python benches/bench_sets_interleaved.py [--rounds 30]
+    python benches/bench_sets_interleaved.py [--rounds 30] [--srect]
 
 Model: ``random_sparse(10^5, 4, 10)`` (section 3 of bench_python), gamma 0.95, budget 0.1,
-support "nominal"; weighted L1 with per-next-state weights from {0.5, 1, 2}.
+support "nominal"; weighted L1 with per-next-state weights from {0.5, 1, 2}. ``--srect``
+sweeps the s-rectangular L1 models instead (``kappa = psi`` and ``kappa = A psi``), each round
+beside the s,a L1 sweep.
 """
 
 import argparse
@@ -23,18 +25,26 @@ import rcmdp
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=30)
+    parser.add_argument("--srect", action="store_true", help="the s-rectangular L1 sweeps")
     args = parser.parse_args()
     S, A, nnz = 100_000, 4, 10
     P, R = random_sparse(S, A, nnz, seed=0)
     w = np.random.default_rng(5).choice([0.5, 1.0, 2.0], size=S)
     v = np.random.default_rng(2).random(S)
-    models = {
-        "nominal": rcmdp.RCMDP(P, R, 0.95, 0.0, support="nominal"),
-        "l1": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal"),
-        "l1w": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal", ambiguity="l1w", weights=w),
-        "linf": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal", ambiguity="linf"),
-        "kl": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal", ambiguity="kl"),
-    }
+    if args.srect:
+        models = {
+            "l1": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal"),
+            "kappa=psi": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal", rectangular="s"),
+            "kappa=A psi": rcmdp.RCMDP(P, R, 0.95, A * 0.1, support="nominal", rectangular="s"),
+        }
+    else:
+        models = {
+            "nominal": rcmdp.RCMDP(P, R, 0.95, 0.0, support="nominal"),
+            "l1": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal"),
+            "l1w": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal", ambiguity="l1w", weights=w),
+            "linf": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal", ambiguity="linf"),
+            "kl": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal", ambiguity="kl"),
+        }
     times = {name: [] for name in models}
     for model in models.values():
         model.bellman(v)  # warm up
@@ -45,7 +55,7 @@ def main():
             times[name].append(time.perf_counter() - t0)
     ms = {name: 1e3 * float(np.median(t)) for name, t in times.items()}
     sweeps = ", ".join(f"{name} {t:.1f} ms" for name, t in ms.items())
-    ratios = ", ".join(f"{name} {ms[name] / ms['l1']:.2f}x" for name in ("l1w", "linf", "kl"))
+    ratios = ", ".join(f"{name} {ms[name] / ms['l1']:.2f}x" for name in models if name not in ("nominal", "l1"))
     print(f"[sets interleaved] sparse 10^5, median of {args.rounds}: {sweeps}; to L1: {ratios}")
 
 

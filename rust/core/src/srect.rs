@@ -13,8 +13,8 @@
 //!
 //! (a saddle point: convex in `xi`, linear in `pi`) is the smallest level `u` whose inverse
 //! budgets `xi_a(u) = min { xi : q_a(xi) <= u }` fit in `kappa`. `sum_a xi_a(u)` is piecewise
-//! linear in `u` with breaks only at knot values, and convex, so Newton's method on it finds the
-//! segment and one interpolation the exact level ([`optimal_policy`]). The
+//! linear in `u` with breaks only at knot values, so a binary search over the sorted knot
+//! values finds the segment and one interpolation the exact level ([`optimal_policy`]). The
 //! optimal policy is randomised: on that segment `pi_a` is proportional to `1 / |q_a'|`, which
 //! equalises every active action's marginal value of budget (the KKT condition of nature's
 //! allocation). For a fixed policy nature's allocation is a fractional knapsack over the
@@ -383,92 +383,37 @@ pub fn optimal_policy(resp: &[Knots], kappa: f64, pi: &mut [f64]) -> f64 {
     u
 }
 
-/// The segment `[ul, ur]` of consecutive knot values (over all actions, within `[lo, hi]`) on
-/// which the budget `needed(u)` falls through `kappa`: `ul` the largest knot value strictly
-/// inside with `needed(ul) >= kappa` (else `lo`), `ur` the next knot value above it (else
-/// `hi`). `needed` is convex and decreasing (each inverse budget is the inverse of a convex
-/// decreasing response), so Newton's method from `lo` on `needed(u) = kappa`, with the right
-/// derivative, rises monotonically to the root without passing it and ends once an iterate
-/// lands on the pieces of the one before (the linear model was then exact): `O(A log K)` per
-/// step and a few steps, where a bisection over the knots probed `O(log K)` knots per action.
-/// The segment around the last iterate is then checked against `needed` at its ends and
-/// moved knot by knot where rounding put the iterate beside it, so the segment is the one the
-/// definition gives.
+/// The segment `[ul, ur]` of consecutive knot values (over all actions) on which the budget
+/// `needed(u)` falls through `kappa`: bisection over the knots, each step halving the knots
+/// of the action with the most of them strictly inside the bracket (`needed` is linear
+/// between consecutive knot values). `O(A^2 log^2 K)` per state, with no sort of the knots.
 fn level_segment(
     resp: &[Knots],
     kappa: f64,
-    lo: f64,
-    hi: f64,
+    mut lo: f64,
+    mut hi: f64,
     needed: &dyn Fn(f64) -> f64,
 ) -> (f64, f64) {
-    let inside = |x: f64| x > lo && x < hi;
-    // The knot values just below (at or below) and just above `u`, within `(lo, hi)`.
-    let below = |u: f64| {
-        resp.iter()
-            .filter_map(|k| k.q.get(k.q.partition_point(|&x| x > u)).copied())
-            .filter(|&x| inside(x))
-            .fold(lo, f64::max)
-    };
-    let above = |u: f64| {
-        resp.iter()
-            .filter_map(|k| {
-                let i = k.q.partition_point(|&x| x > u);
-                (i > 0).then(|| k.q[i - 1])
-            })
-            .filter(|&x| inside(x))
-            .fold(hi, f64::min)
-    };
-    let pieces_at = |u: f64| -> Option<(f64, f64)> {
-        // needed(u) and its right derivative, from each action's piece at u.
-        let (mut total, mut slope) = (0.0, 0.0);
-        for k in resp {
-            let i = k.q.partition_point(|&x| x > u);
-            if i == 0 {
-                continue;
-            }
-            let i = i.min(k.q.len() - 1);
-            let (x0, x1, q0, q1) = (k.xi[i - 1], k.xi[i], k.q[i - 1], k.q[i]);
-            total += x0 + (x1 - x0) * ((q0 - u) / (q0 - q1));
-            slope -= (x1 - x0) / (q0 - q1);
-        }
-        (total.is_finite() && slope < 0.0).then_some((total, slope))
-    };
-    let (mut ul, mut ur) = (below(lo), above(lo));
-    if needed(lo) >= kappa {
-        let mut u = lo;
-        for _ in 0..64 {
-            let Some((total, slope)) = pieces_at(u) else {
-                break;
-            };
-            let next = u - (total - kappa) / slope;
-            if !(next > u && next < hi) {
-                break;
-            }
-            let (bn, an) = (below(next), above(next));
-            // The same knots on both sides of the step: no piece changed, `next` is the root.
-            let same = (bn, an) == (ul, ur);
-            (u, ul, ur) = (next, bn, an);
-            if same {
-                break;
+    loop {
+        let mut widest: Option<(usize, usize, usize)> = None;
+        for (a, k) in resp.iter().enumerate() {
+            // q decreases: the knots strictly inside (lo, hi) are q[first..end].
+            let first = k.q.partition_point(|&x| x >= hi);
+            let end = k.q.partition_point(|&x| x > lo);
+            if end > first && widest.is_none_or(|(_, f, e)| end - first > e - f) {
+                widest = Some((a, first, end));
             }
         }
+        let Some((a, first, end)) = widest else {
+            return (lo, hi);
+        };
+        let mid = resp[a].q[first + (end - first) / 2];
+        if needed(mid) >= kappa {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
     }
-    // Move the segment to where `needed` crosses `kappa` at its ends.
-    while ur < hi && needed(ur) >= kappa {
-        (ul, ur) = (ur, above(ur));
-    }
-    while ul > lo && needed(ul) < kappa {
-        (ul, ur) = (below_strictly(resp, ul, lo), ul);
-    }
-    (ul, ur)
-}
-
-/// The largest knot value strictly below `u` and strictly above `lo` (else `lo`).
-fn below_strictly(resp: &[Knots], u: f64, lo: f64) -> f64 {
-    resp.iter()
-        .filter_map(|k| k.q.get(k.q.partition_point(|&x| x >= u)).copied())
-        .filter(|&x| x > lo && x < u)
-        .fold(lo, f64::max)
 }
 
 /// Nature's allocation against a fixed policy: `min_{sum xi_a <= kappa} sum_a pi_a q_a(xi_a)`,
@@ -643,8 +588,8 @@ mod tests {
     }
 
     /// Random convex responses (some sharing knot values across actions, some flat past a
-    /// few pieces), budgets from tiny to past every minimum: Newton's segment is the one the
-    /// definition gives, bit for bit.
+    /// few pieces), budgets from tiny to past every minimum: the bisection's segment is the
+    /// one the definition gives, bit for bit.
     #[test]
     fn level_segment_is_the_sorted_definition() {
         let mut x = 0x9e37_79b9_7f4a_7c15u64;

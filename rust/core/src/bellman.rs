@@ -396,6 +396,11 @@ fn ordered_bits(x: f64) -> u64 {
 #[inline]
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
+    if n < 16 {
+        // A short row (a sparse row's entries): the portable arithmetic inline, the same bits
+        // as the AVX2 build's, without its call.
+        return dots_portable([&a[..n]], &b[..n])[0];
+    }
     dots([&a[..n]], &b[..n])[0]
 }
 

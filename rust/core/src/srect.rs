@@ -115,6 +115,10 @@ impl Knots {
             return 0.0;
         }
         let k = self.q.partition_point(|&q| q > u).min(self.q.len() - 1);
+        if k == 0 {
+            // A nominal value alone (nothing known below it): no slope to read.
+            return 0.0;
+        }
         (self.xi[k] - self.xi[k - 1]) / (self.q[k - 1] - self.q[k])
     }
 
@@ -340,10 +344,13 @@ fn linf_response(pbar: &[f64], z: &[f64], order: &[u32], cap: f64, out: &mut Kno
 /// q_a(xi_a)`. Writes the optimal (randomised) policy into `pi` and returns the value.
 pub fn optimal_policy(resp: &[Knots], kappa: f64, pi: &mut [f64]) -> f64 {
     pi.iter_mut().for_each(|x| *x = 0.0);
-    let first_max = |f: &dyn Fn(&Knots) -> f64| {
-        (0..resp.len()).fold(0, |b, a| if f(&resp[a]) > f(&resp[b]) { a } else { b })
-    };
-    let top = first_max(&|k: &Knots| k.nominal());
+    let top = (0..resp.len()).fold(0, |b, a| {
+        if resp[a].nominal() > resp[b].nominal() {
+            a
+        } else {
+            b
+        }
+    });
     let u_hi = resp[top].nominal();
     if kappa <= 0.0 {
         pi[top] = 1.0;
@@ -361,7 +368,7 @@ pub fn optimal_policy(resp: &[Knots], kappa: f64, pi: &mut [f64]) -> f64 {
             return u_lo;
         }
     }
-    let (ul, ur) = level_segment(resp, kappa, u_lo, u_hi, &needed);
+    let (ul, ur) = level_segment(resp, kappa, u_lo, u_hi, needed);
     let (gl, gr) = (needed(ul), needed(ur));
     let u = if gl <= kappa {
         ul
@@ -392,7 +399,7 @@ fn level_segment(
     kappa: f64,
     mut lo: f64,
     mut hi: f64,
-    needed: &dyn Fn(f64) -> f64,
+    needed: impl Fn(f64) -> f64,
 ) -> (f64, f64) {
     loop {
         let mut widest: Option<(usize, usize, usize)> = None;
@@ -637,12 +644,25 @@ mod tests {
                 .fold(f64::NEG_INFINITY, f64::max);
             let needed = |u: f64| resp.iter().map(|k| k.budget_for(u)).sum::<f64>();
             let kappa = [1e-4, 0.05, 0.3, 1.0, 5.0][case % 5] * next();
-            let got = level_segment(&resp, kappa, lo, hi, &needed);
+            let got = level_segment(&resp, kappa, lo, hi, needed);
             let want = segment_by_sorting(&resp, kappa, lo, hi);
             assert_eq!(got, want, "case {case} kappa {kappa}");
             moved += usize::from(got.0 > lo);
         }
         assert!(moved > 1000, "{moved} segments above the lowest level");
+    }
+
+    /// A response known only at budget 0 (an action the sweep left out) reads no slope, and
+    /// needs an infinite budget to go below its nominal value.
+    #[test]
+    fn a_nominal_value_alone_has_no_slope() {
+        let mut k = Knots::default();
+        k.nominal_only(1.0);
+        assert_eq!(k.inverse_slope_at(0.5), 0.0);
+        assert_eq!(k.inverse_slope_at(1.5), 0.0);
+        assert_eq!(k.budget_for(0.5), f64::INFINITY);
+        assert_eq!(k.budget_for(1.0), 0.0);
+        assert!(!k.complete && k.lowest() == 1.0);
     }
 
     /// Brute force over a grid of policies and allocations of a two-action state.

@@ -230,3 +230,75 @@ fn dense_responses_built_as_needed_match_every_response() {
         "{unplayed} states with an action of weight 0"
     );
 }
+
+/// Short sparse L1 rows in nominal support skip the responses of actions whose nominal value
+/// lies below the lowest value of a response already built (they can get no budget). The
+/// same model with dense rows (every response built from the gathered candidates) gives the
+/// same values and policies to rounding, at budgets from small to past every minimum, and
+/// many states leave some action unplayed.
+#[test]
+fn short_sparse_responses_built_as_needed_match_every_response() {
+    const S: usize = 30;
+    const A: usize = 5;
+    let exec = Exec::default();
+    let mut unplayed = 0;
+    for (case, kappa) in [0.02, 0.3, 1.2, 6.0].into_iter().enumerate() {
+        let mut rng = Rng(950 + case as u64);
+        // About 12 of 30 entries stored: short rows (at most 16 entries).
+        let p: Vec<f64> = (0..S * A)
+            .flat_map(|_| {
+                let mut row = rng.distribution(S, 0.6);
+                let extra: Vec<usize> = (0..S).filter(|&j| row[j] > 0.0).skip(16).collect();
+                let dropped: f64 = extra.iter().map(|&j| std::mem::take(&mut row[j])).sum();
+                let total = 1.0 - dropped;
+                row.iter_mut().for_each(|x| *x /= total);
+                row
+            })
+            .collect();
+        let r: Vec<f64> = (0..S * A).map(|_| 3.0 * rng.next()).collect();
+        let v: Vec<f64> = (0..S).map(|_| rng.next()).collect();
+        let (indptr, indices, data) = dense_to_csr(&p, S);
+        assert!(indptr.windows(2).all(|w| w[1] - w[0] <= 16));
+        let solve = |kernel| {
+            let model = Model::new(
+                S,
+                A,
+                kernel,
+                Reward::StateAction(&r),
+                None,
+                Budget::Uniform(kappa),
+                GAMMA,
+                Support::Nominal,
+            )
+            .and_then(|m| m.with_rectangular(Rectangular::State))
+            .unwrap();
+            Sweep::new(model, Weights::reward(), &v, &exec)
+                .unwrap()
+                .s_optimality(&exec)
+        };
+        let (tv, pi) = solve(Kernel::Sparse {
+            indptr: &indptr,
+            indices: &indices,
+            data: &data,
+        });
+        let (tv_all, pi_all) = solve(Kernel::Dense(&p));
+        for s in 0..S {
+            let tag = format!("kappa {kappa} state {s}");
+            assert!(
+                (tv[s] - tv_all[s]).abs() <= 1e-12,
+                "{tag}: {} vs {}",
+                tv[s],
+                tv_all[s]
+            );
+            for a in 0..A {
+                let (x, y) = (pi[s * A + a], pi_all[s * A + a]);
+                assert!((x - y).abs() <= 1e-9, "{tag} action {a}: {x} vs {y}");
+            }
+            unplayed += usize::from(pi[s * A..(s + 1) * A].contains(&0.0));
+        }
+    }
+    assert!(
+        unplayed > 40,
+        "{unplayed} states with an action of weight 0"
+    );
+}

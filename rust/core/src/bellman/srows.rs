@@ -68,7 +68,7 @@ impl Sweep<'_, '_> {
         let mut level = f64::NEG_INFINITY;
         let mut built = 0;
         for &a in &order {
-            if nominal[a] <= level {
+            if below_level(nominal[a], level) {
                 break;
             }
             self.response(s, a, scr, &mut ranked[built]);
@@ -84,6 +84,43 @@ impl Sweep<'_, '_> {
             }
         }
         (st.ranked, st.pi) = (ranked, pi);
+    }
+
+    /// Short sparse L1 rows in nominal support: as [`Sweep::needed_dense_responses`], with
+    /// the level bounded below by the lowest value of each response built (an action alone
+    /// with the whole budget; no level search per action, which would cost more than a
+    /// short row's response), and each nominal value summed in the row's stored order (the
+    /// built responses sum it in `v`'s order: the stubs' values may differ from theirs in the
+    /// last bits, and lie below the level by more than that).
+    fn needed_sparse_responses(&self, s: usize, scr: &mut Scratch) {
+        let (a_n, g) = (self.model.n_actions, self.model.gamma);
+        let nominal: Vec<f64> = (0..a_n)
+            .map(|a| {
+                let RowView::Sparse { cols, vals, .. } = self.model.row_view(s * a_n + a) else {
+                    unreachable!("sparse rows only");
+                };
+                let pz: f64 = cols
+                    .iter()
+                    .zip(vals)
+                    .map(|(&c, &p)| p * (0.0 + g * self.v[c as usize]))
+                    .sum();
+                pz + self.state_reward(s, a)
+            })
+            .collect();
+        let mut order: Vec<usize> = (0..a_n).collect();
+        order.sort_by(|&a, &b| nominal[b].total_cmp(&nominal[a]));
+        let mut knots = std::mem::take(&mut scr.state.knots);
+        knots.resize_with(a_n, Knots::default);
+        let mut level = f64::NEG_INFINITY;
+        for &a in &order {
+            if below_level(nominal[a], level) {
+                knots[a].nominal_only(nominal[a]);
+            } else {
+                self.response(s, a, scr, &mut knots[a]);
+                level = level.max(knots[a].lowest());
+            }
+        }
+        scr.state.knots = knots;
     }
 
     /// The reward of row `(s, a)` with the state's offset: the constant a response adds.
@@ -191,14 +228,37 @@ impl Sweep<'_, '_> {
 
     /// `(T v)(s)` of state `s`; its optimal policy is left in `scr.state.pi`.
     fn state_optimal(&self, s: usize, scr: &mut Scratch) -> f64 {
-        if self.model.kappa(s) > 0.0 && self.dense_in_place(s) {
+        let kappa = self.model.kappa(s);
+        let lazy = kappa > 0.0 && (self.dense_in_place(s) || self.short_sparse_l1(s));
+        if lazy && self.dense_in_place(s) {
             self.needed_dense_responses(s, scr);
+        } else if lazy {
+            self.needed_sparse_responses(s, scr);
         } else {
             self.responses(s, scr);
         }
         let st = &mut scr.state;
         st.pi.resize(self.model.n_actions, 0.0);
-        optimal_policy(&st.knots, self.model.kappa(s), &mut st.pi)
+        let u = optimal_policy(&st.knots, kappa, &mut st.pi);
+        if lazy && !u.is_finite() {
+            // Rounding put the level at a stub's nominal value after all: every response.
+            self.responses(s, scr);
+            let st = &mut scr.state;
+            return optimal_policy(&st.knots, kappa, &mut st.pi);
+        }
+        u
+    }
+
+    /// Are the rows of state `s` short sparse L1 rows in nominal support (the responses of
+    /// [`Sweep::short_l1_response`])?
+    fn short_sparse_l1(&self, s: usize) -> bool {
+        let a_n = self.model.n_actions;
+        matches!(self.model.ambiguity, Ambiguity::L1)
+            && self.model.support == Support::Nominal
+            && !self.per_row_sort
+            && (s * a_n..(s + 1) * a_n).all(|row| {
+                matches!(self.model.row_view(row), RowView::Sparse { cols, .. } if cols.len() <= SHORT_ROW)
+            })
     }
 
     /// Nature's allocation against the policy's row `pi` in state `s` (into `scr.state.xi`);
@@ -236,17 +296,19 @@ impl Sweep<'_, '_> {
 
     /// s-rectangular `T v`, with the optimal randomised policy `(S, A)`.
     pub fn s_optimality(&self, exec: &Exec<'_>) -> (Vec<f64>, Vec<f64>) {
-        let a_n = self.model.n_actions;
-        let (tv, pi): (Vec<f64>, Vec<Vec<f64>>) = exec.run(|| {
-            (0..self.model.n_states)
-                .into_par_iter()
-                .map_init(Scratch::default, |scr, s| {
-                    let u = self.state_optimal(s, scr);
-                    (u, scr.state.pi[..a_n].to_vec())
+        let (s_n, a_n) = (self.model.n_states, self.model.n_actions);
+        // Each state writes its value and policy row in place (no vector per state).
+        let (mut tv, mut pi) = (vec![0.0; s_n], vec![0.0; s_n * a_n]);
+        exec.run(|| {
+            tv.par_iter_mut()
+                .zip(pi.par_chunks_mut(a_n))
+                .enumerate()
+                .for_each_init(Scratch::default, |scr, (s, (u, row))| {
+                    *u = self.state_optimal(s, scr);
+                    row.copy_from_slice(&scr.state.pi[..a_n]);
                 })
-                .unzip()
         });
-        (tv, pi.concat())
+        (tv, pi)
     }
 
     /// Nature's answer to the policy row `pi` of state `s`: every row at its allocated budget
@@ -338,6 +400,13 @@ impl Sweep<'_, '_> {
         };
         assemble(self.model.n_states, self.model.n_states, exec, fill)
     }
+}
+
+/// Is a nominal value below `level` by more than rounding could move either (its action can
+/// then get no budget, and its knots lie below the optimal level)? Values within the margin
+/// have their responses built: they cost time, never exactness.
+fn below_level(nominal: f64, level: f64) -> bool {
+    nominal < level - 1e-9 * (1.0 + level.abs())
 }
 
 /// The policy's distribution over actions in state `s`.

@@ -54,9 +54,17 @@ def main():
             model.bellman(v)
             times[name].append(time.perf_counter() - t0)
     ms = {name: 1e3 * float(np.median(t)) for name, t in times.items()}
+    # The fastest round of each too: on a shared host the least disturbed one.
+    fastest = {name: 1e3 * min(t) for name, t in times.items()}
     sweeps = ", ".join(f"{name} {t:.1f} ms" for name, t in ms.items())
     ratios = ", ".join(f"{name} {ms[name] / ms['l1']:.2f}x" for name in models if name not in ("nominal", "l1"))
+    least = ", ".join(
+        f"{name} {fastest[name] / fastest['l1']:.2f}x"
+        for name in models
+        if name not in ("nominal", "l1")
+    )
     print(f"[sets interleaved] sparse 10^5, median of {args.rounds}: {sweeps}; to L1: {ratios}")
+    print(f"[sets interleaved] fastest rounds to L1's fastest: {least}")
 
 
 if __name__ == "__main__":

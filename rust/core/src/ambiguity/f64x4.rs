@@ -55,6 +55,11 @@ impl F4 {
     }
 
     #[inline(always)]
+    pub fn ge(self, b: F4) -> M4 {
+        test(self, b, |x, y| x >= y)
+    }
+
+    #[inline(always)]
     pub fn gt(self, b: F4) -> M4 {
         test(self, b, |x, y| x > y)
     }

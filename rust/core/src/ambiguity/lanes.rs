@@ -7,6 +7,7 @@
 //! solve's operations in the scalar solve's order (same sums, same tests, same number of
 //! steps: a lane that has finished is frozen while the others go on), so every value is
 //! bit-identical to [`super::WeightedL1::value`] on that row alone.
+use super::f64x4::F4;
 use super::DUAL_STEPS;
 
 /// How many rows [`weighted_l1_values`] solves together.
@@ -18,18 +19,6 @@ pub type Lanes = [f64; DUAL_LANES];
 #[inline(always)]
 fn each<T>(f: impl FnMut(usize) -> T) -> [T; DUAL_LANES] {
     std::array::from_fn(f)
-}
-
-/// `x.clamp(lo, hi)` as `f64::clamp` computes it, without its assertion (a finished lane's
-/// frozen bracket may be anything).
-#[inline(always)]
-fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
-    let x = if x < lo { lo } else { x };
-    if x > hi {
-        hi
-    } else {
-        x
-    }
 }
 
 /// [`super::WeightedL1::value`] of `DUAL_LANES` rows: lane `l` is the row with entries
@@ -241,43 +230,52 @@ fn values_with(
     first_passes: impl Fn(Lanes, &[Lanes], &[Lanes], &[Lanes]) -> [Lanes; 7],
     pieces: impl Fn(Lanes, Lanes, Lanes, &[Lanes], &[Lanes], &[Lanes]) -> (Lanes, Lanes),
 ) -> [Option<f64>; DUAL_LANES] {
-    let [zmin, zmax, wmin, _, mass, nominal, slope0] = first_passes(psi, pbar, z, w);
-    let hi = each(|l| (zmax[l] - zmin[l]) / (2.0 * wmin[l]));
+    let [zmin, zmax, wmin, _, mass, nominal, slope0] = first_passes(psi, pbar, z, w).map(F4);
+    // The scalar solve's state and tests on `F4` lanes: masks and selects, so that the step
+    // between the passes is vector instructions (no conversions between masks and bools).
+    let c = F4::splat;
+    let hi = (zmax - zmin) / (c(2.0) * wmin);
     // The vertex where nothing is worth moving at lam = 0; an unbounded bracket defers.
-    let mut found = each(|l| slope0[l] <= 0.0);
-    let mut value = each(|l| zmin[l] * mass[l]);
-    let mut active = each(|l| !found[l] & hi[l].is_finite());
-    let (mut a, mut ia, mut sa) = ([0.0; DUAL_LANES], value, slope0);
-    let (mut b, mut ib, mut sb) = (hi, nominal, each(|l| -psi[l]));
-    let tol = each(|l| 64.0 * f64::EPSILON * zmin[l].abs().max(zmax[l].abs()));
+    let mut found = slope0.le(c(0.0));
+    let mut value = zmin * mass;
+    let mut active = !found & hi.finite();
+    let (mut a, mut ia, mut sa) = (c(0.0), value, slope0);
+    let (mut b, mut ib, mut sb) = (hi, nominal, -F4(psi));
+    let tol = c(64.0 * f64::EPSILON) * zmin.abs().max(zmax.abs());
     for _ in 0..DUAL_STEPS {
-        if !active.contains(&true) {
+        if !active.any() {
             break;
         }
-        let lam = each(|l| clamp((ib[l] - ia[l]) / (sa[l] - sb[l]), a[l], b[l]));
-        let upper = each(|l| ia[l] + sa[l] * lam[l]);
-        let (i, slope) = pieces(psi, nominal, lam, pbar, z, w);
-        // The scalar solve's three outcomes as selects (finished lanes keep their state):
-        // optimal, stalled by rounding (defer), or a new tangent at one end of the bracket.
-        for l in 0..DUAL_LANES {
-            let g = i[l] + slope[l] * lam[l];
-            let stop = active[l] & ((g >= upper[l] - tol[l]) | (slope[l] == 0.0));
-            let inside = (lam[l] > a[l]) & (lam[l] < b[l]);
-            let go_on = active[l] & !stop & inside;
-            let rises = go_on & (slope[l] > 0.0);
-            let falls = go_on & !rises;
-            value[l] = if stop { g } else { value[l] };
-            found[l] |= stop;
-            a[l] = if rises { lam[l] } else { a[l] };
-            ia[l] = if rises { i[l] } else { ia[l] };
-            sa[l] = if rises { slope[l] } else { sa[l] };
-            b[l] = if falls { lam[l] } else { b[l] };
-            ib[l] = if falls { i[l] } else { ib[l] };
-            sb[l] = if falls { slope[l] } else { sb[l] };
-            active[l] = go_on;
-        }
+        // `clamp` as `f64::clamp` computes it: the lower end, then the upper.
+        let x = (ib - ia) / (sa - sb);
+        let x = x.lt(a).select(a, x);
+        let lam = x.gt(b).select(b, x);
+        let upper = ia + sa * lam;
+        let (i, slope) = pieces(psi, nominal.0, lam.0, pbar, z, w);
+        let (i, slope) = (F4(i), F4(slope));
+        // The scalar solve's three outcomes (finished lanes keep their state): optimal,
+        // stalled by rounding (defer), or a new tangent at one end of the bracket.
+        let g = i + slope * lam;
+        let stop = active & (g.ge(upper - tol) | slope.eq(c(0.0)));
+        let inside = lam.gt(a) & lam.lt(b);
+        let go_on = active & !stop & inside;
+        let rises = go_on & slope.gt(c(0.0));
+        let falls = go_on & !rises;
+        value = stop.select(g, value);
+        found = found | stop;
+        (a, ia, sa) = (
+            rises.select(lam, a),
+            rises.select(i, ia),
+            rises.select(slope, sa),
+        );
+        (b, ib, sb) = (
+            falls.select(lam, b),
+            falls.select(i, ib),
+            falls.select(slope, sb),
+        );
+        active = go_on;
     }
-    each(|l| found[l].then_some(value[l]))
+    each(|l| (found.0[l] != 0).then_some(value.0[l]))
 }
 
 #[cfg(test)]

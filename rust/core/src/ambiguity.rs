@@ -1415,6 +1415,14 @@ macro_rules! avx2_dispatch {
     };
 }
 
+/// Adding `1.5 * 2^52` rounds to an integer (round to nearest, no fast-math).
+const ROUND: f64 = 6_755_399_441_055_744.0;
+const LOG2E: f64 = std::f64::consts::LOG2_E;
+/// ln 2 split so that `k * LN2_HI` is exact for `|k| < 2^20` (fdlibm's constants; the
+/// exponentials here and the lanes' logarithm reduce by them).
+pub(crate) const LN2_HI: f64 = 0.693_147_180_369_123_8;
+pub(crate) const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+
 /// `exp(x)` for `x <= 0` (larger `x` reads as 0), within about an ulp: Cody-Waite reduction
 /// `x = k ln 2 + r`, `|r| <= ln 2 / 2`, Taylor to degree 13 (remainder below 5e-18), and `2^k`
 /// built from its bits in two factors so that results down to the subnormals stay right.
@@ -1422,12 +1430,7 @@ macro_rules! avx2_dispatch {
 /// does not, and it dominated the KL sweep).
 #[inline(always)]
 fn exp_nonpositive(x: f64) -> f64 {
-    // Adding 1.5 * 2^52 rounds to an integer (round to nearest, no fast-math).
-    const ROUND: f64 = 6_755_399_441_055_744.0;
-    const LOG2E: f64 = std::f64::consts::LOG2_E;
-    // ln 2 split so that `k * LN2_HI` is exact for |k| < 2^20 (fdlibm's constants).
-    const LN2_HI: f64 = 0.693_147_180_369_123_8;
-    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    // 1 / k! for k = 13 down to 0 (Horner's order).
     const C: [f64; 14] = [
         1.605_904_383_682_161_3e-10,
         2.087_675_698_786_81e-9,
@@ -1462,10 +1465,6 @@ fn exp_nonpositive(x: f64) -> f64 {
 /// caller is compiled with FMA, a libm call (the same bits) otherwise.
 #[inline(always)]
 pub(crate) fn exp_nonpositive_fma(x: f64) -> f64 {
-    const ROUND: f64 = 6_755_399_441_055_744.0;
-    const LOG2E: f64 = std::f64::consts::LOG2_E;
-    const LN2_HI: f64 = 0.693_147_180_369_123_8;
-    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
     // 1 / k! for k = 0..=13.
     const C: [f64; 14] = [
         1.0,

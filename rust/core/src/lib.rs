@@ -25,6 +25,8 @@ pub mod oracle;
 pub mod sample;
 pub mod solve;
 pub mod srect;
+#[cfg(test)]
+mod testing;
 
 pub use bellman::{Csr, Policy, Sweep};
 pub use error::{Error, Result};

@@ -599,13 +599,7 @@ mod tests {
     /// one the definition gives, bit for bit.
     #[test]
     fn level_segment_is_the_sorted_definition() {
-        let mut x = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = crate::testing::uniform(0x9e37_79b9_7f4a_7c15u64);
         let mut moved = 0;
         for case in 0..3000 {
             let actions = 1 + case % 5;

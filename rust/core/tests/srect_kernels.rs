@@ -162,6 +162,68 @@ fn check_case(
     }
 }
 
+/// `T v` and the optimal policy of an s-rectangular model with `a_n` actions, budget `kappa`,
+/// the given kernel, rewards, support and set.
+fn s_optimality(
+    a_n: usize,
+    kernel: Kernel<'_>,
+    r: &[f64],
+    kappa: f64,
+    support: Support,
+    ambiguity: Option<rcmdp_core::model::Ambiguity<'_>>,
+    v: &[f64],
+) -> (Vec<f64>, Vec<f64>) {
+    let exec = Exec::default();
+    let model = Model::new(
+        v.len(),
+        a_n,
+        kernel,
+        Reward::StateAction(r),
+        None,
+        Budget::Uniform(kappa),
+        GAMMA,
+        support,
+    )
+    .and_then(|m| match ambiguity {
+        Some(set) => m.with_ambiguity(set),
+        None => Ok(m),
+    })
+    .and_then(|m| m.with_rectangular(Rectangular::State))
+    .unwrap();
+    Sweep::new(model, Weights::reward(), v, &exec)
+        .unwrap()
+        .s_optimality(&exec)
+}
+
+/// Asserts that two sweeps' values agree to `1e-12` and their policies to `1e-9`, state by
+/// state; returns how many states leave some action unplayed.
+fn same_levels(
+    got: &(Vec<f64>, Vec<f64>),
+    every: &(Vec<f64>, Vec<f64>),
+    a_n: usize,
+    tag: &str,
+) -> usize {
+    let ((tv, pi), (tv_all, pi_all)) = (got, every);
+    let mut unplayed = 0;
+    for s in 0..tv.len() {
+        assert!(
+            (tv[s] - tv_all[s]).abs() <= 1e-12,
+            "{tag} state {s}: {} vs {}",
+            tv[s],
+            tv_all[s]
+        );
+        for a in 0..a_n {
+            let (x, y) = (pi[s * a_n + a], pi_all[s * a_n + a]);
+            assert!(
+                (x - y).abs() <= 1e-9,
+                "{tag} state {s} action {a}: {x} vs {y}"
+            );
+        }
+        unplayed += usize::from(pi[s * a_n..(s + 1) * a_n].contains(&0.0));
+    }
+    unplayed
+}
+
 /// Dense rows in simplex support build only the responses that can matter to the optimal
 /// level (actions by decreasing nominal value, until the next one lies below the level of
 /// those built). With every entry of every row positive, the nominal support is the simplex,
@@ -174,7 +236,6 @@ fn dense_responses_built_as_needed_match_every_response() {
     use rcmdp_core::model::Ambiguity;
     const S: usize = 30;
     const A: usize = 6;
-    let exec = Exec::default();
     let mut unplayed = 0;
     for (case, kappa) in [0.02, 0.3, 1.2, 6.0].into_iter().enumerate() {
         for norm in 0..3 {
@@ -185,44 +246,10 @@ fn dense_responses_built_as_needed_match_every_response() {
             let r: Vec<f64> = (0..S * A).map(|_| 3.0 * rng.next()).collect();
             let v: Vec<f64> = (0..S).map(|_| rng.next()).collect();
             let w: Vec<f64> = (0..S).map(|s| [0.5, 1.0, 2.0][s % 3]).collect();
-            let solve = |support| {
-                let model = Model::new(
-                    S,
-                    A,
-                    Kernel::Dense(&p),
-                    Reward::StateAction(&r),
-                    None,
-                    Budget::Uniform(kappa),
-                    GAMMA,
-                    support,
-                )
-                .and_then(|m| match norm {
-                    1 => m.with_ambiguity(Ambiguity::WeightedL1(&w)),
-                    2 => m.with_ambiguity(Ambiguity::Linf),
-                    _ => Ok(m),
-                })
-                .and_then(|m| m.with_rectangular(Rectangular::State))
-                .unwrap();
-                Sweep::new(model, Weights::reward(), &v, &exec)
-                    .unwrap()
-                    .s_optimality(&exec)
-            };
-            let (tv, pi) = solve(Support::Simplex);
-            let (tv_all, pi_all) = solve(Support::Nominal);
-            for s in 0..S {
-                let tag = format!("norm {norm} kappa {kappa} state {s}");
-                assert!(
-                    (tv[s] - tv_all[s]).abs() <= 1e-12,
-                    "{tag}: {} vs {}",
-                    tv[s],
-                    tv_all[s]
-                );
-                for a in 0..A {
-                    let (x, y) = (pi[s * A + a], pi_all[s * A + a]);
-                    assert!((x - y).abs() <= 1e-9, "{tag} action {a}: {x} vs {y}");
-                }
-                unplayed += usize::from(pi[s * A..(s + 1) * A].contains(&0.0));
-            }
+            let set = [None, Some(Ambiguity::WeightedL1(&w)), Some(Ambiguity::Linf)][norm];
+            let solve = |support| s_optimality(A, Kernel::Dense(&p), &r, kappa, support, set, &v);
+            let tag = format!("norm {norm} kappa {kappa}");
+            unplayed += same_levels(&solve(Support::Simplex), &solve(Support::Nominal), A, &tag);
         }
     }
     assert!(
@@ -240,7 +267,6 @@ fn dense_responses_built_as_needed_match_every_response() {
 fn short_sparse_responses_built_as_needed_match_every_response() {
     const S: usize = 30;
     const A: usize = 5;
-    let exec = Exec::default();
     let mut unplayed = 0;
     for (case, kappa) in [0.02, 0.3, 1.2, 6.0].into_iter().enumerate() {
         let mut rng = Rng(950 + case as u64);
@@ -259,43 +285,14 @@ fn short_sparse_responses_built_as_needed_match_every_response() {
         let v: Vec<f64> = (0..S).map(|_| rng.next()).collect();
         let (indptr, indices, data) = dense_to_csr(&p, S);
         assert!(indptr.windows(2).all(|w| w[1] - w[0] <= 16));
-        let solve = |kernel| {
-            let model = Model::new(
-                S,
-                A,
-                kernel,
-                Reward::StateAction(&r),
-                None,
-                Budget::Uniform(kappa),
-                GAMMA,
-                Support::Nominal,
-            )
-            .and_then(|m| m.with_rectangular(Rectangular::State))
-            .unwrap();
-            Sweep::new(model, Weights::reward(), &v, &exec)
-                .unwrap()
-                .s_optimality(&exec)
-        };
-        let (tv, pi) = solve(Kernel::Sparse {
+        let sparse = Kernel::Sparse {
             indptr: &indptr,
             indices: &indices,
             data: &data,
-        });
-        let (tv_all, pi_all) = solve(Kernel::Dense(&p));
-        for s in 0..S {
-            let tag = format!("kappa {kappa} state {s}");
-            assert!(
-                (tv[s] - tv_all[s]).abs() <= 1e-12,
-                "{tag}: {} vs {}",
-                tv[s],
-                tv_all[s]
-            );
-            for a in 0..A {
-                let (x, y) = (pi[s * A + a], pi_all[s * A + a]);
-                assert!((x - y).abs() <= 1e-9, "{tag} action {a}: {x} vs {y}");
-            }
-            unplayed += usize::from(pi[s * A..(s + 1) * A].contains(&0.0));
-        }
+        };
+        let short = s_optimality(A, sparse, &r, kappa, Support::Nominal, None, &v);
+        let every = s_optimality(A, Kernel::Dense(&p), &r, kappa, Support::Nominal, None, &v);
+        unplayed += same_levels(&short, &every, A, &format!("kappa {kappa}"));
     }
     assert!(
         unplayed > 40,

@@ -111,8 +111,7 @@ impl F4 {
     /// NaN for NaN and negative `x`, as libm.
     #[inline(always)]
     pub fn ln(self) -> F4 {
-        const LN2_HI: f64 = 0.693_147_180_369_123_8;
-        const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+        use super::{LN2_HI, LN2_LO};
         const LG: [f64; 7] = [
             0.666_666_666_666_673_5,
             0.399_999_999_994_094_2,

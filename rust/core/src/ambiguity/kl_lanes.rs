@@ -314,13 +314,7 @@ mod tests {
     /// zeros, ties, the vertex and the nominal budget among them.
     #[test]
     fn kl_values_in_avx2_equal_the_portable_solve() {
-        let mut x = 0x853c_49e6_748f_ea9bu64;
-        let mut next = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = crate::testing::uniform(0x853c_49e6_748f_ea9bu64);
         for case in 0..3000 {
             let n = 1 + case % KL_LANE_ROW;
             let mut pbar = vec![[0.0; DUAL_LANES]; n];
@@ -363,13 +357,7 @@ mod tests {
     /// steps fail (a slope that is not positive) and fall back to the quadratic's root.
     #[test]
     fn series_starts_equal_the_scalar_start() {
-        let mut x = 0x2545_f491_4f6c_dd1du64;
-        let mut next = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = crate::testing::uniform(0x2545_f491_4f6c_dd1du64);
         for case in 0..4000 {
             let rows: [(Vec<f64>, Vec<f64>); DUAL_LANES] = std::array::from_fn(|_| {
                 let n = 2 + case % 9;

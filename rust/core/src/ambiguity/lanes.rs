@@ -287,13 +287,7 @@ mod tests {
     /// padding and budgets from 0 past the vertex.
     #[test]
     fn weighted_l1_values_in_avx2_equal_the_portable_solve() {
-        let mut x = 0x2545_f491_4f6c_dd1du64;
-        let mut next = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = crate::testing::uniform(0x2545_f491_4f6c_dd1du64);
         let mut solved = 0;
         for case in 0..4000 {
             let n = 1 + case % 16;

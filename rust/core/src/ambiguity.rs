@@ -20,7 +20,7 @@ mod kl_lanes;
 mod lanes;
 pub use interval_lanes::{interval_values, INTERVAL_LANE_ROW};
 pub use kl_lanes::{kl_values, KL_LANE_ROW};
-pub use lanes::{weighted_l1_values, Lanes, DUAL_LANES};
+pub use lanes::{weighted_l1_values, Lanes, DUAL_LANES, WIDE_LANES};
 
 use crate::bellman::dot;
 use crate::error::{Error, Result};

@@ -8,8 +8,8 @@
 //! order of `v` for every row, so a sweep sorts once ([`Sweep::new`]) and each row pays its
 //! nonzeros plus the greedy walk. Rows whose reward depends on `s'` sort on their own.
 use crate::ambiguity::{
-    interval_values, kl_values, weighted_l1_values, InnerProblem, Interval, Kl, SharedKl,
-    SharedWeightedL1, WeightedL1, DUAL_LANES, INTERVAL_LANE_ROW, KL_LANE_ROW,
+    interval_values, kl_values, weighted_l1_values, InnerProblem, Interval, Kl, Lanes, SharedKl,
+    SharedWeightedL1, WeightedL1, DUAL_LANES, INTERVAL_LANE_ROW, KL_LANE_ROW, WIDE_LANES,
 };
 use crate::error::{Error, Result};
 use crate::exec::Exec;
@@ -200,6 +200,8 @@ pub struct Scratch {
     state: srows::StateScratch,
     /// Rows solved side by side ([`Sweep::dual_rows`]): `pbar`, `z` and `w`, entry-major.
     lanes: [[[f64; DUAL_LANES]; SHORT_ROW]; 3],
+    /// The same for [`WIDE_LANES`] rows (weighted L1).
+    wide: [[[f64; WIDE_LANES]; SHORT_ROW]; 3],
 }
 
 #[derive(Default)]
@@ -846,49 +848,67 @@ impl<'m, 'v> Sweep<'m, 'v> {
         }
     }
 
-    /// The q-values of the `k <= DUAL_LANES` rows from `first`, side by side, where every one
-    /// of them is a short [`Sweep::dual_row`] ([`weighted_l1_values`]) or a short
-    /// [`Sweep::lane_row`] ([`kl_values`], [`interval_values`]); lane `i` is None where the
-    /// weighted-L1 dual declined (the row then takes [`Sweep::row`]). The same values as
+    /// The q-values of the `k <= L` rows from `first`, side by side, where they are short
+    /// [`Sweep::dual_row`]s ([`weighted_l1_values`]) or short [`Sweep::lane_row`]s
+    /// ([`kl_values`], [`interval_values`]); lane `i` is None where row `first + i` is not (a
+    /// budget of 0, a long row) or where the weighted-L1 dual declined: that row then takes
+    /// [`Sweep::row`]. None when fewer than two rows can take the lanes. The same values as
     /// [`Sweep::row`] bit for bit: the weighted-L1 lanes repeat the scalar solve, and short KL
     /// and L-infinity rows take the lanes either way.
-    fn dual_rows(
+    fn dual_rows<const L: usize>(
         &self,
         first: usize,
         k: usize,
-        scr: &mut Scratch,
-    ) -> Option<[Option<f64>; DUAL_LANES]> {
-        if !self.side_by_side || !(2..=DUAL_LANES).contains(&k) {
+        lanes: &mut [[[f64; L]; SHORT_ROW]; 3],
+        solve: impl FnOnce([f64; L], &[[f64; L]], &[[f64; L]], &[[f64; L]]) -> [Option<f64>; L],
+    ) -> Option<[Option<f64>; L]> {
+        if !self.side_by_side || !(2..=L).contains(&k) {
             return None;
         }
         let kl = matches!(self.model.ambiguity, Ambiguity::Kl);
         let linf = matches!(self.model.ambiguity, Ambiguity::Linf);
-        let mut rows = [(&[][..], &[][..], &[][..]); DUAL_LANES];
-        let mut psi = [0.0; DUAL_LANES];
-        let mut n = 0;
-        for l in 0..DUAL_LANES {
-            // Unused lanes repeat the last row (any finite row will do).
+        let longest = SHORT_ROW.min(KL_LANE_ROW).min(INTERVAL_LANE_ROW);
+        let mut rows = [(&[][..], &[][..], &[][..]); L];
+        let mut psi = [0.0; L];
+        // Lane `l` holds row `first + l` where bit `l` is set; the others repeat a row that
+        // takes the lanes (any finite row will do).
+        let (mut taken, mut n) = (0u32, 0);
+        for l in 0..L {
+            // Lanes past `k` repeat the last row.
             let row = first + l.min(k - 1);
             psi[l] = self.model.psi(row);
             let view = self.model.row_view(row);
-            rows[l] = if kl || linf {
+            let lane_row = if kl || linf {
                 // KL and L-infinity read no weights: the probabilities stand in for them
                 // (copied; L-infinity's lanes hold 1 there instead, 0 in the padding).
-                let (cols, vals) = self.lane_row(view, psi[l])?;
-                (cols, vals, vals)
+                self.lane_row(view, psi[l])
+                    .map(|(cols, vals)| (cols, vals, vals))
             } else {
-                self.dual_row(view, psi[l])?
+                self.dual_row(view, psi[l])
             };
-            n = n.max(rows[l].0.len());
+            match lane_row {
+                Some(lane_row) if lane_row.0.len() <= longest => {
+                    rows[l] = lane_row;
+                    n = n.max(lane_row.0.len());
+                    taken |= u32::from(l < k) << l;
+                }
+                _ => {}
+            }
         }
-        if n > SHORT_ROW.min(KL_LANE_ROW).min(INTERVAL_LANE_ROW) {
+        if taken.count_ones() < 2 {
             return None;
+        }
+        if taken != (1 << k) - 1 {
+            let stand_in = taken.trailing_zeros() as usize;
+            for l in (0..L).filter(|l| taken & 1 << l == 0) {
+                (rows[l], psi[l]) = (rows[stand_in], psi[stand_in]);
+            }
         }
         for row in first..first + k {
             self.prefetch_row(row + PREFETCH_AHEAD);
         }
         let (g, v) = (self.model.gamma, &self.v[..]);
-        let [pbar, z, w] = &mut scr.lanes;
+        let [pbar, z, w] = lanes;
         let (pbar, z, w) = (&mut pbar[..n], &mut z[..n], &mut w[..n]);
         for (l, &(cols, vals, wts)) in rows.iter().enumerate() {
             let len = cols.len();
@@ -908,15 +928,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 (p[l], zj[l], wj[l]) = (0.0, z0, w0);
             }
         }
-        let values = if kl {
-            kl_values(psi, pbar, z, None).map(Some)
-        } else if linf {
-            interval_values(psi, pbar, z, w).map(Some)
-        } else {
-            weighted_l1_values(psi, pbar, z, w)
-        };
+        let values = solve(psi, pbar, z, w);
         Some(std::array::from_fn(|l| {
-            if l >= k {
+            if taken & 1 << l == 0 {
                 return None;
             }
             let mut c = self.model.reward_sa(self.w, first + l);
@@ -1609,20 +1623,26 @@ impl<'m, 'v> Sweep<'m, 'v> {
         (tv, policy)
     }
 
-    /// States per parallel task of the optimality sweeps: enough for `DUAL_LANES` rows, so
-    /// that [`Sweep::dual_rows`] can fill its lanes from consecutive states.
+    /// States per parallel task of the optimality sweeps: enough for the rows that
+    /// [`Sweep::dual_rows`] or [`Sweep::dense_rows`] take side by side (eight weighted-L1 rows,
+    /// four of the other sets), so that the lanes fill from consecutive states.
     fn states_per_task(&self) -> usize {
         if self.dense_dots {
             // Whole groups of rows whatever the number of actions (a state's dense rows are
             // long: a task of a few states is still large).
             return DUAL_LANES;
         }
-        (DUAL_LANES / self.model.n_actions).max(1)
+        let lanes = match self.model.ambiguity {
+            Ambiguity::Kl | Ambiguity::Linf => DUAL_LANES,
+            _ => WIDE_LANES,
+        };
+        (lanes / self.model.n_actions).max(1)
     }
 
     /// The best robust q-value of each state from `s0` into `values` and, when given, its first
     /// maximiser into `policy` (whatever the sign of a zero). The states' rows are taken in
-    /// order, `DUAL_LANES` at a time side by side where [`Sweep::dual_rows`] takes them.
+    /// order, several at a time side by side where [`Sweep::dense_rows`] or
+    /// [`Sweep::dual_rows`] takes them.
     fn best_actions(
         &self,
         s0: usize,
@@ -1648,18 +1668,51 @@ impl<'m, 'v> Sweep<'m, 'v> {
             }
             return;
         }
+        let kl = matches!(self.model.ambiguity, Ambiguity::Kl);
+        let linf = matches!(self.model.ambiguity, Ambiguity::Linf);
+        if self.dense_dots {
+            self.in_groups::<DUAL_LANES>(s0, values, policy, scr, |first, k, scr| {
+                self.dense_rows(first, k, scr)
+            });
+        } else if !kl && !linf {
+            // Weighted L1: two states' rows at once (see `WIDE_LANES`).
+            self.in_groups::<WIDE_LANES>(s0, values, policy, scr, |first, k, scr| {
+                self.dual_rows(first, k, &mut scr.wide, weighted_l1_values)
+            });
+        } else {
+            let solve = |psi, pbar: &[Lanes], z: &[Lanes], w: &[Lanes]| {
+                if kl {
+                    kl_values(psi, pbar, z, None).map(Some)
+                } else {
+                    interval_values(psi, pbar, z, w).map(Some)
+                }
+            };
+            self.in_groups::<DUAL_LANES>(s0, values, policy, scr, |first, k, scr| {
+                self.dual_rows(first, k, &mut scr.lanes, solve)
+            });
+        }
+    }
+
+    /// [`Sweep::best_actions`] on `L` rows at a time, whose q-values `group(first, k, scr)`
+    /// gives side by side where it can (`None`, or `None` in a lane, leaves the row to
+    /// [`Sweep::row`]).
+    fn in_groups<const L: usize>(
+        &self,
+        s0: usize,
+        values: &mut [f64],
+        mut policy: Option<&mut [u32]>,
+        scr: &mut Scratch,
+        mut group: impl FnMut(usize, usize, &mut Scratch) -> Option<[Option<f64>; L]>,
+    ) {
+        let a_n = self.model.n_actions;
         let rows = s0 * a_n..(s0 + values.len()) * a_n;
         let mut best = (f64::NEG_INFINITY, 0u32);
         // The state and action of the current row, counted (a division per row showed in the
         // nominal sweep's time).
         let (mut s, mut a) = (0, 0);
-        for first in rows.clone().step_by(DUAL_LANES) {
-            let k = DUAL_LANES.min(rows.end - first);
-            let side_by_side = if self.dense_dots {
-                self.dense_rows(first, k, scr)
-            } else {
-                self.dual_rows(first, k, scr)
-            };
+        for first in rows.clone().step_by(L) {
+            let k = L.min(rows.end - first);
+            let side_by_side = group(first, k, scr);
             for (i, row) in (first..first + k).enumerate() {
                 let q = match side_by_side.and_then(|q| q[i]) {
                     Some(q) => q,

@@ -635,16 +635,18 @@ fn weighted_l1_value_by_dual_survives_extreme_scales() {
     }
 }
 
-use rcmdp_core::ambiguity::{Lanes, DUAL_LANES};
+use rcmdp_core::ambiguity::{Lanes, DUAL_LANES, WIDE_LANES};
 
 /// A weighted-L1 row: `(pbar, z, w, psi)`.
 type WeightedRow = (Vec<f64>, Vec<f64>, Vec<f64>, f64);
 
-/// Rows in the lane layout of `weighted_l1_values`: entry `j` of lane `l` at `[j][l]`, each
-/// row padded to the longest with its first entry's `z` and `w` and `pbar = 0`.
-fn to_lanes(rows: &[WeightedRow]) -> (Vec<Lanes>, Vec<Lanes>, Vec<Lanes>, Lanes) {
+/// `L` rows in the lane layout of `weighted_l1_values`: entry `j` of lane `l` at `[j][l]`,
+/// each row padded to the longest with its first entry's `z` and `w` and `pbar = 0`.
+type InLanes<const L: usize> = (Vec<[f64; L]>, Vec<[f64; L]>, Vec<[f64; L]>, [f64; L]);
+
+fn to_lanes<const L: usize>(rows: &[WeightedRow]) -> InLanes<L> {
     let n = rows.iter().map(|r| r.0.len()).max().unwrap();
-    let lanes = vec![[0.0; DUAL_LANES]; n];
+    let lanes = vec![[0.0; L]; n];
     let (mut pbar, mut z, mut w) = (lanes.clone(), lanes.clone(), lanes);
     for (l, (p, zl, wl, _)) in rows.iter().enumerate() {
         for j in 0..n {
@@ -659,9 +661,12 @@ fn to_lanes(rows: &[WeightedRow]) -> (Vec<Lanes>, Vec<Lanes>, Vec<Lanes>, Lanes)
 
 /// `weighted_l1_values` on `rows` side by side, each lane checked bit for bit against the row's
 /// own `WeightedL1::value`; returns the lanes' values.
-fn side_by_side_equals_own_solves(rows: &[WeightedRow], batch: usize) -> Vec<Option<f64>> {
+fn side_by_side_equals_own_solves<const L: usize>(
+    rows: &[WeightedRow],
+    batch: usize,
+) -> Vec<Option<f64>> {
     use rcmdp_core::ambiguity::{weighted_l1_values, WeightedL1};
-    let (pbar, z, w, psi) = to_lanes(rows);
+    let (pbar, z, w, psi) = to_lanes::<L>(rows);
     let got = weighted_l1_values(psi, &pbar, &z, &w);
     for (l, (p, zl, wl, psi)) in rows.iter().enumerate() {
         let own = WeightedL1 { psi: *psi, w: wl }.value(p, zl);
@@ -675,17 +680,16 @@ fn side_by_side_equals_own_solves(rows: &[WeightedRow], batch: usize) -> Vec<Opt
     got.to_vec()
 }
 
-/// `DUAL_LANES` rows solved side by side (a sweep's actions) give each row's scalar dual value bit for
+/// `L` rows solved side by side (a sweep's actions, of one state or two) give each row's scalar dual value bit for
 /// bit, whatever the other lanes hold and however rows of different lengths are padded; on
 /// rows of up to four entries the values also match vertex enumeration.
-#[test]
-fn weighted_l1_values_side_by_side_equal_each_rows_own_solve() {
+fn side_by_side_equal_each_rows_own_solve<const L: usize>() {
     let mut rng = Rng(41);
     let (mut compared, mut enumerated) = (0, 0);
     for batch in 0..3000 {
-        let rows: Vec<_> = (0..DUAL_LANES)
+        let rows: Vec<_> = (0..L)
             .map(|l| {
-                let case = batch * DUAL_LANES + l;
+                let case = batch * L + l;
                 // Mixed lengths in a batch (1 to 16 entries), or all short for enumeration.
                 let n = if batch % 3 == 0 {
                     1 + (case * 7) % 4
@@ -695,7 +699,7 @@ fn weighted_l1_values_side_by_side_equal_each_rows_own_solve() {
                 weighted_case(&mut rng, n, case)
             })
             .collect();
-        let got = side_by_side_equals_own_solves(&rows, batch);
+        let got = side_by_side_equals_own_solves::<L>(&rows, batch);
         for (l, (p, zl, wl, psi)) in rows.iter().enumerate() {
             compared += 1;
             if let (Some(value), true) = (got[l], p.len() <= 4) {
@@ -706,31 +710,47 @@ fn weighted_l1_values_side_by_side_equal_each_rows_own_solve() {
         }
     }
     assert!(
-        compared == 3000 * DUAL_LANES && enumerated > 3000,
+        compared == 3000 * L && enumerated > 3000,
         "{enumerated} enumerated"
     );
 }
 
+#[test]
+fn weighted_l1_values_side_by_side_equal_each_rows_own_solve() {
+    side_by_side_equal_each_rows_own_solve::<DUAL_LANES>();
+}
+
+#[test]
+fn weighted_l1_values_in_wide_lanes_equal_each_rows_own_solve() {
+    side_by_side_equal_each_rows_own_solve::<WIDE_LANES>();
+}
+
 /// The same at extreme scales (bracket overflow, near-free weights): lanes whose scalar solve
 /// defers defer too, and the others still agree bit for bit.
-#[test]
-fn weighted_l1_values_side_by_side_at_extreme_scales() {
+fn side_by_side_at_extreme_scales<const L: usize>() {
     let mut rng = Rng(43);
     let mut deferred = 0;
     for batch in 0..800 {
-        let rows: Vec<_> = (0..DUAL_LANES)
-            .map(|l| extreme_weighted_case(&mut rng, batch * DUAL_LANES + l))
+        let rows: Vec<_> = (0..L)
+            .map(|l| extreme_weighted_case(&mut rng, batch * L + l))
             .collect();
-        let got = side_by_side_equals_own_solves(&rows, batch);
+        let got = side_by_side_equals_own_solves::<L>(&rows, batch);
         for value in got {
             deferred += usize::from(value.is_none());
         }
     }
     // The scales make some rows defer (the point of this test), not most.
-    assert!(
-        (1..400 * DUAL_LANES).contains(&deferred),
-        "{deferred} deferred"
-    );
+    assert!((1..400 * L).contains(&deferred), "{deferred} deferred");
+}
+
+#[test]
+fn weighted_l1_values_side_by_side_at_extreme_scales() {
+    side_by_side_at_extreme_scales::<DUAL_LANES>();
+}
+
+#[test]
+fn weighted_l1_values_in_wide_lanes_at_extreme_scales() {
+    side_by_side_at_extreme_scales::<WIDE_LANES>();
 }
 
 /// KL rows solved side by side (`kl_values`, a sweep's short rows): each lane's value and

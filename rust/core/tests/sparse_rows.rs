@@ -409,9 +409,9 @@ fn optimality_equals_its_rows(sweep: &Sweep<'_, '_>, exec: &Exec<'_>) -> Vec<f64
     q
 }
 
-/// Weighted L1 on sparse rows in nominal support: a sweep solves a state's actions side by
-/// side (four rows at a time, rows of up to 16 entries, budgets above 0); every other row one
-/// by one. The optimality sweep must give the per-row q-values' maximum and first maximiser
+/// Weighted L1 on sparse rows in nominal support: a sweep solves rows side by side (eight
+/// rows at a time, two states' actions where a state has four; rows of up to 16 entries,
+/// budgets above 0); every other row one by one, whatever the rest of its group takes. The optimality sweep must give the per-row q-values' maximum and first maximiser
 /// bit for bit, for every number of actions (a last, partial group of lanes), mixed row
 /// lengths (short rows padded, long rows taking the row path) and budgets with zeros among
 /// them, and the q-values must match the set's dual (golden-section search, no shared code).

@@ -16,7 +16,7 @@
 //! (their row in every lane), so that a row's value is the same bits whichever way it is
 //! computed.
 use super::exp_nonpositive_fma;
-use super::f64x4::{F4, M4};
+use super::f64x4::{F, F4, M4};
 use super::lanes::{Lanes, DUAL_LANES};
 
 /// The largest final step, relative to `min(t, 1 / range)`, that the lanes take by the
@@ -72,7 +72,7 @@ fn support_range(pbar: &[Lanes], z: &[Lanes]) -> [Lanes; 3] {
     let c = F4::splat;
     let (mut lo, mut hi, mut mass) = (c(f64::INFINITY), c(f64::NEG_INFINITY), c(0.0));
     for (pj, zj) in pbar.iter().zip(z) {
-        let (pj, zj) = (F4(*pj), F4(*zj));
+        let (pj, zj) = (F(*pj), F(*zj));
         let inside = pj.gt(c(0.0));
         // `a < lo ? a : lo`: ties and the outside entries (+inf, -inf) keep the bound.
         lo = inside.select(zj, c(f64::INFINITY)).min(lo);
@@ -85,10 +85,10 @@ fn support_range(pbar: &[Lanes], z: &[Lanes]) -> [Lanes; 3] {
 /// For `y = z - zmin`, per lane: `[sum pbar y^k for k = 1..=4, pbar's mass on y = 0]`.
 #[inline(always)]
 fn moments(pbar: &[Lanes], z: &[Lanes], zmin: Lanes) -> [Lanes; 5] {
-    let (c, zmin) = (F4::splat, F4(zmin));
+    let (c, zmin) = (F4::splat, F(zmin));
     let mut m = [c(0.0); 5];
     for (pj, zj) in pbar.iter().zip(z) {
-        let (pj, y) = (F4(*pj), F4(*zj) - zmin);
+        let (pj, y) = (F(*pj), F(*zj) - zmin);
         let py = pj * y;
         let py2 = py * y;
         m[0] = m[0] + py;
@@ -128,12 +128,12 @@ fn tilt(pbar: &[Lanes], z: &[Lanes], zmin: Lanes, t: Lanes, e: &mut [Lanes]) -> 
 /// lanes' divisions and square roots vectorise.
 #[inline(always)]
 fn series_starts(mass: Lanes, m: &[Lanes; 5], psi: Lanes) -> Lanes {
-    let (c, mass, psi) = (F4::splat, F4(mass), F4(psi));
-    let [a, b, cc, d] = [0, 1, 2, 3].map(|i| F4(m[i]) / mass);
+    let (c, mass, psi) = (F4::splat, F(mass), F(psi));
+    let [a, b, cc, d] = [0, 1, 2, 3].map(|i| F(m[i]) / mass);
     let k2 = b - a * a;
     let k3 = cc - c(3.0) * a * b + c(2.0) * a * a * a;
     let k4 = (d - c(4.0) * a * cc + c(6.0) * a * a * b - c(3.0) * a * a * a * a) - c(3.0) * k2 * k2;
-    let quadratic = F4((c(2.0) * psi / k2).0.map(f64::sqrt));
+    let quadratic = F((c(2.0) * psi / k2).0.map(f64::sqrt));
     let mut t = quadratic;
     let mut failed = M4::splat(false);
     for _ in 0..4 {
@@ -180,7 +180,7 @@ impl HalleyLanes {
     /// [`super::KlHalley::step`] on every active lane, from the tilts' sums `s[k] = sum e y^k`.
     #[inline(always)]
     fn step(&mut self, s: [Lanes; 6], psi: F4, range: F4) {
-        let [s0, s1, s2, s3, s4, s5] = s.map(F4);
+        let [s0, s1, s2, s3, s4, s5] = s.map(F);
         let (t, mass, zero) = (self.t, s0, F4::splat(0.0));
         let mean = s1 / mass;
         let f = -t * mean - mass.ln() - psi;
@@ -261,43 +261,43 @@ fn solve(psi: Lanes, pbar: &[Lanes], z: &[Lanes], e: &mut [Lanes]) -> Lanes {
     let m = moments(pbar, z, zmin);
     let argmin_mass = m[4];
     // Past `-ln M` (`M` the mass on `argmin z`) the answer is the vertex.
-    let vertex = (F4(nominal_mass) / F4(argmin_mass)).ln().le(F4(psi));
-    let nominal = !vertex & F4(psi).eq(F4::splat(0.0));
+    let vertex = (F(nominal_mass) / F(argmin_mass)).ln().le(F(psi));
+    let nominal = !vertex & F(psi).eq(F4::splat(0.0));
     let range = each(|l| zmax[l] - zmin[l]);
     let start = series_starts(nominal_mass, &m, psi);
-    let mut lanes = HalleyLanes::new(F4(start), F4(range), !vertex & !nominal);
+    let mut lanes = HalleyLanes::new(F(start), F(range), !vertex & !nominal);
     for _ in 0..400 {
         if !lanes.active.any() {
             break;
         }
         let s = tilt(pbar, z, zmin, lanes.t.0, e);
-        lanes.step(s, F4(psi), F4(range));
+        lanes.step(s, F(psi), F(range));
     }
     // The final Taylor steps, on the last tilts (every lane's last pass was at its own final
     // `t`): `exp(-d y)` to fifth order, `|d y| <= FINE` (a remainder below `FINE^6 / 6!`).
     let c = F4::splat;
-    let (fine, zmin) = (lanes.has_fine, F4(zmin));
+    let (fine, zmin) = (lanes.has_fine, F(zmin));
     let d = fine.select(lanes.fine, c(0.0));
     let mut retilted = c(0.0);
     for (zj, ej) in z.iter().zip(e.iter_mut()) {
-        let x = -d * (F4(*zj) - zmin);
+        let x = -d * (F(*zj) - zmin);
         let taylor = c(1.0 / 24.0) + x * c(1.0 / 120.0);
         let taylor = c(1.0) + x * (c(1.0) + x * (c(0.5) + x * (c(1.0 / 6.0) + x * taylor)));
-        let moved = F4(*ej) * taylor;
-        let kept = fine.select(moved, F4(*ej));
+        let moved = F(*ej) * taylor;
+        let kept = fine.select(moved, F(*ej));
         *ej = kept.0;
         retilted = retilted + kept;
     }
     let mass = fine.select(retilted, lanes.mass);
     // The minimiser (the normalised tilt; the vertex and the nominal row as they are) and
     // its value.
-    let (vertex, nominal, argmin_mass) = (vertex, nominal, F4(argmin_mass));
+    let (vertex, nominal, argmin_mass) = (vertex, nominal, F(argmin_mass));
     let mut value = c(0.0);
     for ((pj, zj), ej) in pbar.iter().zip(z).zip(e.iter_mut()) {
-        let (pj, zj) = (F4(*pj), F4(*zj));
+        let (pj, zj) = (F(*pj), F(*zj));
         let on_argmin = pj.gt(c(0.0)) & zj.eq(zmin);
         let at_vertex = on_argmin.select(pj / argmin_mass, c(0.0));
-        let q = vertex.select(at_vertex, nominal.select(pj, F4(*ej) / mass));
+        let q = vertex.select(at_vertex, nominal.select(pj, F(*ej) / mass));
         *ej = q.0;
         value = value + q * zj;
     }

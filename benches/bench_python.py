@@ -409,7 +409,7 @@ def bench_threads(results):
         ("robust vi solve", lambda th: model.solve(method="vi", tol=1e-6, threads=th)),
         ("robust pi solve", lambda th: model.solve(method="pi", tol=1e-6, threads=th)),
     ):
-        repeat = 15 if name == "robust sweep" else 5
+        repeat = 15 if name == "robust sweep" else 11
         f(1), f(2)
         # 1 and 2 threads alternate, and each pair gives one ratio: the machine's speed drifts
         # (a lone busy core may run faster, other tenants come and go), which separate blocks

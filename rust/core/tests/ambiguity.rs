@@ -680,9 +680,10 @@ fn side_by_side_equals_own_solves<const L: usize>(
     got.to_vec()
 }
 
-/// `L` rows solved side by side (a sweep's actions, of one state or two) give each row's scalar dual value bit for
-/// bit, whatever the other lanes hold and however rows of different lengths are padded; on
-/// rows of up to four entries the values also match vertex enumeration.
+/// `L` rows solved side by side (a sweep's actions, of one state or two) give each row's
+/// scalar dual value bit for bit, whatever the other lanes hold and however rows of different
+/// lengths are padded; on rows of up to four entries the values also match vertex
+/// enumeration.
 fn side_by_side_equal_each_rows_own_solve<const L: usize>() {
     let mut rng = Rng(41);
     let (mut compared, mut enumerated) = (0, 0);

@@ -5,10 +5,10 @@
 //! `DUAL_LANES` rows side by side (a state's actions) gives the processor that many
 //! independent chains, and the lane loops vectorise. A sweep solves [`WIDE_LANES`] rows at
 //! once: the steps between the passes (a division, tests, selects) are a chain too, and two
-//! groups of four overlap theirs (measured: 7-8% off the sweep of `benches/RESULTS.md`). Each lane performs exactly the scalar
-//! solve's operations in the scalar solve's order (same sums, same tests, same number of
-//! steps: a lane that has finished is frozen while the others go on), so every value is
-//! bit-identical to [`super::WeightedL1::value`] on that row alone.
+//! groups of four overlap theirs (7-8% off the sparse sweep, `benches/RESULTS.md`). Each lane
+//! performs exactly the scalar solve's operations in the scalar solve's order (same sums,
+//! same tests, same number of steps: a lane that has finished is frozen while the others go
+//! on), so every value is bit-identical to [`super::WeightedL1::value`] on that row alone.
 use super::f64x4::{F, F4};
 use super::DUAL_STEPS;
 
@@ -18,18 +18,26 @@ pub const DUAL_LANES: usize = 4;
 /// One `f64` per lane.
 pub type Lanes = [f64; DUAL_LANES];
 
-/// [`super::WeightedL1::value`] of `L` rows (`DUAL_LANES` for a state's actions, or
-/// [`WIDE_LANES`] for two states' at once): lane `l` is the row with entries `pbar[j][l]`,
-/// `z[j][l]`, `w[j][l]` (`j < pbar.len()`) and budget `psi[l]`. Rows of different lengths
-/// are padded to the longest with copies of their first entry's `z` and `w` and `pbar = 0`,
-/// which changes no sum, minimum or test of the solve. Unused lanes may hold any finite row
-/// (a copy of another lane, for example). `None` where the scalar solve returns `None`.
+/// [`super::WeightedL1::value`] of `L` rows, `L` a multiple of `DUAL_LANES` (a state's
+/// actions, or [`WIDE_LANES`] for a sweep's rows): lane `l` is the row with entries
+/// `pbar[j][l]`, `z[j][l]`, `w[j][l]` (`j < pbar.len()`) and budget `psi[l]`. Rows of
+/// different lengths are padded to the longest with copies of their first entry's `z` and
+/// `w` and `pbar = 0`, which changes no sum, minimum or test of the solve. Unused lanes may
+/// hold any finite row (a copy of another lane, for example). `None` where the scalar solve
+/// returns `None`.
 pub fn weighted_l1_values<const L: usize>(
     psi: [f64; L],
     pbar: &[[f64; L]],
     z: &[[f64; L]],
     w: &[[f64; L]],
 ) -> [Option<f64>; L] {
+    // The passes take four lanes at a time (see `pieces`).
+    const {
+        assert!(
+            L > 0 && L % DUAL_LANES == 0,
+            "a multiple of DUAL_LANES lanes"
+        )
+    };
     assert!(
         !pbar.is_empty() && z.len() == pbar.len() && w.len() == pbar.len(),
         "rows of equal, positive length"
@@ -52,9 +60,9 @@ pub fn weighted_l1_values<const L: usize>(
     values_in_lanes(psi, pbar, z, w)
 }
 
-/// How many rows [`weighted_l1_values`] solves together in a sweep with four actions or
-/// fewer a state: two states' rows, so that one state's chain of dependent steps overlaps
-/// the other's.
+/// How many rows a sweep solves together by [`weighted_l1_values`]: two states' rows where a
+/// state has four actions, so that one state's chain of dependent steps overlaps the
+/// other's.
 pub const WIDE_LANES: usize = 2 * DUAL_LANES;
 
 /// The scalar solve's first passes on every lane: `(zmin, zmax, wmin, mass, nominal,

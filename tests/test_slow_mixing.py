@@ -69,3 +69,37 @@ def test_pi_is_bit_identical_on_one_and_two_threads(support):
     pi = rng.random((model.n_states, model.n_actions))
     pi /= pi.sum(axis=1, keepdims=True)
     assert np.array_equal(model.evaluate(pi, threads=1), model.evaluate(pi, threads=2))
+
+
+def mixed_kernel(model, kernel, pi):
+    """``K_pi = sum_a pi(s, a) K(s, a, .)`` of an (S*A, S) kernel, as a CSR matrix."""
+    import scipy.sparse as sp
+
+    S, A = model.n_states, model.n_actions
+    mix = sp.csr_array((pi.ravel(), np.arange(S * A), np.arange(0, S * A + 1, A)), shape=(S, S * A))
+    return (mix @ sp.csr_array(kernel)).tocsr()
+
+
+@pytest.mark.parametrize("support", ["simplex", "nominal"])
+@pytest.mark.parametrize("budget", [0.1, 2.0])
+@pytest.mark.parametrize("start", ["none", "zeros", "far"])
+def test_robust_evaluation_through_gmres_is_natures_fixed_point(budget, support, start):
+    """A randomised policy's robust value on 2500 states (nature's kernels solved by GMRES, all
+    but the last only roughly) against scipy's direct solve of nature's kernel at the answer:
+    the two agree to ``tol``, and that kernel is nature's best response (the q sweep's fixed
+    point)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    model, tol, gamma = grid(budget, support, 0.99), 1e-8, 0.99
+    rng = np.random.default_rng(7)
+    pi = rng.dirichlet(np.ones(model.n_actions), size=model.n_states)
+    v0 = {"none": None, "zeros": np.zeros(model.n_states),
+          "far": 50 * rng.standard_normal(model.n_states)}[start]  # fmt: skip
+    v = model.evaluate(pi, tol=tol, start=v0)
+    k_pi = mixed_kernel(model, model.worst_case(v), pi)
+    r_pi = np.sum(pi * model.r, axis=1)
+    x = spla.spsolve(sp.identity(model.n_states, format="csc") - gamma * k_pi.tocsc(), r_pi)
+    assert np.max(np.abs(v - x)) <= tol
+    t_pi_x = np.sum(pi * np.asarray(model.q(x)), axis=1)
+    assert np.max(np.abs(t_pi_x - x)) <= 1e-9 * max(1.0, np.max(np.abs(x)))

@@ -198,6 +198,8 @@ pub struct Scratch {
     minimiser: Vec<(u32, f64)>,
     /// s-rectangular models: the responses, policy and allocation of one state.
     state: srows::StateScratch,
+    /// [`merge_run`]'s output before it is copied back.
+    merged: Vec<(u32, f64)>,
     /// Rows solved side by side ([`Sweep::dual_rows`]): `pbar`, `z` and `w`, entry-major.
     lanes: [[[f64; DUAL_LANES]; SHORT_ROW]; 3],
     /// The same for [`WIDE_LANES`] rows (weighted L1).
@@ -1808,16 +1810,13 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let fill = |s, scr: &mut Scratch, out: &mut Vec<(u32, f64)>| {
             let start = out.len();
             let mut total = 0.0;
-            let mut n_played = 0;
             policy.for_actions(s, a_n, |a, w| {
                 let row = s * a_n + a;
                 let psi = self.model.psi(row);
+                let run = out.len();
                 total += w * self.push_row_kernel(row, psi, w, scr, out);
-                n_played += 1;
+                merge_run(out, start, run, &mut scr.merged);
             });
-            if n_played > 1 {
-                merge_duplicates(out, start);
-            }
             total
         };
         assemble(self.model.n_states, self.model.n_states, exec, fill)
@@ -1859,6 +1858,40 @@ where
     (csr, values)
 }
 
+/// Merges the row just appended, `row[run..]`, into the merged rows `row[start..run]` (sorted
+/// by state, one entry a state), adding up the entries of the same state in the order they
+/// were appended: the bits of [`merge_duplicates`] (a stable sort, then the sums in order) in
+/// a linear pass instead of a sort of all the actions' entries.
+fn merge_run(row: &mut Vec<(u32, f64)>, start: usize, run: usize, buf: &mut Vec<(u32, f64)>) {
+    let increasing = |r: &[(u32, f64)]| r.windows(2).all(|e| e[0].0 < e[1].0);
+    if !increasing(&row[run..]) {
+        merge_duplicates(row, run);
+    }
+    if run == start {
+        return;
+    }
+    buf.clear();
+    let (mut i, mut j) = (start, run);
+    while i < run && j < row.len() {
+        let (a, b) = (row[i], row[j]);
+        if a.0 < b.0 {
+            buf.push(a);
+            i += 1;
+        } else if b.0 < a.0 {
+            buf.push(b);
+            j += 1;
+        } else {
+            buf.push((a.0, a.1 + b.1));
+            i += 1;
+            j += 1;
+        }
+    }
+    buf.extend_from_slice(&row[i..run]);
+    buf.extend_from_slice(&row[j..]);
+    row.truncate(start);
+    row.extend_from_slice(buf);
+}
+
 /// Sorts `row[start..]` by state and adds up the entries of the same state.
 fn merge_duplicates(row: &mut Vec<(u32, f64)>, start: usize) {
     row[start..].sort_by_key(|e| e.0);
@@ -1877,6 +1910,44 @@ fn merge_duplicates(row: &mut Vec<(u32, f64)>, start: usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Rows merged run by run equal the sort-then-add of all the runs, bit for bit: the same
+    /// states in order, each sum taken in the order the runs were appended.
+    #[test]
+    fn merged_runs_equal_one_stable_sort_and_the_sums_in_order() {
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for case in 0..2000 {
+            let (n_runs, span) = (1 + case % 5, 1 + case % 23);
+            let prefix: Vec<(u32, f64)> = (0..case % 3).map(|k| (k as u32, 7.0)).collect();
+            let (mut merged, mut buf) = (prefix.clone(), Vec::new());
+            let mut all = prefix.clone();
+            let start = prefix.len();
+            for _ in 0..n_runs {
+                let mut states: Vec<u32> = (0..span as u32).filter(|_| next() % 3 > 0).collect();
+                if next() % 4 == 0 {
+                    states.reverse(); // a run out of order: sorted first
+                }
+                let run: Vec<(u32, f64)> = states
+                    .iter()
+                    .map(|&c| (c, (next() >> 11) as f64 / (1u64 << 53) as f64 * 1e-3))
+                    .collect();
+                let at = merged.len();
+                merged.extend_from_slice(&run);
+                merge_run(&mut merged, start, at, &mut buf);
+                all.extend_from_slice(&run);
+            }
+            merge_duplicates(&mut all, start);
+            let bits =
+                |r: &[(u32, f64)]| r.iter().map(|e| (e.0, e.1.to_bits())).collect::<Vec<_>>();
+            assert_eq!(bits(&merged), bits(&all), "case {case}");
+        }
+    }
 
     /// The AVX2 build of [`dots`] and the portable one (what CPUs without AVX2 run) give the
     /// same bits, for every length around the eight-entry blocks and every number of rows.

@@ -38,6 +38,21 @@ impl Stall {
     }
 }
 
+/// Nature's kernels before the last are solved only to this fraction of the current bound:
+/// an exact value of a kernel that nature is about to replace buys nothing (inexact policy
+/// iteration). RCPG's warm-started evaluations on the 100 x 100 grid took 4-5 of these
+/// iterations instead of 2-3, with 60-75 products instead of 80-130; 0.003 to 0.1 timed the
+/// same within the noise.
+const NATURE_RELATIVE: f64 = 0.01;
+/// A robust evaluation's final solve, as a fraction of `tol`: GMRES stops at
+/// `||T_K u - u||_2 <= (1 - gamma) * factor * tol`, so the certificate's half-width from the
+/// solve is at most `gamma * factor * tol` and a quarter leaves room for nature's last change.
+const CERTIFY_FACTOR: f64 = 0.25;
+/// Policy iteration's evaluations solve to this fraction of their tolerance: the outer loop
+/// gains from accurate evaluations (factors 0.03 to 0.5 took 22 to 32 iterations on the
+/// 316 x 316 grid against 19, 0.003 to 0.0001 fewer iterations at more products).
+const PI_SOLVE_FACTOR: f64 = 0.01;
+
 /// Robust value of `policy`, starting from `u0`, to certified sup-norm accuracy `tol`.
 pub fn evaluate_policy(
     model: &Model<'_>,
@@ -49,18 +64,20 @@ pub fn evaluate_policy(
     exec: &Exec<'_>,
 ) -> Result<Evaluation> {
     let mut solver = LinearSolver::default();
-    evaluate_policy_with(model, w, policy, u0, tol, max_iter, &mut solver, exec)
+    let accuracy = (tol, CERTIFY_FACTOR);
+    evaluate_policy_with(model, w, policy, u0, accuracy, max_iter, &mut solver, exec)
 }
 
 /// [`evaluate_policy`] with the caller's [`LinearSolver`] (which remembers across calls how
-/// the model's systems are best solved).
+/// the model's systems are best solved). `(tol, factor)`: the certified accuracy, and the
+/// accuracy of the final linear solve as a fraction of it.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn evaluate_policy_with(
     model: &Model<'_>,
     w: Weights,
     policy: &Policy<'_>,
     u0: &[f64],
-    tol: f64,
+    (tol, factor): (f64, f64),
     max_iter: usize,
     solver: &mut LinearSolver,
     exec: &Exec<'_>,
@@ -69,40 +86,50 @@ pub(crate) fn evaluate_policy_with(
     let mut u = u0.to_vec();
     let mut previous: Option<crate::bellman::Csr> = None;
     let mut stall = Stall::default();
+    // Whether `u` solves `previous` to the final accuracy (not only to NATURE_RELATIVE).
+    let mut solved_to_finish = false;
     // A nominal model's kernel does not depend on `u`: after one solve it can only repeat, so
     // the certificate needs `T_pi u` alone, not the kernel built again (on the 316 x 316
     // grid that assembly was about a tenth of a policy-iteration step).
     let fixed_kernel = model.is_nominal() && !model.is_s_rectangular();
+    let done = |it, tu: Vec<f64>, u: &[f64]| {
+        let c = certificate(gamma, u, &tu);
+        let v = tu.iter().map(|x| x + c.shift).collect();
+        let ev = Evaluation {
+            v,
+            iterations: it,
+            residual: c.bound,
+            converged: c.bound <= tol,
+        };
+        (ev, c.at_floor)
+    };
     for it in 1..=max_iter {
         exec.check()?;
         let sweep = Sweep::new(*model, w, &u, exec)?;
-        if fixed_kernel && previous.is_some() {
-            let tu = sweep.evaluation(policy, exec);
-            let c = certificate(gamma, &u, &tu);
-            let v = tu.iter().map(|x| x + c.shift).collect();
-            return Ok(Evaluation {
-                v,
-                iterations: it,
-                residual: c.bound,
-                converged: c.bound <= tol,
-            });
+        // After a final solve the certificate most likely holds: try it with `T_pi u` alone
+        // before assembling nature's next kernel (a fifth of an RCPG evaluation's sweeps).
+        if solved_to_finish || (fixed_kernel && previous.is_some()) {
+            let (ev, at_floor) = done(it, sweep.evaluation(policy, exec), &u);
+            if fixed_kernel || ev.converged || at_floor {
+                return Ok(ev);
+            }
         }
         let (k, tu) = sweep.policy_kernel(policy, exec);
         let c = certificate(gamma, &u, &tu);
         let bound = c.bound;
-        // Nature's policy iteration has terminated when its kernel repeats (`u` is then that
-        // kernel's exact value) or when rounding keeps the bracket from shrinking: more
-        // iterations cannot tighten it. Without these checks, huge rewards whose rounding noise
-        // exceeds the floor ran to `max_iter` (found by fuzzing).
+        // Nature's policy iteration has terminated when its kernel repeats after a final
+        // solve (`u` is then that kernel's value to the final accuracy) or when rounding keeps
+        // the bracket from shrinking: more iterations cannot tighten it. Without these checks,
+        // huge rewards whose rounding noise exceeds the floor ran to `max_iter` (found by
+        // fuzzing).
         let repeated = previous.as_ref() == Some(&k);
-        if bound <= tol || c.at_floor || repeated || stall.stuck(bound) || it == max_iter {
-            let v = tu.iter().map(|x| x + c.shift).collect();
-            return Ok(Evaluation {
-                v,
-                iterations: it,
-                residual: bound,
-                converged: bound <= tol,
-            });
+        if bound <= tol
+            || c.at_floor
+            || (repeated && solved_to_finish)
+            || stall.stuck(bound)
+            || it == max_iter
+        {
+            return Ok(done(it, tu, &u).0);
         }
         // r_K = T_pi u - gamma K u: the expected reward under the worst-case kernel.
         let mut r_k = vec![0.0; u.len()];
@@ -112,7 +139,15 @@ pub(crate) fn evaluate_policy_with(
                 .zip(&tu)
                 .for_each(|(x, t)| *x = t - gamma * *x);
         });
-        u = solver.solve(&k, gamma, &r_k, tu, 0.01 * tol.min(bound), None, exec)?;
+        let finish = factor * tol.min(bound);
+        // A kernel seen twice is nature's answer: solve it to finish.
+        let solve_tol = if repeated || fixed_kernel {
+            finish
+        } else {
+            finish.max(NATURE_RELATIVE * bound)
+        };
+        solved_to_finish = solve_tol <= finish;
+        u = solver.solve(&k, gamma, &r_k, tu, solve_tol, None, exec)?;
         previous = Some(k);
     }
     unreachable!("max_iter >= 1 was validated")
@@ -167,7 +202,7 @@ pub(crate) fn policy_iteration(
             w,
             &Policy::Deterministic(&improved),
             &tv,
-            eval_tol,
+            (eval_tol, PI_SOLVE_FACTOR),
             DEFAULT_MAX_ITER,
             &mut solver,
             exec,
@@ -204,7 +239,7 @@ fn s_policy_iteration(
             w,
             &Policy::Randomized(&pi),
             &tv,
-            eval_tol,
+            (eval_tol, PI_SOLVE_FACTOR),
             DEFAULT_MAX_ITER,
             &mut solver,
             exec,
@@ -212,4 +247,84 @@ fn s_policy_iteration(
         v = eval.v;
     }
     unreachable!("max_iter >= 1 was validated")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{Budget, Kernel, Reward, Support};
+
+    /// Nature's kernel is the same from the first sweep on (a conveyor towards its goal whose
+    /// value rises along the belt, so the worst case always shifts mass backwards), and the
+    /// first solve stops at a fraction of a large bound: the kernel repeats after an inexact
+    /// solve, and only a solve to the final accuracy may end the evaluation.
+    #[test]
+    fn a_kernel_repeated_after_a_rough_solve_is_solved_to_finish() {
+        let n = 3000; // above the dense LU's size: GMRES
+        let mut indptr = vec![0u64];
+        let (mut indices, mut data) = (Vec::new(), Vec::new());
+        for s in 0..n as u32 {
+            let row: Vec<(u32, f64)> = match s {
+                0 => vec![(0, 0.2), (1, 0.8)],
+                s if s as usize == n - 1 => vec![(s, 1.0)],
+                s => vec![(s - 1, 0.2), (s + 1, 0.8)],
+            };
+            for (c, p) in row {
+                indices.push(c);
+                data.push(p);
+            }
+            indptr.push(indices.len() as u64);
+        }
+        let r: Vec<f64> = (0..n)
+            .map(|s| if s == n - 1 { 0.0 } else { -1.0 })
+            .collect();
+        let kernel = Kernel::Sparse {
+            indptr: &indptr,
+            indices: &indices,
+            data: &data,
+        };
+        let (gamma, tol) = (0.99, 1e-9);
+        let model = Model::new(
+            n,
+            1,
+            kernel,
+            Reward::StateAction(&r),
+            None,
+            Budget::Uniform(0.1),
+            gamma,
+            Support::Nominal,
+        )
+        .unwrap();
+        // The right order along the belt, at a tenth of the scale: a bound in the hundreds.
+        let u0: Vec<f64> = (0..n).map(|s| -0.1 * (n - 1 - s) as f64).collect();
+        let policy = vec![0u32; n];
+        let exec = Exec::default();
+        let ev = evaluate_policy(
+            &model,
+            Weights::reward(),
+            &Policy::Deterministic(&policy),
+            &u0,
+            tol,
+            DEFAULT_MAX_ITER,
+            &exec,
+        )
+        .unwrap();
+        assert!(ev.converged && ev.residual <= tol, "bound {}", ev.residual);
+        // Nature's answer, written out: 0.05 of the forward mass goes backwards (state 0's
+        // backward move stays), and the value solves the tridiagonal system to `tol`.
+        let worst = |s: usize| -> Vec<(usize, f64)> {
+            match s {
+                0 => vec![(0, 0.25), (1, 0.75)],
+                s if s == n - 1 => vec![(s, 1.0)],
+                s => vec![(s - 1, 0.25), (s + 1, 0.75)],
+            }
+        };
+        let residual = (0..n)
+            .map(|s| {
+                let next: f64 = worst(s).iter().map(|&(c, p)| p * ev.v[c]).sum();
+                (r[s] + gamma * next - ev.v[s]).abs()
+            })
+            .fold(0.0, f64::max);
+        assert!(residual <= (1.0 + gamma) * tol, "residual {residual}");
+    }
 }

@@ -92,7 +92,8 @@ impl Default for LinearSolver {
 }
 
 impl LinearSolver {
-    fn prefers_dense(&self, k: &Csr) -> bool {
+    /// Whether `solve` factorises `K` densely (an exact solve, whatever the tolerance).
+    pub(crate) fn prefers_dense(&self, k: &Csr) -> bool {
         let n = k.n_rows;
         let lu_flops = (n as f64).powi(3) / 3.0;
         n <= self.dense_max.min(DENSE_LU_ALWAYS)

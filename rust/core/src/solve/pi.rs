@@ -140,8 +140,10 @@ pub(crate) fn evaluate_policy_with(
                 .for_each(|(x, t)| *x = t - gamma * *x);
         });
         let finish = factor * tol.min(bound);
-        // A kernel seen twice is nature's answer: solve it to finish.
-        let solve_tol = if repeated || fixed_kernel {
+        // A kernel seen twice is nature's answer: solve it to finish. A dense LU is exact
+        // whatever it is asked, so its solve is a final one (and the next certificate is
+        // tried on `T_pi u` alone).
+        let solve_tol = if repeated || fixed_kernel || solver.prefers_dense(&k) {
             finish
         } else {
             finish.max(NATURE_RELATIVE * bound)
@@ -254,13 +256,11 @@ mod tests {
     use super::*;
     use crate::model::{Budget, Kernel, Reward, Support};
 
-    /// Nature's kernel is the same from the first sweep on (a conveyor towards its goal whose
-    /// value rises along the belt, so the worst case always shifts mass backwards), and the
-    /// first solve stops at a fraction of a large bound: the kernel repeats after an inexact
-    /// solve, and only a solve to the final accuracy may end the evaluation.
-    #[test]
-    fn a_kernel_repeated_after_a_rough_solve_is_solved_to_finish() {
-        let n = 3000; // above the dense LU's size: GMRES
+    /// A conveyor of `n` states towards its absorbing end (forward 0.8, back 0.2), reward -1
+    /// a step: its value rises along the belt, so nature's worst case (budget 0.1, nominal
+    /// support) always shifts mass backwards and its kernel is the same from the first sweep
+    /// on. Returns the rows `(indptr, indices, data)` and the reward.
+    fn conveyor(n: usize) -> (Vec<u64>, Vec<u32>, Vec<f64>, Vec<f64>) {
         let mut indptr = vec![0u64];
         let (mut indices, mut data) = (Vec::new(), Vec::new());
         for s in 0..n as u32 {
@@ -275,15 +275,21 @@ mod tests {
             }
             indptr.push(indices.len() as u64);
         }
-        let r: Vec<f64> = (0..n)
+        let r = (0..n)
             .map(|s| if s == n - 1 { 0.0 } else { -1.0 })
             .collect();
+        (indptr, indices, data, r)
+    }
+
+    /// The robust evaluation of the conveyor's one policy from a guess of the right order
+    /// along the belt at a tenth of the scale (a bound in the hundreds).
+    fn evaluate_conveyor(n: usize, tol: f64) -> (Evaluation, Vec<f64>) {
+        let (indptr, indices, data, r) = conveyor(n);
         let kernel = Kernel::Sparse {
             indptr: &indptr,
             indices: &indices,
             data: &data,
         };
-        let (gamma, tol) = (0.99, 1e-9);
         let model = Model::new(
             n,
             1,
@@ -291,14 +297,12 @@ mod tests {
             Reward::StateAction(&r),
             None,
             Budget::Uniform(0.1),
-            gamma,
+            0.99,
             Support::Nominal,
         )
         .unwrap();
-        // The right order along the belt, at a tenth of the scale: a bound in the hundreds.
         let u0: Vec<f64> = (0..n).map(|s| -0.1 * (n - 1 - s) as f64).collect();
         let policy = vec![0u32; n];
-        let exec = Exec::default();
         let ev = evaluate_policy(
             &model,
             Weights::reward(),
@@ -306,9 +310,18 @@ mod tests {
             &u0,
             tol,
             DEFAULT_MAX_ITER,
-            &exec,
+            &Exec::default(),
         )
         .unwrap();
+        (ev, r)
+    }
+
+    /// The kernel repeats after a rough GMRES solve: only a solve to the final accuracy may
+    /// end the evaluation.
+    #[test]
+    fn a_kernel_repeated_after_a_rough_solve_is_solved_to_finish() {
+        let (n, gamma, tol) = (3000, 0.99, 1e-9); // above the dense LU's size: GMRES
+        let (ev, r) = evaluate_conveyor(n, tol);
         assert!(ev.converged && ev.residual <= tol, "bound {}", ev.residual);
         // Nature's answer, written out: 0.05 of the forward mass goes backwards (state 0's
         // backward move stays), and the value solves the tridiagonal system to `tol`.

@@ -2,9 +2,10 @@
 //!
 //! For a fixed policy, robust evaluation is itself an MDP in which nature minimises; we solve it
 //! by policy iteration for nature: take the worst-case kernel `K` against the current value,
-//! solve `(I - gamma K) u = r_K` exactly (faer LU) or to a tight tolerance (GMRES), repeat.
-//! Nature's values decrease monotonically and the MacQueen certificate of `T_pi` decides the
-//! stop. The outer loop improves the policy greedily and evaluates it to an accuracy that
+//! solve `(I - gamma K) u = r_K` exactly (faer LU) or by GMRES, repeat. GMRES solves the kernels
+//! nature is about to replace to a fraction of the current bound and the last one to a
+//! fraction of `tol` (inexact policy iteration); the MacQueen certificate of `T_pi` decides
+//! the stop, so the answer's bound is the same either way. The outer loop improves the policy greedily and evaluates it to an accuracy that
 //! tightens with the optimality certificate, as partial policy iteration prescribes.
 use super::linear::LinearSolver;
 use super::{certificate, Evaluation, Options};

@@ -96,25 +96,6 @@ pub struct Csr {
 }
 
 impl Csr {
-    /// No rows yet (rows are added by [`Csr::append`]); `n_rows` is what they will number.
-    pub(crate) fn empty(n_rows: usize, n_cols: usize) -> Self {
-        Csr {
-            n_rows,
-            n_cols,
-            indptr: vec![0],
-            indices: Vec::new(),
-            data: Vec::new(),
-        }
-    }
-
-    /// Appends rows given as their entries and each row's end within them.
-    pub(crate) fn append(&mut self, entries: &[(u32, f64)], ends: &[u64]) {
-        let base = self.indices.len() as u64;
-        self.indptr.extend(ends.iter().map(|e| base + e));
-        self.indices.extend(entries.iter().map(|e| e.0));
-        self.data.extend(entries.iter().map(|e| e.1));
-    }
-
     pub(crate) fn from_rows(n_cols: usize, rows: Vec<Vec<(u32, f64)>>) -> Self {
         let nnz = rows.iter().map(Vec::len).sum();
         let mut out = Csr {
@@ -1828,33 +1809,84 @@ const ASSEMBLY_BLOCK: usize = 1024;
 
 /// A CSR of `n_rows` rows and every row's value: `fill(row, scratch, out)` appends the row's
 /// entries (sorted by state) to `out` and returns its value. Blocks of rows are built in
-/// parallel, each into one buffer, and joined in order: a vector per row and a sequential join
-/// cost about as much as the sweep itself on sparse rows.
+/// parallel, each into one buffer, and copied in parallel into the final arrays: a vector per
+/// row and a sequential join cost about as much as the sweep itself on sparse rows, and a
+/// sequential copy of the blocks was a third of a policy kernel on the 316 x 316 grid
+/// (a deterministic policy, two threads: 10-11 ms a kernel before, 6-9 ms now).
 pub(crate) fn assemble<F>(n_rows: usize, n_cols: usize, exec: &Exec<'_>, fill: F) -> (Csr, Vec<f64>)
 where
     F: Fn(usize, &mut Scratch, &mut Vec<(u32, f64)>) -> f64 + Sync,
 {
-    type Block = (Vec<(u32, f64)>, Vec<u64>, Vec<f64>);
     let blocks: Vec<Block> = exec.run(|| {
         (0..n_rows.div_ceil(ASSEMBLY_BLOCK))
             .into_par_iter()
             .map_init(Scratch::default, |scr, blk| {
                 let rows = blk * ASSEMBLY_BLOCK..((blk + 1) * ASSEMBLY_BLOCK).min(n_rows);
                 let mut block: Block = (Vec::new(), Vec::with_capacity(rows.len()), Vec::new());
-                for row in rows {
+                block.2.reserve_exact(rows.len());
+                for (i, row) in rows.clone().enumerate() {
                     block.2.push(fill(row, scr, &mut block.0));
                     block.1.push(block.0.len() as u64);
+                    if i == 0 {
+                        // Rows of a kernel are alike in length: room for the block at once
+                        // saves the buffer's doublings (and their copies).
+                        block.0.reserve(block.0.len() * rows.len() + rows.len());
+                    }
                 }
                 block
             })
             .collect()
     });
-    let mut csr = Csr::empty(n_rows, n_cols);
-    let mut values = Vec::with_capacity(n_rows);
-    for (entries, ends, vals) in blocks {
-        csr.append(&entries, &ends);
-        values.extend(vals);
+    join_blocks(n_rows, n_cols, blocks, exec)
+}
+
+/// A block of [`assemble`]'s rows: their entries, each row's end within them, their values.
+type Block = (Vec<(u32, f64)>, Vec<u64>, Vec<f64>);
+
+/// The CSR and the values of [`assemble`]'s blocks, in order, each block copied by its own task.
+fn join_blocks(
+    n_rows: usize,
+    n_cols: usize,
+    blocks: Vec<Block>,
+    exec: &Exec<'_>,
+) -> (Csr, Vec<f64>) {
+    let nnz: usize = blocks.iter().map(|b| b.0.len()).sum();
+    let mut csr = Csr {
+        n_rows,
+        n_cols,
+        indptr: vec![0; n_rows + 1],
+        indices: vec![0; nnz],
+        data: vec![0.0; nnz],
+    };
+    let mut values = vec![0.0; n_rows];
+    // Disjoint parts of the outputs, one per block: `(indptr, indices, data, values, base)`.
+    let mut parts = Vec::with_capacity(blocks.len());
+    let (mut ptr, mut idx, mut dat, mut val) = (
+        &mut csr.indptr[1..],
+        &mut csr.indices[..],
+        &mut csr.data[..],
+        &mut values[..],
+    );
+    let mut base = 0u64;
+    for (entries, ends, _) in &blocks {
+        let (p, p_rest) = std::mem::take(&mut ptr).split_at_mut(ends.len());
+        let (i, i_rest) = std::mem::take(&mut idx).split_at_mut(entries.len());
+        let (d, d_rest) = std::mem::take(&mut dat).split_at_mut(entries.len());
+        let (v, v_rest) = std::mem::take(&mut val).split_at_mut(ends.len());
+        parts.push((p, i, d, v, base));
+        (ptr, idx, dat, val) = (p_rest, i_rest, d_rest, v_rest);
+        base += entries.len() as u64;
     }
+    exec.run(|| {
+        parts.into_par_iter().zip(blocks.par_iter()).for_each(
+            |((p, i, d, v, base), (entries, ends, vals))| {
+                p.iter_mut().zip(ends).for_each(|(p, e)| *p = base + e);
+                i.iter_mut().zip(entries).for_each(|(i, e)| *i = e.0);
+                d.iter_mut().zip(entries).for_each(|(d, e)| *d = e.1);
+                v.copy_from_slice(vals);
+            },
+        )
+    });
     (csr, values)
 }
 

@@ -78,6 +78,35 @@ pub(crate) struct LinearSolver {
     /// The last Gauss-Seidel order: the next one, of similar values, is mostly the same
     /// sequence, which an adaptive sort puts in order in far fewer steps.
     last_order: Vec<u32>,
+    /// GMRES's vectors, kept from cycle to cycle and solve to solve.
+    work: Workspace,
+    /// The last Gauss-Seidel splitting's blocks, whose allocations the next one reuses.
+    spare: Vec<Split>,
+}
+
+/// GMRES's vectors, reused: fresh ones of a large system cost a page fault every 4 KiB (on
+/// the 316 x 316 grid, policy iteration's solves faulted about 40,000 times).
+#[derive(Debug, Default)]
+struct Workspace {
+    /// The Krylov basis; the first `active` vectors are the current cycle's.
+    basis: Vec<Vec<f64>>,
+    r: Vec<f64>,
+    w: Vec<f64>,
+    t: Vec<f64>,
+    step: Vec<f64>,
+}
+
+/// `v` resized to `n` zeros (its allocation kept).
+fn zeros(v: &mut Vec<f64>, n: usize) {
+    v.clear();
+    v.resize(n, 0.0);
+}
+
+/// `v` of length `n`, its entries left as they are (the caller overwrites them all).
+fn sized(v: &mut Vec<f64>, n: usize) {
+    if v.len() != n {
+        zeros(v, n);
+    }
 }
 
 impl Default for LinearSolver {
@@ -87,6 +116,8 @@ impl Default for LinearSolver {
             dense_max: DENSE_LU_MAX,
             matvecs: 0,
             last_order: Vec::new(),
+            work: Workspace::default(),
+            spare: Vec::new(),
         }
     }
 }
@@ -124,7 +155,8 @@ impl LinearSolver {
             exec.check()?;
             if self.mode == Mode::Preconditioned && precond.is_none() {
                 let by = priority.unwrap_or(&x);
-                let gs = exec.run(|| GaussSeidel::new(k, gamma, by, &self.last_order));
+                let spare = std::mem::take(&mut self.spare);
+                let gs = exec.run(|| GaussSeidel::new(k, gamma, by, &self.last_order, spare));
                 self.last_order.clear();
                 self.last_order.extend_from_slice(&gs.order);
                 precond = Some(gs);
@@ -135,7 +167,8 @@ impl LinearSolver {
             } else {
                 RESTART
             };
-            let cycle = gmres_cycle(k, gamma, b, &mut x, atol, length, precond.as_ref(), exec)?;
+            let (work, gs) = (&mut self.work, precond.as_ref());
+            let cycle = gmres_cycle(k, gamma, b, &mut x, atol, length, gs, work, exec)?;
             matvecs += cycle.used;
             if cycle.converged {
                 break;
@@ -152,6 +185,9 @@ impl LinearSolver {
             }
         }
         self.matvecs += matvecs;
+        if let Some(gs) = precond {
+            self.spare = gs.blocks;
+        }
         Ok(x)
     }
 }
@@ -175,7 +211,7 @@ fn dense_lu(k: &Csr, gamma: f64, b: &[f64]) -> Vec<f64> {
 const SPLIT_BLOCK: usize = 4096;
 
 /// One half of a block's split rows: entries `(state, gamma * K)`, each row's end.
-#[derive(Default)]
+#[derive(Debug, Default)]
 struct Half {
     states: Vec<u32>,
     coef: Vec<f64>,
@@ -183,13 +219,13 @@ struct Half {
 }
 
 impl Half {
-    /// Room for `n` entries (written by index, then truncated).
-    fn sized(n: usize) -> Self {
-        Half {
-            states: vec![0; n],
-            coef: vec![0.0; n],
-            ends: Vec::new(),
-        }
+    /// Room for `n` entries (written by index, then truncated), in `self`'s allocations.
+    fn resized(&mut self, n: usize) {
+        self.states.clear();
+        self.states.resize(n, 0);
+        self.coef.clear();
+        self.coef.resize(n, 0.0);
+        self.ends.clear();
     }
 
     fn truncate(&mut self, n: usize) {
@@ -212,7 +248,7 @@ impl Half {
 /// The split rows of a block of [`SPLIT_BLOCK`] positions, towards earlier and later
 /// positions, and their inverted diagonals. Kept per block (no join into one matrix: on the
 /// 316 x 316 grid the join cost as much as the split).
-#[derive(Default)]
+#[derive(Debug, Default)]
 struct Split {
     lower: Half,
     upper: Half,
@@ -223,7 +259,15 @@ struct Split {
 /// earlier positions into `lower`, the others into `upper`, the diagonal apart. Without
 /// branches on the side: which side an entry of the upwind order falls on is a coin toss for
 /// the branch predictor (on the 100 x 100 grid the split took a third less without them).
-fn split_block(k: &Csr, gamma: f64, pos: &[u32], first: usize, states: &[u32]) -> Split {
+/// `part` is an earlier block whose allocations are reused.
+fn split_block(
+    k: &Csr,
+    gamma: f64,
+    pos: &[u32],
+    first: usize,
+    states: &[u32],
+    mut part: Split,
+) -> Split {
     let row = |s: u32| {
         (
             k.indptr[s as usize] as usize,
@@ -231,11 +275,10 @@ fn split_block(k: &Csr, gamma: f64, pos: &[u32], first: usize, states: &[u32]) -
         )
     };
     let nnz: usize = states.iter().map(|&s| row(s).1 - row(s).0).sum();
-    let mut part = Split {
-        lower: Half::sized(nnz),
-        upper: Half::sized(nnz),
-        inv_diag: Vec::with_capacity(states.len()),
-    };
+    part.lower.resized(nnz);
+    part.upper.resized(nnz);
+    part.inv_diag.clear();
+    part.inv_diag.reserve(states.len());
     let (mut nl, mut nu) = (0, 0);
     for (o, &s) in states.iter().enumerate() {
         let i = first + o;
@@ -275,7 +318,8 @@ struct GaussSeidel {
 
 impl GaussSeidel {
     /// The order is `priority` descending, ties by state index (a unique order).
-    fn new(k: &Csr, gamma: f64, priority: &[f64], previous: &[u32]) -> Self {
+    /// `spare`: an earlier splitting's blocks, whose allocations are reused.
+    fn new(k: &Csr, gamma: f64, priority: &[f64], previous: &[u32], mut spare: Vec<Split>) -> Self {
         let n = k.n_rows;
         let key = |i: u32| (!ordered_bits(priority[i as usize]), i);
         let keyed: Vec<(u64, u32)> = if previous.len() == n {
@@ -292,10 +336,14 @@ impl GaussSeidel {
         for (i, &s) in order.iter().enumerate() {
             pos[s as usize] = i as u32;
         }
+        spare.resize_with(n.div_ceil(SPLIT_BLOCK), Split::default);
         let blocks: Vec<Split> = order
             .par_chunks(SPLIT_BLOCK)
+            .zip(spare)
             .enumerate()
-            .map(|(blk, states)| split_block(k, gamma, &pos, blk * SPLIT_BLOCK, states))
+            .map(|(blk, (states, part))| {
+                split_block(k, gamma, &pos, blk * SPLIT_BLOCK, states, part)
+            })
             .collect();
         GaussSeidel { order, blocks }
     }
@@ -355,16 +403,24 @@ fn gmres_cycle(
     atol: f64,
     length: usize,
     precond: Option<&GaussSeidel>,
+    work: &mut Workspace,
     exec: &Exec<'_>,
 ) -> Result<Cycle> {
     let n = b.len();
-    let mut r = vec![0.0; n];
-    exec.run(|| apply(k, gamma, x, &mut r));
+    let Workspace {
+        basis,
+        r,
+        w,
+        t,
+        step,
+    } = work;
+    sized(r, n);
+    exec.run(|| apply(k, gamma, x, r));
     r.par_iter_mut()
         .with_min_len(MIN_LEN)
         .zip(b)
         .for_each(|(ri, &bi)| *ri = bi - *ri);
-    let beta = exec.run(|| norm(&r));
+    let beta = exec.run(|| norm(r));
     if beta <= atol || !beta.is_finite() {
         return Ok(Cycle {
             converged: true,
@@ -374,9 +430,12 @@ fn gmres_cycle(
             steps: 0,
         });
     }
-    let mut w = vec![0.0; n];
-    let mut t = vec![0.0; if precond.is_some() { n } else { 0 }];
-    let mut basis: Vec<Vec<f64>> = vec![r.iter().map(|x| x / beta).collect()];
+    sized(w, n);
+    sized(t, if precond.is_some() { n } else { 0 });
+    if basis.len() < length + 1 {
+        basis.resize_with(length + 1, Vec::new);
+    }
+    scaled(&mut basis[0], r, beta);
     let mut h = vec![vec![0.0; length]; length + 1];
     let (mut cs, mut sn) = (vec![0.0; length], vec![0.0; length]);
     let mut g = vec![0.0; length + 1];
@@ -387,20 +446,21 @@ fn gmres_cycle(
         // Between products the caller's thread polls for an interrupt: one cycle on 10^7
         // states takes seconds.
         exec.check()?;
+        let active = &basis[..=j];
         let hnext = exec.run(|| {
             match precond {
                 Some(m) => {
-                    m.apply(&basis[j], &mut t);
-                    apply(k, gamma, &t, &mut w);
+                    m.apply(&active[j], t);
+                    apply(k, gamma, t, w);
                 }
-                None => apply(k, gamma, &basis[j], &mut w),
+                None => apply(k, gamma, &active[j], w),
             }
             // Modified Gram-Schmidt, each update fused with the next inner product (the
             // squared norm after the last), with the rounding of the unfused loop.
-            let mut hij = det_dot(&w, &basis[0]);
-            for (i, vi) in basis.iter().enumerate() {
+            let mut hij = det_dot(w, &active[0]);
+            for (i, vi) in active.iter().enumerate() {
                 h[i][j] = hij;
-                hij = axpy_dot(&mut w, hij, vi, basis.get(i + 1).map(|v| v.as_slice()));
+                hij = axpy_dot(w, hij, vi, active.get(i + 1).map(|v| v.as_slice()));
             }
             hij.sqrt()
         });
@@ -422,7 +482,7 @@ fn gmres_cycle(
             converged = true;
             break;
         }
-        basis.push(w.iter().map(|x| x / hnext).collect());
+        exec.run(|| scaled(&mut basis[j + 1], w, hnext));
     }
     // Back-substitution for the least-squares coefficients, then x += M^{-1} V y.
     let mut y = vec![0.0; used];
@@ -430,8 +490,8 @@ fn gmres_cycle(
         let s: f64 = (i + 1..used).map(|l| h[i][l] * y[l]).sum();
         y[i] = (g[i] - s) / h[i][i];
     }
-    let mut step = vec![0.0; n];
-    exec.run(|| update(&basis, &y, precond, &mut step, &mut w, x));
+    zeros(step, n);
+    exec.run(|| update(&basis[..used], &y, precond, step, w, x));
     Ok(Cycle {
         converged,
         used: used + 1,
@@ -441,7 +501,16 @@ fn gmres_cycle(
     })
 }
 
-/// `x += M^{-1} V y` (`M = I` without a preconditioner); `w` is scratch.
+/// `out = v / s`, elementwise (its allocation kept).
+fn scaled(out: &mut Vec<f64>, v: &[f64], s: f64) {
+    sized(out, v.len());
+    out.par_iter_mut()
+        .with_min_len(MIN_LEN)
+        .zip(v)
+        .for_each(|(o, x)| *o = x / s);
+}
+
+/// `x += M^{-1} V y` (`M = I` without a preconditioner); `w` is scratch, `step` starts at zero.
 fn update(
     basis: &[Vec<f64>],
     y: &[f64],
@@ -654,7 +723,7 @@ mod tests {
                 }
             })
             .collect();
-        let fresh = GaussSeidel::new(&k, gamma, &priority, &[]);
+        let fresh = GaussSeidel::new(&k, gamma, &priority, &[], Vec::new());
         let reversed: Vec<u32> = (0..n as u32).rev().collect();
         let halves = |m: &GaussSeidel| {
             m.blocks
@@ -670,9 +739,19 @@ mod tests {
                 .collect::<Vec<_>>()
         };
         for previous in [&reversed, &fresh.order] {
-            let again = GaussSeidel::new(&k, gamma, &priority, previous);
+            let again = GaussSeidel::new(&k, gamma, &priority, previous, Vec::new());
             assert_eq!(again.order, fresh.order);
             assert_eq!(halves(&again), halves(&fresh));
+        }
+        // Nor on the allocations it reuses: those of a splitting in another order, and too
+        // many or too few blocks of them.
+        let other: Vec<f64> = priority.iter().map(|p| -p).collect();
+        for blocks in [3, 1] {
+            let mut spare = GaussSeidel::new(&k, gamma, &other, &[], Vec::new()).blocks;
+            spare.resize_with(blocks, Split::default);
+            let reused = GaussSeidel::new(&k, gamma, &priority, &fresh.order, spare);
+            assert_eq!(reused.order, fresh.order);
+            assert_eq!(halves(&reused), halves(&fresh));
         }
         // The order: priority descending, ties by state.
         for w in fresh.order.windows(2) {

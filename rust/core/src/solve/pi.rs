@@ -3,13 +3,15 @@
 //! For a fixed policy, robust evaluation is itself an MDP in which nature minimises; we solve it
 //! by policy iteration for nature: take the worst-case kernel `K` against the current value,
 //! solve `(I - gamma K) u = r_K` exactly (faer LU) or by GMRES, repeat. GMRES solves the kernels
-//! nature is about to replace to a fraction of the current bound and the last one to a
-//! fraction of `tol` (inexact policy iteration); the MacQueen certificate of `T_pi` decides
-//! the stop, so the answer's bound is the same either way. The outer loop improves the policy greedily and evaluates it to an accuracy that
-//! tightens with the optimality certificate, as partial policy iteration prescribes.
+//! nature is about to replace to a fraction of the current bound, and a kernel that repeats
+//! the last one or changes few of its rows (nature has settled) to a fraction of `tol`
+//! (inexact policy iteration); the MacQueen certificate of `T_pi` decides the stop, so the
+//! answer's bound is the same either way. The outer loop improves the policy greedily and
+//! evaluates it to an accuracy that tightens with the optimality certificate, as partial
+//! policy iteration prescribes.
 use super::linear::LinearSolver;
 use super::{certificate, Evaluation, Options};
-use crate::bellman::{Policy, Sweep};
+use crate::bellman::{Csr, Policy, Sweep};
 use crate::error::Result;
 use crate::exec::Exec;
 use crate::model::{Model, Weights};
@@ -49,6 +51,13 @@ const NATURE_RELATIVE: f64 = 0.01;
 /// `||T_K u - u||_2 <= (1 - gamma) * factor * tol`, so the certificate's half-width from the
 /// solve is at most `gamma * factor * tol` and a quarter leaves room for nature's last change.
 const CERTIFY_FACTOR: f64 = 0.25;
+/// A kernel of nature that differs from the last one in at most this fraction of rows is
+/// solved to finish, as a repeated one is: nature's policy iteration has all but settled, and
+/// the certificate that follows usually holds without another kernel. On RCPG's warm-started
+/// evaluations (the 100 x 100 grid) the third kernel differed in 3-29 of 10^4 rows and the
+/// fourth repeated it: 3 nature iterations instead of 4-5. Should nature move again, the
+/// certificate fails and the iteration goes on; the bound is the same either way.
+const SETTLED_FRACTION: f64 = 0.01;
 /// Policy iteration's evaluations solve to this fraction of their tolerance: the outer loop
 /// gains from accurate evaluations (factors 0.03 to 0.5 took 22 to 32 iterations on the
 /// 316 x 316 grid against 19, 0.003 to 0.0001 fewer iterations at more products).
@@ -85,7 +94,7 @@ pub(crate) fn evaluate_policy_with(
 ) -> Result<Evaluation> {
     let gamma = model.gamma;
     let mut u = u0.to_vec();
-    let mut previous: Option<crate::bellman::Csr> = None;
+    let mut previous: Option<Csr> = None;
     let mut stall = Stall::default();
     // Whether `u` solves `previous` to the final accuracy (not only to NATURE_RELATIVE).
     let mut solved_to_finish = false;
@@ -123,7 +132,10 @@ pub(crate) fn evaluate_policy_with(
         // the bracket from shrinking: more iterations cannot tighten it. Without these checks,
         // huge rewards whose rounding noise exceeds the floor ran to `max_iter` (found by
         // fuzzing).
-        let repeated = previous.as_ref() == Some(&k);
+        let changed = previous
+            .as_ref()
+            .map(|p| rows_changed(p, &k, settled_limit(&k)));
+        let repeated = changed == Some(0);
         if bound <= tol
             || c.at_floor
             || (repeated && solved_to_finish)
@@ -141,10 +153,11 @@ pub(crate) fn evaluate_policy_with(
                 .for_each(|(x, t)| *x = t - gamma * *x);
         });
         let finish = factor * tol.min(bound);
-        // A kernel seen twice is nature's answer: solve it to finish. A dense LU is exact
-        // whatever it is asked, so its solve is a final one (and the next certificate is
-        // tried on `T_pi u` alone).
-        let solve_tol = if repeated || fixed_kernel || solver.prefers_dense(&k) {
+        // A kernel seen twice, or changed in few rows only, is most likely nature's answer:
+        // solve it to finish. A dense LU is exact whatever it is asked, so its solve is a final
+        // one (and the next certificate is tried on `T_pi u` alone).
+        let settled = changed.is_some_and(|c| c <= settled_limit(&k));
+        let solve_tol = if settled || fixed_kernel || solver.prefers_dense(&k) {
             finish
         } else {
             finish.max(NATURE_RELATIVE * bound)
@@ -154,6 +167,33 @@ pub(crate) fn evaluate_policy_with(
         previous = Some(k);
     }
     unreachable!("max_iter >= 1 was validated")
+}
+
+/// Rows at most in which a kernel may differ from the last one to count as settled.
+fn settled_limit(k: &Csr) -> usize {
+    (SETTLED_FRACTION * k.n_rows as f64) as usize
+}
+
+/// The number of rows in which `a` and `b` differ (entries or their order), counted up to
+/// `limit + 1`: the count stops once it exceeds `limit`.
+fn rows_changed(a: &Csr, b: &Csr, limit: usize) -> usize {
+    if a.n_rows != b.n_rows {
+        return limit + 1;
+    }
+    fn row(m: &Csr, i: usize) -> (&[u32], &[f64]) {
+        let (lo, hi) = (m.indptr[i] as usize, m.indptr[i + 1] as usize);
+        (&m.indices[lo..hi], &m.data[lo..hi])
+    }
+    let mut changed = 0;
+    for i in 0..a.n_rows {
+        if row(a, i) != row(b, i) {
+            changed += 1;
+            if changed > limit {
+                break;
+            }
+        }
+    }
+    changed
 }
 
 /// Returns `(v, iterations, residual, converged)`.
@@ -257,18 +297,18 @@ mod tests {
     use super::*;
     use crate::model::{Budget, Kernel, Reward, Support};
 
-    /// A conveyor of `n` states towards its absorbing end (forward 0.8, back 0.2), reward -1
-    /// a step: its value rises along the belt, so nature's worst case (budget 0.1, nominal
-    /// support) always shifts mass backwards and its kernel is the same from the first sweep
-    /// on. Returns the rows `(indptr, indices, data)` and the reward.
-    fn conveyor(n: usize) -> (Vec<u64>, Vec<u32>, Vec<f64>, Vec<f64>) {
+    /// Conveyors of `belt` states each (`n` in all) towards their absorbing ends (forward 0.8,
+    /// back 0.2), reward -1 a step: the value rises along a belt, so nature's worst case
+    /// (budget 0.1, nominal support) shifts mass backwards. Returns the rows
+    /// `(indptr, indices, data)` and the reward.
+    fn conveyor(n: usize, belt: usize) -> (Vec<u64>, Vec<u32>, Vec<f64>, Vec<f64>) {
         let mut indptr = vec![0u64];
         let (mut indices, mut data) = (Vec::new(), Vec::new());
         for s in 0..n as u32 {
-            let row: Vec<(u32, f64)> = match s {
-                0 => vec![(0, 0.2), (1, 0.8)],
-                s if s as usize == n - 1 => vec![(s, 1.0)],
-                s => vec![(s - 1, 0.2), (s + 1, 0.8)],
+            let row: Vec<(u32, f64)> = match s as usize % belt {
+                0 => vec![(s, 0.2), (s + 1, 0.8)],
+                i if i == belt - 1 => vec![(s, 1.0)],
+                _ => vec![(s - 1, 0.2), (s + 1, 0.8)],
             };
             for (c, p) in row {
                 indices.push(c);
@@ -277,15 +317,22 @@ mod tests {
             indptr.push(indices.len() as u64);
         }
         let r = (0..n)
-            .map(|s| if s == n - 1 { 0.0 } else { -1.0 })
+            .map(|s| if s % belt == belt - 1 { 0.0 } else { -1.0 })
             .collect();
         (indptr, indices, data, r)
     }
 
-    /// The robust evaluation of the conveyor's one policy from a guess of the right order
-    /// along the belt at a tenth of the scale (a bound in the hundreds).
-    fn evaluate_conveyor(n: usize, tol: f64) -> (Evaluation, Vec<f64>) {
-        let (indptr, indices, data, r) = conveyor(n);
+    /// A guess of the right order along each belt at a tenth of the scale (a bound in the
+    /// hundreds on a long belt).
+    fn guess(n: usize, belt: usize) -> Vec<f64> {
+        (0..n)
+            .map(|s| -0.1 * (belt - 1 - s % belt) as f64)
+            .collect()
+    }
+
+    /// The robust evaluation of the conveyors' one policy from `u0`.
+    fn evaluate_conveyor(n: usize, belt: usize, tol: f64, u0: &[f64]) -> (Evaluation, Vec<f64>) {
+        let (indptr, indices, data, r) = conveyor(n, belt);
         let kernel = Kernel::Sparse {
             indptr: &indptr,
             indices: &indices,
@@ -302,13 +349,12 @@ mod tests {
             Support::Nominal,
         )
         .unwrap();
-        let u0: Vec<f64> = (0..n).map(|s| -0.1 * (n - 1 - s) as f64).collect();
         let policy = vec![0u32; n];
         let ev = evaluate_policy(
             &model,
             Weights::reward(),
             &Policy::Deterministic(&policy),
-            &u0,
+            u0,
             tol,
             DEFAULT_MAX_ITER,
             &Exec::default(),
@@ -317,28 +363,66 @@ mod tests {
         (ev, r)
     }
 
+    /// Nature's answer on the conveyor (0.05 of the forward mass goes backwards, state 0's
+    /// backward move stays): the sup-norm residual of its Bellman equation at `v`.
+    fn conveyor_residual(belt: usize, gamma: f64, r: &[f64], v: &[f64]) -> f64 {
+        let worst = |s: usize| -> Vec<(usize, f64)> {
+            match s % belt {
+                0 => vec![(s, 0.25), (s + 1, 0.75)],
+                i if i == belt - 1 => vec![(s, 1.0)],
+                _ => vec![(s - 1, 0.25), (s + 1, 0.75)],
+            }
+        };
+        (0..v.len())
+            .map(|s| {
+                let next: f64 = worst(s).iter().map(|&(c, p)| p * v[c]).sum();
+                (r[s] + gamma * next - v[s]).abs()
+            })
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn rows_changed_counts_differing_rows_up_to_one_past_the_limit() {
+        let csr =
+            |rows: &[&[(u32, f64)]]| Csr::from_rows(4, rows.iter().map(|r| r.to_vec()).collect());
+        let a = csr(&[&[(0, 1.0)], &[(1, 0.5), (2, 0.5)], &[(3, 1.0)], &[(0, 1.0)]]);
+        // Row 0 moved mass, row 1 changed its support's length, row 3 its state.
+        let b = csr(&[&[(0, 0.9), (1, 0.1)], &[(1, 1.0)], &[(3, 1.0)], &[(1, 1.0)]]);
+        assert_eq!(rows_changed(&a, &a, 0), 0);
+        assert_eq!(rows_changed(&a, &b, 4), 3);
+        assert_eq!(rows_changed(&a, &b, 3), 3);
+        assert_eq!(rows_changed(&a, &b, 1), 2);
+        assert_eq!(rows_changed(&a, &b, 0), 1);
+    }
+
+    /// 30 belts of 100 states, a guess with dips in three of them: nature's first kernel is
+    /// wrong in the three rows before the dips, and the second one (right everywhere) differs
+    /// from it in those rows only. That settled kernel is solved to finish, and the
+    /// certificate holds on the next `T_pi u`: three iterations, where solving it roughly
+    /// would take a fourth to see it repeat.
+    #[test]
+    fn a_kernel_changed_in_few_rows_is_solved_to_finish() {
+        let (n, belt, gamma, tol) = (3000, 100, 0.99, 1e-9);
+        let mut u0 = guess(n, belt);
+        for dip in [550, 1550, 2550] {
+            u0[dip] -= 10.0;
+        }
+        let (ev, r) = evaluate_conveyor(n, belt, tol, &u0);
+        assert!(ev.converged && ev.residual <= tol, "bound {}", ev.residual);
+        let residual = conveyor_residual(belt, gamma, &r, &ev.v);
+        assert!(residual <= (1.0 + gamma) * tol, "residual {residual}");
+        assert_eq!(ev.iterations, 3);
+    }
+
     /// The kernel repeats after a rough GMRES solve: only a solve to the final accuracy may
     /// end the evaluation.
     #[test]
     fn a_kernel_repeated_after_a_rough_solve_is_solved_to_finish() {
         let (n, gamma, tol) = (3000, 0.99, 1e-9); // above the dense LU's size: GMRES
-        let (ev, r) = evaluate_conveyor(n, tol);
+        let (ev, r) = evaluate_conveyor(n, n, tol, &guess(n, n));
         assert!(ev.converged && ev.residual <= tol, "bound {}", ev.residual);
-        // Nature's answer, written out: 0.05 of the forward mass goes backwards (state 0's
-        // backward move stays), and the value solves the tridiagonal system to `tol`.
-        let worst = |s: usize| -> Vec<(usize, f64)> {
-            match s {
-                0 => vec![(0, 0.25), (1, 0.75)],
-                s if s == n - 1 => vec![(s, 1.0)],
-                s => vec![(s - 1, 0.25), (s + 1, 0.75)],
-            }
-        };
-        let residual = (0..n)
-            .map(|s| {
-                let next: f64 = worst(s).iter().map(|&(c, p)| p * ev.v[c]).sum();
-                (r[s] + gamma * next - ev.v[s]).abs()
-            })
-            .fold(0.0, f64::max);
+        // Nature's answer, written out, and the value solves its system to `tol`.
+        let residual = conveyor_residual(n, gamma, &r, &ev.v);
         assert!(residual <= (1.0 + gamma) * tol, "residual {residual}");
     }
 }

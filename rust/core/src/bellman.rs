@@ -1787,6 +1787,11 @@ impl<'m, 'v> Sweep<'m, 'v> {
         if self.model.is_s_rectangular() {
             return self.s_policy_kernel(policy, exec);
         }
+        if let Policy::Deterministic(actions) = *policy {
+            if let Some(kernel) = self.nominal_policy_kernel(actions, exec) {
+                return kernel;
+            }
+        }
         let a_n = self.model.n_actions;
         let fill = |s, scr: &mut Scratch, out: &mut Vec<(u32, f64)>| {
             let start = out.len();
@@ -1801,6 +1806,72 @@ impl<'m, 'v> Sweep<'m, 'v> {
             total
         };
         assemble(self.model.n_states, self.model.n_states, exec, fill)
+    }
+}
+
+impl Sweep<'_, '_> {
+    /// A nominal sweep's kernel of a deterministic policy: P's sparse rows of the policy's
+    /// actions, copied straight into their places, and their values (`None` where the sweep
+    /// is robust or has per-transition rewards, or the rows are dense). The same entries and
+    /// values, bit for bit, as [`assemble`] builds them, without its buffers: a kernel of the
+    /// 316 x 316 grid took 4.5-5.7 ms instead of 5.4-8.0 on two threads, 6.7-8.5 instead of
+    /// 16.6 on one.
+    fn nominal_policy_kernel(&self, actions: &[u32], exec: &Exec<'_>) -> Option<(Csr, Vec<f64>)> {
+        if self.robust || self.trans {
+            return None;
+        }
+        let (n, a_n) = (self.model.n_states, self.model.n_actions);
+        let row_of = |s: usize| s * a_n + actions[s] as usize;
+        let cols_of = |row: usize| match self.model.row_view(row) {
+            RowView::Sparse { cols, vals, .. } => Some((cols, vals)),
+            RowView::Dense(_) => None,
+        };
+        let mut indptr = Vec::with_capacity(n + 1);
+        indptr.push(0u64);
+        for s in 0..n {
+            let (cols, _) = cols_of(row_of(s))?;
+            indptr.push(indptr[s] + cols.len() as u64);
+        }
+        let nnz = indptr[n] as usize;
+        let (mut indices, mut data, mut values) = (vec![0u32; nnz], vec![0.0; nnz], vec![0.0; n]);
+        // Disjoint parts of the outputs, a block of states each.
+        let mut parts = Vec::with_capacity(n.div_ceil(ASSEMBLY_BLOCK));
+        let (mut idx, mut dat, mut val) = (&mut indices[..], &mut data[..], &mut values[..]);
+        for first in (0..n).step_by(ASSEMBLY_BLOCK) {
+            let end = (first + ASSEMBLY_BLOCK).min(n);
+            let len = (indptr[end] - indptr[first]) as usize;
+            let (i, i_rest) = std::mem::take(&mut idx).split_at_mut(len);
+            let (d, d_rest) = std::mem::take(&mut dat).split_at_mut(len);
+            let (v, v_rest) = std::mem::take(&mut val).split_at_mut(end - first);
+            parts.push((first, i, d, v));
+            (idx, dat, val) = (i_rest, d_rest, v_rest);
+        }
+        exec.run(|| {
+            parts
+                .into_par_iter()
+                .for_each_init(Scratch::default, |scr, (first, i, d, v)| {
+                    let mut at = 0;
+                    for (o, value) in v.iter_mut().enumerate() {
+                        let row = row_of(first + o);
+                        let (cols, vals) = cols_of(row).expect("sparse rows, checked above");
+                        i[at..at + cols.len()].copy_from_slice(cols);
+                        d[at..at + cols.len()].copy_from_slice(vals);
+                        at += cols.len();
+                        // As the general assembly sums a state's actions (one here).
+                        let mut total = 0.0;
+                        total += self.row_at(row, self.model.psi(row), scr, true);
+                        *value = total;
+                    }
+                })
+        });
+        let csr = Csr {
+            n_rows: n,
+            n_cols: n,
+            indptr,
+            indices,
+            data,
+        };
+        Some((csr, values))
     }
 }
 
@@ -1942,6 +2013,78 @@ fn merge_duplicates(row: &mut Vec<(u32, f64)>, start: usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::{Budget, Kernel, Reward, Support};
+
+    /// A nominal model's kernel of a deterministic policy (copied straight from P) holds the
+    /// policy's rows of P and their values `r + gamma P v`, written out here, and equals bit
+    /// for bit the general assembly's kernel of the same policy given as probabilities; for
+    /// 3000 states (three blocks of rows), rows of 0 to 5 entries.
+    #[test]
+    fn nominal_kernel_of_a_deterministic_policy_is_p_rows_and_their_values() {
+        let (n, a_n, gamma) = (3000usize, 3usize, 0.9);
+        let mut x = 0x51_7cc1_b727_220au64;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        let (mut indptr, mut indices, mut data) = (vec![0u64], Vec::new(), Vec::new());
+        for row in 0..n * a_n {
+            let mut cols: Vec<u32> = (0..1 + row % 5)
+                .map(|_| (next() % n as u64) as u32)
+                .collect();
+            cols.sort_unstable();
+            cols.dedup();
+            let w: Vec<f64> = cols.iter().map(|_| 1.0 + (next() % 7) as f64).collect();
+            let total: f64 = w.iter().sum();
+            indices.extend(&cols);
+            data.extend(w.iter().map(|w| w / total));
+            indptr.push(indices.len() as u64);
+        }
+        let r: Vec<f64> = (0..n * a_n)
+            .map(|_| (next() % 1000) as f64 / 100.0 - 5.0)
+            .collect();
+        let kernel = Kernel::Sparse {
+            indptr: &indptr,
+            indices: &indices,
+            data: &data,
+        };
+        let (reward, budget) = (Reward::StateAction(&r), Budget::Uniform(0.0));
+        let model = Model::new(
+            n,
+            a_n,
+            kernel,
+            reward,
+            None,
+            budget,
+            gamma,
+            Support::Nominal,
+        );
+        let model = model.unwrap();
+        let v: Vec<f64> = (0..n).map(|_| (next() % 10_000) as f64 / 77.0).collect();
+        let actions: Vec<u32> = (0..n).map(|_| (next() % a_n as u64) as u32).collect();
+        let exec = Exec::default();
+        let sweep = Sweep::new(model, Weights::reward(), &v, &exec).unwrap();
+        let (k, tv) = sweep.policy_kernel(&Policy::Deterministic(&actions), &exec);
+        for s in 0..n {
+            let row = s * a_n + actions[s] as usize;
+            let (lo, hi) = (indptr[row] as usize, indptr[row + 1] as usize);
+            let (klo, khi) = (k.indptr[s] as usize, k.indptr[s + 1] as usize);
+            assert_eq!(&k.indices[klo..khi], &indices[lo..hi], "state {s}");
+            assert_eq!(&k.data[klo..khi], &data[lo..hi], "state {s}");
+            let pv: f64 = (lo..hi).map(|e| data[e] * v[indices[e] as usize]).sum();
+            assert!((tv[s] - (r[row] + gamma * pv)).abs() <= 1e-12, "state {s}");
+        }
+        let mut one_hot = vec![0.0; n * a_n];
+        for (s, &a) in actions.iter().enumerate() {
+            one_hot[s * a_n + a as usize] = 1.0;
+        }
+        let (k2, tv2) = sweep.policy_kernel(&Policy::Randomized(&one_hot), &exec);
+        assert_eq!(k, k2);
+        let bits = |x: &[f64]| x.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&tv), bits(&tv2));
+    }
 
     /// Rows merged run by run equal the sort-then-add of all the runs, bit for bit: the same
     /// states in order, each sum taken in the order the runs were appended.

@@ -1964,7 +1964,8 @@ fn join_blocks(
 /// Merges the row just appended, `row[run..]`, into the merged rows `row[start..run]` (sorted
 /// by state, one entry a state), adding up the entries of the same state in the order they
 /// were appended: the bits of [`merge_duplicates`] (a stable sort, then the sums in order) in
-/// a linear pass instead of a sort of all the actions' entries.
+/// a linear pass instead of a sort of all the actions' entries, where each run names a state
+/// at most once (as every kernel row does; a run with repeats is summed on its own first).
 fn merge_run(row: &mut Vec<(u32, f64)>, start: usize, run: usize, buf: &mut Vec<(u32, f64)>) {
     let increasing = |r: &[(u32, f64)]| r.windows(2).all(|e| e[0].0 < e[1].0);
     if !increasing(&row[run..]) {

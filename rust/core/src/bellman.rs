@@ -1835,17 +1835,16 @@ impl Sweep<'_, '_> {
         let nnz = indptr[n] as usize;
         let (mut indices, mut data, mut values) = (vec![0u32; nnz], vec![0.0; nnz], vec![0.0; n]);
         // Disjoint parts of the outputs, a block of states each.
-        let mut parts = Vec::with_capacity(n.div_ceil(ASSEMBLY_BLOCK));
-        let (mut idx, mut dat, mut val) = (&mut indices[..], &mut data[..], &mut values[..]);
-        for first in (0..n).step_by(ASSEMBLY_BLOCK) {
-            let end = (first + ASSEMBLY_BLOCK).min(n);
-            let len = (indptr[end] - indptr[first]) as usize;
-            let (i, i_rest) = std::mem::take(&mut idx).split_at_mut(len);
-            let (d, d_rest) = std::mem::take(&mut dat).split_at_mut(len);
-            let (v, v_rest) = std::mem::take(&mut val).split_at_mut(end - first);
-            parts.push((first, i, d, v));
-            (idx, dat, val) = (i_rest, d_rest, v_rest);
-        }
+        let firsts: Vec<usize> = (0..n).step_by(ASSEMBLY_BLOCK).collect();
+        let entries = |f: usize| (indptr[(f + ASSEMBLY_BLOCK).min(n)] - indptr[f]) as usize;
+        let parts = firsts
+            .iter()
+            .copied()
+            .zip(cut(&mut indices, firsts.iter().map(|&f| entries(f))))
+            .zip(cut(&mut data, firsts.iter().map(|&f| entries(f))))
+            .zip(values.chunks_mut(ASSEMBLY_BLOCK))
+            .map(|(((first, i), d), v)| (first, i, d, v))
+            .collect::<Vec<_>>();
         exec.run(|| {
             parts
                 .into_par_iter()
@@ -1931,23 +1930,20 @@ fn join_blocks(
     };
     let mut values = vec![0.0; n_rows];
     // Disjoint parts of the outputs, one per block: `(indptr, indices, data, values, base)`.
-    let mut parts = Vec::with_capacity(blocks.len());
-    let (mut ptr, mut idx, mut dat, mut val) = (
-        &mut csr.indptr[1..],
-        &mut csr.indices[..],
-        &mut csr.data[..],
-        &mut values[..],
-    );
-    let mut base = 0u64;
-    for (entries, ends, _) in &blocks {
-        let (p, p_rest) = std::mem::take(&mut ptr).split_at_mut(ends.len());
-        let (i, i_rest) = std::mem::take(&mut idx).split_at_mut(entries.len());
-        let (d, d_rest) = std::mem::take(&mut dat).split_at_mut(entries.len());
-        let (v, v_rest) = std::mem::take(&mut val).split_at_mut(ends.len());
-        parts.push((p, i, d, v, base));
-        (ptr, idx, dat, val) = (p_rest, i_rest, d_rest, v_rest);
-        base += entries.len() as u64;
-    }
+    let rows = || blocks.iter().map(|b| b.1.len());
+    let entries = || blocks.iter().map(|b| b.0.len());
+    let bases = entries().scan(0u64, |base, len| {
+        *base += len as u64;
+        Some(*base - len as u64)
+    });
+    let parts = cut(&mut csr.indptr[1..], rows())
+        .into_iter()
+        .zip(cut(&mut csr.indices, entries()))
+        .zip(cut(&mut csr.data, entries()))
+        .zip(cut(&mut values, rows()))
+        .zip(bases)
+        .map(|((((p, i), d), v), base)| (p, i, d, v, base))
+        .collect::<Vec<_>>();
     exec.run(|| {
         parts.into_par_iter().zip(blocks.par_iter()).for_each(
             |((p, i, d, v, base), (entries, ends, vals))| {
@@ -1959,6 +1955,18 @@ fn join_blocks(
         )
     });
     (csr, values)
+}
+
+/// `slice` cut into consecutive disjoint parts of the given lengths, in order (the parallel
+/// tasks of one output array).
+fn cut<T>(mut slice: &mut [T], lens: impl IntoIterator<Item = usize>) -> Vec<&mut [T]> {
+    lens.into_iter()
+        .map(|len| {
+            let (part, rest) = std::mem::take(&mut slice).split_at_mut(len);
+            slice = rest;
+            part
+        })
+        .collect()
 }
 
 /// Merges the row just appended, `row[run..]`, into the merged rows `row[start..run]` (sorted

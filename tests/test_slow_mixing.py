@@ -103,3 +103,19 @@ def test_robust_evaluation_through_gmres_is_natures_fixed_point(budget, support,
     assert np.max(np.abs(v - x)) <= tol
     t_pi_x = np.sum(pi * np.asarray(model.q(x)), axis=1)
     assert np.max(np.abs(t_pi_x - x)) <= 1e-9 * max(1.0, np.max(np.abs(x)))
+
+
+def test_pi_takes_few_iterations_on_grids_of_any_slip():
+    """Regression (issue 12): from v = 0 every action of the grid ties (Q = r), and the first
+    maximiser everywhere walked into a wall; policy iteration then won a few cells per iteration,
+    and how many depended on rounding (170 iterations on these nine solves, 15 to 29 each).
+    Steered towards the goal, the first policy already reaches it (106 in all, 10 to 15)."""
+    total = 0
+    for slip in (0.09, 0.1, 0.11):
+        base = navigation(n=100, slip=slip)
+        for budget, support in ((0.0, "simplex"), (0.1, "simplex"), (0.1, "nominal")):
+            model = rcmdp.RCMDP(base.P, base.r, 0.99, budget, support=support)
+            sol = model.solve(method="pi", tol=1e-7)
+            assert sol.converged and sol.residual <= 1e-7
+            total += sol.iterations
+    assert total <= 130, total

@@ -82,6 +82,10 @@ pub(crate) struct LinearSolver {
     work: Workspace,
     /// The last Gauss-Seidel splitting's blocks, whose allocations the next one reuses.
     spare: Vec<Split>,
+    /// Ranks that order states of equal priority in the Gauss-Seidel sweep, lower first (by
+    /// state where empty): where a policy crosses a plateau of equal values, its distance to
+    /// the plateau's exit is the upwind order.
+    pub(crate) ties: Vec<u32>,
 }
 
 /// GMRES's vectors, reused: fresh ones of a large system cost a page fault every 4 KiB, about
@@ -119,6 +123,7 @@ impl Default for LinearSolver {
             last_order: Vec::new(),
             work: Workspace::default(),
             spare: Vec::new(),
+            ties: Vec::new(),
         }
     }
 }
@@ -157,7 +162,8 @@ impl LinearSolver {
             if self.mode == Mode::Preconditioned && precond.is_none() {
                 let by = priority.unwrap_or(&x);
                 let spare = std::mem::take(&mut self.spare);
-                let gs = exec.run(|| GaussSeidel::new(k, gamma, by, &self.last_order, spare));
+                let (ties, last) = (&self.ties, &self.last_order);
+                let gs = exec.run(|| GaussSeidel::new(k, gamma, by, ties, last, spare));
                 self.last_order.clear();
                 self.last_order.extend_from_slice(&gs.order);
                 precond = Some(gs);
@@ -318,21 +324,30 @@ struct GaussSeidel {
 }
 
 impl GaussSeidel {
-    /// The order is `priority` descending, ties by state index (a unique order).
-    /// `spare`: an earlier splitting's blocks, whose allocations are reused.
-    fn new(k: &Csr, gamma: f64, priority: &[f64], previous: &[u32], mut spare: Vec<Split>) -> Self {
+    /// The order is `priority` descending, then `ties` ascending (none where empty), then by
+    /// state index (a unique order). `spare`: an earlier splitting's blocks, whose allocations
+    /// are reused.
+    fn new(
+        k: &Csr,
+        gamma: f64,
+        priority: &[f64],
+        ties: &[u32],
+        previous: &[u32],
+        mut spare: Vec<Split>,
+    ) -> Self {
         let n = k.n_rows;
-        let key = |i: u32| (!ordered_bits(priority[i as usize]), i);
-        let keyed: Vec<(u64, u32)> = if previous.len() == n {
-            let mut keyed: Vec<(u64, u32)> = previous.par_iter().map(|&i| key(i)).collect();
+        let tie = |i: u32| ties.get(i as usize).copied().unwrap_or(0);
+        let key = |i: u32| (!ordered_bits(priority[i as usize]), tie(i), i);
+        let keyed: Vec<(u64, u32, u32)> = if previous.len() == n {
+            let mut keyed: Vec<_> = previous.par_iter().map(|&i| key(i)).collect();
             keyed.par_sort();
             keyed
         } else {
-            let mut keyed: Vec<(u64, u32)> = (0..n as u32).into_par_iter().map(key).collect();
+            let mut keyed: Vec<_> = (0..n as u32).into_par_iter().map(key).collect();
             keyed.par_sort_unstable();
             keyed
         };
-        let order: Vec<u32> = keyed.into_iter().map(|(_, i)| i).collect();
+        let order: Vec<u32> = keyed.into_iter().map(|(_, _, i)| i).collect();
         let mut pos = vec![0u32; n];
         for (i, &s) in order.iter().enumerate() {
             pos[s as usize] = i as u32;
@@ -724,7 +739,7 @@ mod tests {
                 }
             })
             .collect();
-        let fresh = GaussSeidel::new(&k, gamma, &priority, &[], Vec::new());
+        let fresh = GaussSeidel::new(&k, gamma, &priority, &[], &[], Vec::new());
         let reversed: Vec<u32> = (0..n as u32).rev().collect();
         let halves = |m: &GaussSeidel| {
             m.blocks
@@ -740,7 +755,7 @@ mod tests {
                 .collect::<Vec<_>>()
         };
         for previous in [&reversed, &fresh.order] {
-            let again = GaussSeidel::new(&k, gamma, &priority, previous, Vec::new());
+            let again = GaussSeidel::new(&k, gamma, &priority, &[], previous, Vec::new());
             assert_eq!(again.order, fresh.order);
             assert_eq!(halves(&again), halves(&fresh));
         }
@@ -748,9 +763,9 @@ mod tests {
         // many or too few blocks of them.
         let other: Vec<f64> = priority.iter().map(|p| -p).collect();
         for blocks in [3, 1] {
-            let mut spare = GaussSeidel::new(&k, gamma, &other, &[], Vec::new()).blocks;
+            let mut spare = GaussSeidel::new(&k, gamma, &other, &[], &[], Vec::new()).blocks;
             spare.resize_with(blocks, Split::default);
-            let reused = GaussSeidel::new(&k, gamma, &priority, &fresh.order, spare);
+            let reused = GaussSeidel::new(&k, gamma, &priority, &[], &fresh.order, spare);
             assert_eq!(reused.order, fresh.order);
             assert_eq!(halves(&reused), halves(&fresh));
         }
@@ -758,6 +773,17 @@ mod tests {
         for w in fresh.order.windows(2) {
             let (a, b) = (w[0] as usize, w[1] as usize);
             assert!(priority[a] > priority[b] || (priority[a] == priority[b] && a < b));
+        }
+        // With ranks, equal priorities are ordered by rank, then by state, from any start.
+        let ranks: Vec<u32> = (0..n as u32).map(|s| (s * 7) % 5).collect();
+        let ranked = GaussSeidel::new(&k, gamma, &priority, &ranks, &[], Vec::new());
+        let again = GaussSeidel::new(&k, gamma, &priority, &ranks, &fresh.order, Vec::new());
+        assert_eq!(again.order, ranked.order);
+        assert_ne!(ranked.order, fresh.order);
+        for w in ranked.order.windows(2) {
+            let (a, b) = (w[0] as usize, w[1] as usize);
+            let key = |s: usize| (-priority[s], ranks[s], s);
+            assert!(key(a) < key(b), "{:?} before {:?}", key(a), key(b));
         }
         let mut pos = vec![0; n];
         for (i, &s) in fresh.order.iter().enumerate() {

@@ -14,7 +14,7 @@ use super::{certificate, Evaluation, Options};
 use crate::bellman::{Csr, Policy, Sweep};
 use crate::error::Result;
 use crate::exec::Exec;
-use crate::model::{Model, Weights};
+use crate::model::{Model, RowView, Weights};
 use rayon::prelude::*;
 
 pub(crate) const DEFAULT_MAX_ITER: usize = 10_000;
@@ -227,7 +227,7 @@ pub(crate) fn policy_iteration(
         }
         // Greedy improvement that keeps the current action on ties (no cycling between
         // equally good actions).
-        let improved: Vec<u32> = exec.run(|| {
+        let mut improved: Vec<u32> = exec.run(|| {
             q.par_chunks_exact(a_n)
                 .enumerate()
                 .map(|(s, row)| {
@@ -239,6 +239,9 @@ pub(crate) fn policy_iteration(
                 })
                 .collect()
         });
+        // Plateaus, where every action is as good as the others, are steered towards their
+        // exits, and the evaluation's Gauss-Seidel sweep meets their states in that order.
+        solver.ties = steer_plateaus(model, &q, &mut improved).unwrap_or_default();
         let eval_tol = (0.1 * bound).max(0.5 * opts.tol);
         let eval = evaluate_policy_with(
             model,
@@ -254,6 +257,116 @@ pub(crate) fn policy_iteration(
         policy = Some(improved);
     }
     unreachable!("max_iter >= 1 was validated")
+}
+
+/// A state's actions all count as tied (the state lies on a plateau) when their values are
+/// within this fraction of the best one (plus this much in absolute terms): rounding, not the
+/// model, separates them.
+const PLATEAU_TIE: f64 = 1e-12;
+
+/// Steers the states on plateaus towards higher ground, in place: returns each state's
+/// number of steps to its plateau's exit (1 at an exit, 0 off plateaus and where no exit is
+/// reachable), or `None` where no state was steered.
+///
+/// A state is on a plateau when all its actions tie, as at `v = 0` where `Q = r`, or in a
+/// region that the current policy never leaves. The greedy step's choice there is arbitrary
+/// (against `v`, every action is as good), but it decides how far the next evaluation carries
+/// the values. The first maximiser everywhere walks a navigation grid into a wall, and policy
+/// iteration then wins one cell or a few per iteration. Steered, the first evaluation
+/// already has every state's path to the goal: on seven variants of the 316 x 316 grid
+/// (sizes 300 to 330, slips 0.09 to 0.11) the nominal solve took 86 iterations in all
+/// instead of 189, the robust ones 71 instead of 164 (simplex support) and 95 instead of
+/// 191 (nominal support).
+///
+/// The steering is a breadth-first search over the actions' most likely successors, from
+/// the exits (states with an action whose most likely successor has a larger value) across
+/// states of the same value.
+fn steer_plateaus(model: &Model<'_>, q: &[f64], policy: &mut [u32]) -> Option<Vec<u32>> {
+    let (n, a_n) = (model.n_states, model.n_actions);
+    let level: Vec<f64> = q.chunks_exact(a_n).map(max).collect();
+    let width = |s: usize| PLATEAU_TIE * (1.0 + level[s].abs());
+    let on_plateau: Vec<bool> = q
+        .chunks_exact(a_n)
+        .enumerate()
+        .map(|(s, row)| a_n > 1 && level[s] - min(row) <= width(s))
+        .collect();
+    if !on_plateau.contains(&true) {
+        return None;
+    }
+    let successor: Vec<u32> = (0..n * a_n)
+        .map(|row| match on_plateau[row / a_n] {
+            true => likely_successor(model, row),
+            false => 0,
+        })
+        .collect();
+    // Same plateau: `t`, on a plateau too, at the level of `s`.
+    let across =
+        |s: usize, t: usize| t != s && on_plateau[t] && (level[t] - level[s]).abs() <= width(s);
+    let mut dist = vec![0u32; n];
+    let mut queue = std::collections::VecDeque::new();
+    for s in (0..n).filter(|&s| on_plateau[s]) {
+        let higher = (0..a_n)
+            .map(|a| (a, successor[s * a_n + a] as usize))
+            .filter(|&(_, t)| level[t] > level[s] + width(s))
+            .fold(None, |best: Option<(usize, usize)>, (a, t)| match best {
+                Some((_, b)) if level[b] >= level[t] => best,
+                _ => Some((a, t)),
+            });
+        if let Some((a, _)) = higher {
+            policy[s] = a as u32;
+            dist[s] = 1;
+            queue.push_back(s);
+        }
+    }
+    if queue.is_empty() {
+        return None;
+    }
+    // The plateau's edges reversed: for every state, the (state, action) pairs led to it.
+    let mut heads = vec![0usize; n + 1];
+    let edges = || {
+        (0..n * a_n).filter_map(|row| {
+            let (s, t) = (row / a_n, successor[row] as usize);
+            (on_plateau[s] && across(s, t)).then_some((s, row % a_n, t))
+        })
+    };
+    edges().for_each(|(_, _, t)| heads[t + 1] += 1);
+    for t in 0..n {
+        heads[t + 1] += heads[t];
+    }
+    let mut fill = heads.clone();
+    let mut into = vec![(0u32, 0u32); heads[n]];
+    for (s, a, t) in edges() {
+        into[fill[t]] = (s as u32, a as u32);
+        fill[t] += 1;
+    }
+    while let Some(t) = queue.pop_front() {
+        for &(s, a) in &into[heads[t]..heads[t + 1]] {
+            let s = s as usize;
+            if dist[s] == 0 {
+                dist[s] = dist[t] + 1;
+                policy[s] = a;
+                queue.push_back(s);
+            }
+        }
+    }
+    Some(dist)
+}
+
+fn max(x: &[f64]) -> f64 {
+    x.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+}
+
+fn min(x: &[f64]) -> f64 {
+    x.iter().cloned().fold(f64::INFINITY, f64::min)
+}
+
+/// The successor of `row` of largest probability (the first of them).
+fn likely_successor(model: &Model<'_>, row: usize) -> u32 {
+    let first_max = |p: &[f64]| (0..p.len()).fold(0, |b, i| if p[i] > p[b] { i } else { b });
+    match model.row_view(row) {
+        RowView::Sparse { cols, vals, .. } => cols[first_max(vals)],
+        RowView::Dense(p) => first_max(p) as u32,
+    }
 }
 
 /// Partial policy iteration for s-rectangular models: the improvement is the optimal
@@ -412,6 +525,106 @@ mod tests {
         let residual = conveyor_residual(belt, gamma, &r, &ev.v);
         assert!(residual <= (1.0 + gamma) * tol, "residual {residual}");
         assert_eq!(ev.iterations, 3);
+    }
+
+    /// A corridor of `n` states towards an absorbing goal at its right end (reward 0; -1 a
+    /// step elsewhere): action 0 moves left, action 1 right, each with probability 0.9 (the
+    /// move fails otherwise; the left end is a wall). Returns the model's arrays.
+    fn corridor(n: usize) -> (Vec<u64>, Vec<u32>, Vec<f64>, Vec<f64>) {
+        let mut indptr = vec![0u64];
+        let (mut indices, mut data, mut r) = (Vec::new(), Vec::new(), Vec::new());
+        for s in 0..n as u32 {
+            for a in 0..2 {
+                let row: Vec<(u32, f64)> = match (s as usize == n - 1, a, s) {
+                    (true, _, _) => vec![(s, 1.0)],
+                    (false, 0, 0) => vec![(0, 1.0)],
+                    (false, 0, _) => vec![(s - 1, 0.9), (s, 0.1)],
+                    _ => vec![(s, 0.1), (s + 1, 0.9)],
+                };
+                for (c, p) in row {
+                    indices.push(c);
+                    data.push(p);
+                }
+                indptr.push(indices.len() as u64);
+                r.push(if s as usize == n - 1 { 0.0 } else { -1.0 });
+            }
+        }
+        (indptr, indices, data, r)
+    }
+
+    fn corridor_model<'a>(
+        (indptr, indices, data, r): &'a (Vec<u64>, Vec<u32>, Vec<f64>, Vec<f64>),
+        budget: f64,
+    ) -> Model<'a> {
+        let kernel = Kernel::Sparse {
+            indptr,
+            indices,
+            data,
+        };
+        let n = indptr.len() / 2;
+        let (reward, gamma) = (Reward::StateAction(r), 0.99);
+        let budget = Budget::Uniform(budget);
+        Model::new(n, 2, kernel, reward, None, budget, gamma, Support::Simplex).unwrap()
+    }
+
+    /// At `v = 0` every state's actions tie (`Q = r`): the plateau of the corridor's states
+    /// is steered to the right, each state's rank its distance to the goal, and the goal (a
+    /// plateau of its own, with nothing higher) keeps its action.
+    #[test]
+    fn plateaus_are_steered_to_their_exits() {
+        let n = 50;
+        let arrays = corridor(n);
+        let model = corridor_model(&arrays, 0.0);
+        let q = &arrays.3; // Q at v = 0
+        let mut policy = crate::solve::greedy(q, 2);
+        assert!(policy.iter().all(|&a| a == 0), "the first maximiser: left");
+        let dist = steer_plateaus(&model, q, &mut policy).expect("steered");
+        for s in 0..n - 1 {
+            assert_eq!((policy[s], dist[s]), (1, (n - 1 - s) as u32), "state {s}");
+        }
+        assert_eq!((policy[n - 1], dist[n - 1]), (0, 0));
+        // Off plateaus nothing changes: values that tell the actions apart.
+        let mut q2 = q.clone();
+        for s in 0..n {
+            q2[2 * s + 1] += 1e-9 * (s % 2) as f64 - 1e-9 * ((s + 1) % 2) as f64;
+        }
+        let mut greedy = crate::solve::greedy(&q2, 2);
+        let before = greedy.clone();
+        let steered = steer_plateaus(&model, &q2, &mut greedy);
+        assert_eq!(greedy, before);
+        assert!(steered.is_none_or(|d| d[..n - 1].iter().all(|&x| x == 0)));
+    }
+
+    /// Policy iteration from `v = 0` on the corridor: the first maximiser (left) would win one
+    /// state per iteration; steered, the first policy is the optimal one. The value against
+    /// the corridor's recursion `V(d) = (-1 + 0.9 gamma V(d - 1)) / (1 - 0.1 gamma)`.
+    #[test]
+    fn policy_iteration_from_a_plateau_takes_few_iterations() {
+        let (n, tol) = (300, 1e-9);
+        let arrays = corridor(n);
+        for budget in [0.0, 0.1] {
+            let model = corridor_model(&arrays, budget);
+            let opts = Options {
+                tol,
+                max_iter: None,
+            };
+            let (v, it, bound, converged) =
+                policy_iteration(&model, Weights::reward(), opts, &Exec::default()).unwrap();
+            assert!(converged && bound <= tol);
+            assert!(it <= 4, "budget {budget}: {it} iterations");
+            if budget == 0.0 {
+                let g = model.gamma;
+                let mut want = 0.0;
+                for s in (0..n - 1).rev() {
+                    want = (-1.0 + 0.9 * g * want) / (1.0 - 0.1 * g);
+                    assert!(
+                        (v[s] - want).abs() <= tol,
+                        "state {s}: {} against {want}",
+                        v[s]
+                    );
+                }
+            }
+        }
     }
 
     /// The kernel repeats after a rough GMRES solve: only a solve to the final accuracy may

@@ -109,7 +109,10 @@ def test_pi_takes_few_iterations_on_grids_of_any_slip():
     """Regression (issue 12): from v = 0 every action of the grid ties (Q = r), and the first
     maximiser everywhere walked into a wall; policy iteration then won a few cells per iteration,
     and how many depended on rounding (170 iterations on these nine solves, 15 to 29 each).
-    Steered towards the goal, the first policy already reaches it (106 in all, 10 to 15)."""
+    Steered towards the goal, the first policy already reaches it (106 in all, 10 to 15). Then
+    the plain greedy step still fixed the far corner one row per iteration, each row's better
+    action paying only once the row below it had switched; the Gauss-Seidel greedy step passes
+    such chains on in one iteration (73 in all, 6 to 10)."""
     total = 0
     for slip in (0.09, 0.1, 0.11):
         base = navigation(n=100, slip=slip)
@@ -118,4 +121,4 @@ def test_pi_takes_few_iterations_on_grids_of_any_slip():
             sol = model.solve(method="pi", tol=1e-7)
             assert sol.converged and sol.residual <= 1e-7
             total += sol.iterations
-    assert total <= 130, total
+    assert total <= 85, total

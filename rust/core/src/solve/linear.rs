@@ -129,6 +129,11 @@ impl Default for LinearSolver {
 }
 
 impl LinearSolver {
+    /// The order of the last Gauss-Seidel sweep (decreasing priority), empty before one.
+    pub(crate) fn last_order(&self) -> &[u32] {
+        &self.last_order
+    }
+
     /// Whether `solve` factorises `K` densely (an exact solve, whatever the tolerance).
     pub(crate) fn prefers_dense(&self, k: &Csr) -> bool {
         let n = k.n_rows;

@@ -8,6 +8,7 @@
 //! rounding floor of `4 eps max|v| / (1 - gamma)`, is [`Solution::residual`]. A solver whose
 //! bracket has shrunk to the floor stops (with `converged = false` when `tol` lies below it).
 mod horizon;
+mod improve;
 pub(crate) mod linear;
 pub(crate) mod pi;
 mod vi;

@@ -9,6 +9,7 @@
 //! answer's bound is the same either way. The outer loop improves the policy greedily and
 //! evaluates it to an accuracy that tightens with the optimality certificate, as partial
 //! policy iteration prescribes.
+use super::improve;
 use super::linear::LinearSolver;
 use super::{certificate, Evaluation, Options};
 use crate::bellman::{Csr, Policy, Sweep};
@@ -211,6 +212,8 @@ pub(crate) fn policy_iteration(
     let mut v = vec![0.0; model.n_states];
     let mut policy: Option<Vec<u32>> = None;
     let mut solver = LinearSolver::default();
+    // The certified error of `v` as the value of `policy`.
+    let mut last_residual = 0.0;
     for it in 1..=max_iter {
         exec.check()?;
         let sweep = Sweep::new(*model, w, &v, exec)?;
@@ -242,6 +245,14 @@ pub(crate) fn policy_iteration(
         // Plateaus, where every action is as good as the others, are steered towards their
         // exits, and the evaluation's Gauss-Seidel sweep meets their states in that order.
         solver.ties = steer_plateaus(model, &q, &mut improved).unwrap_or_default();
+        // Chains of improvements, each paying only once the next one has been made, pass on
+        // in one Gauss-Seidel sweep instead of one state per iteration. The sweep starts from
+        // the lower end of the last evaluation's bracket, which keeps its gains real.
+        if let (Some(_), true) = (&policy, improve::supports(model, w)) {
+            let mut low: Vec<f64> = v.iter().map(|x| x - last_residual).collect();
+            let order = upwind_order(&low, solver.last_order());
+            improve::gauss_seidel_improvement(model, w, &order, &mut improved, &mut low, exec)?;
+        }
         let eval_tol = (0.1 * bound).max(0.5 * opts.tol);
         let eval = evaluate_policy_with(
             model,
@@ -254,9 +265,21 @@ pub(crate) fn policy_iteration(
             exec,
         )?;
         v = eval.v;
+        last_residual = eval.residual;
         policy = Some(improved);
     }
     unreachable!("max_iter >= 1 was validated")
+}
+
+/// The states by decreasing value: the last Gauss-Seidel order of the evaluation, which is
+/// that of its start (close to `v`'s), or `v`'s own where there is none.
+fn upwind_order(v: &[f64], last: &[u32]) -> Vec<u32> {
+    if last.len() == v.len() {
+        return last.to_vec();
+    }
+    let mut order: Vec<u32> = (0..v.len() as u32).collect();
+    order.sort_unstable_by(|&a, &b| v[b as usize].total_cmp(&v[a as usize]).then(a.cmp(&b)));
+    order
 }
 
 /// A state's actions all count as tied (the state lies on a plateau) when their values are

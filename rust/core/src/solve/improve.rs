@@ -31,11 +31,19 @@ pub(crate) fn supports(model: &Model<'_>, w: Weights) -> bool {
         && model.weighted_shaping(w).is_none()
 }
 
+/// What a pass did.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct Improvement {
+    /// The most changes on one path of reads: a state's chain is that of the successors its
+    /// chosen action reads (the longest), plus one where its own action changed. Plain
+    /// policy iteration needs up to this many iterations for what the pass did in one.
+    pub longest_chain: u32,
+}
+
 /// Improves `policy` state by state in `order`, from `w` (a lower end of the current
-/// policy's value: `w <= T_pi w`), in place: returns the number of states whose action
-/// changed. On return `w <= T_pi' w` for the improved policy. Ties, and gains at rounding
-/// level, keep the current action. Runs on the caller's thread, which polls `exec` for an
-/// interrupt every [`CHECK_EVERY`] states.
+/// policy's value: `w <= T_pi w`), in place. On return `w <= T_pi' w` for the improved
+/// policy. Ties, and gains at rounding level, keep the current action. Runs on the caller's
+/// thread, which polls `exec` for an interrupt every [`CHECK_EVERY`] states.
 pub(crate) fn gauss_seidel_improvement(
     model: &Model<'_>,
     weights: Weights,
@@ -43,7 +51,7 @@ pub(crate) fn gauss_seidel_improvement(
     policy: &mut [u32],
     w: &mut [f64],
     exec: &Exec<'_>,
-) -> Result<usize> {
+) -> Result<Improvement> {
     let a_n = model.n_actions;
     // Simplex support: nature's destination off a row's pattern is the lowest state. Its value
     // is frozen at the start: `w` only grows, so the frozen value stays below every state's
@@ -55,7 +63,8 @@ pub(crate) fn gauss_seidel_improvement(
     };
     let lowest = lowest.map(|s| (s, w[s as usize]));
     let mut keys = Vec::new();
-    let mut changed = 0;
+    let mut chain = vec![0u32; w.len()];
+    let mut longest_chain = 0;
     for (i, &s) in order.iter().enumerate() {
         if i % CHECK_EVERY == 0 {
             exec.check()?;
@@ -75,12 +84,22 @@ pub(crate) fn gauss_seidel_improvement(
             }
         }
         let chosen_q = if best == current { current_q } else { best_q };
-        changed += (best != current) as usize;
+        let switched = best != current;
         policy[s] = best as u32;
+        chain[s] = chain_through(model, s * a_n + best, &chain) + switched as u32;
+        longest_chain = longest_chain.max(chain[s]);
         // Never lowered: rounding must not undo the monotonicity the bound rests on.
         w[s] = w[s].max(chosen_q);
     }
-    Ok(changed)
+    Ok(Improvement { longest_chain })
+}
+
+/// The longest chain among the successors that `row` reads.
+fn chain_through(model: &Model<'_>, row: usize, chain: &[u32]) -> u32 {
+    let RowView::Sparse { cols, .. } = model.row_view(row) else {
+        unreachable!("supports() admits sparse kernels only")
+    };
+    cols.iter().map(|&c| chain[c as usize]).max().unwrap_or(0)
 }
 
 /// States between two interrupt checks (on the 316 x 316 grid a whole sweep takes 25-60 ms).
@@ -149,14 +168,16 @@ fn row_value(
         Some((s, x)) if s == cols[k] => x,
         _ => w[cols[k] as usize],
     };
-    let nominal: f64 = (0..cols.len()).map(|k| vals[k] * at(k)).sum();
     let psi = model.psi(row);
     let n = cols.len();
     let value = if psi == 0.0 {
-        nominal
+        (0..n).map(|k| vals[k] * at(k)).sum()
     } else if n <= SHORT {
+        // Each value is read once: the rows' states lie anywhere in memory.
         let mut x = [0.0; SHORT];
         (0..n).for_each(|k| x[k] = at(k));
+        let nominal: f64 = (0..n).map(|k| vals[k] * x[k]).sum();
+        let at = |k: usize| x[k];
         let first = (0..n).fold(0, |b, k| if x[k] < x[b] { k } else { b });
         // The greedy walk usually stops after one or two states: scans, not a sort. The last
         // of equal values comes first, as in the sweep's `(value, state)` order.
@@ -173,6 +194,7 @@ fn row_value(
         });
         greedy(cols, vals, &at, lowest, psi, nominal, first, top_down)
     } else {
+        let nominal: f64 = (0..n).map(|k| vals[k] * at(k)).sum();
         keys.clear();
         keys.extend((0..n).map(|k| (at(k), k as u32)));
         keys.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
@@ -191,8 +213,10 @@ fn row_value(
     model.reward_sa(weights, row) + model.gamma * value
 }
 
-/// Rows up to this long are ordered by scans on the stack, longer ones sorted.
-const SHORT: usize = 8;
+/// Rows up to this long are ordered by scans on the stack, longer ones sorted (the walk
+/// seldom takes more than two states: on rows of 10 the scans took the pass on a random
+/// 10^5-state model from 77 to 50 ms).
+const SHORT: usize = 32;
 
 /// The oracle's greedy on a row worth `nominal` under `pbar`: `eps = min(psi / 2, 1 -
 /// pbar_dest)` onto the destination (the row's lowest position `first`, or the frozen lowest
@@ -298,22 +322,24 @@ mod tests {
         // the oracle's LP cross-checks cover, are what the state-by-state rows compute.
         let exec = Exec::default();
         for seed in 0..20 {
-            let parts = random_model(seed, 30, 3, if seed % 2 == 0 { 4 } else { 14 });
+            // Rows of about 4, 14 and 45 successors: the scans and the sort both.
+            let (s_n, k) = [(30, 4), (30, 14), (80, 60)][seed as usize % 3];
+            let parts = random_model(seed, s_n, 3, k);
             for (psi, support) in [
                 (0.0, Support::Nominal),
                 (0.3, Support::Nominal),
                 (0.3, Support::Simplex),
                 (2.0, Support::Simplex),
             ] {
-                let m = model(&parts, 30, 3, psi, support);
+                let m = model(&parts, s_n, 3, psi, support);
                 let mut u = crate::testing::uniform(seed + 100);
-                let w: Vec<f64> = (0..30).map(|_| u() * 10.0).collect();
+                let w: Vec<f64> = (0..s_n).map(|_| u() * 10.0).collect();
                 let q = Sweep::new(m, Weights::reward(), &w, &exec)
                     .unwrap()
                     .q_values(&exec);
-                for s in 0..30 {
+                for s in 0..s_n {
                     for a in 0..3u32 {
-                        let policy = vec![a; 30];
+                        let policy = vec![a; s_n];
                         let x = policy_value(&m, &w, &policy, s);
                         let y = q[s * 3 + a as usize];
                         assert!(
@@ -322,6 +348,52 @@ mod tests {
                         );
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn a_chain_passes_in_upwind_order_and_is_measured() {
+        // A corridor: states 0..n-1, the last one the goal (reward 0, absorbing); elsewhere
+        // action 0 stays and action 1 steps right, both at reward -1. From "always stay",
+        // only the goal's neighbour improves against the old values: each further state's
+        // step pays once its right neighbour steps. In upwind order (right to left) the pass
+        // makes the whole chain; left to right, one link.
+        let n = 12;
+        let (mut indptr, mut indices, mut r) = (vec![0u64], Vec::new(), Vec::new());
+        for s in 0..n as u32 {
+            let goal = s == n as u32 - 1;
+            for next in [s, (s + 1).min(n as u32 - 1)] {
+                indices.push(next);
+                indptr.push(indices.len() as u64);
+                r.push(if goal { 0.0 } else { -1.0 });
+            }
+        }
+        let data = vec![1.0; indices.len()];
+        let parts = (indptr, indices, data, r);
+        let exec = Exec::default();
+        for (psi, support) in [(0.0, Support::Nominal), (0.5, Support::Nominal)] {
+            let m = model(&parts, n, 2, psi, support);
+            let stay = -1.0 / (1.0 - m.gamma);
+            let start: Vec<f64> = (0..n)
+                .map(|s| if s == n - 1 { 0.0 } else { stay })
+                .collect();
+            let upwind: Vec<u32> = (0..n as u32).rev().collect();
+            let downwind: Vec<u32> = (0..n as u32).collect();
+            for (order, changed, chain) in [(&upwind, n - 1, n as u32 - 1), (&downwind, 1, 1)] {
+                let (mut policy, mut w) = (vec![0u32; n], start.clone());
+                let pass = gauss_seidel_improvement(
+                    &m,
+                    Weights::reward(),
+                    order,
+                    &mut policy,
+                    &mut w,
+                    &exec,
+                )
+                .unwrap();
+                assert_eq!(pass.longest_chain, chain, "psi {psi}");
+                let steps = policy.iter().filter(|&&a| a == 1).count();
+                assert_eq!(steps, changed, "psi {psi}");
             }
         }
     }

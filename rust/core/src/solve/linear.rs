@@ -129,6 +129,11 @@ impl Default for LinearSolver {
 }
 
 impl LinearSolver {
+    /// Whether the systems solved so far mixed slowly enough to need the preconditioner.
+    pub(crate) fn mixes_slowly(&self) -> bool {
+        self.mode == Mode::Preconditioned
+    }
+
     /// The order of the last Gauss-Seidel sweep (decreasing priority), empty before one.
     pub(crate) fn last_order(&self) -> &[u32] {
         &self.last_order

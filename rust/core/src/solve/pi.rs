@@ -214,6 +214,8 @@ pub(crate) fn policy_iteration(
     let mut solver = LinearSolver::default();
     // The certified error of `v` as the value of `policy`.
     let mut last_residual = 0.0;
+    // Whether the Gauss-Seidel greedy step still passes on long chains of improvements.
+    let mut chains = improve::supports(model, w);
     for it in 1..=max_iter {
         exec.check()?;
         let sweep = Sweep::new(*model, w, &v, exec)?;
@@ -247,11 +249,16 @@ pub(crate) fn policy_iteration(
         solver.ties = steer_plateaus(model, &q, &mut improved).unwrap_or_default();
         // Chains of improvements, each paying only once the next one has been made, pass on
         // in one Gauss-Seidel sweep instead of one state per iteration. The sweep starts from
-        // the lower end of the last evaluation's bracket, which keeps its gains real.
-        if let (Some(_), true) = (&policy, improve::supports(model, w)) {
+        // the lower end of the last evaluation's bracket, which keeps its gains real. The
+        // sweep runs on one thread, and on a model that mixes fast (its evaluations need no
+        // preconditioner) or once its chains are short, plain steps do as well: it is left
+        // out there.
+        if let (Some(_), true, true) = (&policy, chains, solver.mixes_slowly()) {
             let mut low: Vec<f64> = v.iter().map(|x| x - last_residual).collect();
             let order = upwind_order(&low, solver.last_order());
-            improve::gauss_seidel_improvement(model, w, &order, &mut improved, &mut low, exec)?;
+            let pass =
+                improve::gauss_seidel_improvement(model, w, &order, &mut improved, &mut low, exec)?;
+            chains = pass.longest_chain >= LONG_CHAIN;
         }
         let eval_tol = (0.1 * bound).max(0.5 * opts.tol);
         let eval = evaluate_policy_with(
@@ -270,6 +277,12 @@ pub(crate) fn policy_iteration(
     }
     unreachable!("max_iter >= 1 was validated")
 }
+
+/// Chains of improvements this long keep the Gauss-Seidel greedy step on. The 316 x 316
+/// grid's passes found chains of 11 to 837 switches. A random model with 10 successors a row
+/// (10^5 states, fast mixing) had chains of 1 to 5 when the pass was forced on, and there a
+/// pass (25-75 ms) cost as much as an evaluation and saved no iteration.
+const LONG_CHAIN: u32 = 8;
 
 /// The states by decreasing value: the last Gauss-Seidel order of the evaluation, which is
 /// that of its start (close to `v`'s), or `v`'s own where there is none.

@@ -288,3 +288,41 @@ def test_bellman_sweep_is_max_of_lp_q(support, sparse):
     assert np.max(np.abs(tv - q_ref.max(axis=1))) <= 1e-9 * _scale(m["r"], v)
     assert policy.shape == (S,)
     assert np.all(q_ref[np.arange(S), policy] >= q_ref.max(axis=1) - 1e-9)
+
+
+@pytest.mark.parametrize("support", ["simplex", "nominal"])
+def test_sweep_of_actions_sharing_their_states_equals_lp(support):
+    """Regression (issue 12): where a state's actions all store the same next states (a grid's
+    neighbours), the sweep reads and orders their values once for all its rows. Against the
+    LP, with stored zeros, tied values, patterns of 1 to 16 states, budgets 0 (that state's
+    rows take the general path) to above 2, and one state whose actions differ."""
+    rng = np.random.default_rng(12)
+    S, A = 20, 3
+    for trial in range(12):
+        rows, cols, data = [], [], []
+        for s in range(S):
+            k = int(rng.integers(1, 17)) if s != 7 else 4
+            pattern = np.sort(rng.choice(S, size=k, replace=False))
+            for a in range(A):
+                if s == 7 and a == 1:  # this state's actions differ
+                    pattern = np.sort(rng.choice(S, size=5, replace=False))
+                p = rng.dirichlet(np.ones(len(pattern)))
+                if len(pattern) > 2 and rng.random() < 0.3:
+                    p[0] = 0.0  # a stored zero
+                    p /= p.sum()
+                rows += [s * A + a] * len(pattern)
+                cols += list(pattern)
+                data += list(p)
+        Psp = sp.csr_array((data, (rows, cols)), shape=(S * A, S))
+        P = Psp.toarray().reshape(S, A, S)
+        r = rng.uniform(-1.0, 1.0, size=(S, A))
+        budget = [0.1, 0.7, 2.5][trial % 3]
+        if trial % 4 == 3:  # per-(s, a) budgets, some states' rows at 0
+            budget = rng.uniform(0.0, 1.0, size=(S, A)) * (rng.random((S, 1)) < 0.8)
+        model = rcmdp.RCMDP(Psp, r, GAMMA, budget, support=support)
+        mask = None if support == "simplex" else pattern_dense(Psp, S, A)
+        v = rng.integers(-3, 4, size=S).astype(float) if trial % 2 else rng.normal(size=S)
+        q_ref = lp_robust_q(P, r, GAMMA, budget, v, mask)
+        tv, policy = model.bellman(v)
+        assert np.max(np.abs(tv - q_ref.max(axis=1))) <= 1e-9 * _scale(r, v), trial
+        assert np.all(q_ref[np.arange(S), policy] >= q_ref.max(axis=1) - 1e-9), trial

@@ -295,6 +295,20 @@ pub struct Sweep<'m, 'v> {
 /// flight).
 const PREFETCH_AHEAD: usize = 4;
 
+/// The values and order that a state's short rows share ([`Sweep::shared_short_order`]).
+#[derive(Default)]
+struct SharedOrder {
+    n: usize,
+    /// The lowest position (the first of equal values).
+    first: usize,
+    /// `gamma v` at the simplex support's destination where it is off the pattern.
+    off_pattern: Option<f64>,
+    /// `v` at the stored states.
+    x: [f64; SHORT_ROW],
+    /// The positions by decreasing value.
+    top_down: [u8; SHORT_ROW],
+}
+
 /// Sparse rows up to this length are held on the stack and scanned, not sorted.
 const SHORT_ROW: usize = 16;
 
@@ -1445,6 +1459,146 @@ impl<'m, 'v> Sweep<'m, 'v> {
         self.sparse_greedy(greedy, value, top_down, &mut scr.moves, record)
     }
 
+    /// [`Sweep::best_actions`] one state at a time, each state's rows in their shared order
+    /// where they have one.
+    fn best_actions_in_shared_order(
+        &self,
+        s0: usize,
+        values: &mut [f64],
+        mut policy: Option<&mut [u32]>,
+        scr: &mut Scratch,
+    ) {
+        let a_n = self.model.n_actions;
+        let mut order = SharedOrder::default();
+        for (i, value) in values.iter_mut().enumerate() {
+            // The state's rows read `v` once: one hint a state, as far ahead as the rows'.
+            self.prefetch_row((s0 + i) * a_n + PREFETCH_AHEAD);
+            let shared = self.shared_short_order(s0 + i, &mut order);
+            let mut best = (f64::NEG_INFINITY, 0u32);
+            for a in 0..a_n {
+                let row = (s0 + i) * a_n + a;
+                let q = if shared {
+                    self.row_in_shared_order(row, &order)
+                } else {
+                    self.row(row, scr, false)
+                };
+                if q > best.0 {
+                    best = (q, a as u32);
+                }
+            }
+            *value = best.0;
+            if let Some(policy) = policy.as_deref_mut() {
+                policy[i] = best.1;
+            }
+        }
+    }
+
+    /// Whether a state's rows may share one order of their stored states (robust L1 rows of
+    /// `v` alone: [`Sweep::short_sparse_row`]'s case), where their patterns agree.
+    fn shares_short_rows(&self) -> bool {
+        self.robust
+            && !self.trans
+            && matches!(self.model.ambiguity, Ambiguity::L1)
+            && matches!(self.model.kernel, Kernel::Sparse { .. })
+    }
+
+    /// The order of [`Sweep::short_sparse_row`] for all of state `s`'s rows at once, into
+    /// `order`, where they are short, robust and store the same states (a grid's actions
+    /// reach the same neighbours with other probabilities): the values are read and ordered
+    /// once instead of once a row. Returns whether they do.
+    fn shared_short_order(&self, s: usize, order: &mut SharedOrder) -> bool {
+        let Kernel::Sparse {
+            indptr, indices, ..
+        } = self.model.kernel
+        else {
+            return false;
+        };
+        let a_n = self.model.n_actions;
+        let lo = indptr[s * a_n] as usize;
+        let n = indptr[s * a_n + 1] as usize - lo;
+        if n == 0 || n > SHORT_ROW || self.model.psi(s * a_n) == 0.0 {
+            return false;
+        }
+        let cols = &indices[lo..lo + n];
+        for row in s * a_n + 1..(s + 1) * a_n {
+            let start = indptr[row] as usize;
+            if indptr[row + 1] as usize - start != n || self.model.psi(row) == 0.0 {
+                return false;
+            }
+            // A hand loop: `memcmp` costs more than these few entries.
+            #[allow(clippy::needless_range_loop)]
+            for k in 0..n {
+                if indices[start + k] != cols[k] {
+                    return false;
+                }
+            }
+        }
+        // The simplex support's destination off the pattern, as in `sparse_greedy`.
+        order.off_pattern = match self.model.support {
+            Support::Simplex if cols.binary_search(&self.lowest).is_err() => {
+                Some(self.model.gamma * self.v[self.lowest as usize])
+            }
+            _ => None,
+        };
+        order.n = n;
+        let mut keys = [(0u64, 0u8); SHORT_ROW];
+        let mut low = u64::MAX;
+        #[allow(clippy::needless_range_loop)] // `k` is a position in four arrays
+        for k in 0..n {
+            order.x[k] = self.v[cols[k] as usize];
+            let b = ordered_bits(order.x[k]);
+            if b < low {
+                (order.first, low) = (k, b);
+            }
+            // Decreasing value, the last of equal values first (the scans' order): an
+            // insertion sort, in place, of keys (bits, position), largest first.
+            let mut at = k;
+            while at > 0 && keys[at - 1] < (b, k as u8) {
+                keys[at] = keys[at - 1];
+                at -= 1;
+            }
+            keys[at] = (b, k as u8);
+        }
+        for (t, key) in order.top_down.iter_mut().zip(&keys[..n]) {
+            *t = key.1;
+        }
+        true
+    }
+
+    /// [`Sweep::row`] (not recorded) of a row whose state's rows share `order`: the same
+    /// sums as [`Sweep::short_sparse_row`] and [`Sweep::sparse_greedy`].
+    fn row_in_shared_order(&self, row: usize, order: &SharedOrder) -> f64 {
+        let Kernel::Sparse { indptr, data, .. } = self.model.kernel else {
+            unreachable!("shared orders are built for sparse rows")
+        };
+        let n = order.n;
+        let lo = indptr[row] as usize;
+        let vals = &data[lo..lo + n];
+        let mut c = self.model.reward_sa(self.w, row);
+        if !self.offset.is_empty() {
+            c += self.offset[row / self.model.n_actions];
+        }
+        let g = self.model.gamma;
+        let mut value = 0.0;
+        for (p, x) in vals.iter().zip(&order.x[..n]) {
+            value += p * x;
+        }
+        let mut value = g * value;
+        let (dest_pos, dest_mass, dest_z) = match order.off_pattern {
+            Some(z) => (usize::MAX, 0.0, z),
+            None => (order.first, vals[order.first], g * order.x[order.first]),
+        };
+        let eps = moved_mass(self.model.psi(row), dest_mass);
+        value += eps * dest_z;
+        let top_down = order.top_down[..n]
+            .iter()
+            .map(|&k| (k as usize, vals[k as usize]));
+        take_from_top(eps, dest_pos, top_down, |k, amount| {
+            value -= amount * (g * order.x[k])
+        });
+        c + value
+    }
+
     /// A sparse row whose entries are sorted by their own z (rewards on the next state, or
     /// budget 0, where only the value is needed).
     fn sparse_row_by_z(
@@ -1635,6 +1789,12 @@ impl<'m, 'v> Sweep<'m, 'v> {
     ) {
         let a_n = self.model.n_actions;
         if !self.side_by_side && !self.dense_dots {
+            // Where the block's first state's rows share their pattern, the others' most
+            // likely do too (a model's actions reach the same neighbours or do not).
+            if self.shares_short_rows() && self.shared_short_order(s0, &mut SharedOrder::default())
+            {
+                return self.best_actions_in_shared_order(s0, values, policy, scr);
+            }
             // One row at a time (the loop below costs the nominal sweep a fifth more).
             for (i, value) in values.iter_mut().enumerate() {
                 let mut best = (f64::NEG_INFINITY, 0u32);
@@ -2023,6 +2183,93 @@ fn merge_duplicates(row: &mut Vec<(u32, f64)>, start: usize) {
 mod tests {
     use super::*;
     use crate::model::{Budget, Kernel, Reward, Support};
+
+    /// Where a state's actions store the same states, the sweep orders their values once for
+    /// all its rows: the same bits as each row on its own (`Sweep::row`), whose values the LP
+    /// tests cover. 3000 states in blocks; rows of 1 to 17 entries (17 takes the long-row
+    /// path), tied values, both supports, and some states whose actions differ.
+    #[test]
+    fn rows_sharing_their_states_give_each_rows_own_bits() {
+        let (n, a_n, gamma) = (3000usize, 3usize, 0.9);
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        let (mut indptr, mut indices, mut data) = (vec![0u64], Vec::new(), Vec::new());
+        for s in 0..n {
+            let mut cols: Vec<u32> = (0..1 + s % 17)
+                .map(|_| (next() % n as u64) as u32)
+                .collect();
+            cols.sort_unstable();
+            cols.dedup();
+            for a in 0..a_n {
+                if s % 11 == 0 && a == 1 {
+                    cols.push((cols[cols.len() - 1] + 1) % n as u32);
+                    cols.sort_unstable();
+                    cols.dedup();
+                }
+                let w: Vec<f64> = cols.iter().map(|_| (next() % 7) as f64).collect();
+                let total: f64 = w.iter().sum::<f64>() + 1.0;
+                indices.extend(&cols);
+                data.extend(
+                    w.iter()
+                        .enumerate()
+                        .map(|(k, w)| (w + (k == 0) as u8 as f64) / total),
+                );
+                indptr.push(indices.len() as u64);
+            }
+        }
+        let r: Vec<f64> = (0..n * a_n)
+            .map(|_| (next() % 1000) as f64 / 100.0 - 5.0)
+            .collect();
+        let v: Vec<f64> = (0..n).map(|_| (next() % 50) as f64 / 7.0).collect();
+        let exec = Exec::default();
+        for (psi, support) in [
+            (0.1, Support::Nominal),
+            (0.7, Support::Simplex),
+            (2.5, Support::Simplex),
+            (0.3, Support::Nominal),
+        ] {
+            let kernel = Kernel::Sparse {
+                indptr: &indptr,
+                indices: &indices,
+                data: &data,
+            };
+            let reward = Reward::StateAction(&r);
+            let model = Model::new(
+                n,
+                a_n,
+                kernel,
+                reward,
+                None,
+                Budget::Uniform(psi),
+                gamma,
+                support,
+            );
+            let model = model.unwrap();
+            let sweep = Sweep::new(model, Weights::reward(), &v, &exec).unwrap();
+            let (values, policy) = sweep.optimality(&exec);
+            let mut scr = Scratch::default();
+            let mut shared = 0;
+            for s in 0..n {
+                let q: Vec<f64> = (0..a_n)
+                    .map(|a| sweep.row(s * a_n + a, &mut scr, false))
+                    .collect();
+                let best = (0..a_n).fold(0, |b, a| if q[a] > q[b] { a } else { b });
+                assert_eq!(
+                    values[s].to_bits(),
+                    q[best].to_bits(),
+                    "state {s} psi {psi}"
+                );
+                assert_eq!(policy[s] as usize, best, "state {s} psi {psi}");
+                shared += sweep.shared_short_order(s, &mut SharedOrder::default()) as usize;
+            }
+            assert!(shared > n / 2, "only {shared} states shared their order");
+        }
+    }
 
     /// A nominal model's kernel of a deterministic policy (copied straight from P) holds the
     /// policy's rows of P and their values `r + gamma P v`, written out here, and equals bit

@@ -185,6 +185,8 @@ pub struct Scratch {
     lanes: [[[f64; DUAL_LANES]; SHORT_ROW]; 3],
     /// The same for [`WIDE_LANES`] rows (weighted L1).
     wide: [[[f64; WIDE_LANES]; SHORT_ROW]; 3],
+    /// The order that the current state's rows share, if they do.
+    shared: SharedOrder,
 }
 
 #[derive(Default)]
@@ -1493,6 +1495,14 @@ impl<'m, 'v> Sweep<'m, 'v> {
         }
     }
 
+    /// Whether state `s`'s rows under a randomised `policy` share an order, which is then
+    /// in `scr.shared` (a deterministic policy reads one row a state: nothing to share).
+    fn shares_rows_of(&self, policy: &Policy<'_>, s: usize, scr: &mut Scratch) -> bool {
+        matches!(policy, Policy::Randomized(_))
+            && self.shares_short_rows()
+            && self.shared_short_order(s, &mut scr.shared)
+    }
+
     /// Whether a state's rows may share one order of their stored states (robust L1 rows of
     /// `v` alone: [`Sweep::short_sparse_row`]'s case), where their patterns agree.
     fn shares_short_rows(&self) -> bool {
@@ -1568,7 +1578,23 @@ impl<'m, 'v> Sweep<'m, 'v> {
     /// [`Sweep::row`] (not recorded) of a row whose state's rows share `order`: the same
     /// sums as [`Sweep::short_sparse_row`] and [`Sweep::sparse_greedy`].
     fn row_in_shared_order(&self, row: usize, order: &SharedOrder) -> f64 {
-        let Kernel::Sparse { indptr, data, .. } = self.model.kernel else {
+        self.row_in_shared_order_recorded(row, order, None)
+    }
+
+    /// [`Sweep::row_in_shared_order`], recording the greedy's moves as [`Sweep::row`] does
+    /// where `moves` is given.
+    fn row_in_shared_order_recorded(
+        &self,
+        row: usize,
+        order: &SharedOrder,
+        mut moves: Option<&mut Moves>,
+    ) -> f64 {
+        let Kernel::Sparse {
+            indptr,
+            indices,
+            data,
+        } = self.model.kernel
+        else {
             unreachable!("shared orders are built for sparse rows")
         };
         let n = order.n;
@@ -1584,17 +1610,28 @@ impl<'m, 'v> Sweep<'m, 'v> {
             value += p * x;
         }
         let mut value = g * value;
-        let (dest_pos, dest_mass, dest_z) = match order.off_pattern {
-            Some(z) => (usize::MAX, 0.0, z),
-            None => (order.first, vals[order.first], g * order.x[order.first]),
+        let cols = &indices[lo..lo + n];
+        let (dest_pos, dest_state, dest_mass, dest_z) = match order.off_pattern {
+            Some(z) => (usize::MAX, self.lowest, 0.0, z),
+            None => {
+                let f = order.first;
+                (f, cols[f], vals[f], g * order.x[f])
+            }
         };
         let eps = moved_mass(self.model.psi(row), dest_mass);
         value += eps * dest_z;
         let top_down = order.top_down[..n]
             .iter()
             .map(|&k| (k as usize, vals[k as usize]));
+        if let Some(moves) = moves.as_deref_mut() {
+            moves.removed.clear();
+            moves.dest = (dest_state, eps);
+        }
         take_from_top(eps, dest_pos, top_down, |k, amount| {
-            value -= amount * (g * order.x[k])
+            value -= amount * (g * order.x[k]);
+            if let Some(moves) = moves.as_deref_mut() {
+                moves.removed.push((cols[k], amount));
+            }
         });
         c + value
     }
@@ -1699,10 +1736,15 @@ impl<'m, 'v> Sweep<'m, 'v> {
         row: usize,
         psi: f64,
         weight: f64,
+        shared: bool,
         scr: &mut Scratch,
         out: &mut Vec<(u32, f64)>,
     ) -> f64 {
-        let q = self.row_at(row, psi, scr, true);
+        let q = if shared {
+            self.row_in_shared_order_recorded(row, &scr.shared, Some(&mut scr.moves))
+        } else {
+            self.row_at(row, psi, scr, true)
+        };
         let start = out.len();
         if self.uses_set(psi) {
             out.extend(scr.minimiser.iter().map(|&(j, x)| (j, weight * x)));
@@ -1918,9 +1960,15 @@ impl<'m, 'v> Sweep<'m, 'v> {
             (0..self.model.n_states)
                 .into_par_iter()
                 .map_init(Scratch::default, |scr, s| {
+                    let shared = self.shares_rows_of(policy, s, scr);
                     let mut total = 0.0;
                     policy.for_actions(s, a_n, |a, w| {
-                        total += w * self.row(s * a_n + a, scr, false)
+                        let row = s * a_n + a;
+                        total += w * if shared {
+                            self.row_in_shared_order(row, &scr.shared)
+                        } else {
+                            self.row(row, scr, false)
+                        }
                     });
                     total
                 })
@@ -1936,7 +1984,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         }
         let rows = self.model.n_rows();
         let fill = |row, scr: &mut Scratch, out: &mut Vec<(u32, f64)>| {
-            self.push_row_kernel(row, self.model.psi(row), 1.0, scr, out)
+            self.push_row_kernel(row, self.model.psi(row), 1.0, false, scr, out)
         };
         assemble(rows, self.model.n_states, exec, fill).0
     }
@@ -1956,11 +2004,12 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let fill = |s, scr: &mut Scratch, out: &mut Vec<(u32, f64)>| {
             let start = out.len();
             let mut total = 0.0;
+            let shared = self.shares_rows_of(policy, s, scr);
             policy.for_actions(s, a_n, |a, w| {
                 let row = s * a_n + a;
                 let psi = self.model.psi(row);
                 let run = out.len();
-                total += w * self.push_row_kernel(row, psi, w, scr, out);
+                total += w * self.push_row_kernel(row, psi, w, shared, scr, out);
                 merge_run(out, start, run, &mut scr.merged);
             });
             total
@@ -2268,6 +2317,37 @@ mod tests {
                 shared += sweep.shared_short_order(s, &mut SharedOrder::default()) as usize;
             }
             assert!(shared > n / 2, "only {shared} states shared their order");
+            // A randomised policy's rows (some actions left out): T_pi v against each row's
+            // own bits, and the kernel's rows reproduce those values (r_pi + gamma K v).
+            let pi: Vec<f64> = (0..n * a_n)
+                .map(|i| ((next() % 4) as f64) * (i % 5 != 0) as u8 as f64 + 0.25)
+                .collect();
+            let pi: Vec<f64> = pi
+                .chunks(a_n)
+                .flat_map(|c| {
+                    let t: f64 = c.iter().sum();
+                    c.iter().map(move |x| x / t)
+                })
+                .collect();
+            let policy = Policy::Randomized(&pi);
+            let tv = sweep.evaluation(&policy, &exec);
+            let (k, tk) = sweep.policy_kernel(&policy, &exec);
+            let mut kv = vec![0.0; n];
+            k.matvec(&v, &mut kv);
+            for s in 0..n {
+                let mut own = 0.0;
+                policy.for_actions(s, a_n, |a, w| {
+                    own += w * sweep.row(s * a_n + a, &mut scr, false)
+                });
+                assert_eq!(tv[s].to_bits(), own.to_bits(), "state {s} psi {psi}");
+                assert_eq!(tk[s].to_bits(), own.to_bits(), "state {s} psi {psi}");
+                let r_pi: f64 = (0..a_n).map(|a| pi[s * a_n + a] * r[s * a_n + a]).sum();
+                let from_kernel = r_pi + gamma * kv[s];
+                assert!(
+                    (from_kernel - own).abs() <= 1e-12 * (1.0 + own.abs()),
+                    "state {s}"
+                );
+            }
         }
     }
 

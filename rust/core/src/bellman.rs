@@ -2233,6 +2233,16 @@ mod tests {
     use super::*;
     use crate::model::{Budget, Kernel, Reward, Support};
 
+    /// A xorshift generator: reproducible test data without a dependency.
+    fn xorshift(mut x: u64) -> impl FnMut() -> u64 {
+        move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        }
+    }
+
     /// Where a state's actions store the same states, the sweep orders their values once for
     /// all its rows: the same bits as each row on its own (`Sweep::row`), whose values the LP
     /// tests cover. 3000 states in blocks; rows of 1 to 17 entries (17 takes the long-row
@@ -2240,13 +2250,7 @@ mod tests {
     #[test]
     fn rows_sharing_their_states_give_each_rows_own_bits() {
         let (n, a_n, gamma) = (3000usize, 3usize, 0.9);
-        let mut x = 0x2545_f491_4f6c_dd1du64;
-        let mut next = move || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x
-        };
+        let mut next = xorshift(0x2545_f491_4f6c_dd1du64);
         let (mut indptr, mut indices, mut data) = (vec![0u64], Vec::new(), Vec::new());
         for s in 0..n {
             let mut cols: Vec<u32> = (0..1 + s % 17)
@@ -2358,13 +2362,7 @@ mod tests {
     #[test]
     fn nominal_kernel_of_a_deterministic_policy_is_p_rows_and_their_values() {
         let (n, a_n, gamma) = (3000usize, 3usize, 0.9);
-        let mut x = 0x51_7cc1_b727_220au64;
-        let mut next = move || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x
-        };
+        let mut next = xorshift(0x51_7cc1_b727_220au64);
         let (mut indptr, mut indices, mut data) = (vec![0u64], Vec::new(), Vec::new());
         for row in 0..n * a_n {
             let mut cols: Vec<u32> = (0..1 + row % 5)

@@ -1462,7 +1462,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
     }
 
     /// [`Sweep::best_actions`] one state at a time, each state's rows in their shared order
-    /// where they have one.
+    /// where they have one. A loop of its own: the per-state test inside `best_actions`'s
+    /// loop cost the nominal sweep 17% (1.8 to 2.1 ms on the 316 x 316 grid).
     fn best_actions_in_shared_order(
         &self,
         s0: usize,

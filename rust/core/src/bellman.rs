@@ -1544,35 +1544,33 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 }
             }
         }
+        order.n = n;
+        let mut bits = [0u64; SHORT_ROW];
+        let mut stores_lowest = false;
+        #[allow(clippy::needless_range_loop)] // `k` is a position in three arrays
+        for k in 0..n {
+            order.x[k] = self.v[cols[k] as usize];
+            bits[k] = ordered_bits(order.x[k]);
+            stores_lowest |= cols[k] == self.lowest;
+        }
+        // Decreasing value, the last of equal values first (the scans' order of
+        // `short_sparse_row`): each position's rank counts the entries that precede it.
+        // Branch-free compares; an insertion sort mispredicts on random keys.
+        let bits = &bits[..n];
+        for (k, &b) in bits.iter().enumerate() {
+            let before = bits[..k].iter().map(|&x| (x > b) as u8).sum::<u8>();
+            let after = bits[k + 1..].iter().map(|&x| (x >= b) as u8).sum::<u8>();
+            order.top_down[(before + after) as usize] = k as u8;
+        }
+        // The lowest value's first position comes last.
+        order.first = order.top_down[n - 1] as usize;
         // The simplex support's destination off the pattern, as in `sparse_greedy`.
         order.off_pattern = match self.model.support {
-            Support::Simplex if cols.binary_search(&self.lowest).is_err() => {
+            Support::Simplex if !stores_lowest => {
                 Some(self.model.gamma * self.v[self.lowest as usize])
             }
             _ => None,
         };
-        order.n = n;
-        let mut keys = [(0u64, 0u8); SHORT_ROW];
-        let mut low = u64::MAX;
-        #[allow(clippy::needless_range_loop)] // `k` is a position in four arrays
-        for k in 0..n {
-            order.x[k] = self.v[cols[k] as usize];
-            let b = ordered_bits(order.x[k]);
-            if b < low {
-                (order.first, low) = (k, b);
-            }
-            // Decreasing value, the last of equal values first (the scans' order): an
-            // insertion sort, in place, of keys (bits, position), largest first.
-            let mut at = k;
-            while at > 0 && keys[at - 1] < (b, k as u8) {
-                keys[at] = keys[at - 1];
-                at -= 1;
-            }
-            keys[at] = (b, k as u8);
-        }
-        for (t, key) in order.top_down.iter_mut().zip(&keys[..n]) {
-            *t = key.1;
-        }
         true
     }
 
@@ -1621,19 +1619,28 @@ impl<'m, 'v> Sweep<'m, 'v> {
         };
         let eps = moved_mass(self.model.psi(row), dest_mass);
         value += eps * dest_z;
-        let top_down = order.top_down[..n]
-            .iter()
-            .map(|&k| (k as usize, vals[k as usize]));
         if let Some(moves) = moves.as_deref_mut() {
             moves.removed.clear();
             moves.dest = (dest_state, eps);
         }
-        take_from_top(eps, dest_pos, top_down, |k, amount| {
-            value -= amount * (g * order.x[k]);
+        // `take_from_top` without its branches: every position, each taking what is left
+        // of `eps` up to its mass (then nothing). The same amounts and the same sums, but
+        // for a value of exactly -0 that a zero amount may turn into +0. Whether a state
+        // still takes mass is random on a grid, and mispredicting it cost more (the grid's
+        // robust sweep 3.85 ms against 3.43 ms) than visiting its few other states in vain.
+        let mut rest = eps;
+        for &k in &order.top_down[..n] {
+            let k = k as usize;
+            let mass = if k == dest_pos { 0.0 } else { vals[k] };
+            let take = if mass < rest { mass } else { rest };
+            rest = if mass < rest { rest - mass } else { 0.0 };
+            value -= take * (g * order.x[k]);
             if let Some(moves) = moves.as_deref_mut() {
-                moves.removed.push((cols[k], amount));
+                if take > 0.0 {
+                    moves.removed.push((cols[k], take));
+                }
             }
-        });
+        }
         c + value
     }
 

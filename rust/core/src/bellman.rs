@@ -1577,23 +1577,20 @@ impl<'m, 'v> Sweep<'m, 'v> {
     /// [`Sweep::row`] (not recorded) of a row whose state's rows share `order`: the same
     /// sums as [`Sweep::short_sparse_row`] and [`Sweep::sparse_greedy`].
     fn row_in_shared_order(&self, row: usize, order: &SharedOrder) -> f64 {
-        self.row_in_shared_order_recorded(row, order, None)
+        self.row_in_shared_order_with(row, order, |_, _| {}).0
     }
 
-    /// [`Sweep::row_in_shared_order`], recording the greedy's moves as [`Sweep::row`] does
-    /// where `moves` is given.
-    fn row_in_shared_order_recorded(
+    /// [`Sweep::row_in_shared_order`], calling `taken(position, amount)` for each stored
+    /// state that loses mass; also returns where the mass goes: its position (`usize::MAX`
+    /// off the pattern) and amount.
+    #[inline(always)]
+    fn row_in_shared_order_with(
         &self,
         row: usize,
         order: &SharedOrder,
-        mut moves: Option<&mut Moves>,
-    ) -> f64 {
-        let Kernel::Sparse {
-            indptr,
-            indices,
-            data,
-        } = self.model.kernel
-        else {
+        mut taken: impl FnMut(usize, f64),
+    ) -> (f64, usize, f64) {
+        let Kernel::Sparse { indptr, data, .. } = self.model.kernel else {
             unreachable!("shared orders are built for sparse rows")
         };
         let n = order.n;
@@ -1609,20 +1606,15 @@ impl<'m, 'v> Sweep<'m, 'v> {
             value += p * x;
         }
         let mut value = g * value;
-        let cols = &indices[lo..lo + n];
-        let (dest_pos, dest_state, dest_mass, dest_z) = match order.off_pattern {
-            Some(z) => (usize::MAX, self.lowest, 0.0, z),
+        let (dest_pos, dest_mass, dest_z) = match order.off_pattern {
+            Some(z) => (usize::MAX, 0.0, z),
             None => {
                 let f = order.first;
-                (f, cols[f], vals[f], g * order.x[f])
+                (f, vals[f], g * order.x[f])
             }
         };
         let eps = moved_mass(self.model.psi(row), dest_mass);
         value += eps * dest_z;
-        if let Some(moves) = moves.as_deref_mut() {
-            moves.removed.clear();
-            moves.dest = (dest_state, eps);
-        }
         // `take_from_top` without its branches: every position, each taking what is left
         // of `eps` up to its mass (then nothing). The same amounts and the same sums, but
         // for a value of exactly -0 that a zero amount may turn into +0. Whether a state
@@ -1635,13 +1627,82 @@ impl<'m, 'v> Sweep<'m, 'v> {
             let take = if mass < rest { mass } else { rest };
             rest = if mass < rest { rest - mass } else { 0.0 };
             value -= take * (g * order.x[k]);
-            if let Some(moves) = moves.as_deref_mut() {
-                if take > 0.0 {
-                    moves.removed.push((cols[k], take));
-                }
+            if take > 0.0 {
+                taken(k, take);
             }
         }
-        c + value
+        (c + value, dest_pos, eps)
+    }
+
+    /// The worst-case row of state `s` under a randomised `policy` whose actions' rows share
+    /// `scr.shared`, appended to `out`; returns the policy's q-value. The rows have the same
+    /// stored states and the same destination, so they add position by position, in the
+    /// order of actions: the sums of [`Sweep::push_row_kernel`] merged by `merge_run`,
+    /// without its searches, insertions and copies (a third of RCPG's evaluations went into
+    /// those kernels).
+    fn push_shared_kernel(
+        &self,
+        s: usize,
+        policy: &Policy<'_>,
+        scr: &Scratch,
+        out: &mut Vec<(u32, f64)>,
+    ) -> f64 {
+        let Kernel::Sparse {
+            indptr,
+            indices,
+            data,
+        } = self.model.kernel
+        else {
+            unreachable!("shared orders are built for sparse rows")
+        };
+        let a_n = self.model.n_actions;
+        let order = &scr.shared;
+        let n = order.n;
+        // The merged row so far: the stored states' entries and the destination's off the
+        // pattern (None until a row moves mass there).
+        let mut merged = [0.0; SHORT_ROW];
+        let mut off: Option<f64> = None;
+        let (mut any, mut total) = (false, 0.0);
+        policy.for_actions(s, a_n, |a, w| {
+            let row = s * a_n + a;
+            let lo = indptr[row] as usize;
+            let mut entries = [0.0; SHORT_ROW];
+            for (e, &p) in entries.iter_mut().zip(&data[lo..lo + n]) {
+                *e = w * p;
+            }
+            let (q, dest, eps) =
+                self.row_in_shared_order_with(row, order, |k, amount| entries[k] -= w * amount);
+            let mut off_row = None;
+            if eps > 0.0 {
+                match entries.get_mut(dest) {
+                    Some(e) => *e += w * eps,
+                    None => off_row = Some(w * eps),
+                }
+            }
+            if any {
+                for (m, e) in merged[..n].iter_mut().zip(&entries[..n]) {
+                    *m += e;
+                }
+                off = match (off, off_row) {
+                    (Some(m), Some(e)) => Some(m + e),
+                    (m, e) => m.or(e),
+                };
+            } else {
+                (merged, off, any) = (entries, off_row, true);
+            }
+            total += w * q;
+        });
+        if !any {
+            return total;
+        }
+        let lo = indptr[s * a_n] as usize;
+        let cols = &indices[lo..lo + n];
+        let at = cols.partition_point(|&c| c < self.lowest);
+        let entry = |k: usize| (cols[k], merged[k]);
+        out.extend((0..at).map(entry));
+        out.extend(off.map(|m| (self.lowest, m)));
+        out.extend((at..n).map(entry));
+        total
     }
 
     /// A sparse row whose entries are sorted by their own z (rewards on the next state, or
@@ -1744,15 +1805,10 @@ impl<'m, 'v> Sweep<'m, 'v> {
         row: usize,
         psi: f64,
         weight: f64,
-        shared: bool,
         scr: &mut Scratch,
         out: &mut Vec<(u32, f64)>,
     ) -> f64 {
-        let q = if shared {
-            self.row_in_shared_order_recorded(row, &scr.shared, Some(&mut scr.moves))
-        } else {
-            self.row_at(row, psi, scr, true)
-        };
+        let q = self.row_at(row, psi, scr, true);
         let start = out.len();
         if self.uses_set(psi) {
             out.extend(scr.minimiser.iter().map(|&(j, x)| (j, weight * x)));
@@ -1992,7 +2048,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         }
         let rows = self.model.n_rows();
         let fill = |row, scr: &mut Scratch, out: &mut Vec<(u32, f64)>| {
-            self.push_row_kernel(row, self.model.psi(row), 1.0, false, scr, out)
+            self.push_row_kernel(row, self.model.psi(row), 1.0, scr, out)
         };
         assemble(rows, self.model.n_states, exec, fill).0
     }
@@ -2010,14 +2066,16 @@ impl<'m, 'v> Sweep<'m, 'v> {
         }
         let a_n = self.model.n_actions;
         let fill = |s, scr: &mut Scratch, out: &mut Vec<(u32, f64)>| {
+            if self.shares_rows_of(policy, s, scr) {
+                return self.push_shared_kernel(s, policy, scr, out);
+            }
             let start = out.len();
             let mut total = 0.0;
-            let shared = self.shares_rows_of(policy, s, scr);
             policy.for_actions(s, a_n, |a, w| {
                 let row = s * a_n + a;
                 let psi = self.model.psi(row);
                 let run = out.len();
-                total += w * self.push_row_kernel(row, psi, w, shared, scr, out);
+                total += w * self.push_row_kernel(row, psi, w, scr, out);
                 merge_run(out, start, run, &mut scr.merged);
             });
             total
@@ -2332,7 +2390,9 @@ mod tests {
             // A randomised policy's rows (some actions left out): T_pi v against each row's
             // own bits, and the kernel's rows reproduce those values (r_pi + gamma K v).
             let pi: Vec<f64> = (0..n * a_n)
-                .map(|i| ((next() % 4) as f64) * (i % 5 != 0) as u8 as f64 + 0.25)
+                .map(|i| {
+                    ((next() % 4) as f64) * (i % 5 != 0) as u8 as f64 + (i % 3 == 0) as u8 as f64
+                })
                 .collect();
             let pi: Vec<f64> = pi
                 .chunks(a_n)
@@ -2359,6 +2419,33 @@ mod tests {
                     (from_kernel - own).abs() <= 1e-12 * (1.0 + own.abs()),
                     "state {s}"
                 );
+            }
+            // Each state's row is the policy's mixture of its actions' worst cases, as the
+            // kernels of deterministic policies give them one row at a time.
+            let mut mixed = vec![vec![0.0; n]; n];
+            for a in 0..a_n {
+                let actions = vec![a as u32; n];
+                let (ka, _) = sweep.policy_kernel(&Policy::Deterministic(&actions), &exec);
+                for (s, row) in mixed.iter_mut().enumerate() {
+                    for e in ka.indptr[s] as usize..ka.indptr[s + 1] as usize {
+                        row[ka.indices[e] as usize] += pi[s * a_n + a] * ka.data[e];
+                    }
+                }
+            }
+            for (s, row) in mixed.iter().enumerate() {
+                let (lo, hi) = (k.indptr[s] as usize, k.indptr[s + 1] as usize);
+                let cols = &k.indices[lo..hi];
+                assert!(cols.windows(2).all(|w| w[0] < w[1]), "state {s}: columns");
+                let mut dense = vec![0.0; n];
+                for (&c, &x) in cols.iter().zip(&k.data[lo..hi]) {
+                    dense[c as usize] = x;
+                }
+                for (c, (&got, &want)) in dense.iter().zip(row).enumerate() {
+                    assert!(
+                        (got - want).abs() <= 1e-15,
+                        "state {s} column {c}: {got} {want}"
+                    );
+                }
             }
         }
     }

@@ -288,7 +288,7 @@ impl Sweep<'_, '_> {
             if w == 0.0 {
                 q.push(0.0);
             } else {
-                q.push(self.push_row_kernel(s * a_n + a, x, w, false, scr, out));
+                q.push(self.push_row_kernel(s * a_n + a, x, w, scr, out));
             }
         }
         scr.state.xi = xi;
@@ -322,7 +322,7 @@ impl Sweep<'_, '_> {
             let mut out = Vec::new();
             answer
                 .q
-                .push(self.push_row_kernel(s * a_n + a, x, 1.0, false, scr, &mut out));
+                .push(self.push_row_kernel(s * a_n + a, x, 1.0, scr, &mut out));
             answer.rows.push(out);
         }
         answer

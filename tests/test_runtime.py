@@ -43,6 +43,36 @@ def test_sigint_stops_a_long_solve_quickly(method):
     assert_sigint_stops(LONG_SOLVE.format(method=method), wait=1.0, usable="usable True")
 
 
+LONG_EVALUATION = textwrap.dedent(
+    """
+    import sys
+    import numpy as np
+    import scipy.sparse as sp
+    import rcmdp
+    # A fair walk on a ring of 2 x 10^5 states with gamma = 1 - 1e-12: (I - gamma K) is all but
+    # singular, and the evaluation's GMRES runs its products for hours in the pool.
+    n = 200_000
+    s = np.arange(n)
+    cols = np.stack([(s - 1) % n, (s + 1) % n], 1).ravel()
+    P = sp.csr_matrix((np.full(2 * n, 0.5), (np.repeat(s, 2), cols)), shape=(n, n))
+    model = rcmdp.RCMDP(P, np.cos(2 * np.pi * s / n)[:, None], 1 - 1e-12, 0.0)
+    print("ready", flush=True)
+    try:
+        model.evaluate(np.ones((n, 1)), tol=1e-13, max_iter=10**6)
+    except KeyboardInterrupt:
+        print("interrupted", flush=True)
+        small = rcmdp.RCMDP(np.full((2, 1, 2), 0.5), np.ones((2, 1)), 0.9, 0.1)
+        print("usable", small.solve(tol=1e-6).converged, flush=True)
+        sys.exit(0)
+    sys.exit(3)
+    """
+)
+
+
+def test_sigint_stops_a_long_linear_solve_quickly():
+    assert_sigint_stops(LONG_EVALUATION, wait=1.0, usable="usable True")
+
+
 def _small_model(seed=0, S=60, A=3):
     rng = np.random.default_rng(seed)
     P = rng.random((S, A, S)) ** 3

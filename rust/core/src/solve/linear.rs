@@ -24,6 +24,7 @@ use crate::exec::{axpy_dot, det_dot, Exec};
 use faer::linalg::solvers::Solve;
 use faer::Mat;
 use rayon::prelude::*;
+use std::time::{Duration, Instant};
 
 pub(crate) const DENSE_LU_MAX: usize = 2048;
 /// Systems up to this size are always factorised densely (a few milliseconds).
@@ -42,6 +43,8 @@ const SLOW_RATE: f64 = 0.7;
 /// Length of the plain GMRES cycle that probes how fast the system converges.
 const PROBE: usize = 10;
 const MAX_MATVECS: usize = 20_000;
+/// Longest run of GMRES products between two polls for an interrupt.
+const SLICE: Duration = Duration::from_millis(50);
 
 /// Solves `(I - gamma K) x = b`, starting from `x0`, to sup-norm accuracy `tol`; a fresh
 /// [`LinearSolver`] with the upwind order of `x0` (see the module notes).
@@ -441,12 +444,15 @@ fn gmres_cycle(
         step,
     } = work;
     sized(r, n);
-    exec.run(|| apply(k, gamma, x, r));
-    r.par_iter_mut()
-        .with_min_len(MIN_LEN)
-        .zip(b)
-        .for_each(|(ri, &bi)| *ri = bi - *ri);
-    let beta = exec.run(|| norm(r));
+    // The residual in one round trip to the pool (see the products' slices below).
+    let beta = exec.run(|| {
+        apply(k, gamma, x, r);
+        r.par_iter_mut()
+            .with_min_len(MIN_LEN)
+            .zip(b)
+            .for_each(|(ri, &bi)| *ri = bi - *ri);
+        norm(r)
+    });
     if beta <= atol || !beta.is_finite() {
         return Ok(Cycle {
             converged: true,
@@ -461,54 +467,71 @@ fn gmres_cycle(
     if basis.len() < length + 1 {
         basis.resize_with(length + 1, Vec::new);
     }
-    scaled(&mut basis[0], r, beta);
     let mut h = vec![vec![0.0; length]; length + 1];
     let (mut cs, mut sn) = (vec![0.0; length], vec![0.0; length]);
     let mut g = vec![0.0; length + 1];
     g[0] = beta;
     let mut used = 0;
     let mut converged = false;
-    for j in 0..length {
-        // Between products the caller's thread polls for an interrupt: one cycle on 10^7
-        // states takes seconds.
+    // `||w||` of the last step, by which the next step first normalises it into its direction.
+    let mut last_norm = 0.0;
+    let mut j = 0;
+    while j < length && !converged {
+        // Between slices of products the caller's thread polls for an interrupt (one cycle
+        // on 10^7 states takes seconds); within a slice the products run in the pool in one
+        // go, as each `exec.run` from the caller's thread is a round trip (two wake-ups).
+        // One round trip a product cost RCPG's evaluations on 10^4 states about a tenth.
         exec.check()?;
-        let active = &basis[..=j];
-        let hnext = exec.run(|| {
-            match precond {
-                Some(m) => {
-                    m.apply(&active[j], t);
-                    apply(k, gamma, t, w);
+        let slice = Instant::now();
+        exec.run(|| {
+            while j < length {
+                // This step's direction, normalised here rather than in a pass of its own.
+                if j == 0 {
+                    scaled(&mut basis[0], r, beta);
+                } else {
+                    scaled(&mut basis[j], w, last_norm);
                 }
-                None => apply(k, gamma, &active[j], w),
+                let active = &basis[..=j];
+                match precond {
+                    Some(m) => {
+                        m.apply(&active[j], t);
+                        apply(k, gamma, t, w);
+                    }
+                    None => apply(k, gamma, &active[j], w),
+                }
+                // Modified Gram-Schmidt, each update fused with the next inner product (the
+                // squared norm after the last), with the rounding of the unfused loop.
+                let mut hij = det_dot(w, &active[0]);
+                for (i, vi) in active.iter().enumerate() {
+                    h[i][j] = hij;
+                    hij = axpy_dot(w, hij, vi, active.get(i + 1).map(|v| v.as_slice()));
+                }
+                let hnext = hij.sqrt();
+                h[j + 1][j] = hnext;
+                last_norm = hnext;
+                for i in 0..j {
+                    let t = cs[i] * h[i][j] + sn[i] * h[i + 1][j];
+                    h[i + 1][j] = -sn[i] * h[i][j] + cs[i] * h[i + 1][j];
+                    h[i][j] = t;
+                }
+                let rho = h[j][j].hypot(h[j + 1][j]);
+                cs[j] = h[j][j] / rho;
+                sn[j] = h[j + 1][j] / rho;
+                h[j][j] = rho;
+                h[j + 1][j] = 0.0;
+                g[j + 1] = -sn[j] * g[j];
+                g[j] *= cs[j];
+                used = j + 1;
+                j += 1;
+                if g[j].abs() <= atol || hnext == 0.0 {
+                    converged = true;
+                    return;
+                }
+                if slice.elapsed() >= SLICE {
+                    return;
+                }
             }
-            // Modified Gram-Schmidt, each update fused with the next inner product (the
-            // squared norm after the last), with the rounding of the unfused loop.
-            let mut hij = det_dot(w, &active[0]);
-            for (i, vi) in active.iter().enumerate() {
-                h[i][j] = hij;
-                hij = axpy_dot(w, hij, vi, active.get(i + 1).map(|v| v.as_slice()));
-            }
-            hij.sqrt()
         });
-        h[j + 1][j] = hnext;
-        for i in 0..j {
-            let t = cs[i] * h[i][j] + sn[i] * h[i + 1][j];
-            h[i + 1][j] = -sn[i] * h[i][j] + cs[i] * h[i + 1][j];
-            h[i][j] = t;
-        }
-        let rho = h[j][j].hypot(h[j + 1][j]);
-        cs[j] = h[j][j] / rho;
-        sn[j] = h[j + 1][j] / rho;
-        h[j][j] = rho;
-        h[j + 1][j] = 0.0;
-        g[j + 1] = -sn[j] * g[j];
-        g[j] *= cs[j];
-        used = j + 1;
-        if g[j + 1].abs() <= atol || hnext == 0.0 {
-            converged = true;
-            break;
-        }
-        exec.run(|| scaled(&mut basis[j + 1], w, hnext));
     }
     // Back-substitution for the least-squares coefficients, then x += M^{-1} V y.
     let mut y = vec![0.0; used];

@@ -326,3 +326,38 @@ def test_sweep_of_actions_sharing_their_states_equals_lp(support):
         tv, policy = model.bellman(v)
         assert np.max(np.abs(tv - q_ref.max(axis=1))) <= 1e-9 * _scale(r, v), trial
         assert np.all(q_ref[np.arange(S), policy] >= q_ref.max(axis=1) - 1e-9), trial
+
+
+@pytest.mark.parametrize("support", ["simplex", "nominal"])
+def test_short_random_rows_with_tied_and_signed_zero_values_equal_lp(support):
+    """Regression (issue 12): short rows whose actions store different states find their
+    lowest and highest values two at a time, by compares of values, and fall back to the
+    shared order's keys where an extreme is zero (which tells -0 from +0). Against the LP,
+    rows of 1 to 16 states of odd and even length, values from a few integers with both
+    zeros (ties at the extremes everywhere), and budgets small to above 2. (Which of tied
+    states nature picks leaves the values alone; the tie rule itself is a Rust test.)"""
+    rng = np.random.default_rng(1212)
+    S, A = 24, 3
+    for trial in range(16):
+        rows, cols, data = [], [], []
+        for row in range(S * A):
+            k = 1 + row % 16
+            pattern = np.sort(rng.choice(S, size=k, replace=False))
+            p = rng.dirichlet(np.ones(k))
+            rows += [row] * k
+            cols += list(pattern)
+            data += list(p)
+        Psp = sp.csr_array((data, (rows, cols)), shape=(S * A, S))
+        P = Psp.toarray().reshape(S, A, S)
+        r = rng.uniform(-1.0, 1.0, size=(S, A))
+        budget = [0.05, 0.4, 1.3, 2.5][trial % 4]
+        model = rcmdp.RCMDP(Psp, r, GAMMA, budget, support=support)
+        mask = None if support == "simplex" else pattern_dense(Psp, S, A)
+        v = rng.integers(-2, 3, size=S).astype(float)
+        v[rng.random(S) < 0.5] *= -1.0  # zeros of both signs
+        if trial % 2:
+            v[v == 0.0] = -0.0
+        q_ref = lp_robust_q(P, r, GAMMA, budget, v, mask)
+        assert np.max(np.abs(model.q(v) - q_ref)) <= 1e-9 * _scale(r, v), trial
+        tv, policy = model.bellman(v)
+        assert np.max(np.abs(tv - q_ref.max(axis=1))) <= 1e-9 * _scale(r, v), trial

@@ -379,6 +379,130 @@ struct Moves {
     dest: (u32, f64),
 }
 
+/// Where the L1 greedy moves its mass: a stored position (`usize::MAX` for a state off the
+/// row's pattern), the state, its nominal mass and its z.
+#[derive(Clone, Copy)]
+struct Dest {
+    pos: usize,
+    state: u32,
+    mass: f64,
+    z: f64,
+}
+
+/// The first position of the lowest of `x[..n]` and the last position of the highest, with
+/// the two values (`1 <= n <= SHORT_ROW`), by compares of values (-0 equals +0). On x86-64
+/// two entries at a time: half the instructions of a scalar pass.
+#[inline]
+fn extremes(x: &[f64; SHORT_ROW], n: usize) -> (usize, f64, usize, f64) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        extremes_sse2(x, n)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        extremes_scalar(&x[..n])
+    }
+}
+
+/// `two = [a, b]`, in one store where the target has one.
+#[inline(always)]
+fn store_pair(two: &mut [f64; 2], a: f64, b: f64) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: `two` is two writable f64 (unaligned stores are allowed); SSE2 is part of every
+    // x86-64.
+    unsafe {
+        use std::arch::x86_64::*;
+        _mm_storeu_pd(two.as_mut_ptr(), _mm_set_pd(b, a));
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        *two = [a, b];
+    }
+}
+
+/// [`extremes`] one entry at a time.
+#[cfg_attr(target_arch = "x86_64", allow(dead_code))]
+fn extremes_scalar(x: &[f64]) -> (usize, f64, usize, f64) {
+    let (mut first, mut low, mut top, mut high) = (0, x[0], 0, x[0]);
+    for (k, &x) in x.iter().enumerate().skip(1) {
+        if x < low {
+            (first, low) = (k, x);
+        }
+        if x >= high {
+            (top, high) = (k, x);
+        }
+    }
+    (first, low, top, high)
+}
+
+/// [`extremes`] in SSE2 (part of every x86-64): minima and maxima of pairs, then the
+/// positions where the values equal them, as bit masks. An odd `n` has its last entry
+/// repeated in `x[n]` ([`Sweep::gather_short`]), whose position the masks leave out.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn extremes_sse2(x: &[f64; SHORT_ROW], n: usize) -> (usize, f64, usize, f64) {
+    use std::arch::x86_64::*;
+    debug_assert!((1..=SHORT_ROW).contains(&n));
+    let pairs = n.div_ceil(2);
+    let pair = |i: usize| {
+        let two: &[f64; 2] = x[2 * i..2 * i + 2].try_into().expect("a pair");
+        // SAFETY: `two` is two readable f64 (unaligned loads are allowed); SSE2 is part of
+        // every x86-64.
+        unsafe { _mm_loadu_pd(two.as_ptr()) }
+    };
+    // SAFETY: SSE2 is part of every x86-64 (no other feature is used).
+    let (low, high, lows, highs) = unsafe {
+        let (mut lo, mut hi) = (pair(0), pair(0));
+        for i in 1..pairs {
+            let v = pair(i);
+            lo = _mm_min_pd(lo, v);
+            hi = _mm_max_pd(hi, v);
+        }
+        let low = _mm_cvtsd_f64(_mm_min_sd(lo, _mm_unpackhi_pd(lo, lo)));
+        let high = _mm_cvtsd_f64(_mm_max_sd(hi, _mm_unpackhi_pd(hi, hi)));
+        let (at_low, at_high) = (_mm_set1_pd(low), _mm_set1_pd(high));
+        let (mut lows, mut highs) = (0u32, 0u32);
+        for i in 0..pairs {
+            let v = pair(i);
+            lows |= (_mm_movemask_pd(_mm_cmpeq_pd(v, at_low)) as u32) << (2 * i);
+            highs |= (_mm_movemask_pd(_mm_cmpeq_pd(v, at_high)) as u32) << (2 * i);
+        }
+        (low, high, lows, highs)
+    };
+    let stored = (1u32 << n) - 1;
+    let first = (lows & stored).trailing_zeros() as usize;
+    let top = 31 - (highs & stored).leading_zeros() as usize;
+    (first, low, top, high)
+}
+
+/// The positions of the lowest and highest of `x[..n]` in the shared order's rule: by value,
+/// ties by position, the lowest value's first position and the highest's last. Compares of
+/// values ([`extremes`]) agree with it but between -0 and +0, which `ordered_bits` tells
+/// apart: where an extreme is zero, the keys decide.
+#[inline]
+fn short_row_extremes(x: &[f64; SHORT_ROW], n: usize) -> (usize, usize) {
+    let (first, low, top, high) = extremes(x, n);
+    if low == 0.0 || high == 0.0 {
+        return extremes_by_bits(&x[..n]);
+    }
+    (first, top)
+}
+
+/// The positions of the lowest (the first of equal keys) and highest (the last) of `x` in
+/// the order of [`ordered_bits`].
+fn extremes_by_bits(x: &[f64]) -> (usize, usize) {
+    let (mut first, mut top) = (0, 0);
+    for (k, b) in x.iter().map(|&x| ordered_bits(x)).enumerate() {
+        if b < ordered_bits(x[first]) {
+            first = k;
+        }
+        if b >= ordered_bits(x[top]) {
+            top = k;
+        }
+    }
+    (first, top)
+}
+
 /// Maps `x` to an integer with the order of `f64::total_cmp`.
 #[inline]
 fn ordered_bits(x: f64) -> u64 {
@@ -1414,8 +1538,10 @@ impl<'m, 'v> Sweep<'m, 'v> {
         self.sparse_greedy(greedy, value, top_down, &mut scr.moves, record)
     }
 
-    /// A short sparse row against the shared order, held on the stack: its maxima are picked
-    /// by linear scans, as the greedy walk usually stops after one or two states.
+    /// A short sparse row against the shared order, held on the stack: its values are
+    /// gathered as the nominal sweep gathers them, its extremes found side by side
+    /// ([`extremes`]), and the walk usually stops after the highest state or one more, found
+    /// by a scan of their order's keys.
     fn short_sparse_row(
         &self,
         cols: &[u32],
@@ -1426,39 +1552,94 @@ impl<'m, 'v> Sweep<'m, 'v> {
     ) -> f64 {
         let g = self.model.gamma;
         let n = cols.len();
-        // `bits[k]` orders like v; ties go by position, which the scans below respect: the
-        // minimum keeps the first of equal keys, the maximum the last.
         let (cols, vals) = (&cols[..n], &vals[..n]);
-        let mut bits = [0u64; SHORT_ROW];
-        let mut value = 0.0;
-        let (mut first, mut low) = (0, u64::MAX);
-        for k in 0..n {
-            let x = self.v[cols[k] as usize];
-            value += vals[k] * x;
-            bits[k] = ordered_bits(x);
-            if bits[k] < low {
-                (first, low) = (k, bits[k]);
-            }
-        }
+        let mut x = [0.0; SHORT_ROW];
+        let value = self.gather_short(cols, vals, &mut x);
         let value = g * value;
-        // A finite v never maps to 0, so 0 marks a position already taken.
-        let bits = &mut bits[..n];
+        let (first, top) = short_row_extremes(&x, n);
+        let dest = self.short_row_dest(cols, vals, first, x[first]);
+        // Keys in the order's rule, made when the walk goes past the highest state; a
+        // finite v never maps to 0, so 0 marks a position already taken.
+        let mut bits = [0u64; SHORT_ROW];
+        let (mut next, mut made) = (Some(top), false);
+        // The closure holds references: the arrays are not copied into it.
+        let (bits, xs) = (&mut bits, &x);
         let top_down = std::iter::from_fn(move || {
-            let (mut top, mut high) = (0, 0);
-            for (k, &b) in bits.iter().enumerate() {
+            if let Some(top) = next.take() {
+                return Some(top);
+            }
+            if !made {
+                for (b, &x) in bits.iter_mut().zip(&xs[..n]) {
+                    *b = ordered_bits(x);
+                }
+                (bits[top], made) = (0, true);
+            }
+            let (mut at, mut high) = (0, 0);
+            for (k, &b) in bits[..n].iter().enumerate() {
                 if b >= high {
-                    (top, high) = (k, b);
+                    (at, high) = (k, b);
                 }
             }
             if high == 0 {
                 return None;
             }
-            bits[top] = 0;
-            Some(top)
+            bits[at] = 0;
+            Some(at)
         });
-        let z = |k: usize| g * self.v[cols[k] as usize];
-        let greedy = RowGreedy::new(cols, vals, z, first, psi);
-        self.sparse_greedy(greedy, value, top_down, &mut scr.moves, record)
+        let z = |k: usize| g * x[k];
+        let walk = (cols, vals, psi, record);
+        self.walk_to(dest, walk, value, top_down, z, &mut scr.moves)
+    }
+
+    /// `pbar . v` over a short row, summed in order, with `v` at its states into `x`, the
+    /// last repeated once where the row's length is odd ([`extremes`] reads pairs). On
+    /// x86-64 each pair goes in with one 16-byte store: two 8-byte stores that a 16-byte load
+    /// then reads cannot be forwarded to it, and that stall cost the robust sweep of random
+    /// rows of 10 a fifth (one thread, extremes found pairwise: 14.4 ms against 11.1-11.5 ms).
+    #[inline]
+    fn gather_short(&self, cols: &[u32], vals: &[f64], x: &mut [f64; SHORT_ROW]) -> f64 {
+        let n = cols.len();
+        let mut value = 0.0;
+        let mut k = 0;
+        while k < n {
+            let a = self.v[cols[k] as usize];
+            value += vals[k] * a;
+            let b = match cols.get(k + 1) {
+                Some(&c) => {
+                    let b = self.v[c as usize];
+                    value += vals[k + 1] * b;
+                    b
+                }
+                None => a,
+            };
+            let two: &mut [f64; 2] = (&mut x[k..k + 2]).try_into().expect("a pair");
+            store_pair(two, a, b);
+            k += 2;
+        }
+        value
+    }
+
+    /// Where a short row's greedy moves its mass: the simplex support's lowest state when
+    /// the row does not store it, else the row's lowest position `first` (value `low`).
+    fn short_row_dest(&self, cols: &[u32], vals: &[f64], first: usize, low: f64) -> Dest {
+        let g = self.model.gamma;
+        let lowest = self.v[self.lowest as usize];
+        // A row that stores the lowest state has its value as its own lowest.
+        let stored = low == lowest && cols.binary_search(&self.lowest).is_ok();
+        match self.model.support {
+            Support::Simplex if !stored => Dest {
+                pos: usize::MAX,
+                state: self.lowest,
+                mass: 0.0,
+                z: g * lowest,
+            },
+            _ => Dest {
+                pos: first,
+                state: cols[first],
+                mass: vals[first],
+                z: g * low,
+            },
+        }
     }
 
     /// [`Sweep::best_actions`] one state at a time, each state's rows in their shared order
@@ -1750,7 +1931,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
     fn sparse_greedy(
         &self,
         row: RowGreedy<'_, impl Fn(usize) -> f64>,
-        mut value: f64,
+        value: f64,
         top_down: impl Iterator<Item = usize>,
         moves: &mut Moves,
         record: bool,
@@ -1763,9 +1944,15 @@ impl<'m, 'v> Sweep<'m, 'v> {
             psi,
         } = row;
         let g = self.model.gamma;
+        let stored = Dest {
+            pos: first,
+            state: cols[first],
+            mass: vals[first],
+            z: z(first),
+        };
         // The destination: a stored position, or (simplex support) a state off the pattern.
-        let (dest_pos, dest_state, dest_mass, dest_z) = match self.model.support {
-            Support::Nominal => (first, cols[first], vals[first], z(first)),
+        let dest = match self.model.support {
+            Support::Nominal => stored,
             Support::Simplex => {
                 // The smallest z off the pattern is that of the first unstored state in the
                 // order of v (its reward part is 0): at most `cols.len() + 1` probes.
@@ -1778,22 +1965,41 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     Some(&self.lowest).filter(|&&s| cols.binary_search(&s).is_err())
                 };
                 match off {
-                    Some(&s) => (usize::MAX, s, 0.0, g * self.v[s as usize]),
-                    None => (first, cols[first], vals[first], z(first)),
+                    Some(&s) => Dest {
+                        pos: usize::MAX,
+                        state: s,
+                        mass: 0.0,
+                        z: g * self.v[s as usize],
+                    },
+                    None => stored,
                 }
             }
         };
-        let eps = moved_mass(psi, dest_mass);
-        value += eps * dest_z;
+        self.walk_to(dest, (cols, vals, psi, record), value, top_down, z, moves)
+    }
+
+    /// The L1 greedy's walk once its destination is known: `eps` of mass to `dest`, taken
+    /// from the positions of `top_down`; `value` is `pbar . z`, and the result the row's.
+    fn walk_to(
+        &self,
+        dest: Dest,
+        (cols, vals, psi, record): (&[u32], &[f64], f64, bool),
+        mut value: f64,
+        top_down: impl Iterator<Item = usize>,
+        z: impl Fn(usize) -> f64,
+        moves: &mut Moves,
+    ) -> f64 {
+        let eps = moved_mass(psi, dest.mass);
+        value += eps * dest.z;
         let top_down = top_down.map(|k| (k, vals[k]));
-        take_from_top(eps, dest_pos, top_down, |k, amount| {
+        take_from_top(eps, dest.pos, top_down, |k, amount| {
             value -= amount * z(k);
             if record {
                 moves.removed.push((cols[k], amount));
             }
         });
         if record {
-            moves.dest = (dest_state, eps);
+            moves.dest = (dest.state, eps);
         }
         value
     }
@@ -2313,6 +2519,32 @@ mod tests {
     /// all its rows: the same bits as each row on its own (`Sweep::row`), whose values the LP
     /// tests cover. 3000 states in blocks; rows of 1 to 17 entries (17 takes the long-row
     /// path), tied values, both supports, and some states whose actions differ.
+    #[test]
+    fn extremes_in_pairs_are_the_scalar_scans_and_zeros_follow_the_keys() {
+        let mut next = xorshift(0x9e37_79b9_7f4a_7c15);
+        for case in 0..30_000 {
+            let n = 1 + case % SHORT_ROW;
+            let mut x = [0.0; SHORT_ROW];
+            for e in &mut x[..n] {
+                // Few values: ties at the extremes; zeros of both signs.
+                let sign = if next() % 2 == 0 { 1.0 } else { -1.0 };
+                *e = sign * ((next() % 5) as f64 - 2.0) * 0.5;
+            }
+            if n % 2 == 1 && n < SHORT_ROW {
+                x[n] = x[n - 1];
+            }
+            let (first, low, top, high) = extremes(&x, n);
+            let scalar = extremes_scalar(&x[..n]);
+            assert_eq!((first, top), (scalar.0, scalar.2), "{:?}", &x[..n]);
+            assert!(low == scalar.1 && high == scalar.3, "{:?}", &x[..n]);
+            let keys = extremes_by_bits(&x[..n]);
+            if low != 0.0 && high != 0.0 {
+                assert_eq!((first, top), keys, "{:?}", &x[..n]);
+            }
+            assert_eq!(short_row_extremes(&x, n), keys, "{:?}", &x[..n]);
+        }
+    }
+
     #[test]
     fn rows_sharing_their_states_give_each_rows_own_bits() {
         let (n, a_n, gamma) = (3000usize, 3usize, 0.9);

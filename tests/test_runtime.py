@@ -11,7 +11,26 @@ from conftest import assert_sigint_stops
 
 import rcmdp
 
-LONG_SOLVE = textwrap.dedent(
+
+def _interruptible(setup: str, call: str) -> str:
+    """A script that builds its model (``setup``), prints "ready", runs ``call`` (hours of
+    work) and, on KeyboardInterrupt, prints "interrupted" and shows the process still solves."""
+    tail = f"""
+    print("ready", flush=True)
+    try:
+        {call}
+    except KeyboardInterrupt:
+        print("interrupted", flush=True)
+        # The process is still usable afterwards.
+        small = rcmdp.RCMDP(np.full((2, 1, 2), 0.5), np.ones((2, 1)), 0.9, 0.1)
+        print("usable", small.solve(tol=1e-6).converged, flush=True)
+        sys.exit(0)
+    sys.exit(3)
+    """
+    return textwrap.dedent(setup) + textwrap.dedent(tail)
+
+
+LONG_SOLVE = _interruptible(
     """
     import sys, time
     import numpy as np
@@ -24,17 +43,8 @@ LONG_SOLVE = textwrap.dedent(
         P[s, 0, s] = 1.0; P[s, 1, min(s + 1, n - 1)] = 1.0; r[s, 0] = 0.1
     r[n - 1] = 1.0
     model = rcmdp.RCMDP(P, r, 0.999999, 0.01)
-    print("ready", flush=True)
-    try:
-        model.solve(method="{method}", tol=1e-9, max_iter=10**9)
-    except KeyboardInterrupt:
-        print("interrupted", flush=True)
-        # The process is still usable afterwards.
-        small = rcmdp.RCMDP(np.full((2, 1, 2), 0.5), np.ones((2, 1)), 0.9, 0.1)
-        print("usable", small.solve(tol=1e-6).converged, flush=True)
-        sys.exit(0)
-    sys.exit(3)
-    """
+    """,
+    'model.solve(method="{method}", tol=1e-9, max_iter=10**9)',
 )
 
 
@@ -43,7 +53,7 @@ def test_sigint_stops_a_long_solve_quickly(method):
     assert_sigint_stops(LONG_SOLVE.format(method=method), wait=1.0, usable="usable True")
 
 
-LONG_EVALUATION = textwrap.dedent(
+LONG_EVALUATION = _interruptible(
     """
     import sys
     import numpy as np
@@ -56,16 +66,8 @@ LONG_EVALUATION = textwrap.dedent(
     cols = np.stack([(s - 1) % n, (s + 1) % n], 1).ravel()
     P = sp.csr_matrix((np.full(2 * n, 0.5), (np.repeat(s, 2), cols)), shape=(n, n))
     model = rcmdp.RCMDP(P, np.cos(2 * np.pi * s / n)[:, None], 1 - 1e-12, 0.0)
-    print("ready", flush=True)
-    try:
-        model.evaluate(np.ones((n, 1)), tol=1e-13, max_iter=10**6)
-    except KeyboardInterrupt:
-        print("interrupted", flush=True)
-        small = rcmdp.RCMDP(np.full((2, 1, 2), 0.5), np.ones((2, 1)), 0.9, 0.1)
-        print("usable", small.solve(tol=1e-6).converged, flush=True)
-        sys.exit(0)
-    sys.exit(3)
-    """
+    """,
+    "model.evaluate(np.ones((n, 1)), tol=1e-13, max_iter=10**6)",
 )
 
 

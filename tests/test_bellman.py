@@ -361,3 +361,30 @@ def test_short_random_rows_with_tied_and_signed_zero_values_equal_lp(support):
         assert np.max(np.abs(model.q(v) - q_ref)) <= 1e-9 * _scale(r, v), trial
         tv, policy = model.bellman(v)
         assert np.max(np.abs(tv - q_ref.max(axis=1))) <= 1e-9 * _scale(r, v), trial
+
+
+@pytest.mark.parametrize("support", ["simplex", "nominal"])
+def test_long_dense_rows_walked_in_blocks_equal_lp(support):
+    """Rows long enough for the greedy walk to weigh eight states at a time: concentrated
+    rows (most entries near zero, some exactly zero, the lowest states among them), tied
+    values, budgets from a few states' mass to past the whole row's, against HiGHS, with the
+    worst-case kernel checked and the sweep as the maximum of the q-values."""
+    rng = np.random.default_rng(52 + (support == "nominal"))
+    S, A = 90, 3
+    P = rng.dirichlet(np.full(S, 0.05), size=(S, A))
+    P[rng.random((S, A, S)) < 0.2] = 0.0
+    v = np.round(rng.normal(size=S), 1)  # ties
+    low = np.argsort(v, kind="stable")[:5]
+    P[:, 0, low] = 0.0  # the walk ends next to the destination, or at it
+    P[:, :, 0] += 1e-3  # no empty row
+    P /= P.sum(axis=2, keepdims=True)
+    r = rng.normal(size=(S, A))
+    mask = ref_mask(P, support)
+    for psi in (0.004, 0.05, 0.3, 1.0, 1.7, 2.0, 2.5):
+        budget = rng.uniform(0.5, 1.0, size=(S, A)) * psi
+        model = rcmdp.RCMDP(P, r, GAMMA, budget, support=support)
+        q = model.q(v)
+        q_ref = lp_robust_q(P, r, GAMMA, budget, v, mask)
+        assert np.max(np.abs(q - q_ref)) <= 1e-9 * _scale(r, v), psi
+        _check_kernel(model, v, 0.0, q, P, budget, mask, r)
+        assert np.array_equal(model.bellman(v)[0], q.max(axis=1))

@@ -280,6 +280,9 @@ pub struct Sweep<'m, 'v> {
     /// `gamma u`, the `z` of every dense row whose reward does not depend on the next state
     /// (sets other than L1 only; empty otherwise).
     gz: Vec<f64>,
+    /// `0 + gamma u` of the states in `order`, position by position: the `z` of L1's greedy
+    /// walk on dense rows whose reward does not depend on the next state (empty otherwise).
+    z_in_order: Vec<f64>,
     /// Weighted L1 with one weight per next state on dense rows in simplex support: the
     /// homotopy's events, shared by every row (see [`SharedWeightedL1`]).
     shared_l1w: Option<SharedWeightedL1>,
@@ -288,10 +291,10 @@ pub struct Sweep<'m, 'v> {
     /// Sparse rows of weighted L1 or L-infinity (nominal support) or KL, whose values the
     /// optimality sweeps may solve side by side ([`Sweep::dual_rows`]).
     side_by_side: bool,
-    /// Dense rows whose only use of `v` is `pbar . v` (L1, or no set): the optimality sweeps
-    /// take it for `DUAL_LANES` rows side by side ([`Sweep::dense_rows`]).
-    dense_dots: bool,
 }
+
+/// States per parallel task of a sweep of dense rows.
+const DENSE_STATES_PER_TASK: usize = 4;
 
 /// How many rows ahead a sparse sweep prefetches `v` (a few rows' worth of random reads in
 /// flight).
@@ -521,88 +524,63 @@ fn ordered_bits(x: f64) -> u64 {
 #[inline]
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
-    if n < 16 {
-        // A short row (a sparse row's entries): the portable arithmetic inline, the same bits
-        // as the AVX2 build's, without its call.
-        return dots_portable([&a[..n]], &b[..n])[0];
-    }
-    dots([&a[..n]], &b[..n])[0]
-}
-
-/// [`dot`] of `ROWS` rows with one `b`, each row's result bit-identical to its own [`dot`]:
-/// the rows are streamed side by side, so that several reads from memory are in flight (a
-/// dense sweep is bound by them). Every row must have `b`'s length.
-#[inline]
-pub fn dots<const ROWS: usize>(rows: [&[f64]; ROWS], b: &[f64]) -> [f64; ROWS] {
-    assert!(
-        rows.iter().all(|r| r.len() == b.len()),
-        "rows of b's length"
-    );
+    let (a, b) = (&a[..n], &b[..n]);
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
+    if n >= 16 && std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked just above.
-        return unsafe { dots_avx2(rows, b) };
+        return unsafe { dot_avx2(a, b) };
     }
-    dots_portable(rows, b)
+    // Short rows (a sparse row's entries) take the portable arithmetic inline, without a call.
+    dot_portable(a, b)
 }
 
-/// [`dots_portable`] in AVX2 registers (the compiler spills `ROWS` arrays of accumulators):
-/// lanes 0-3 and 4-7 of each row's eight accumulators, the same multiply and add per lane.
+/// [`dot_portable`] in AVX2 registers: lanes 0-3 and 4-7 of the eight accumulators, the same
+/// multiply and add per lane. `a` and `b` have the same length.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn dots_avx2<const ROWS: usize>(rows: [&[f64]; ROWS], b: &[f64]) -> [f64; ROWS] {
+unsafe fn dot_avx2(a: &[f64], b: &[f64]) -> f64 {
     use std::arch::x86_64::*;
-    let n = b.len();
-    let body = n / 8 * 8;
-    let mut acc = [[_mm256_setzero_pd(); 2]; ROWS];
+    let body = b.len() / 8 * 8;
+    let mut acc = [_mm256_setzero_pd(); 2];
     let mut at = 0;
     while at < body {
-        // SAFETY: `at + 8 <= body <= n`, and every row has `n` entries (asserted by `dots`).
-        let y = [
-            _mm256_loadu_pd(b.as_ptr().add(at)),
-            _mm256_loadu_pd(b.as_ptr().add(at + 4)),
-        ];
-        for (acc, row) in acc.iter_mut().zip(&rows) {
-            if ROWS > 1 {
-                prefetch_read(row.as_ptr().wrapping_add(at + DOT_PREFETCH));
-            }
-            for half in 0..2 {
-                let x = _mm256_loadu_pd(row.as_ptr().add(at + 4 * half));
-                acc[half] = _mm256_add_pd(acc[half], _mm256_mul_pd(x, y[half]));
-            }
+        // A dense sweep reads its rows one after the other: asking for the entries
+        // `DOT_PREFETCH` ahead (into the next row near a row's end) keeps the reads from
+        // memory going while the sweep walks the row it has just read.
+        prefetch_read(a.as_ptr().wrapping_add(at + DOT_PREFETCH));
+        for (half, acc) in acc.iter_mut().enumerate() {
+            // SAFETY: `at + 8 <= body <= a.len() == b.len()`.
+            let x = _mm256_loadu_pd(a.as_ptr().add(at + 4 * half));
+            let y = _mm256_loadu_pd(b.as_ptr().add(at + 4 * half));
+            *acc = _mm256_add_pd(*acc, _mm256_mul_pd(x, y));
         }
         at += 8;
     }
-    std::array::from_fn(|r| {
-        let mut lanes = [0.0f64; 8];
-        // SAFETY: `lanes` holds eight values, two vectors of four.
-        unsafe {
-            _mm256_storeu_pd(lanes.as_mut_ptr(), acc[r][0]);
-            _mm256_storeu_pd(lanes.as_mut_ptr().add(4), acc[r][1]);
-        }
-        finish(&lanes, &rows[r][body..], &b[body..])
-    })
+    let mut lanes = [0.0f64; 8];
+    // SAFETY: `lanes` holds eight values, two vectors of four.
+    unsafe {
+        _mm256_storeu_pd(lanes.as_mut_ptr(), acc[0]);
+        _mm256_storeu_pd(lanes.as_mut_ptr().add(4), acc[1]);
+    }
+    finish(&lanes, &a[body..], &b[body..])
 }
 
-/// How far ahead (in entries) [`dots`] asks for each row: six cache lines.
+/// How far ahead (in entries) [`dot`] asks for its row: 4 KiB, one row in four of the dense
+/// benchmark's. One row's dot at a time with this prefetch streamed 7-12% faster than four
+/// rows side by side with six lines ahead (scratch measurements, 2026-12-24).
 #[cfg(target_arch = "x86_64")]
-const DOT_PREFETCH: usize = 48;
+const DOT_PREFETCH: usize = 512;
 
 #[inline(always)]
-fn dots_portable<const ROWS: usize>(rows: [&[f64]; ROWS], b: &[f64]) -> [f64; ROWS] {
+fn dot_portable(a: &[f64], b: &[f64]) -> f64 {
     let body = b.len() / 8 * 8;
-    std::array::from_fn(|r| {
-        let mut acc = [0.0f64; 8];
-        for (x, y) in rows[r][..body]
-            .chunks_exact(8)
-            .zip(b[..body].chunks_exact(8))
-        {
-            for k in 0..8 {
-                acc[k] += x[k] * y[k];
-            }
+    let mut acc = [0.0f64; 8];
+    for (x, y) in a[..body].chunks_exact(8).zip(b[..body].chunks_exact(8)) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
         }
-        finish(&acc, &rows[r][body..], &b[body..])
-    })
+    }
+    finish(&acc, &a[body..], &b[body..])
 }
 
 /// The eight accumulators' sum plus the tail's products, in that order.
@@ -610,6 +588,55 @@ fn dots_portable<const ROWS: usize>(rows: [&[f64]; ROWS], b: &[f64]) -> [f64; RO
 fn finish(acc: &[f64; 8], x: &[f64], y: &[f64]) -> f64 {
     let tail: f64 = x.iter().zip(y).map(|(x, y)| x * y).sum();
     acc.iter().sum::<f64>() + tail
+}
+
+/// Positions of the shared order that [`take_blocks_from_top`] weighs at once.
+const WALK_BLOCK: usize = 8;
+
+/// The start of [`take_from_top`]'s walk down a dense row in the shared order, a block of
+/// `WALK_BLOCK` positions at a time: while a block's mass is less than what is left to move,
+/// every state in it gives all its mass. Checking the rest once a block, not once a state,
+/// takes the walk's carried chain of subtractions from one per state to one per block.
+///
+/// Blocks stay at positions `floor..` (above the destination). `whole(lo, m)` is called with
+/// each block taken whole (positions `lo..lo + WALK_BLOCK`, masses `m`). Returns the mass left
+/// to move, the end of the positions not yet visited (`order[..hi]`, for the state-by-state
+/// walk that finishes), and `sum m * z` over the blocks taken.
+#[inline]
+fn take_blocks_from_top(
+    p: &[f64],
+    order: &[u32],
+    z_in_order: &[f64],
+    floor: usize,
+    eps: f64,
+    mut whole: impl FnMut(usize, &[f64; WALK_BLOCK]),
+) -> (f64, usize, f64) {
+    let mut rest = eps;
+    let mut hi = order.len();
+    let mut acc = [0.0f64; WALK_BLOCK];
+    while hi >= floor + WALK_BLOCK {
+        let lo = hi - WALK_BLOCK;
+        let states = &order[lo..hi];
+        let m: [f64; WALK_BLOCK] = std::array::from_fn(|i| p[states[i] as usize]);
+        let mass = pairwise_sum(&m);
+        if mass >= rest {
+            break;
+        }
+        rest -= mass;
+        let z = &z_in_order[lo..hi];
+        for i in 0..WALK_BLOCK {
+            acc[i] += m[i] * z[i];
+        }
+        whole(lo, &m);
+        hi = lo;
+    }
+    (rest, hi, pairwise_sum(&acc))
+}
+
+/// The sum of eight values in a fixed tree: four independent additions, then two, then one.
+#[inline(always)]
+fn pairwise_sum(x: &[f64; WALK_BLOCK]) -> f64 {
+    ((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))
 }
 
 /// A hint to the cache; it reads nothing and never faults, whatever the address.
@@ -701,6 +728,12 @@ impl<'m, 'v> Sweep<'m, 'v> {
         } else {
             Vec::new()
         };
+        let z_in_order = if dense && shared_order && !trans {
+            let g = model.gamma;
+            order.iter().map(|&j| 0.0 + g * v[j as usize]).collect()
+        } else {
+            Vec::new()
+        };
         let shared_l1w = match model.ambiguity {
             Ambiguity::WeightedL1(weights)
                 if !gz.is_empty()
@@ -736,8 +769,6 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 Ambiguity::WeightedL1(_) | Ambiguity::Linf => model.support == Support::Nominal,
                 _ => false,
             };
-        let dense_dots = matches!(model.kernel, Kernel::Dense(_))
-            && (!robust || matches!(model.ambiguity, Ambiguity::L1));
         Ok(Sweep {
             model,
             w,
@@ -749,10 +780,10 @@ impl<'m, 'v> Sweep<'m, 'v> {
             order,
             lowest,
             gz,
+            z_in_order,
             shared_l1w,
             shared_kl,
             side_by_side,
-            dense_dots,
         })
     }
 
@@ -764,18 +795,6 @@ impl<'m, 'v> Sweep<'m, 'v> {
 
     /// [`Sweep::row`] with the budget `psi` (s-rectangular rows take their allocated share).
     fn row_at(&self, row: usize, psi: f64, scr: &mut Scratch, record: bool) -> f64 {
-        self.row_given(row, psi, None, scr, record)
-    }
-
-    /// [`Sweep::row_at`] where a dense row's `pbar . v` may be given (`pv`, from [`dots`]).
-    fn row_given(
-        &self,
-        row: usize,
-        psi: f64,
-        pv: Option<f64>,
-        scr: &mut Scratch,
-        record: bool,
-    ) -> f64 {
         // Cleared first: callers that record read these even on the nominal fast path.
         scr.moves.removed.clear();
         scr.moves.dest = (0, 0.0);
@@ -789,7 +808,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             // Nominal fast path: the expectation of gamma v under pbar, nothing to record.
             let g = self.model.gamma;
             return c + g * match view {
-                RowView::Dense(p) => pv.unwrap_or_else(|| dot(p, &self.v)),
+                RowView::Dense(p) => dot(p, &self.v),
                 RowView::Sparse { cols, vals, .. } => cols
                     .iter()
                     .zip(vals)
@@ -802,10 +821,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             return c + self.set_row(view, row, psi, scr, record);
         }
         c + match view {
-            RowView::Dense(p) => {
-                let pv = pv.unwrap_or_else(|| dot(p, &self.v));
-                self.dense_row(p, pv, row, psi, scr, record)
-            }
+            RowView::Dense(p) => self.dense_row(p, dot(p, &self.v), row, psi, scr, record),
             RowView::Sparse { cols, vals, lo } => self.sparse_row(cols, vals, lo, psi, scr, record),
         }
     }
@@ -1061,29 +1077,6 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 c += self.offset[(first + l) / self.model.n_actions];
             }
             values[l].map(|x| c + x)
-        }))
-    }
-
-    /// The q-values of the `k <= DUAL_LANES` dense rows from `first`, whose `pbar . v` are
-    /// taken side by side ([`dots`]; unused lanes repeat the last row, whose reads are then
-    /// cached).
-    fn dense_rows(
-        &self,
-        first: usize,
-        k: usize,
-        scr: &mut Scratch,
-    ) -> Option<[Option<f64>; DUAL_LANES]> {
-        let mut rows = [&[][..]; DUAL_LANES];
-        for (l, row) in rows.iter_mut().enumerate() {
-            *row = match self.model.row_view(first + l.min(k - 1)) {
-                RowView::Dense(p) => p,
-                RowView::Sparse { .. } => return None,
-            };
-        }
-        let pv = dots(rows, &self.v);
-        Some(std::array::from_fn(|l| {
-            let row = first + l;
-            (l < k).then(|| self.row_given(row, self.model.psi(row), Some(pv[l]), scr, false))
         }))
     }
 
@@ -1465,36 +1458,51 @@ impl<'m, 'v> Sweep<'m, 'v> {
         } else {
             &self.order
         };
-        let dest = match self.model.support {
-            Support::Simplex => order[0] as usize,
-            Support::Nominal => *order
+        // The destination's position in the order: the lowest state, or the lowest in the
+        // row's support.
+        let dest_at = match self.model.support {
+            Support::Simplex => 0,
+            Support::Nominal => order
                 .iter()
-                .find(|&&j| p[j as usize] > 0.0)
-                .expect("a distribution has a positive entry")
-                as usize,
+                .position(|&j| p[j as usize] > 0.0)
+                .expect("a distribution has a positive entry"),
         };
+        let dest = order[dest_at] as usize;
         let eps = moved_mass(psi, p[dest]);
         value += eps * z(dest);
+        let mut rest = eps;
+        let mut unvisited = order;
+        if !self.z_in_order.is_empty() {
+            // Whole blocks first (they stay above the destination), then state by state.
+            let removed = &mut scr.moves.removed;
+            let (left, hi, taken) =
+                take_blocks_from_top(p, order, &self.z_in_order, dest_at + 1, eps, |lo, m| {
+                    if record {
+                        for i in (0..WALK_BLOCK).rev() {
+                            if m[i] > 0.0 {
+                                removed.push((order[lo + i], m[i]));
+                            }
+                        }
+                    }
+                });
+            value -= taken;
+            (rest, unvisited) = (left, &order[..hi]);
+        }
+        let top_down = unvisited.iter().rev().map(|&j| (j as usize, p[j as usize]));
         if !trans && !record {
             // The common case in a loop of its own: nothing recorded, `z` read from `v` alone.
-            let top_down = order.iter().rev().map(|&j| (j as usize, p[j as usize]));
-            take_from_top(eps, dest, top_down, |j, amount| {
+            take_from_top(rest, dest, top_down, |j, amount| {
                 value -= amount * (0.0 + g * self.v[j])
             });
             return value;
         }
         let removed = &mut scr.moves.removed;
-        take_from_top(
-            eps,
-            dest,
-            order.iter().rev().map(|&j| (j as usize, p[j as usize])),
-            |j, amount| {
-                value -= amount * z(j);
-                if record {
-                    removed.push((j as u32, amount));
-                }
-            },
-        );
+        take_from_top(rest, dest, top_down, |j, amount| {
+            value -= amount * z(j);
+            if record {
+                removed.push((j as u32, amount));
+            }
+        });
         if record {
             scr.moves.dest = (dest as u32, eps);
         }
@@ -2072,14 +2080,13 @@ impl<'m, 'v> Sweep<'m, 'v> {
         (tv, policy)
     }
 
-    /// States per parallel task of the optimality sweeps: enough for the rows that
-    /// [`Sweep::dual_rows`] or [`Sweep::dense_rows`] take side by side (eight weighted-L1 rows,
-    /// four of the other sets), so that the lanes fill from consecutive states.
+    /// States per parallel task of the optimality sweeps: on sparse rows, enough for the rows
+    /// that [`Sweep::dual_rows`] takes side by side (eight weighted-L1 rows, four of the other
+    /// sets), so that the lanes fill from consecutive states.
     fn states_per_task(&self) -> usize {
-        if self.dense_dots {
-            // Whole groups of rows whatever the number of actions (a state's dense rows are
-            // long: a task of a few states is still large).
-            return DUAL_LANES;
+        if matches!(self.model.kernel, Kernel::Dense(_)) {
+            // A few states whatever the number of actions: dense rows are long.
+            return DENSE_STATES_PER_TASK;
         }
         let lanes = match self.model.ambiguity {
             Ambiguity::Kl | Ambiguity::Linf => DUAL_LANES,
@@ -2090,8 +2097,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
 
     /// The best robust q-value of each state from `s0` into `values` and, when given, its first
     /// maximiser into `policy` (whatever the sign of a zero). The states' rows are taken in
-    /// order, several at a time side by side where [`Sweep::dense_rows`] or
-    /// [`Sweep::dual_rows`] takes them.
+    /// order, several at a time side by side where [`Sweep::dual_rows`] takes them.
     fn best_actions(
         &self,
         s0: usize,
@@ -2100,7 +2106,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         scr: &mut Scratch,
     ) {
         let a_n = self.model.n_actions;
-        if !self.side_by_side && !self.dense_dots {
+        if !self.side_by_side {
             // Where the block's first state's rows share their pattern, the others' most
             // likely do too (a model's actions reach the same neighbours or do not).
             if self.shares_short_rows() && self.shared_short_order(s0, &mut SharedOrder::default())
@@ -2125,11 +2131,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         }
         let kl = matches!(self.model.ambiguity, Ambiguity::Kl);
         let linf = matches!(self.model.ambiguity, Ambiguity::Linf);
-        if self.dense_dots {
-            self.in_groups::<DUAL_LANES>(s0, values, policy, scr, |first, k, scr| {
-                self.dense_rows(first, k, scr)
-            });
-        } else if !kl && !linf {
+        if !kl && !linf {
             // Weighted L1: two states' rows at once (see `WIDE_LANES`).
             self.in_groups::<WIDE_LANES>(s0, values, policy, scr, |first, k, scr| {
                 self.dual_rows(first, k, &mut scr.wide, weighted_l1_values)
@@ -2785,10 +2787,10 @@ mod tests {
         }
     }
 
-    /// The AVX2 build of [`dots`] and the portable one (what CPUs without AVX2 run) give the
-    /// same bits, for every length around the eight-entry blocks and every number of rows.
+    /// The AVX2 build of [`dot`] and the portable one (what CPUs without AVX2 run) give the
+    /// same bits, for every length around the eight-entry blocks.
     #[test]
-    fn dots_in_avx2_equal_the_portable_dots() {
+    fn dot_in_avx2_equals_the_portable_dot() {
         let mut x = 0x9e37_79b9_7f4a_7c15u64;
         let mut draw = |n: usize| -> Vec<f64> {
             (0..n)
@@ -2801,18 +2803,16 @@ mod tests {
                 })
                 .collect()
         };
-        for n in [0, 1, 5, 8, 13, 16, 31, 100, 257] {
-            let b = draw(n);
-            let rows: Vec<Vec<f64>> = (0..4).map(|_| draw(n)).collect();
-            let four = [&rows[0][..], &rows[1], &rows[2], &rows[3]];
-            let portable = dots_portable(four, &b);
-            assert_eq!(
-                dots(four, &b).map(f64::to_bits),
-                portable.map(f64::to_bits),
-                "n {n}"
-            );
-            let one = dots_portable([&rows[1][..]], &b);
-            assert_eq!(dot(&rows[1], &b).to_bits(), one[0].to_bits(), "n {n}");
+        for n in [0, 1, 5, 8, 13, 16, 31, 100, 257, 1001] {
+            let (a, b) = (draw(n), draw(n));
+            let portable = dot_portable(&a, &b);
+            assert_eq!(dot(&a, &b).to_bits(), portable.to_bits(), "n {n}");
+            #[cfg(target_arch = "x86_64")]
+            if n > 0 && std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: AVX2 is there, and the slices have the same length.
+                let avx2 = unsafe { dot_avx2(&a, &b) };
+                assert_eq!(avx2.to_bits(), portable.to_bits(), "n {n}");
+            }
         }
     }
 }

@@ -588,8 +588,8 @@ fn eight_accumulator_dot(x: &[f64], y: &[f64]) -> f64 {
 }
 
 #[test]
-fn dots_side_by_side_equal_each_rows_own_dot() {
-    use rcmdp_core::bellman::{dot, dots};
+fn dot_is_the_eight_accumulator_sum_written_out() {
+    use rcmdp_core::bellman::dot;
     let mut rng = Rng(17);
     // lengths below, at and above the eight-entry blocks, and rows long enough to prefetch
     for n in [0, 1, 7, 8, 9, 15, 16, 17, 63, 64, 65, 200, 1001] {
@@ -600,13 +600,10 @@ fn dots_side_by_side_equal_each_rows_own_dot() {
                 .collect()
         };
         let b: Vec<f64> = draw(n);
-        let rows: Vec<Vec<f64>> = (0..4).map(|_| draw(n)).collect();
-        let four = dots([&rows[0][..], &rows[1], &rows[2], &rows[3]], &b);
-        let two = dots([&rows[2][..], &rows[3]], &b);
-        for (r, row) in rows.iter().enumerate() {
-            let own = dot(row, &b);
-            assert_eq!(four[r].to_bits(), own.to_bits(), "n {n}, row {r}");
-            let written_out = eight_accumulator_dot(row, &b);
+        for r in 0..4 {
+            let row = draw(n);
+            let own = dot(&row, &b);
+            let written_out = eight_accumulator_dot(&row, &b);
             assert_eq!(own.to_bits(), written_out.to_bits(), "n {n}, row {r}");
             // and against the plain sum, to rounding
             let plain: f64 = row.iter().zip(&b).map(|(x, y)| x * y).sum();
@@ -616,8 +613,6 @@ fn dots_side_by_side_equal_each_rows_own_dot() {
                 "n {n}: {own} vs {plain}"
             );
         }
-        assert_eq!(two[0].to_bits(), four[2].to_bits());
-        assert_eq!(two[1].to_bits(), four[3].to_bits());
     }
 }
 

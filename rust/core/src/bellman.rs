@@ -565,11 +565,13 @@ unsafe fn dot_avx2(a: &[f64], b: &[f64]) -> f64 {
     finish(&lanes, &a[body..], &b[body..])
 }
 
-/// How far ahead (in entries) [`dot`] asks for its row: 4 KiB, one row in four of the dense
-/// benchmark's. One row's dot at a time with this prefetch streamed 7-12% faster than four
-/// rows side by side with six lines ahead (scratch measurements, 2026-12-24).
+/// How far ahead (in entries) [`dot`] asks for its row: 8 KiB, half a row of the dense
+/// benchmark's (S = 2000). Far enough that the reads of the next row are in flight while the
+/// greedy walk of the row just read runs: at 4 KiB a one-thread robust sweep paid 1.10-1.20x
+/// numpy's nominal sweep, at 8 KiB 1.06-1.11x (scratch measurements, 2026-12-24; at 6 cache
+/// lines and four rows side by side, 1.36-1.42x).
 #[cfg(target_arch = "x86_64")]
-const DOT_PREFETCH: usize = 512;
+const DOT_PREFETCH: usize = 1024;
 
 #[inline(always)]
 fn dot_portable(a: &[f64], b: &[f64]) -> f64 {
@@ -611,6 +613,10 @@ fn take_blocks_from_top(
     eps: f64,
     mut whole: impl FnMut(usize, &[f64; WALK_BLOCK]),
 ) -> (f64, usize, f64) {
+    assert!(
+        order.len() == p.len() && z_in_order.len() == p.len(),
+        "one position per state"
+    );
     let mut rest = eps;
     let mut hi = order.len();
     let mut acc = [0.0f64; WALK_BLOCK];
@@ -618,7 +624,7 @@ fn take_blocks_from_top(
         let lo = hi - WALK_BLOCK;
         let states = &order[lo..hi];
         let m: [f64; WALK_BLOCK] = std::array::from_fn(|i| p[states[i] as usize]);
-        let mass = pairwise_sum(&m);
+        let mass = block_sum(&m);
         if mass >= rest {
             break;
         }
@@ -630,13 +636,14 @@ fn take_blocks_from_top(
         whole(lo, &m);
         hi = lo;
     }
-    (rest, hi, pairwise_sum(&acc))
+    (rest, hi, block_sum(&acc))
 }
 
-/// The sum of eight values in a fixed tree: four independent additions, then two, then one.
+/// The sum of eight values in a fixed tree: four independent additions (lanes `i` and
+/// `i + 4`), then two, then one.
 #[inline(always)]
-fn pairwise_sum(x: &[f64; WALK_BLOCK]) -> f64 {
-    ((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))
+fn block_sum(x: &[f64; WALK_BLOCK]) -> f64 {
+    ((x[0] + x[4]) + (x[2] + x[6])) + ((x[1] + x[5]) + (x[3] + x[7]))
 }
 
 /// A hint to the cache; it reads nothing and never faults, whatever the address.

@@ -295,7 +295,8 @@ def test_sweep_of_actions_sharing_their_states_equals_lp(support):
     """Regression (issue 12): where a state's actions all store the same next states (a grid's
     neighbours), the sweep reads and orders their values once for all its rows. Against the
     LP, with stored zeros, tied values, patterns of 1 to 16 states, budgets 0 (that state's
-    rows take the general path) to above 2, and one state whose actions differ."""
+    rows take the general path) to above 2, and one state whose actions differ; the sweep
+    and the q-values both."""
     rng = np.random.default_rng(12)
     S, A = 20, 3
     for trial in range(12):
@@ -326,6 +327,10 @@ def test_sweep_of_actions_sharing_their_states_equals_lp(support):
         tv, policy = model.bellman(v)
         assert np.max(np.abs(tv - q_ref.max(axis=1))) <= 1e-9 * _scale(r, v), trial
         assert np.all(q_ref[np.arange(S), policy] >= q_ref.max(axis=1) - 1e-9), trial
+        # The q-values (policy iteration's greedy step) take the shared order too.
+        q = model.q(v)
+        assert np.max(np.abs(q - q_ref)) <= 1e-9 * _scale(r, v), trial
+        assert np.array_equal(q.max(axis=1), tv), trial
 
 
 @pytest.mark.parametrize("support", ["simplex", "nominal"])

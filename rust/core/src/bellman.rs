@@ -2221,12 +2221,44 @@ impl<'m, 'v> Sweep<'m, 'v> {
         if self.model.is_s_rectangular() {
             return self.s_greedy(exec).1;
         }
+        let a_n = self.model.n_actions;
+        let states = self.states_per_task();
+        let mut q = vec![0.0; self.model.n_rows()];
         exec.run(|| {
-            (0..self.model.n_rows())
-                .into_par_iter()
-                .map_init(Scratch::default, |scr, row| self.row(row, scr, false))
-                .collect()
-        })
+            q.par_chunks_mut(states * a_n).enumerate().for_each_init(
+                || (Scratch::default(), SharedOrder::default()),
+                |(scr, order), (i, q)| self.states_q_values(i * states, q, scr, order),
+            )
+        });
+        q
+    }
+
+    /// The q-values of the states from `s0` into `q` (`A` a state), each state's rows read and
+    /// ordered once where they share their stored states, as in the optimality sweep.
+    fn states_q_values(
+        &self,
+        s0: usize,
+        q: &mut [f64],
+        scr: &mut Scratch,
+        order: &mut SharedOrder,
+    ) {
+        let a_n = self.model.n_actions;
+        let shared = self.shares_short_rows();
+        for (i, q) in q.chunks_exact_mut(a_n).enumerate() {
+            let s = s0 + i;
+            let in_order = shared && self.shared_short_order(s, order);
+            if in_order {
+                self.prefetch_row(s * a_n + PREFETCH_AHEAD);
+            }
+            for (a, q) in q.iter_mut().enumerate() {
+                let row = s * a_n + a;
+                *q = if in_order {
+                    self.row_in_shared_order(row, order)
+                } else {
+                    self.row(row, scr, false)
+                };
+            }
+        }
     }
 
     /// `(T_pi v)(s) = sum_a pi(a|s) q(s, a)`: the robust policy-evaluation operator.

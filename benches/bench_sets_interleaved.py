@@ -1,16 +1,17 @@
-"""The sparse sweeps of ``bench_python.py --only sets``, interleaved round by round in one process.
+"""The sweeps of ``bench_python.py --only sets``, interleaved round by round in one process.
 
 ``--only sets`` times each set in its own block of sweeps; on a shared host whose speed drifts
 from second to second, the L1 sweep (memory-bound) and the sets' sweeps (compute-bound) can then
 be timed at different speeds, and their ratio moves with it. Here every round sweeps each
 model once, in a fixed order, and the medians over the rounds give the ratios.
 
-    python benches/bench_sets_interleaved.py [--rounds 30] [--srect]
+    python benches/bench_sets_interleaved.py [--rounds 30] [--srect] [--dense]
 
 Model: ``random_sparse(10^5, 4, 10)`` (section 3 of bench_python), gamma 0.95, budget 0.1,
-support "nominal"; weighted L1 with per-next-state weights from {0.5, 1, 2}. ``--srect``
-sweeps the s-rectangular L1 models instead (``kappa = psi`` and ``kappa = A psi``), each round
-beside the s,a L1 sweep.
+support "nominal"; weighted L1 with per-next-state weights from {0.5, 1, 2}. ``--dense``: the
+dense model of ``--only sets`` instead (S = 2000, A = 8, uniform rows, support "simplex").
+``--srect`` sweeps the s-rectangular L1 models instead (``kappa = psi`` and ``kappa = A psi``),
+each round beside the s,a L1 sweep.
 """
 
 import argparse
@@ -26,24 +27,36 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=30)
     parser.add_argument("--srect", action="store_true", help="the s-rectangular L1 sweeps")
+    parser.add_argument("--dense", action="store_true", help="the dense S = 2000 model")
     args = parser.parse_args()
-    S, A, nnz = 100_000, 4, 10
-    P, R = random_sparse(S, A, nnz, seed=0)
+    if args.dense:
+        S, A, support, label = 2000, 8, "simplex", "dense S = 2000"
+        rng = np.random.default_rng(1)
+        P = rng.random((S, A, S))
+        P /= P.sum(axis=2, keepdims=True)
+        R = rng.random((S, A))
+    else:
+        S, A, support, label = 100_000, 4, "nominal", "sparse 10^5"
+        P, R = random_sparse(S, A, 10, seed=0)
     w = np.random.default_rng(5).choice([0.5, 1.0, 2.0], size=S)
     v = np.random.default_rng(2).random(S)
+
+    def model(budget, **kw):
+        return rcmdp.RCMDP(P, R, 0.95, budget, support=support, **kw)
+
     if args.srect:
         models = {
-            "l1": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal"),
-            "kappa=psi": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal", rectangular="s"),
-            "kappa=A psi": rcmdp.RCMDP(P, R, 0.95, A * 0.1, support="nominal", rectangular="s"),
+            "l1": model(0.1),
+            "kappa=psi": model(0.1, rectangular="s"),
+            "kappa=A psi": model(A * 0.1, rectangular="s"),
         }
     else:
         models = {
-            "nominal": rcmdp.RCMDP(P, R, 0.95, 0.0, support="nominal"),
-            "l1": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal"),
-            "l1w": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal", ambiguity="l1w", weights=w),
-            "linf": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal", ambiguity="linf"),
-            "kl": rcmdp.RCMDP(P, R, 0.95, 0.1, support="nominal", ambiguity="kl"),
+            "nominal": model(0.0),
+            "l1": model(0.1),
+            "l1w": model(0.1, ambiguity="l1w", weights=w),
+            "linf": model(0.1, ambiguity="linf"),
+            "kl": model(0.1, ambiguity="kl"),
         }
     times = {name: [] for name in models}
     for model in models.values():
@@ -57,13 +70,15 @@ def main():
     # The fastest round of each too: on a shared host the least disturbed one.
     fastest = {name: 1e3 * min(t) for name, t in times.items()}
     sweeps = ", ".join(f"{name} {t:.1f} ms" for name, t in ms.items())
-    ratios = ", ".join(f"{name} {ms[name] / ms['l1']:.2f}x" for name in models if name not in ("nominal", "l1"))
+    ratios = ", ".join(
+        f"{name} {ms[name] / ms['l1']:.2f}x" for name in models if name not in ("nominal", "l1")
+    )
     least = ", ".join(
         f"{name} {fastest[name] / fastest['l1']:.2f}x"
         for name in models
         if name not in ("nominal", "l1")
     )
-    print(f"[sets interleaved] sparse 10^5, median of {args.rounds}: {sweeps}; to L1: {ratios}")
+    print(f"[sets interleaved] {label}, median of {args.rounds}: {sweeps}; to L1: {ratios}")
     print(f"[sets interleaved] fastest rounds to L1's fastest: {least}")
 
 

@@ -281,7 +281,8 @@ pub struct Sweep<'m, 'v> {
     /// (sets other than L1 only; empty otherwise).
     gz: Vec<f64>,
     /// `0 + gamma u` of the states in `order`, position by position: the `z` of L1's greedy
-    /// walk on dense rows whose reward does not depend on the next state (empty otherwise).
+    /// walk on dense rows whose reward does not depend on the next state (empty otherwise, and
+    /// for the other sets).
     z_in_order: Vec<f64>,
     /// Weighted L1 with one weight per next state on dense rows in simplex support: the
     /// homotopy's events, shared by every row (see [`SharedWeightedL1`]).
@@ -735,12 +736,14 @@ impl<'m, 'v> Sweep<'m, 'v> {
         } else {
             Vec::new()
         };
-        let z_in_order = if dense && shared_order && !trans {
-            let g = model.gamma;
-            order.iter().map(|&j| 0.0 + g * v[j as usize]).collect()
-        } else {
-            Vec::new()
-        };
+        // Only L1 rows walk it (other sets reach `dense_row` at budget 0 alone, before any walk).
+        let z_in_order =
+            if dense && shared_order && !trans && matches!(model.ambiguity, Ambiguity::L1) {
+                let g = model.gamma;
+                order.iter().map(|&j| 0.0 + g * v[j as usize]).collect()
+            } else {
+                Vec::new()
+            };
         let shared_l1w = match model.ambiguity {
             Ambiguity::WeightedL1(weights)
                 if !gz.is_empty()

@@ -96,43 +96,73 @@ def ref_mask(P, support):
     return None if support == "simplex" else (P > 0)
 
 
+#: The child's own SIGINT handler: a child started where SIGINT is ignored (``nohup``, ``&`` in
+#: a script, some CI agents) inherits the ignore, and Python then installs no handler of its own.
+SIGINT_HANDLER = "import signal; signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+
+
 def assert_sigint_stops(script: str, wait: float, usable: str) -> None:
     """Run ``script`` (prints "ready", then works; on KeyboardInterrupt prints "interrupted"
     and then a line containing ``usable``), send SIGINT ``wait`` seconds after "ready", and
-    check it stops within one second and exits cleanly."""
+    check it stops within one second and exits cleanly. The child sets its SIGINT handler
+    itself, and every wait on it has a timeout that fails the test with what it printed."""
+    import queue
     import signal
     import subprocess
     import threading
     import time
 
     proc = subprocess.Popen(
-        [sys.executable, "-X", "faulthandler", "-c", script],
+        [sys.executable, "-X", "faulthandler", "-c", SIGINT_HANDLER + script],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
-    assert proc.stdout.readline().strip() == "ready"
-    time.sleep(wait)  # well inside the work, which would run for hours
-    sent = time.perf_counter()
-    proc.send_signal(signal.SIGINT)
-    line = proc.stdout.readline().strip()
-    latency = time.perf_counter() - sent
-    # The rest of stdout through the same buffered reader: readline may already hold the next
-    # lines, which communicate() (reading the pipe itself) would never see.
-    tail = []
-    reader = threading.Thread(target=lambda: tail.append(proc.stdout.read()), daemon=True)
-    reader.start()
-    reader.join(60)
-    if reader.is_alive():
-        proc.kill()
-        raise AssertionError("the process did not exit within 60 s of the interrupt")
-    proc.wait(timeout=10)
-    rest, err = tail[0], proc.stderr.read()
+    lines: queue.Queue = queue.Queue()
+    printed: list[str] = []
+
+    def pump():
+        for text in proc.stdout:
+            lines.put(text.strip())
+        lines.put(None)  # end of output
+
+    threading.Thread(target=pump, daemon=True).start()
+
+    def next_line(timeout: float, waiting_for: str):
+        try:
+            line = lines.get(timeout=timeout)
+        except queue.Empty:
+            proc.kill()
+            _, err = proc.communicate(timeout=10)
+            raise AssertionError(
+                f"no {waiting_for} from the child within {timeout:g} s; it printed "
+                f"{printed!r}, stderr: {err[-2000:]!r}"
+            ) from None
+        if line is not None:
+            printed.append(line)
+        return line
+
+    try:
+        assert next_line(120, '"ready"') == "ready", printed
+        time.sleep(wait)  # well inside the work, which would run for hours
+        sent = time.perf_counter()
+        proc.send_signal(signal.SIGINT)
+        line = next_line(10, "line after SIGINT")
+        latency = time.perf_counter() - sent
+        rest = []
+        while (more := next_line(60, "end of output after the interrupt")) is not None:
+            rest.append(more)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    err = proc.stderr.read()
     # The exit status and stderr say how a process that printed nothing more ended.
     why = f"exit status {proc.returncode}, stderr: {err[-2000:]!r}"
     assert line == "interrupted", why
     assert latency < 1.0, f"took {latency:.2f} s to stop"
-    assert usable in rest, why
+    assert any(usable in text for text in rest), why
     assert proc.returncode == 0, why
 
 

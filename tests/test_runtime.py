@@ -75,6 +75,19 @@ def test_sigint_stops_a_long_linear_solve_quickly():
     assert_sigint_stops(LONG_EVALUATION, wait=1.0, usable="usable True")
 
 
+def test_sigint_reaches_a_child_that_inherited_an_ignored_sigint():
+    """Started from a background job, the suite's children inherit an ignored SIGINT (Python
+    then installs no handler): the Ctrl-C scripts set their handler themselves, so the
+    interrupt still stops them, and a child that never answers fails within its timeout."""
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        assert_sigint_stops(LONG_SOLVE.format(method="vi"), wait=0.5, usable="usable True")
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _small_model(seed=0, S=60, A=3):
     rng = np.random.default_rng(seed)
     P = rng.random((S, A, S)) ** 3

@@ -17,7 +17,16 @@
   (the LP at budget 0, else the better of ``solve_constrained("lagrangian")`` and
   ``("epigraph")``), ``lrcpg`` the robust CMDP of its stability constraint.
 
-Usage: ``python benches/bench_algorithms.py [--only estimators|lp|defaults]``.
+* ``epigraph``: the constrained solvers with their defaults on Kitamura et al.'s garnets (ICLR
+  2025; :func:`rcmdp.domains.kitamura_garnet`, 20 seeds each): one kernel (gamma 0.99, a plain
+  CMDP) against the occupancy LP, five kernels (gamma 0.995) against the best of ``--restarts``
+  SLSQP runs of the smooth epigraph programme (``tests/reference.py``); ``solve_constrained()``,
+  ``solve_constrained("epigraph")`` and ``train(model, "epirc", iterations=2000)``; then the
+  random CMDPs of ``defaults`` at budget 0-0.3 against ``"lagrangian"``. Runs on older builds too
+  (``PYTHONPATH=...``), for side-by-side tables.
+
+Usage: ``python benches/bench_algorithms.py [--only estimators|lp|defaults|epigraph]
+[--family one|five|random] [--seeds N] [--restarts N]``.
 """
 
 from __future__ import annotations
@@ -176,10 +185,100 @@ def defaults():
                   f"{wall:.1f} s | {t1:.1f} s |", flush=True)  # fmt: skip
 
 
+def _timed(fn):
+    import time
+    import warnings
+
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = fn()
+    return out, time.perf_counter() - t0
+
+
+def _short(ref, got):
+    return 100.0 * (ref - got) / abs(ref)
+
+
+def _one_kernel(seed):
+    from rcmdp.domains import kitamura_garnet
+
+    return kitamura_garnet(n_models=1, gamma=0.99, seed=seed).scenarios[0]
+
+
+def _epirc_value(model):
+    res = rcmdp.train(model, "epirc", iterations=2000, seed=0, progress=False)
+    return model.robust_return(res.policy, reward="r"), bool(res.satisfied(model, tol=1e-9))
+
+
+def _row(cells):
+    print("| " + " | ".join(cells) + " |", flush=True)
+
+
+def epigraph(family="all", seeds=20, restarts=200):
+    from rcmdp.domains import kitamura_garnet
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "tests"))
+    from reference import slsqp_scenario_cmdp
+
+    if family in ("all", "one"):
+        print("one kernel (gamma 0.99): shortfall to the LP optimum, % (time)")
+        _row(["seed", "LP", "solve_constrained()", "method='epigraph'", "train epirc 2000"])
+        _row(["---"] * 5)
+        for seed in range(seeds):
+            m = _one_kernel(seed)
+            lp = m.solve_constrained("lp").value
+            default, t_d = _timed(lambda m=m: m.solve_constrained().value)
+            epi, t_e = _timed(lambda m=m: m.solve_constrained("epigraph").value)
+            (tr, ok), t_t = _timed(lambda m=m: _epirc_value(m))
+            _row([str(seed), f"{lp:.4f}", f"{_short(lp, default):+.3f}% ({t_d:.2f} s)",
+                  f"{_short(lp, epi):+.3f}% ({t_e:.2f} s)",
+                  f"{_short(lp, tr):+.3f}% ({t_t:.2f} s){'' if ok else ' infeasible'}"])  # fmt: skip
+    if family in ("all", "five"):
+        print(f"five kernels (gamma 0.995): shortfall to the best of {restarts} SLSQP runs, % (time)")
+        _row(["seed", "SLSQP", "solve_constrained()", "train epirc 2000", "upper bound"])
+        _row(["---"] * 5)
+        for seed in range(seeds):
+            m = kitamura_garnet(seed=seed)
+            ref, _ = slsqp_scenario_cmdp(m.Ps, m.r, m.d, m.beta, m.gamma, m.p0, starts=restarts,
+                                         seed=seed) if restarts else (np.nan, None)  # fmt: skip
+            sol, t_d = _timed(lambda m=m: m.solve_constrained())
+            (tr, ok), t_t = _timed(lambda m=m: _epirc_value(m))
+            upper = getattr(sol, "upper", np.nan)
+            _row([str(seed), f"{ref:.4f}", f"{sol.value:.4f} {_short(ref, sol.value):+.3f}% ({t_d:.1f} s)",
+                  f"{tr:.4f} {_short(ref, tr):+.3f}% ({t_t:.1f} s){'' if ok else ' infeasible'}",
+                  f"{upper:.4f}"])  # fmt: skip
+    if family in ("all", "random"):
+        print("random CMDPs and domains of --only defaults: values (time); budget 0: the LP too")
+        _row(["problem", "LP", "lagrangian", "solve_constrained()", "method='epigraph'",
+              "train epirc 2000", "upper bound"])  # fmt: skip
+        _row(["---"] * 7)
+        for name, m in _default_cases():
+            nominal = bool(np.all(m.budget_array() == 0))
+            lp = m.solve_constrained("lp").value if nominal else np.nan
+            try:
+                lag, t_l = _timed(lambda m=m: m.solve_constrained("lagrangian").value)
+            except rcmdp.InfeasibleError:
+                lag, t_l = np.nan, np.nan
+            sol, t_d = _timed(lambda m=m: m.solve_constrained())
+            epi, t_e = _timed(lambda m=m: m.solve_constrained("epigraph").value)
+            (tr, ok), t_t = _timed(lambda m=m: _epirc_value(m))
+            upper = getattr(sol, "upper", np.nan)
+            _row([name, f"{lp:.4f}", f"{lag:.4f} ({t_l:.1f} s)", f"{sol.value:.4f} ({t_d:.1f} s)",
+                  f"{epi:.4f} ({t_e:.1f} s)",
+                  f"{tr:.4f} ({t_t:.1f} s){'' if ok else ' infeasible'}", f"{upper:.4f}"])  # fmt: skip
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", choices=["estimators", "lp", "defaults"])
+    ap.add_argument("--only", choices=["estimators", "lp", "defaults", "epigraph"])
+    ap.add_argument("--family", choices=["all", "one", "five", "random"], default="all")
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--restarts", type=int, default=200)
     args = ap.parse_args()
+    if args.only == "epigraph":
+        epigraph(args.family, args.seeds, args.restarts)
+        sys.exit(0)
     if args.only in (None, "estimators"):
         estimators()
     if args.only in (None, "lp"):

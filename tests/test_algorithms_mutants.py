@@ -565,7 +565,8 @@ def test_epirc_stopped_by_the_callback_returns_the_best_feasible_iterate():
     assert feasible.any()
     value = model.robust_return(res.policy, reward="r", tol=1e-10)
     assert value == pytest.approx(h["robust_r"][feasible].max(), abs=1e-7)
-    assert len(res.hyperparameters["levels"]) == 1 and res.hyperparameters["steps"] == 5
+    levels = res.hyperparameters["levels"]
+    assert res.hyperparameters["steps"] == 5 and sum(level["inner"] for level in levels) == 5
 
 
 @pytest.mark.parametrize("algorithm,options", [("rcpg", {}), ("rcpg", {"gradient": "mc"}),
@@ -632,11 +633,14 @@ def _deterministic_policies(S, A):
 
 
 def test_epirc_bisection_brackets_the_constrained_optimum():
-    """The bracket starts at the robust optimum of r alone (``model.solve``) and the warm
-    start's return; every level is its midpoint; a reached level raises lo (to a return some
-    feasible iterate reached, within ``REACHED`` bracket tolerances of the level), a missed one
-    lowers hi; the result is feasible and at least the
-    last lo; every record's ``delta`` is ``max(level - rho_r, beta - rho_d)``."""
+    """The bracket's top ``hi`` is a certified upper bound (at most the robust optimum of r
+    alone, at least every robustly feasible deterministic policy's return, by brute force) and
+    only falls where a certificate allows; the search bound ``top`` starts there; every level
+    is the midpoint of ``lo`` and ``top`` (or ``top`` itself, retried from another start); a
+    reached level raises lo (to a return some feasible iterate reached, within ``REACHED``
+    bracket tolerances of the level); a missed one lowers ``top`` to it, never ``hi`` below a
+    feasible return; the result is feasible and at least the last lo; every record's ``delta``
+    is ``max(level - rho_r, beta - rho_d)``."""
     from rcmdp.algorithms.epirc import REACHED
 
     model = random_cmdp(4, 3, n_constraints=1, budget=0.1, seed=4)
@@ -645,16 +649,21 @@ def test_epirc_bisection_brackets_the_constrained_optimum():
     reached = [level["reached"] for level in levels]
     assert any(reached) and not all(reached)
     top = model.p0 @ model.solve(tol=1e-12).v
-    assert top - 1e-9 <= levels[0]["hi"] <= top + 1e-6
+    feasible = [model.robust_return(p, reward="r") for p in _deterministic_policies(4, 3)
+                if model.robust_return(p, reward="d") >= model.beta]  # fmt: skip
+    assert max(feasible) <= levels[-1]["hi"] <= levels[0]["hi"] <= top + 1e-6
+    assert levels[0]["top"] == levels[0]["hi"]
+    slack = REACHED * res.hyperparameters["tol"] * max(1.0, abs(levels[0]["hi"]))
     for a, b in zip(levels, levels[1:]):
-        assert a["level"] == 0.5 * (a["lo"] + a["hi"])
+        assert a["level"] in (0.5 * (a["lo"] + a["top"]), a["top"])
+        assert b["hi"] <= a["hi"]
         if a["reached"]:  # lo rises to the return reached, within REACHED of the bracket
-            slack = REACHED * res.hyperparameters["tol"] * max(1.0, abs(a["hi"]))
-            assert b["lo"] >= max(a["lo"], a["level"] - slack) and b["hi"] == a["hi"]
-        else:
-            assert b["hi"] == a["level"] and b["lo"] == a["lo"]
+            assert b["lo"] >= max(a["lo"], a["level"] - slack)
+        elif a["level"] < a["top"]:
+            assert b["top"] <= a["level"] and b["lo"] == a["lo"]
     value = model.robust_return(res.policy, reward="r", tol=1e-10)
-    assert res.satisfied(model) and value >= levels[-1]["lo"] - 1e-9 and value <= top + 1e-6
+    assert res.satisfied(model) and value >= levels[-1]["lo"] - 1e-9
+    assert value <= res.hyperparameters["upper"] + 1e-9
     h = res.history
     np.testing.assert_allclose(
         h["delta"], np.maximum(h["level"] - h["robust_r"], model.beta - h["robust_d"]), atol=1e-12)
@@ -854,21 +863,22 @@ def test_bundle_step_gains_the_target_on_every_near_active_function():
     """The min-norm element ``g*`` of the near-active functions' gradients has ``<G_i, g*> >=
     |g*|^2`` for each of them, so the step ``target g* / |g*|^2`` gains at least ``target`` on
     every one at first order (measured here along the step by finite differences)."""
-    from rcmdp.algorithms.epirc import NEAR_ACTIVE, _bundle_step, _Functions
+    from rcmdp.algorithms.epirc import NEAR_ACTIVE, _bundle_step, _Pieces
 
     base = _cmdp(K=2)
     d = np.asarray(base.d[0])
     model = base.replace(d=[d, d[:, ::-1].copy()], beta=[-4.6, -4.6])
     pi = np.full((4, 3), 1.0 / 3.0)
-    funcs = _Functions(model, None)
-    vals = funcs.values(pi)
-    b = vals[0] + 0.2
+    pieces = _Pieces(model, None)
+    values, grads = pieces(pi)
+    b = values[0] + 0.2
     beta = np.asarray(model.beta)
-    gaps = np.concatenate(([b - vals[0]], beta - vals[1:]))
+    gaps = pieces.gaps(values, b, beta)
+    np.testing.assert_array_equal(gaps, np.concatenate(([b - values[0]], beta - values[1:])))
     near = np.flatnonzero(gaps >= gaps.max() - NEAR_ACTIVE * abs(gaps.max()))
     assert len(near) >= 2  # a bundle, not one function
     target = 1e-3
-    p = _bundle_step(pi, funcs, vals, b, beta, target)
+    p = _bundle_step(pi, gaps, grads, target)
     assert np.all(p >= 0) and np.allclose(p.sum(axis=1), 1.0) and not np.allclose(p, pi)
     keys = ["r", ("d", 0), ("d", 1)]
     for i in near:
@@ -884,7 +894,8 @@ def test_epirc_bundle_steps_move_an_infeasible_uniform_start_to_feasibility():
     model = random_cmdp(4, 3, n_constraints=2, budget=0.0, tightness=0.5, seed=2)
     uniform = np.full((4, 3), 1.0 / 3.0)
     assert np.any(model.robust_return(uniform, reward="d") < model.beta)
-    res = rcmdp.train(model, "epirc", iterations=300, seed=0, progress=False, warm_start=None)
+    res = rcmdp.train(model, "epirc", iterations=300, seed=0, progress=False, warm_start=None,
+                      step="bundle")  # fmt: skip
     assert res.hyperparameters["step"] == "bundle" and res.satisfied(model, tol=1e-9)
     assert model.robust_return(res.policy, reward="r") <= occupancy_lp_value(model) + 1e-6
 
@@ -929,23 +940,28 @@ def test_epirc_on_a_scenario_set_starts_uniform():
 
 
 def test_epirc_bracket_and_step_rules():
-    """A warm start meeting the constraint with equality is feasible (``d >= beta``, as the
-    user checks): lo starts at its return; a reached level moves lo to the return reached
-    there (at least the old lo, at most hi); ``step="auto"`` is the single-function step with
-    one constraint, the bundle with more."""
+    """A warm start whose constraint value exceeds beta by more than the evaluations'
+    accuracy is feasible: lo starts at its return; one that meets it only with equality is
+    not counted feasible (its exact value may lie below beta by the rounding), so that every
+    policy EpiRC keeps passes ``satisfied``; a reached level moves lo to the return reached
+    there (at least the old lo, at most hi); ``step="auto"`` is the trust-region step."""
+    from rcmdp.algorithms.epirc import VALUE_TOL
+
     model = random_cmdp(4, 3, n_constraints=1, budget=0.1, seed=4)
     warm = np.full((4, 3), 1.0 / 3.0)
-    g_d = model.p0 @ model.evaluate(warm, reward="d", tol=1e-9)  # as EpiRC evaluates it
-    tight = model.replace(beta=g_d)
-    res = rcmdp.train(tight, "epirc", iterations=400, seed=0, progress=False, inner=20,
-                      warm_start=warm, step="auto")  # fmt: skip
-    assert res.hyperparameters["step"] == "gradient"
+    g_d = model.robust_return(warm, reward="d", tol=1e-12)
+    kw = dict(iterations=400, seed=0, progress=False, inner=20, warm_start=warm, step="auto")
+    res = rcmdp.train(model.replace(beta=g_d - 2 * VALUE_TOL), "epirc", **kw)
+    assert res.hyperparameters["step"] == "trust"
     levels, h = res.hyperparameters["levels"], res.history
-    assert levels[0]["lo"] == pytest.approx(tight.robust_return(warm, reward="r"), abs=1e-8)
+    assert levels[0]["lo"] == pytest.approx(model.robust_return(warm, reward="r"), abs=1e-8)
     assert any(level["reached"] for level in levels[:-1])
     for a, b in zip(levels, levels[1:]):
         if a["reached"]:
             reached_r = h["robust_r"][h["level"] == a["level"]][-1]
             assert b["lo"] == max(a["lo"], min(reached_r, a["hi"]))
+    tight = rcmdp.train(model.replace(beta=g_d), "epirc", **kw)
+    assert tight.hyperparameters["levels"][0]["lo"] < model.robust_return(warm, reward="r") - 1.0
+    assert tight.satisfied(model.replace(beta=g_d))
     two = rcmdp.train(_cmdp(K=2), "epirc", iterations=2, seed=0, progress=False, step="auto")
-    assert two.hyperparameters["step"] == "bundle"
+    assert two.hyperparameters["step"] == "trust"

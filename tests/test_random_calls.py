@@ -644,9 +644,19 @@ REGISTRY: dict[str, Spec] = {
         optional=("tol",),
         kinds={
             "result": Kind(lambda ctx: st.just(_train_result(ctx))),
-            "tol": Kind(_const(0.0, 0.1)),
+            "tol": Kind(_const(None, 0.0, 0.1)),
         },
     ),  # fmt: skip
+    "TrainResult.certify": Spec(
+        "TrainResult.certify",
+        ("result", "model"),
+        optional=("tol",),
+        kinds={
+            "result": Kind(lambda ctx: st.just(_train_result(ctx))),
+            "tol": Kind(_const(0.0, 1e-6, 0.1)),
+        },
+    ),  # fmt: skip
+    "GapWarning": _dataclass("GapWarning", rcmdp.GapWarning),
     "hoeffding_budget": Spec("hoeffding_budget", ("counts", "delta")),
     "bayesian_budget": Spec("bayesian_budget", ("counts", "delta")),
     "counts_from_samples": Spec(
@@ -769,8 +779,8 @@ def _resolve(target):
     if "#" in target:
         cls, method = target.split("#")
         return getattr(Sampler if cls == "Sampler" else getattr(rcmdp, cls), method)
-    if target == "TrainResult.satisfied":
-        return rcmdp.TrainResult.satisfied
+    if target in ("TrainResult.satisfied", "TrainResult.certify"):
+        return getattr(rcmdp.TrainResult, target.split(".")[1])
     head, *rest = target.split(".")
     obj = Sampler if head == "Sampler" else getattr(rcmdp, head)
     for part in rest:
@@ -1120,6 +1130,16 @@ LYAPUNOV_SAMPLER_FILE_CASES = {
     "save_path_none": ("RCMDP#save", (M, None), {}, TE, "path"),
     "load_path_none": ("RCMDP.load", (None,), {}, TE, "path"),
     "satisfied_model_none": ("TrainResult.satisfied", (None, None), {}, TE, "model"),
+    "certify_model_none": ("TrainResult.certify", (None, None), {}, TE, "model"),
+    "certify_without_d": (
+        "TrainResult.certify",
+        (None, rcmdp.RCMDP(np.full((2, 2, 2), 0.5), np.eye(2), 0.9, 0.1)),
+        {},
+        VE,
+        "model",
+    ),  # fmt: skip
+    "certify_tol_negative": ("TrainResult.certify", (None, M.with_budget(0.0)), {"tol": -1.0}, VE,
+                             "tol"),  # fmt: skip
     "satisfied_without_d": (
         "TrainResult.satisfied",
         (None, rcmdp.RCMDP(np.full((2, 2, 2), 0.5), np.eye(2), 0.9, 0.1)),
@@ -1138,7 +1158,7 @@ def test_bad_training_arguments(case, worker):
 @pytest.mark.parametrize("case", sorted(LYAPUNOV_SAMPLER_FILE_CASES))
 def test_bad_lyapunov_sampler_and_file_arguments(case, worker):
     target, args, kwargs, exc, name = LYAPUNOV_SAMPLER_FILE_CASES[case]
-    if target == "TrainResult.satisfied":
+    if target in ("TrainResult.satisfied", "TrainResult.certify"):
         args = (rcmdp.TrainResult("cpg", PI, np.zeros((2, 2)), 0.0, {}, {}), *args[1:])
     _expect_in_child(worker, target, args, kwargs, exc, name)
 

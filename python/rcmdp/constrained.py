@@ -17,15 +17,21 @@
   Identification in Robust Constrained MDPs via Epigraph Form"), exact gradients, warm-started
   from the multiplier search (so it is never worse than it), run to a tolerance.
 
-Every method returns a :class:`ConstrainedSolution` whose ``value`` and ``constraints`` are the
-certificate: exact robust evaluations of the returned policy (to ``tol``), each function on its
-own worst case. An infeasible problem raises :class:`InfeasibleError` with the largest robust
-constraint values found.
+* ``method="auto"`` (default): ``"lp"`` wherever it is exact (a nominal model: budget 0 without
+  explicit bounds, or a scenario set of one kernel), else ``"epigraph"``.
+
+Every method returns a :class:`ConstrainedSolution` whose ``value`` and ``constraints`` are
+exact robust evaluations of the returned policy (to ``tol``), each function on its own worst
+case, and whose ``upper`` bounds the optimum from above (:func:`upper_bound`), so that ``gap =
+upper - value`` says how far the answer may be from the best robustly feasible policy. An
+infeasible problem raises :class:`InfeasibleError` with the largest robust constraint values
+found.
 """
 
 from __future__ import annotations
 
 import inspect
+import warnings
 from dataclasses import dataclass, replace
 
 import highspy
@@ -33,7 +39,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
-METHODS = ("lp", "lagrangian", "epigraph")
+METHODS = ("auto", "lp", "lagrangian", "epigraph")
 #: Accuracy of every robust evaluation behind a certificate.
 CERT_TOL = 1e-9
 #: Relative slack on a constraint below which a policy still counts as feasible (rounding of
@@ -43,6 +49,15 @@ FEASIBILITY_RTOL = 1e-6
 DUAL_TOL = 1e-7
 #: Relative duality gap up to which the parametric walk's answer counts as the LP optimum.
 GAP_RTOL = 1e-8
+
+
+class GapWarning(UserWarning):
+    """A constrained answer whose certified gap ``upper - value`` stayed above the requested
+    tolerance: the policy is feasible, but it may be up to ``gap`` below the optimum (under
+    ambiguity the bound itself can be loose: see :func:`upper_bound`)."""
+
+    def __init__(self, message: str):
+        super().__init__(message)
 
 
 class InfeasibleError(ValueError):
@@ -60,13 +75,17 @@ class ConstrainedSolution:
 
     ``policy`` (S, A) probabilities; ``value`` its robust return of ``r`` and ``constraints``
     (K,) its robust returns of every ``d_k``, each on its own worst case (exact evaluations to
-    ``tol``: the certificate); ``beta`` (K,) the thresholds; ``feasible`` whether every
-    constraint holds (within a relative 1e-6); ``multipliers`` (K,) the LP duals (``"lp"``) or
-    the multiplier of the returned policy (``"lagrangian"``), None for ``"epigraph"``;
-    ``v_r`` (S,) and ``v_d`` (K, S) the robust values behind ``value`` and ``constraints``;
-    ``gap`` (``"lp"`` only, else None) the certificate of optimality: the Lagrangian dual bound
-    ``max_pi rho(r + mu . d) - mu . beta`` at ``mu = multipliers`` (an exact solve) minus
-    ``value``, which is 0 up to the solves' accuracy when the policy is optimal.
+    ``tol``); ``beta`` (K,) the thresholds; ``feasible`` whether every constraint holds (within
+    a relative 1e-6, :data:`FEASIBILITY_RTOL`); ``multipliers`` (K,) the LP duals (``"lp"``) or
+    the multiplier of the returned policy (``"lagrangian"``), None for ``"epigraph"``; ``v_r``
+    (S,) and ``v_d`` (K, S) the robust values behind ``value`` and ``constraints``.
+
+    The certificate: ``upper`` is an upper bound on the best robust return of ``r`` over all
+    robustly feasible policies (:func:`upper_bound`: the LP's dual bound on a nominal model,
+    weak duality by robust dynamic programming on a rectangular set, the best scenario's LP on
+    a scenario set), and ``gap = upper - value >= 0`` how far this answer may be from the
+    optimum; ``converged`` says whether ``gap <= tol * max(1, |value|)`` for the ``tol`` the
+    solve was asked for (when not, a :class:`GapWarning` was issued).
     """
 
     policy: np.ndarray
@@ -80,7 +99,9 @@ class ConstrainedSolution:
     v_d: np.ndarray
     tol: float
     iterations: int
-    gap: float | None = None
+    upper: float = np.inf
+    gap: float = np.inf
+    converged: bool = False
 
     @property
     def violation(self) -> float:
@@ -94,7 +115,8 @@ class ConstrainedSolution:
         return fields_repr(
             "ConstrainedSolution", method=self.method, S=S, A=A, feasible=self.feasible,
             value=self.value, constraints=self.constraints, beta=self.beta,
-            multipliers=self.multipliers, iterations=self.iterations, gap=self.gap,
+            multipliers=self.multipliers, iterations=self.iterations, upper=self.upper,
+            gap=self.gap, converged=self.converged,
         )  # fmt: skip
 
 
@@ -192,10 +214,15 @@ def raise_infeasible(model, threads=None, found=None, deterministic=False):
         detail = (f"; the least violating policy found has constraint values "
                   f"{np.array2string(found, precision=6, separator=', ')}")  # fmt: skip
     if np.all(best >= beta) and deterministic:
-        reason = ("each constraint can be met alone, but no deterministic policy of the "
-                  "multiplier search meets them together; method='epigraph' searches randomised "
-                  "policies")
-    elif np.all(best >= beta):
+        raise InfeasibleError(
+            f"beta: no deterministic policy of method='lagrangian' (the multiplier search) meets "
+            f"every robust constraint; this does not prove the problem infeasible, since a "
+            f"randomised policy may meet them: use the default method (solve_constrained()), "
+            f"which searches randomised policies. The largest robust constraint values, each "
+            f"maximised alone: {alone}{detail}",
+            best,
+        )
+    if np.all(best >= beta):
         reason = "each constraint can be met alone, but no policy found meets them together"
     else:
         reason = "some constraint cannot be met by any policy"
@@ -348,11 +375,15 @@ def parametric_optimum(model, cands, threads=None, max_steps: int = 64):
 
 
 def dual_bound(model, multipliers: np.ndarray, threads=None) -> float:
-    """Lagrangian dual function ``max_pi rho(r + mu . d) - mu . beta``: an upper bound on the
-    nominal CMDP's optimum for any ``mu >= 0`` (an exact solve of ``r + mu . d``)."""
+    """The weak-duality bound ``U(mu) = max_pi rho_hat(pi, r + mu . d) - mu . beta`` for any
+    ``mu >= 0``, one exact robust solve of ``r + mu . d`` (plus its accuracy ``CERT_TOL``, so
+    that the bound holds): on a nominal model the Lagrangian dual function, on a rectangular
+    set an upper bound too, since ``min_P (r + mu . d) >= min_P r + mu . min_P d`` gives, for
+    every robustly feasible ``pi``, ``rho_hat(pi, r) <= rho_hat(pi, r) + mu . (rho_hat(pi, d) -
+    beta) <= rho_hat(pi, r + mu . d) - mu . beta <= U(mu)``."""
     v = model.solve(lam=lam_arg(model, multipliers), method="pi", tol=CERT_TOL,
                     threads=threads).v  # fmt: skip
-    return float(model.p0 @ v - multipliers @ betas(model))
+    return float(model.p0 @ v) + CERT_TOL - float(multipliers @ betas(model))
 
 
 def start_basis(n_cols: int, n_basic_cols: int, S: int, K: int) -> highspy.HighsBasis:
@@ -367,7 +398,7 @@ def start_basis(n_cols: int, n_basic_cols: int, S: int, K: int) -> highspy.Highs
     return basis
 
 
-def solve_lp(model, threads=None) -> ConstrainedSolution:
+def solve_lp(model, threads=None, cands=None) -> ConstrainedSolution:
     """The nominal CMDP's optimum (Altman's LP), seeded by the multiplier search: with one
     constraint by the parametric walk (:func:`parametric_optimum`), else, or when the walk does
     not close, by policy-space column generation (:func:`dantzig_wolfe`); neither factorises,
@@ -384,7 +415,7 @@ def solve_lp(model, threads=None) -> ConstrainedSolution:
             "method: 'lp' solves the nominal CMDP; this model is robust (explicit bounds): "
             "use method='epigraph' or method='lagrangian'"
         )
-    cands = multiplier_search(model, threads)
+    cands = multiplier_search(model, threads) if cands is None else cands
     routes = [dantzig_wolfe] if model.n_constraints > 1 else [parametric_optimum, dantzig_wolfe]
     for route in routes if cands.best is not None else []:
         found = route(model, cands, threads=threads)
@@ -393,8 +424,9 @@ def solve_lp(model, threads=None) -> ConstrainedSolution:
             sol = with_gap(model, certify(model, policy, "lp", multipliers, len(cands.seen),
                                           threads), threads)  # fmt: skip
             if sol.feasible and sol.gap <= GAP_RTOL * max(1.0, abs(sol.value)):
-                return sol
-    return with_gap(model, highs_lp(model, cands, threads), threads)
+                return replace(sol, converged=True)
+    sol = with_gap(model, highs_lp(model, cands, threads), threads)
+    return replace(sol, converged=bool(sol.gap <= GAP_RTOL * max(1.0, abs(sol.value))))
 
 
 def dantzig_wolfe(model, cands, threads=None, max_rounds: int = 200):
@@ -444,7 +476,109 @@ def occupancy_mixture(model, policies, alpha) -> np.ndarray:
 
 
 def with_gap(model, sol: ConstrainedSolution, threads=None) -> ConstrainedSolution:
-    return replace(sol, gap=dual_bound(model, sol.multipliers, threads) - sol.value)
+    """The LP's answer with its dual bound at its own multipliers as ``upper``."""
+    return with_upper(sol, dual_bound(model, sol.multipliers, threads))
+
+
+def with_upper(sol: ConstrainedSolution, upper: float, tol: float = 0.0) -> ConstrainedSolution:
+    """``sol`` with the certificate ``upper`` (never below the value it certifies: a value
+    above the bound is rounding of the evaluations, at most ``CERT_TOL`` each), ``gap`` and
+    ``converged`` (``gap <= tol * max(1, |value|)``)."""
+    upper = max(float(upper), sol.value)
+    gap = upper - sol.value
+    return replace(sol, upper=upper, gap=gap,
+                   converged=bool(gap <= tol * max(1.0, abs(sol.value))))  # fmt: skip
+
+
+def warn_if_open(sol: ConstrainedSolution, tol: float, stacklevel: int = 3) -> None:
+    """A :class:`GapWarning` when the certificate did not close to ``tol``."""
+    if not sol.converged:
+        warnings.warn(
+            f"solve_constrained: the certified gap stayed open: value {sol.value:.8g}, upper "
+            f"bound {sol.upper:.8g} (gap {sol.gap:.3g}, {100 * sol.gap / max(1.0, abs(sol.value)):.3g}% "
+            f"of |value|, asked for tol={tol:g}); the policy is feasible but may be up to the gap "
+            f"below the optimum (under ambiguity the weak-duality bound itself can be loose)",
+            GapWarning,
+            stacklevel=stacklevel,
+        )
+
+
+@dataclass(frozen=True)
+class UpperBound:
+    """``upper``: no robustly feasible policy's robust return of ``r`` exceeds it;
+    ``multipliers`` (K,) where it was attained (None for a scenario set); ``policies``: the
+    exact solutions met on the way (LP optima of the kernels behind the bound), useful starts."""
+
+    upper: float
+    multipliers: np.ndarray | None
+    policies: tuple = ()
+
+
+def is_nominal(model) -> bool:
+    """Whether ``model`` is a plain CMDP that Altman's LP solves exactly: budget 0 without
+    explicit bounds, or a scenario set of one kernel."""
+    from .scenario import ScenarioRCMDP
+
+    if isinstance(model, ScenarioRCMDP):
+        return model.n_scenarios == 1
+    return bool(np.all(model.budget_array() == 0.0)) and getattr(model, "bounds", None) is None
+
+
+def upper_bound(model, threads=None, cands=None) -> UpperBound:
+    """An upper bound on ``max rho_hat(pi, r)`` over robustly feasible policies.
+
+    * Nominal model: the LP's dual bound at its optimal multipliers (tight: strong duality).
+    * Rectangular set: ``min_mu U(mu)``, ``U`` the weak-duality bound of :func:`dual_bound`,
+      over every multiplier of the search (``cands``, run here when None) and, with one
+      constraint, a golden-section refinement around the best (``U`` need not be convex under
+      ambiguity, so this is a local minimum; every value is a valid bound). Loose in general:
+      robust CMDPs lack strong duality (measured 4-15% above the best policy found on 6-state
+      random CMDPs at budget 0.3).
+    * Scenario set: ``min_k`` of the LP optimum of kernel ``k`` alone (its dual bound). A
+      robustly feasible policy is feasible on every kernel, and its robust return is at most
+      its return on each; this equals ``min_mu min_k max_pi rho_k(pi, r + mu . d) - mu .
+      beta``, the weak-duality bound with ``min`` and ``max`` swapped.
+
+    Raises :class:`InfeasibleError` where a kernel's LP shows that no policy is feasible.
+    """
+    from .scenario import ScenarioRCMDP
+
+    if isinstance(model, ScenarioRCMDP):
+        found = [solve_lp(m, threads) for m in model.scenarios]
+        best = min(found, key=lambda sol: sol.upper)
+        return UpperBound(best.upper, None, tuple(sol.policy for sol in found))
+    if is_nominal(model):
+        sol = solve_lp(model, threads, cands)
+        return UpperBound(sol.upper, sol.multipliers, (sol.policy,))
+    cands = multiplier_search(model, threads) if cands is None else cands
+    if model.n_constraints == 1:
+        _refine_one(cands)
+    upper, lam = cands.upper
+    return UpperBound(upper, lam)
+
+
+def _refine_one(cands, rounds: int = 24) -> None:
+    """K = 1: golden-section search on ``U(lam)`` in the bracket of the search's best
+    multiplier (its neighbours among the multipliers met)."""
+    met = np.array(sorted(cands.bounds))
+    if met.size < 2:
+        return
+    i = int(np.argmin([cands.bounds[lam] for lam in met]))
+    a, b = met[max(i - 1, 0)], met[min(i + 1, met.size - 1)]
+    ratio = (np.sqrt(5.0) - 1.0) / 2.0
+    x1, x2 = b - ratio * (b - a), a + ratio * (b - a)
+    f1, f2 = cands.bound_at(x1), cands.bound_at(x2)
+    for _ in range(rounds):
+        if b - a <= 1e-9 * max(1.0, b):
+            break
+        if f1 <= f2:
+            b, x2, f2 = x2, x1, f1
+            x1 = b - ratio * (b - a)
+            f1 = cands.bound_at(x1)
+        else:
+            a, x1, f1 = x1, x2, f2
+            x2 = a + ratio * (b - a)
+            f2 = cands.bound_at(x2)
 
 
 def highs_lp(model, cands, threads=None) -> ConstrainedSolution:
@@ -523,11 +657,30 @@ class _Candidates:
         self.policies: list[np.ndarray] = []  # every distinct policy, in the order met
         self.best = None  # (value, policy, lam)
         self.least_violating = None  # (violation, constraints)
+        self.bounds: dict[float, float] = {}  # K = 1: lam -> U(lam), the weak-duality bound
+        self.upper = (np.inf, None)  # the smallest U(lam) met, and its lam (K,)
+
+    def _record_bound(self, lam: np.ndarray, v: np.ndarray, tol: float) -> float:
+        """``U(lam)`` from the solve of ``r + lam . d`` (``v`` to ``tol``): a valid upper bound
+        on the constrained optimum (:func:`dual_bound`)."""
+        bound = float(self.model.p0 @ v) + tol - float(lam @ self.beta)
+        if lam.size == 1:
+            self.bounds[float(lam[0])] = bound
+        if bound < self.upper[0]:
+            self.upper = (bound, lam.copy())
+        return bound
+
+    def bound_at(self, lam: float) -> float:
+        """K = 1: ``U(lam)`` by one more exact solve (its policy joins the candidates)."""
+        lam = np.array([lam])
+        self.add(lam)
+        return self.bounds[float(lam[0])]
 
     def add(self, lam: np.ndarray):
         """Solve for ``r + lam . d``; returns the policy's robust constraint values (K,)."""
         m = self.model
         sol = m.solve(lam=lam_arg(m, lam), method="pi", tol=CERT_TOL * 10, threads=self.threads)
+        self._record_bound(lam, sol.v, CERT_TOL * 10)
         key = sol.policy.tobytes()
         if key not in self.seen:
             v_r, v_d = robust_values(m, sol.policy, CERT_TOL, self.threads)
@@ -609,18 +762,22 @@ def multiplier_search(model, threads=None, steps=60) -> _Candidates:
     return cands
 
 
-def solve_lagrangian(model, steps=60, threads=None) -> ConstrainedSolution:
+def solve_lagrangian(model, steps=60, threads=None, tol=0.0) -> ConstrainedSolution:
+    """The best robustly feasible deterministic policy of the multiplier search, with the
+    search's weak-duality bound (:func:`upper_bound`) as its certificate."""
     cands = multiplier_search(model, threads, steps)
     if cands.best is None:
         raise_infeasible(model, threads, cands.least_violating[1], deterministic=True)
-    _, policy, lam = cands.best
-    return certify(model, policy, "lagrangian", lam, len(cands.seen), threads)
+    bound = upper_bound(model, threads, cands)
+    _, policy, lam = cands.best  # the refinement may have met a better one
+    sol = certify(model, policy, "lagrangian", lam, len(cands.seen), threads)
+    return with_upper(sol, bound.upper, tol)
 
 
 # -- entry point --------------------------------------------------------------------------------
 
 
-def solve_constrained(model, method="epigraph", *, tol=1e-6, threads=None, **options):
+def solve_constrained(model, method="auto", *, tol=1e-6, threads=None, **options):
     """See :meth:`rcmdp.RCMDP.solve_constrained`."""
     from ._validate import choice, threads_value
 
@@ -636,19 +793,25 @@ def solve_constrained(model, method="epigraph", *, tol=1e-6, threads=None, **opt
     model._check_discounted()
     from .scenario import ScenarioRCMDP
 
-    if isinstance(model, ScenarioRCMDP) and method != "epigraph":
+    scenario = isinstance(model, ScenarioRCMDP)
+    if method == "auto":
+        method = "lp" if is_nominal(model) and not options else "epigraph"
+    if scenario and method != "epigraph" and not (method == "lp" and is_nominal(model)):
         raise ValueError(
             f"method: {method!r} needs dynamic programming (an s,a-rectangular rcmdp.RCMDP); a "
-            f"ScenarioRCMDP is solved by method='epigraph'"
+            f"ScenarioRCMDP is solved by method='epigraph' (or 'lp' with one kernel)"
         )
     _check_method_options(method, options)
     if method == "lp":
-        return solve_lp(model, threads)
-    if method == "lagrangian":
-        return solve_lagrangian(model, threads=threads, **options)
-    from .algorithms.epirc import epigraph_solve
+        sol = solve_lp(model.scenarios[0] if scenario else model, threads)
+    elif method == "lagrangian":
+        sol = solve_lagrangian(model, threads=threads, tol=tol, **options)
+    else:
+        from .algorithms.epirc import epigraph_solve
 
-    return epigraph_solve(model, tol=tol, threads=threads, **options)
+        sol = epigraph_solve(model, tol=tol, threads=threads, **options)
+    warn_if_open(sol, tol, stacklevel=4)
+    return sol
 
 
 def _method_options(method: str) -> tuple:

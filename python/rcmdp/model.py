@@ -654,19 +654,26 @@ class RCMDP:
             converged=bool(converged),
         )
 
-    def solve_constrained(self, method="epigraph", *, tol=1e-6, threads=None, **options):
+    def solve_constrained(self, method="auto", *, tol=1e-6, threads=None, **options):
         """The robust constrained problem ``max rho_hat(pi, r)`` s.t. ``rho_hat(pi, d_k) >=
         beta_k``, every function on its own worst case: a :class:`rcmdp.ConstrainedSolution`.
 
-        ``method="lp"``: the nominal CMDP (budget 0 only), the optimum of Altman's occupancy LP
-        (a parametric walk on the multiplier for one constraint, policy-space column
-        generation for several, HiGHS as the fallback), with the LP duals as multipliers and
-        the duality gap ``gap`` as the certificate of optimality. ``"lagrangian"``: a search over the
-        multiplier(s) with exact robust solves of ``r + lam . d``; the best robustly feasible
-        deterministic policy found. ``"epigraph"`` (default): EpiRC-PGS with exact gradients,
-        warm-started from the multiplier search, to the relative level tolerance ``tol``
-        (:mod:`rcmdp.algorithms.epirc`). The result's ``value`` and ``constraints`` are exact
-        robust evaluations of its policy (the certificate). An infeasible problem raises
+        ``method="auto"`` (default): ``"lp"`` where it is exact (budget 0 without explicit
+        bounds), else ``"epigraph"``. ``"lp"``: the nominal CMDP (budget 0 only), the optimum
+        of Altman's occupancy LP (a parametric walk on the multiplier for one constraint,
+        policy-space column generation for several, HiGHS as the fallback), with the LP duals
+        as multipliers. ``"lagrangian"``: a search over the multiplier(s) with exact robust
+        solves of ``r + lam . d``; the best robustly feasible deterministic policy found.
+        ``"epigraph"``: the epigraph form of Kitamura et al. (EpiRC) with exact gradients and
+        trust-region steps, warm-started from the multiplier search, to the relative level
+        tolerance ``tol`` (:mod:`rcmdp.algorithms.epirc`).
+
+        The result's ``value`` and ``constraints`` are exact robust evaluations of its policy;
+        ``upper`` bounds the best robust return over robustly feasible policies and ``gap =
+        upper - value`` how far the answer may be from it (:func:`rcmdp.constrained.upper_bound`;
+        tight at budget 0, where it is the LP's dual bound; under ambiguity a weak-duality
+        bound, which can be loose); when ``gap > tol * max(1, |value|)``, ``converged`` is
+        False and a :class:`rcmdp.GapWarning` is issued. An infeasible problem raises
         :class:`rcmdp.InfeasibleError` (a ValueError) with the largest constraint values found.
         Further keyword ``options``: ``steps`` for ``"lagrangian"``, EpiRC's for ``"epigraph"``
         (``iterations``, ``inner``, ``step``, ...), none for ``"lp"``; any other raises a

@@ -259,11 +259,15 @@ class ScenarioRCMDP:
         return reward if nature == "same" else nature
 
     # -- constrained solves ----------------------------------------------------------------------
-    def solve_constrained(self, method="epigraph", *, tol=1e-6, threads=None, **options):
+    def solve_constrained(self, method="auto", *, tol=1e-6, threads=None, **options):
         """``max rho_hat(pi, r)`` s.t. ``rho_hat(pi, d_j) >= beta_j`` by EpiRC
-        (``method="epigraph"``, the only method: the occupancy LP and the multiplier search
-        need dynamic programming); a certified :class:`rcmdp.ConstrainedSolution` (see
-        :meth:`RCMDP.solve_constrained`). Its upper level is ``min_k max_pi rho_k(pi, r)``."""
+        (``method="epigraph"``; the default ``"auto"`` is ``"lp"`` on a set of one kernel, a
+        plain CMDP, and ``"epigraph"`` otherwise: the multiplier search needs dynamic
+        programming); a :class:`rcmdp.ConstrainedSolution` (see
+        :meth:`RCMDP.solve_constrained`) whose ``upper`` is the smallest of the kernels' own LP
+        optima (every robustly feasible policy is feasible on each kernel and does no better
+        there). That bound is loose in general (10-20% on Kitamura et al.'s garnets), so a
+        :class:`rcmdp.GapWarning` is the rule here, not a sign of failure."""
         from .constrained import solve_constrained
 
         return solve_constrained(self, method, tol=tol, threads=threads, **options)

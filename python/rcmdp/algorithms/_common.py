@@ -243,6 +243,10 @@ class Units:
         return 100.0 * self.r_max / self.d_max if self.normalized else 100.0
 
 
+#: Accuracy of :meth:`TrainResult.satisfied`'s evaluations, and its default slack.
+SATISFIED_TOL = 1e-10
+
+
 @dataclass
 class TrainResult:
     """The outcome of :func:`rcmdp.train`.
@@ -298,20 +302,43 @@ class TrainResult:
                 columns[key] = values
         return pd.DataFrame(columns)
 
-    def satisfied(self, model: RCMDP, tol: float = 0.0) -> bool:
-        """Whether the final policy meets every robust constraint ``rho_hat(pi, d_k) >=
-        beta_k - tol``."""
-        from ..scenario import ScenarioRCMDP
-
-        if not isinstance(model, (RCMDP, ScenarioRCMDP)):
-            raise TypeError(
-                f"model: expected an rcmdp.RCMDP or rcmdp.ScenarioRCMDP, got "
-                f"{type(model).__name__}"
-            )
-        tol = _nonnegative(tol, "tol")
+    def satisfied(self, model: RCMDP, tol: float | None = None) -> bool:
+        """Whether the policy meets every robust constraint, ``rho_hat(pi, d_k) >= beta_k -
+        tol``. The default ``tol=None`` is the accuracy of the evaluation made here
+        (:data:`SATISFIED_TOL`): a policy whose exact robust values meet the constraints is
+        accepted whatever the rounding of the evaluation. EpiRC keeps as feasible only policies
+        whose values exceed ``beta`` by its own evaluations' accuracy, so every policy it
+        returns as feasible passes this test."""
+        _check_model(model)
         if model.n_constraints == 0:
             raise ValueError("model: has no constraint reward d, so no constraint to satisfy")
-        return bool(np.all(model.robust_return(self.policy, reward="d") >= model.beta - tol))
+        tol = SATISFIED_TOL if tol is None else _nonnegative(tol, "tol")
+        d = model.robust_return(self.policy, reward="d", tol=SATISFIED_TOL)
+        return bool(np.all(d >= model.beta - tol))
+
+    def certify(self, model: RCMDP, tol: float = 1e-6):
+        """The policy's certificate on ``model`` (a constrained one): a
+        :class:`rcmdp.ConstrainedSolution` with its exact robust values, ``upper`` (an upper
+        bound on the best robust return over robustly feasible policies,
+        :func:`rcmdp.constrained.upper_bound`) and ``gap = upper - value``; ``converged`` says whether the gap is within ``tol``
+        relative (no warning is issued)."""
+        from ..constrained import certify, upper_bound, with_upper
+
+        _check_model(model)
+        if model.n_constraints == 0:
+            raise ValueError("model: has no constraint reward d, so nothing to certify")
+        tol = _nonnegative(tol, "tol")
+        sol = certify(model, self.policy, self.algorithm, None, len(self.history.get("iteration", ())))
+        return with_upper(sol, upper_bound(model).upper, tol)
+
+
+def _check_model(model) -> None:
+    from ..scenario import ScenarioRCMDP
+
+    if not isinstance(model, (RCMDP, ScenarioRCMDP)):
+        raise TypeError(
+            f"model: expected an rcmdp.RCMDP or rcmdp.ScenarioRCMDP, got {type(model).__name__}"
+        )
 
 
 class Recorder:

@@ -1,6 +1,6 @@
-"""EpiRC-PGS: the epigraph form of the robust constrained problem (Kitamura, Kozuno, Kumagai et
-al., ICLR 2025, "Near-Optimal Policy Identification in Robust Constrained MDPs via Epigraph
-Form"), restated for rewards: maximise ``rho_hat(pi, r)`` subject to ``rho_hat(pi, d_k) >= beta_k``.
+"""EpiRC: the epigraph form of the robust constrained problem (Kitamura, Kozuno, Kumagai et al.,
+ICLR 2025, "Near-Optimal Policy Identification in Robust Constrained MDPs via Epigraph Form"),
+restated for rewards: maximise ``rho_hat(pi, r)`` subject to ``rho_hat(pi, d_k) >= beta_k``.
 
 Robust CMDPs lack strong duality in general, and a Lagrangian with one shared worst case can be
 trapped (the paper's Proposition 2; :mod:`rcmdp.algorithms.rcpg`). The epigraph form avoids
@@ -10,37 +10,43 @@ multipliers: the best level ``b`` of the return is the largest one at which
 
 can be brought to ``<= 0``. One run:
 
-1. bracket ``[lo, hi]``: ``hi`` the robust optimum of ``r`` alone (no constrained policy does
-   better), ``lo`` the return of the warm start when it is feasible (default: the best robustly
-   feasible deterministic policy of the multiplier search,
-   :meth:`rcmdp.RCMDP.solve_constrained` with ``method="lagrangian"``), else ``min r / (1-gamma)``;
-2. outer bisection: ``b = (lo + hi) / 2``;
-3. inner loop (warm-started from the previous level's best iterate), at most ``inner`` steps:
-   every function's exact robust value, each on **its own** worst-case kernel (the core);
-   ``Delta_b`` and its active function ``f*``; stop as soon as every constraint holds and the
-   return is within half the final bracket width of ``b`` (Polyak steps approach
-   ``Delta_b = 0`` from above without crossing it); otherwise one
-   projected ascent step on ``f*`` alone, with Danskin's gradient ``x_{P_f*}(s) q_{P_f*}(s, a)``
-   of the direct tabular policy ``pi(a|s)`` on ``f*``'s worst case ``P_f*``;
-4. level reached: ``lo`` = the return reached; else ``hi = b``;
-5. stop when ``hi - lo <= tol * max(1, |hi|)`` or the step budget ``iterations`` is spent; return
-   the best robustly feasible iterate met (largest ``rho_hat(pi, r)``).
+1. bracket ``[lo, hi]``: ``hi`` the certified upper bound of
+   :func:`rcmdp.constrained.upper_bound` (no robustly feasible policy does better: the LP's
+   dual bound on a nominal model, weak duality by robust dynamic programming on a rectangular
+   set, the best kernel's LP on a scenario set); ``lo`` the return of the warm start when it is
+   feasible (default: the best robustly feasible deterministic policy of the multiplier search,
+   ``solve_constrained(method="lagrangian")``), else ``min r / (1-gamma)``;
+2. bisection on ``[lo, top]``, ``top`` (at first ``hi``) the lowest level the search has
+   failed to reach: ``b = (lo + top) / 2``;
+3. inner loop at ``b`` (from the best iterate so far), at most ``inner`` steps: every
+   function's exact robust value, each on **its own** worst case (on a scenario set each
+   scenario's value is a piece of its own); stop as soon as every constraint holds and the
+   return is within half the final bracket width of ``b``;
+4. level reached: ``lo`` = the return reached (often above ``b``). Missed: ``top = b``, a
+   search bound only: it is not a proof that ``b`` is out of reach, so ``hi`` stays. On a
+   rectangular set the inner problem's multipliers (the duals of the step below) are tried as a
+   certificate: ``U(mu) < hi`` lowers ``hi`` (weak duality, as in step 1);
+5. when ``[lo, top]`` has closed but ``[lo, hi]`` has not, ``top`` is retried from other
+   starts (uniform; the multiplier search's policy; the LP optima of the nominal model or of
+   each scenario where they are not the answer itself); a start that reaches it raises ``lo``
+   and reopens ``top = hi``; if none does, the run ends with the gap open;
+6. stop when ``hi - lo <= tol * max(1, |hi|)`` (certified), when the retries fail, or when the
+   step budget ``iterations`` is spent; return the best robustly feasible iterate met.
 
-The step (``step="auto"``, default, chosen by measurement, ``benches/bench_algorithms.py --only
-defaults``): with one constraint ``"gradient"``, the authors' projected step
-``pi + alpha x q`` on the single active function, ``alpha`` by Polyak's rule for a known target
-(the step whose first-order gain ``sum_s x(s) (pi'(s) - pi(s)) . q(s)`` equals ``relax``
-times ``Delta_b``, found by bisection since the projected gain is monotone in it, capped at
-``eta`` in units of the gradient's spread); with two or more, ``"bundle"``: the min-norm
-combination of the near-active functions' gradients (tangent to the simplex), the steepest
-direction for their minimum, Polyak-sized, since single-function steps zigzag between three or
-more functions; a level the bundle has not reached after ``inner`` steps gets ``inner`` more
-``"gradient"`` steps before it is declared unreachable (measured: bundle steps alone closed
-the bracket 1.2% below the LP optimum on a sparse two-constraint CMDP and 4% below the SLSQP
-reference on ``kitamura_garnet(seed=1)``; with the fallback and the reach rule of step 3 both
-end within 0.3%; an explicit ``step="bundle"`` has no fallback). ``step="pmd"`` is the policy-mirror form of step 3 with a
-Euclidean mirror map: every state moves along ``q_{P_f*}(s, .)`` without the occupancy weight ``x(s)`` (so states that are rarely visited are
-not starved), projected, sized by the same rule; it measured worse than both at budget > 0.
+The step (``step="auto"``, default: ``"trust"``, chosen by measurement,
+``benches/bench_algorithms.py --only epigraph``): a trust-region linear programme on the
+linearised pieces, ``min_{pi'} max_i [gap_i - sum_s x_i(s) (pi'(s) - pi(s)) . q_i(s)]`` with
+``|pi' - pi| <= rho`` entrywise (Danskin's gradient ``x_{P_i}(s) q_{P_i}(s, a)`` of every
+piece ``i`` on its own worst case ``P_i``), accepted when the exact ``Delta_b`` falls by at
+least a tenth of the predicted fall, ``rho`` doubled after a good step on the boundary and
+quartered after a rejected one. It handles the corners of ``Delta_b`` (several pieces active)
+and the boundary of the simplex exactly, where projected steps stall. The authors' step is
+``step="gradient"``: the projected step ``pi + alpha x q`` on the single active piece, ``alpha``
+by Polyak's rule (the first-order gain equals ``relax`` times ``Delta_b``, capped at ``eta``
+gradient spreads); ``"bundle"`` the min-norm combination of the near-active pieces' gradients,
+Polyak-sized and projected; ``"pmd"`` the gradient step without the occupancy weight ``x(s)``.
+They measured 0.5-26% below the LP optimum on the authors' one-kernel garnets
+(``benches/RESULTS.md``), where ``"trust"`` ends at it.
 """
 
 from __future__ import annotations
@@ -48,31 +54,44 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linprog
 
 from .._validate import choice, real_scalar
 from ..constrained import (
-    CERT_TOL,
+    InfeasibleError,
+    UpperBound,
     as_probabilities,
     betas,
     certify,
     constraint_keys,
-    solve_lagrangian,
+    dual_bound,
+    is_nominal,
+    multiplier_search,
+    raise_infeasible,
+    upper_bound,
+    with_upper,
 )
 from ..model import RCMDP
 from ..scenario import ScenarioRCMDP
 from ._common import TrainResult, check_count, check_options, check_seed
 
-STEPS = ("auto", "bundle", "gradient", "pmd")
-#: Functions whose gap is within this fraction of the largest take part in a bundle step.
+STEPS = ("auto", "trust", "gradient", "bundle", "pmd")
+#: Pieces whose gap is within this fraction of the largest take part in a bundle step.
 NEAR_ACTIVE = 0.5
 #: A level counts as reached when every constraint holds and the return is within this
-#: fraction of the final bracket's width (``tol * max(1, |hi|)``) below it: Polyak steps aim
-#: at ``Delta_b = 0`` and approach the level set geometrically, from above, without crossing
-#: it; the bisection cannot resolve levels closer than its width anyway. The bracket's lower
-#: end is then the return actually reached, not the level.
+#: fraction of the final bracket's width (``tol * max(1, |hi|)``) below it: the bisection
+#: cannot resolve levels closer than its width anyway. The bracket's lower end is then the
+#: return actually reached, not the level.
 REACHED = 0.5
 #: Accuracy of the exact robust values inside the loop (far below the level bracket's tol).
 VALUE_TOL = 1e-9
+#: The trust region's first radius (policy entries move by at most this much a step) and the
+#: smallest one before a level is given up.
+TRUST_START, TRUST_MIN = 0.5, 1e-8
+#: A level is given up once ``Delta_b`` fell by less than this fraction over that many steps
+#: (a stationary point of the inner problem; more steps there only creep).
+STALL_FRACTION, STALL_STEPS = 0.01, 8
 
 
 def project_simplex(y: np.ndarray) -> np.ndarray:
@@ -93,38 +112,62 @@ def project_simplex(y: np.ndarray) -> np.ndarray:
     return np.maximum(y - tau[:, None], 0.0)
 
 
-class _Functions:
-    """Exact robust values of ``r`` and every ``d_k`` for a policy, each on its own worst case,
-    warm-started from the previous policy's values."""
+class _Pieces:
+    """The smooth pieces of ``Delta_b``: every function (``r``, each ``d_k``) on the model, or on
+    every scenario of a scenario set (a function's robust value is its smallest piece). Each
+    piece comes with its exact value and Danskin's gradient ``x(s) q(s, a)`` of the direct
+    policy, on its own worst case."""
 
-    def __init__(self, model: RCMDP, threads):
-        self.model, self.threads = model, threads
+    def __init__(self, model, threads):
+        self.threads = threads
         self.keys = ["r"] + constraint_keys(model)
-        self.starts: dict = {}
+        self.models = model.scenarios if isinstance(model, ScenarioRCMDP) else (model,)
+        #: ``owner[i]``: the function of piece ``i`` (0: r, 1 + k: d_k).
+        self.owner = np.tile(np.arange(len(self.keys)), len(self.models))
         self.evaluations = 0
 
-    def values(self, pi) -> np.ndarray:
-        out = np.empty(len(self.keys))
-        for i, key in enumerate(self.keys):
-            v = self.model.evaluate(pi, reward=key, tol=VALUE_TOL, threads=self.threads,
-                                    start=self.starts.get(i))  # fmt: skip
-            self.starts[i] = v
-            out[i] = self.model.p0 @ v
-        self.evaluations += len(self.keys)
-        return out
+    def __call__(self, pi) -> tuple[np.ndarray, np.ndarray]:
+        """``(values (n,), gradients (n, S, A))`` of every piece at ``pi``."""
+        values, grads = [], []
+        for m in self.models:
+            for key in self.keys:
+                g = m.policy_gradient(pi, reward=key, nature="same", tol=VALUE_TOL,
+                                      threads=self.threads)  # fmt: skip
+                values.append(g.value)
+                grads.append(g.occupancy[:, None] * g.q)
+        self.evaluations += len(values)
+        return np.array(values), np.array(grads)
 
-    def gradient(self, pi, i):
-        """``(q (S, A), x (S,))`` of function ``i`` on its own worst case (Danskin)."""
-        g = self.model.policy_gradient(pi, reward=self.keys[i], nature="same", tol=VALUE_TOL,
-                                       threads=self.threads)  # fmt: skip
-        return g.q, g.occupancy
+    def robust(self, values: np.ndarray) -> np.ndarray:
+        """Each function's robust value (1 + K,): its smallest piece."""
+        return values.reshape(len(self.models), len(self.keys)).min(axis=0)
+
+    def gaps(self, values: np.ndarray, b: float, beta: np.ndarray) -> np.ndarray:
+        """Every piece's part of ``Delta_b``: ``b - value`` (r) or ``beta_k - value`` (d_k)."""
+        return np.concatenate(([b], beta))[self.owner] - values
 
 
-def _delta(values: np.ndarray, b: float, beta: np.ndarray) -> tuple[float, int]:
-    """``Delta_b`` and the index of its active function (0: r, 1 + k: d_k)."""
-    gaps = np.concatenate(([b - values[0]], beta - values[1:]))
-    i = int(np.argmax(gaps))
-    return float(gaps[i]), i
+def _trust_step(pi, gaps, grads, rho):
+    """The trust-region linear programme ``min_{d, t} t`` s.t. ``t >= gaps_i - <grads_i, d>``,
+    ``pi + d`` on the simplex, ``|d| <= rho``: ``(pi + d, predicted Delta, weights)``, the
+    weights being the pieces' duals (a combination of gradients that stops the step), or None
+    when the programme fails."""
+    n, S, A = grads.shape
+    N = S * A
+    cost = np.zeros(N + 1)
+    cost[-1] = 1.0
+    A_ub = np.hstack([-grads.reshape(n, N), -np.ones((n, 1))])
+    rows = sp.csr_array((np.ones(N), (np.repeat(np.arange(S), A), np.arange(N))), shape=(S, N + 1))
+    flat = pi.ravel()
+    bounds = np.column_stack([np.maximum(-flat, -rho), np.minimum(1.0 - flat, rho)])
+    bounds = np.vstack([bounds, [-np.inf, np.inf]])
+    res = linprog(cost, A_ub=A_ub, b_ub=-gaps, A_eq=rows, b_eq=np.zeros(S), bounds=bounds,
+                  method="highs")  # fmt: skip
+    if res.status != 0:
+        return None
+    moved = np.maximum(pi + res.x[:N].reshape(S, A), 0.0)
+    moved /= moved.sum(axis=1, keepdims=True)
+    return moved, float(res.x[-1]), np.maximum(-np.asarray(res.ineqlin.marginals), 0.0)
 
 
 def _polyak_step(pi, q, x, target, eta, step):
@@ -175,34 +218,18 @@ def _min_norm_combination(G: np.ndarray) -> np.ndarray:
     return mu
 
 
-def _bundle_step(pi, funcs, vals, b, beta, target):
-    """One step on ``Delta_b`` along the min-norm element of the near-active functions'
-    gradients (each on its own worst case; tangent to the simplex), the steepest ascent
-    direction of their minimum, sized by Polyak's rule and projected."""
-    gaps = np.concatenate(([b - vals[0]], beta - vals[1:]))
+def _bundle_step(pi, gaps, grads, target):
+    """One step on ``Delta_b`` along the min-norm element of the near-active pieces'
+    gradients (tangent to the simplex), the steepest ascent direction of their minimum, sized
+    by Polyak's rule and projected."""
     near = np.flatnonzero(gaps >= gaps.max() - NEAR_ACTIVE * abs(gaps.max()))
-    grads = []
-    for i in near:
-        q, x = funcs.gradient(pi, int(i))
-        g = x[:, None] * q
-        grads.append((g - g.mean(axis=1, keepdims=True)).ravel())
-    G = np.array(grads)
+    G = grads[near]
+    G = (G - G.mean(axis=2, keepdims=True)).reshape(near.size, -1)
     direction = (_min_norm_combination(G) @ G).reshape(pi.shape)
     norm2 = float(np.sum(direction * direction))
     if norm2 <= 0.0:
         return pi
     return project_simplex(pi + (target / norm2) * direction)
-
-
-def _upper_level(model, threads) -> float:
-    """The robust optimum of ``r`` alone: no constrained policy's return is above it. On a
-    scenario set (no dynamic programming) ``min_k max_pi rho_k(pi, r)``, each scenario solved
-    exactly: an upper bound, since ``max_pi min_k <= min_k max_pi``."""
-    if isinstance(model, ScenarioRCMDP):
-        return min(_upper_level(m, threads) for m in model.scenarios)
-    sol = model.solve(lam=np.zeros(model.n_constraints) if model._d_vector else 0.0,
-                      method="pi", tol=CERT_TOL, threads=threads)  # fmt: skip
-    return float(model.p0 @ sol.v) + CERT_TOL
 
 
 def _lower_level(model) -> float:
@@ -216,18 +243,21 @@ def _lower_level(model) -> float:
     return lo - 1e-9 * max(1.0, abs(lo))
 
 
-def _warm_start(model, warm_start, threads):
+def _uniform(model) -> np.ndarray:
+    return np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
+
+
+def _warm_start(model, warm_start, cands):
+    """The first policy: the multiplier search's best feasible one (``"lagrangian"``, when it
+    found one; uniform on a scenario set, which has no search), uniform (None), or the user's."""
     if warm_start is None:
-        return np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
+        return _uniform(model)
     if isinstance(warm_start, str):
         if warm_start != "lagrangian":
             raise ValueError(f"warm_start: expected 'lagrangian', None or a policy, got {warm_start!r}")
-        if isinstance(model, ScenarioRCMDP):  # the multiplier search needs robust solves
-            return np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
-        try:
-            return solve_lagrangian(model, threads=threads).policy
-        except ValueError:  # infeasible for deterministic policies: start uniform
-            return np.full((model.n_states, model.n_actions), 1.0 / model.n_actions)
+        if cands is None or cands.best is None:
+            return _uniform(model)
+        return as_probabilities(model, cands.best[1]).astype(np.float64)
     try:
         model._policy(warm_start)  # validates
     except (TypeError, ValueError) as exc:  # the model names it "policy"; here it is warm_start
@@ -235,67 +265,174 @@ def _warm_start(model, warm_start, threads):
     return as_probabilities(model, warm_start).astype(np.float64)
 
 
-def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step, relax=1.0,
-         fallback=None):  # fmt: skip
-    """The bisection and its inner loops; returns the best feasible (or least infeasible)
-    policy, the bisection's history and the number of inner steps taken. With ``fallback``
-    (a step), a level that ``inner`` steps of ``step`` did not reach gets ``inner`` more steps
-    of ``fallback`` before it is declared unreachable. ``on_step`` returning True stops the run
-    there (with the best policy met so far)."""
-    beta = betas(model)
-    funcs = _Functions(model, threads)
-    pi = _warm_start(model, warm_start, threads)
-    hi = _upper_level(model, threads)
-    vals = funcs.values(pi)
-    feasible = bool(np.all(vals[1:] >= beta))
-    lo = min(vals[0], hi) if feasible else _lower_level(model)
-    best = (vals[0], pi) if feasible else None
-    least = (float(np.max(beta - vals[1:])), pi)
-    levels, steps, stopped = [], 0, False
-    while not stopped and steps < iterations and hi - lo > tol * max(1.0, abs(hi)):
-        b = 0.5 * (lo + hi)
-        best_delta, best_pi, reached, t = np.inf, pi, False, 0
-        level_step, budget = step, inner
-        while True:  # vals are pi's values
-            delta, active = _delta(vals, b, beta)
-            violation = float(np.max(beta - vals[1:]))
-            meets = bool(np.all(vals[1:] >= beta))  # strictly: the user checks d >= beta
-            if meets and (best is None or vals[0] > best[0]):
-                best = (vals[0], pi)
-            if violation < least[0]:
-                least = (violation, pi)
-            if delta < best_delta:
-                best_delta, best_pi = delta, pi
-            if on_step(steps, pi, vals, b, delta):
-                stopped = True
+def _restarts(model, bound, cands, threads) -> list:
+    """Starts for a level the search failed to reach: uniform, the multiplier search's policy,
+    and the exact optima of easier problems (each scenario's LP, the nominal CMDP's LP), never
+    the answer itself (on a nominal model the LP optimum is not used)."""
+    starts = [_uniform(model)]
+    if cands is not None and cands.best is not None:
+        starts.append(as_probabilities(model, cands.best[1]).astype(np.float64))
+    if is_nominal(model):
+        return starts
+    starts += [np.asarray(pi, dtype=np.float64) for pi in bound.policies]
+    try:
+        nominal = model.with_budget(0.0)
+        if getattr(nominal, "bounds", None) is None:
+            starts.append(nominal.solve_constrained("lp", threads=threads).policy)
+    except ValueError:  # the nominal CMDP is infeasible: no start from it
+        pass
+    return starts
+
+
+class _Search:
+    """The inner loops of one run: the pieces, the step rule, the records and the best
+    iterates (the best robustly feasible one, the least violating one)."""
+
+    def __init__(self, model, step, eta, relax, tol, threads, on_step, iterations):
+        self.model, self.step, self.eta, self.relax = model, step, eta, relax
+        self.pieces = _Pieces(model, threads)
+        self.beta = betas(model)
+        self.on_step, self.iterations = on_step, iterations
+        self.steps, self.stopped, self.levels = 0, False, []
+        self.best = None  # (return, pi): the best robustly feasible iterate
+        self.least = None  # (violation, pi)
+        self.tol = tol
+
+    def meets(self, robust: np.ndarray) -> bool:
+        """Every constraint holds by more than the evaluations' accuracy: the exact values
+        meet ``beta``, so ``TrainResult.satisfied`` accepts the policy."""
+        return bool(np.all(robust[1:] >= self.beta + VALUE_TOL))
+
+    def note(self, pi, robust) -> None:
+        if self.meets(robust) and (self.best is None or robust[0] > self.best[0]):
+            self.best = (float(robust[0]), pi)
+        violation = float(np.max(self.beta - robust[1:]))
+        if self.least is None or violation < self.least[0]:
+            self.least = (violation, pi)
+
+    def level(self, pi, b, budget, reach, lo, top, hi):
+        """The inner loop at level ``b`` from ``pi``, at most ``budget`` steps: ``(pi, robust
+        values, reached, weights)`` with ``pi`` the iterate of smallest ``Delta_b``."""
+        values, grads = self.pieces(pi)
+        rho, history, weights = TRUST_START, [], None
+        best = (np.inf, pi, values)
+        reached, t = False, 0
+        while True:
+            robust = self.pieces.robust(values)
+            gaps = self.pieces.gaps(values, b, self.beta)
+            delta = float(gaps.max())
+            self.note(pi, robust)
+            if delta < best[0]:
+                best = (delta, pi, values)
+            history.append(delta)
+            if self.on_step(self.steps, pi, robust, b, delta):
+                self.stopped = True
                 break
-            if meets and b - vals[0] <= REACHED * tol * max(1.0, abs(hi)):
+            if self.meets(robust) and b - robust[0] <= reach:
                 reached = True
                 break
-            if t >= budget and fallback is not None and level_step != fallback:
-                level_step, budget = fallback, budget + inner
-            if t >= budget or steps >= iterations:
+            stalled = len(history) > STALL_STEPS and (
+                history[-1 - STALL_STEPS] - delta <= STALL_FRACTION * abs(history[-1 - STALL_STEPS]))
+            if t >= budget or self.steps >= self.iterations or stalled or rho < TRUST_MIN:
                 break
-            if level_step == "bundle":
-                pi = _bundle_step(pi, funcs, vals, b, beta, relax * delta)
-            else:
-                q, x = funcs.gradient(pi, active)
-                pi = _polyak_step(pi, q, x, relax * delta, eta, level_step)
-            vals = funcs.values(pi)
             t += 1
-            steps += 1
-        levels.append(dict(level=b, inner=t, delta=best_delta, reached=reached, lo=lo, hi=hi))
-        if stopped:
-            break
+            self.steps += 1
+            if self.step != "trust":
+                pi = self._first_order(pi, gaps, grads, delta)
+                values, grads = self.pieces(pi)
+                continue
+            found = _trust_step(pi, gaps, grads, rho)
+            if found is None or delta - found[1] <= 1e-14 * max(1.0, abs(b)):
+                break  # no predicted decrease: a stationary point of the linearised problem
+            moved, predicted, weights = found
+            new_values, new_grads = self.pieces(moved)
+            ratio = (delta - float(self.pieces.gaps(new_values, b, self.beta).max())) / (
+                delta - predicted)
+            if ratio > 0.1:
+                if ratio > 0.75 and np.max(np.abs(moved - pi)) >= 0.99 * rho:
+                    rho = min(1.0, 2.0 * rho)
+                pi, values, grads = moved, new_values, new_grads
+            else:
+                rho /= 4.0
+        self.levels.append(dict(level=b, inner=t, delta=best[0], reached=reached, lo=lo, top=top,
+                                hi=hi))  # fmt: skip
         if reached:
-            lo = max(lo, min(vals[0], hi))
+            return pi, self.pieces.robust(values), True, weights
+        return best[1], self.pieces.robust(best[2]), False, weights
+
+    def _first_order(self, pi, gaps, grads, delta):
+        if self.step == "bundle":
+            return _bundle_step(pi, gaps, grads, self.relax * delta)
+        i = int(np.argmax(gaps))
+        model = self.pieces.models[i // len(self.pieces.keys)]
+        g = model.policy_gradient(pi, reward=self.pieces.keys[self.pieces.owner[i]],
+                                  nature="same", tol=VALUE_TOL)  # fmt: skip
+        return _polyak_step(pi, g.q, g.occupancy, self.relax * delta, self.eta, self.step)
+
+
+def _return_bound(model, threads) -> float:
+    """``U(0)``, the best robust return of ``r`` alone (over every policy, feasible or not):
+    ``min_k max_pi rho_k(pi, r)`` on a scenario set."""
+    if isinstance(model, ScenarioRCMDP):
+        return min(_return_bound(m, threads) for m in model.scenarios)
+    return dual_bound(model, np.zeros(model.n_constraints), threads)
+
+
+def _certify_level(model, weights, hi, threads) -> float:
+    """On a rectangular set, the inner problem's weights as multipliers ``mu_k = w_k / w_r``
+    (the pieces' duals at the last step): ``U(mu)`` bounds the optimum (weak duality)."""
+    if weights is None or isinstance(model, ScenarioRCMDP) or weights[0] <= 0.0:
+        return hi
+    mu = weights[1:] / weights[0]
+    if not np.all(np.isfinite(mu)):
+        return hi
+    return min(hi, dual_bound(model, mu, threads))
+
+
+def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step, relax=1.0):
+    """The bisection, its inner loops and the retries; returns ``(policy, levels, steps,
+    evaluations, hi)``: the best feasible (or least infeasible) policy met and the certified
+    upper end of the final bracket."""
+    cands = None
+    lagrangian = isinstance(warm_start, str) and warm_start == "lagrangian"
+    if not isinstance(model, ScenarioRCMDP) and (lagrangian or not is_nominal(model)):
+        cands = multiplier_search(model, threads)
+    try:
+        bound = upper_bound(model, threads, cands)
+    except InfeasibleError:  # the run still returns the least violating policy it meets
+        bound = UpperBound(_return_bound(model, threads), None)
+    search = _Search(model, step, eta, relax, tol, threads, on_step, iterations)
+    pi = _warm_start(model, warm_start, cands)
+    hi = bound.upper
+    robust = search.pieces.robust(search.pieces(pi)[0])
+    search.note(pi, robust)
+    lo = min(robust[0], hi) if search.meets(robust) else _lower_level(model)
+    top, restarts = hi, None
+
+    def width():
+        return tol * max(1.0, abs(hi))
+
+    while not search.stopped and search.steps < iterations and hi - lo > width():
+        if top - lo <= width():  # the search failed at `top` and nothing certifies it
+            restarts = _restarts(model, bound, cands, threads) if restarts is None else restarts
+            if not restarts:
+                break
+            start = restarts.pop(0)
+            found, robust, reached, _ = search.level(start, top, inner, REACHED * width(), lo, top,
+                                                     hi)  # fmt: skip
+            if reached:
+                pi, lo, top = found, max(lo, min(robust[0], hi)), hi
+            continue
+        b = 0.5 * (lo + top)
+        pi, robust, reached, weights = search.level(pi, b, inner, REACHED * width(), lo, top, hi)
+        if reached:
+            lo = max(lo, min(robust[0], hi))
         else:
-            hi = b
-            if best_pi is not pi:
-                pi = best_pi
-                vals = funcs.values(pi)
-    final = best[1] if best is not None else least[1]
-    return final, levels, steps, funcs.evaluations
+            top = b
+            hi = _certify_level(model, weights, hi, threads)
+            top = min(top, hi)
+    final = search.best[1] if search.best is not None else search.least[1]
+    return final, search.levels, search.steps, search.pieces.evaluations, hi
 
 
 def _positive(x, name: str, expected: str) -> float:
@@ -341,11 +478,8 @@ def epirc(
     check_seed(seed)
     inner = check_count(inner, "inner")
     choice(step, "step", STEPS)
-    fallback = None
-    if step == "auto":  # measured: the single-active step wins with one constraint, not more
-        step = "gradient" if model.n_constraints == 1 else "bundle"
-        # measured: where the bundle stalls on a level, single-active steps still reach it
-        fallback = "gradient" if step == "bundle" else None
+    if step == "auto":  # measured: the trust region reaches levels the projected steps miss
+        step = "trust"
     eta = _positive(eta, "eta", "a finite step cap > 0")
     tol = _positive(tol, "tol", "a relative tolerance > 0")
     relax = _positive(relax, "relax", "a finite step factor > 0")
@@ -376,8 +510,8 @@ def epirc(
                          record_time=record_time))  # fmt: skip
         return callback is not None and bool(callback(k, dict(rows[-1])))
 
-    pi, levels, steps, evaluations = _run(model, iterations, inner, step, eta, tol, warm_start,
-                                          threads, on_step, relax, fallback)  # fmt: skip
+    pi, levels, steps, evaluations, upper = _run(model, iterations, inner, step, eta, tol,
+                                                 warm_start, threads, on_step, relax)  # fmt: skip
     history = {key: np.array([row[key] for row in rows]) for key in
                ("iteration", "level", "delta", "robust_r", "robust_d", "nominal_r", "nominal_d",
                 "lam", "time", "record_time")}  # fmt: skip
@@ -389,17 +523,16 @@ def epirc(
         theta = np.log(pi)
     return TrainResult(
         algorithm=label, policy=pi, theta=theta, lam=np.nan, history=history,
-        hyperparameters=dict(inner=inner, step=step, fallback=fallback, eta=eta, tol=tol, levels=levels,
-                             steps=steps, evaluations=evaluations),
+        hyperparameters=dict(inner=inner, step=step, eta=eta, tol=tol, levels=levels,
+                             steps=steps, evaluations=evaluations, upper=upper),
     )  # fmt: skip
 
 
 def epigraph_solve(model: RCMDP, *, tol=1e-6, threads=None, iterations=20_000, **options):
-    """``solve_constrained(method="epigraph")``: EpiRC to ``tol``, certified."""
-    from ..constrained import raise_infeasible
-
+    """``solve_constrained(method="epigraph")``: EpiRC to ``tol``, certified by the run's upper
+    bound (the upper end of its final bracket)."""
     res = epirc(model, iterations=iterations, seed=0, tol=tol, threads=threads, **options)
     sol = certify(model, res.policy, "epigraph", None, res.hyperparameters["steps"], threads)
     if not sol.feasible:
         raise_infeasible(model, threads, sol.constraints)
-    return sol
+    return with_upper(sol, res.hyperparameters["upper"], tol)

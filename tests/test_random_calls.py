@@ -516,6 +516,13 @@ def _dataclass(name, cls):
     return Spec(name, fields, optional=(), kinds={f: KINDS["field"] for f in fields})
 
 
+def _result_method(name, tols):
+    """A ``TrainResult`` method taking ``(model, tol=...)``, called on a uniform result."""
+    return Spec(f"TrainResult.{name}", ("result", "model"), optional=("tol",),
+                kinds={"result": Kind(lambda ctx: st.just(_train_result(ctx))),
+                       "tol": Kind(tols)})  # fmt: skip
+
+
 def _train(alg):
     fn = {"rcac": rcac.rcac, "lrcpg": algorithms.lrcpg, "epirc": algorithms.epirc}.get(alg, rcpg.rcpg)
     params = [p for p in inspect.signature(fn).parameters.values()
@@ -638,24 +645,8 @@ REGISTRY: dict[str, Spec] = {
     ),  # fmt: skip
     "ConstrainedSolution": _dataclass("ConstrainedSolution", rcmdp.ConstrainedSolution),
     "InfeasibleError": _dataclass("InfeasibleError", rcmdp.InfeasibleError),
-    "TrainResult.satisfied": Spec(
-        "TrainResult.satisfied",
-        ("result", "model"),
-        optional=("tol",),
-        kinds={
-            "result": Kind(lambda ctx: st.just(_train_result(ctx))),
-            "tol": Kind(_const(None, 0.0, 0.1)),
-        },
-    ),  # fmt: skip
-    "TrainResult.certify": Spec(
-        "TrainResult.certify",
-        ("result", "model"),
-        optional=("tol",),
-        kinds={
-            "result": Kind(lambda ctx: st.just(_train_result(ctx))),
-            "tol": Kind(_const(0.0, 1e-6, 0.1)),
-        },
-    ),  # fmt: skip
+    "TrainResult.satisfied": _result_method("satisfied", _const(None, 0.0, 0.1)),
+    "TrainResult.certify": _result_method("certify", _const(0.0, 1e-6, 0.1)),
     "GapWarning": _dataclass("GapWarning", rcmdp.GapWarning),
     "hoeffding_budget": Spec("hoeffding_budget", ("counts", "delta")),
     "bayesian_budget": Spec("bayesian_budget", ("counts", "delta")),

@@ -532,7 +532,7 @@ def upper_bound(model, threads=None, cands=None) -> UpperBound:
       over every multiplier of the search (``cands``, run here when None) and, with one
       constraint, a golden-section refinement around the best (``U`` need not be convex under
       ambiguity, so this is a local minimum; every value is a valid bound). Loose in general:
-      robust CMDPs lack strong duality (measured 4-15% above the best policy found on 6-state
+      robust CMDPs lack strong duality (measured 2-11% above the best policy found on 6-state
       random CMDPs at budget 0.3).
     * Scenario set: ``min_k`` of the LP optimum of kernel ``k`` alone (its dual bound). A
       robustly feasible policy is feasible on every kernel, and its robust return is at most

@@ -266,7 +266,7 @@ class ScenarioRCMDP:
         programming); a :class:`rcmdp.ConstrainedSolution` (see
         :meth:`RCMDP.solve_constrained`) whose ``upper`` is the smallest of the kernels' own LP
         optima (every robustly feasible policy is feasible on each kernel and does no better
-        there). That bound is loose in general (10-20% on Kitamura et al.'s garnets), so a
+        there). That bound is loose in general (2-32% on Kitamura et al.'s garnets), so a
         :class:`rcmdp.GapWarning` is the rule here, not a sign of failure."""
         from .constrained import solve_constrained
 

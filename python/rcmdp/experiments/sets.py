@@ -10,8 +10,8 @@ and three estimates are built from the same counts:
 
 Each data set gets two constraint thresholds (:data:`THRESHOLDS`), each shared by the three
 estimates so that their rows answer the same question. Each estimate is solved exactly with
-``solve_constrained()`` (its default, the epigraph method; a set that admits no feasible policy
-is reported as not certified) and the policy is evaluated with
+``solve_constrained()`` (its default: the occupancy LP for the nominal estimate, the epigraph
+method for the others; a set that admits no feasible policy is reported as not certified) and the policy is evaluated with
 :func:`rcmdp.experiments.protocol.evaluate`: the return the set promises (``robust_r``), the
 return on the true model, and whether the constraint holds on the true model and on the
 posterior draws of the Hoeffding estimate's counts. A smaller set promises more (``robust_r``

@@ -833,7 +833,11 @@ class Worker:
             self.stop()
             return ("hung", CALL_TIMEOUT_S)
         except (EOFError, BrokenPipeError):
-            rc = self.proc.wait()
+            try:  # it closed its output: it is exiting (a child that lingers is killed)
+                rc = self.proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                rc = self.proc.wait(timeout=10)
             err = self.proc.stderr.read().decode(errors="replace")[-2000:]
             self.proc = None
             return ("crashed", rc, err)
@@ -853,7 +857,7 @@ class Worker:
     def stop(self):
         if self.proc is not None:
             self.proc.kill()
-            self.proc.wait()
+            self.proc.wait(timeout=10)
             self.proc.stdin.close()
             self.proc.stdout.close()
             self.proc.stderr.close()

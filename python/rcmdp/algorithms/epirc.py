@@ -493,7 +493,7 @@ def epirc(
     report_on: RCMDP | None = None,
     label: str = "epirc",
 ) -> TrainResult:
-    """EpiRC-PGS on ``model`` (see the module docstring): ``iterations`` bounds the inner
+    """EpiRC on ``model`` (see the module docstring): ``iterations`` bounds the inner
     steps in all, ``inner`` those of one level; ``tol`` the relative width of the final level
     bracket. Exact values and gradients: nothing is random, ``seed`` is accepted for the common
     interface. ``history`` has one row per recorded inner step (``iteration``, ``level``,
@@ -501,10 +501,14 @@ def epirc(
     (NaN: no multiplier), ``time``, ``record_time``) and ``hyperparameters["levels"]`` the bisection (level,
     inner steps, best ``Delta_b``, reached, bracket).
 
-    On a :class:`rcmdp.ScenarioRCMDP` (finite scenario set) every value is the minimum over the
-    scenarios and every gradient the minimising scenario's; the upper level is ``min_k max_pi
-    rho_k(pi, r)`` and ``warm_start="lagrangian"`` starts from the uniform policy (the
-    multiplier search needs dynamic programming).
+    ``hyperparameters["upper"]`` is the certified upper end of the final bracket (an upper
+    bound on the best robust return over robustly feasible policies, at most the bound that
+    ``TrainResult.certify`` computes for the model).
+
+    On a :class:`rcmdp.ScenarioRCMDP` (finite scenario set) every scenario's value of every
+    function is a piece of its own (a function's robust value is its smallest piece); the upper
+    level is the smallest of the kernels' own LP optima and ``warm_start="lagrangian"`` starts
+    from the uniform policy (the multiplier search needs dynamic programming).
     """
     iterations = check_count(iterations, "iterations")
     check_seed(seed)

@@ -643,3 +643,41 @@ def scenario_lp_upper_bound(Ps, r, ds, beta, gamma, p0):
                        A_eq=E, b_eq=p0, bounds=(0, None))  # fmt: skip
         bounds.append(-res.fun)
     return min(bounds)
+
+
+def numpy_project_simplex(y):
+    """Sort-based projection of every row of ``y`` on the simplex in numpy (Held, Wolfe &
+    Crowder 1974), each row shifted by its maximum first: the package's code before the core
+    took it over, kept as the reference the core must equal bit for bit."""
+    n = y.shape[1]
+    y = y - y.max(axis=1, keepdims=True)
+    u = -np.sort(-y, axis=1)
+    css = np.cumsum(u, axis=1) - 1.0
+    k = np.arange(1, n + 1)
+    cond = u - css / k > 0
+    rho = n - 1 - np.argmax(cond[:, ::-1], axis=1)
+    tau = css[np.arange(y.shape[0]), rho] / (rho + 1.0)
+    return np.maximum(y - tau[:, None], 0.0)
+
+
+def numpy_polyak_step(pi, direction, x, q, target, alpha_max, halvings=30):
+    """The projected step ``project(pi + alpha direction)`` whose gain
+    ``sum x(s) (p - pi) . q`` first reaches ``target`` (bisection on ``[0, alpha_max]``) in
+    numpy: the package's code before the core took it over."""
+
+    def moved(alpha):
+        return numpy_project_simplex(pi + alpha * direction)
+
+    def gain(p):
+        return float(np.sum(x[:, None] * (p - pi) * q))
+
+    if gain(moved(alpha_max)) <= target:
+        return moved(alpha_max)
+    lo, hi = 0.0, alpha_max
+    for _ in range(halvings):
+        mid = 0.5 * (lo + hi)
+        if gain(moved(mid)) < target:
+            lo = mid
+        else:
+            hi = mid
+    return moved(hi)

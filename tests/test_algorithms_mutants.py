@@ -608,6 +608,45 @@ def test_project_simplex_is_the_euclidean_projection():
     np.testing.assert_allclose(p[-1], [0.0, 0.0, 0.5, 0.5])  # two equal leaders at 1e16
 
 
+def test_core_projection_and_projected_step_are_numpys_bit_for_bit():
+    """The core's projection and Polyak step do numpy's arithmetic operation for operation
+    (pairwise summation of the gain included), so EpiRC's iterates did not move when they
+    moved into the core: random rows of every width, ties, zero entries, huge steps, and steps
+    capped or not, against the numpy code they replaced (``tests/reference.py``)."""
+    from reference import numpy_polyak_step, numpy_project_simplex
+
+    from rcmdp import _core
+
+    rng = np.random.default_rng(11)
+    for trial in range(300):
+        S, A = int(rng.integers(1, 160)), int(rng.integers(1, 9))
+        pi = softmax(rng.normal(size=(S, A)) * rng.choice([0.1, 3.0, 30.0]))
+        pi[rng.random((S, A)) < 0.2] = 0.0
+        pi[pi.sum(axis=1) == 0, 0] = 1.0
+        pi /= pi.sum(axis=1, keepdims=True)
+        q = np.round(rng.normal(size=(S, A)), int(rng.integers(0, 3)))  # ties
+        x = rng.uniform(0.0, 3.0, S)
+        direction = x[:, None] * q if trial % 2 else q
+        scale = float(rng.choice([1e-3, 1.0, 1e16]))
+        y = pi + scale * direction
+        np.testing.assert_array_equal(_core.project_simplex(y.ravel(), A).reshape(S, A),
+                                      numpy_project_simplex(y))  # fmt: skip
+        target, alpha_max = float(rng.choice([1e-6, 1e-2, 1.0, 1e3])), float(rng.uniform(0.1, 5))
+        got = _core.polyak_step(pi.ravel(), direction.ravel(), x, q.ravel(), A, target,
+                                alpha_max, 30).reshape(S, A)  # fmt: skip
+        np.testing.assert_array_equal(got, numpy_polyak_step(pi, direction, x, q, target,
+                                                             alpha_max))  # fmt: skip
+
+
+def test_core_projected_step_names_a_misshapen_argument():
+    from rcmdp import _core
+
+    with pytest.raises(ValueError, match="direction: expected 2 x 3 values, got 5"):
+        _core.polyak_step(np.full(6, 1 / 3), np.zeros(5), np.ones(2), np.zeros(6), 3, 0.1, 1.0, 30)
+    with pytest.raises(ValueError, match="y: expected rows of 4 entries, got 6 values"):
+        _core.project_simplex(np.zeros(6), 4)
+
+
 def test_min_norm_combination_solves_its_quadratic_program():
     """Frank-Wolfe's weights against SLSQP on ``min ||mu G||^2`` over the simplex."""
     import scipy.optimize as so
@@ -870,7 +909,7 @@ def test_bundle_step_gains_the_target_on_every_near_active_function():
     model = base.replace(d=[d, d[:, ::-1].copy()], beta=[-4.6, -4.6])
     pi = np.full((4, 3), 1.0 / 3.0)
     pieces = _Pieces(model, None)
-    values, grads = pieces(pi)
+    values, grads, _, _ = pieces(pi)
     b = values[0] + 0.2
     beta = np.asarray(model.beta)
     gaps = pieces.gaps(values, b, beta)

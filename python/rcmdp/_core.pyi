@@ -10,6 +10,8 @@ __all__ = [
     "Sampler",
     "worst_case_l1",
     "worst_case",
+    "project_simplex",
+    "polyak_step",
     "set_num_threads",
     "get_num_threads",
     "__version__",
@@ -31,6 +33,17 @@ def worst_case(
     weights: npt.NDArray[np.float64] | None = None,
     mask: npt.NDArray[np.bool_] | None = None,
 ) -> tuple[npt.NDArray[np.float64], float]: ...
+def project_simplex(y: npt.NDArray[np.float64], a: int) -> npt.NDArray[np.float64]: ...
+def polyak_step(
+    pi: npt.NDArray[np.float64],
+    direction: npt.NDArray[np.float64],
+    x: npt.NDArray[np.float64],
+    q: npt.NDArray[np.float64],
+    a: int,
+    target: float,
+    alpha_max: float,
+    iterations: int,
+) -> npt.NDArray[np.float64]: ...
 def set_num_threads(n: int) -> None: ...
 def get_num_threads() -> int: ...
 

@@ -747,8 +747,8 @@ class RCMDP:
             v=v,
             q=q.reshape(self.n_states, self.n_actions),
             occupancy=occ,
-            kernel=self._kernel_from_csr(indptr, indices, data),
             value=float(self.p0 @ v),
+            make_kernel=lambda: self._kernel_from_csr(indptr, indices, data),
         )
 
     def _kernel_from_csr(self, indptr, indices, data):

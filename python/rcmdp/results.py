@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -61,15 +63,22 @@ class PolicyGradient:
 
     ``grad`` (S, A) is ``d rho / d theta`` for the softmax policy; ``v`` (S,), ``q`` (S, A) the
     objective's values on ``kernel`` (P's layout), ``occupancy`` (S,) the discounted state
-    occupancy from ``p0`` (sums to ``1 / (1 - gamma)``), ``value = p0 @ v``.
+    occupancy from ``p0`` (sums to ``1 / (1 - gamma)``), ``value = p0 @ v``. ``kernel`` is
+    built by ``make_kernel`` when first read: most callers (EpiRC's thousands of gradients)
+    never read it, and a dense kernel is ``S * A * S`` values.
     """
 
     grad: np.ndarray
     v: np.ndarray
     q: np.ndarray
     occupancy: np.ndarray
-    kernel: object
     value: float
+    make_kernel: Callable[[], object] = field(repr=False, compare=False)
+
+    @cached_property
+    def kernel(self):
+        """Nature's kernel ``K`` the gradient holds fixed, in P's layout."""
+        return self.make_kernel()
 
     def __repr__(self) -> str:
         S, A = self.grad.shape

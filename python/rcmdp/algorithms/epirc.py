@@ -29,7 +29,9 @@ can be brought to ``<= 0``. One run:
 5. when ``[lo, top]`` has closed but ``[lo, hi]`` has not, ``top`` is retried from other
    starts (uniform; the multiplier search's policy; the LP optima of the nominal model or of
    each scenario where they are not the answer itself); a start that reaches it raises ``lo``
-   and reopens ``top = hi``; if none does, the run ends with the gap open;
+   and reopens ``top`` to the lowest level missed above the new ``lo`` (``hi`` when none is):
+   the levels above it were missed from another start, and each costs a full inner loop; if
+   no start reaches ``top``, the run ends with the gap open;
 6. stop when ``hi - lo <= tol * max(1, |hi|)`` (certified), when the retries fail, or when the
    step budget ``iterations`` is spent; return the best robustly feasible iterate met.
 
@@ -60,6 +62,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
+from .. import _core
 from .._validate import choice, real_scalar
 from ..constrained import (
     InfeasibleError,
@@ -98,24 +101,22 @@ FALLBACK_SHARE = 1
 #: A level is given up once ``Delta_b`` fell by less than this fraction over that many steps
 #: (a stationary point of the inner problem; more steps there only creep).
 STALL_FRACTION, STALL_STEPS = 0.01, 8
+#: ``record_every`` of a solve that keeps no history (only the first step is recorded).
+UNRECORDED = 2**62
+#: Halvings of a projected step's size in search of Polyak's target gain.
+POLYAK_HALVINGS = 30
 
 
 def project_simplex(y: np.ndarray) -> np.ndarray:
     """Euclidean projection of every row of ``y`` (S, A) on the probability simplex
-    (sort-based, O(A log A) a row; Held, Wolfe & Crowder 1974).
+    (sort-based, O(A log A) a row; Held, Wolfe & Crowder 1974; the core's
+    ``simplex::project_simplex``).
 
     Each row is first shifted by its maximum (the projection does not change when a row moves
     along ``(1, ..., 1)``): near gamma = 1 the steps reach 1e16, where ``tau`` computed from the
     raw row loses the 0.5 that separates two equal entries (rows summing to 2 came back)."""
-    n = y.shape[1]
-    y = y - y.max(axis=1, keepdims=True)
-    u = -np.sort(-y, axis=1)
-    css = np.cumsum(u, axis=1) - 1.0
-    k = np.arange(1, n + 1)
-    cond = u - css / k > 0
-    rho = n - 1 - np.argmax(cond[:, ::-1], axis=1)
-    tau = css[np.arange(y.shape[0]), rho] / (rho + 1.0)
-    return np.maximum(y - tau[:, None], 0.0)
+    y = np.ascontiguousarray(y, dtype=np.float64)
+    return _core.project_simplex(y.ravel(), y.shape[1]).reshape(y.shape)
 
 
 class _Pieces:
@@ -132,17 +133,20 @@ class _Pieces:
         self.owner = np.tile(np.arange(len(self.keys)), len(self.models))
         self.evaluations = 0
 
-    def __call__(self, pi) -> tuple[np.ndarray, np.ndarray]:
-        """``(values (n,), gradients (n, S, A))`` of every piece at ``pi``."""
-        values, grads = [], []
+    def __call__(self, pi) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(values (n,), gradients (n, S, A), q (n, S, A), occupancies (n, S))`` of every
+        piece at ``pi`` (the gradient is ``occupancy[:, None] * q``)."""
+        values, qs, xs = [], [], []
         for m in self.models:
             for key in self.keys:
                 g = m.policy_gradient(pi, reward=key, nature="same", tol=VALUE_TOL,
                                       threads=self.threads)  # fmt: skip
                 values.append(g.value)
-                grads.append(g.occupancy[:, None] * g.q)
+                qs.append(g.q)
+                xs.append(g.occupancy)
         self.evaluations += len(values)
-        return np.array(values), np.array(grads)
+        q, x = np.array(qs), np.array(xs)
+        return np.array(values), x[:, :, None] * q, q, x
 
     def robust(self, values: np.ndarray) -> np.ndarray:
         """Each function's robust value (1 + K,): its smallest piece."""
@@ -178,29 +182,15 @@ def _trust_step(pi, gaps, grads, rho):
 
 def _polyak_step(pi, q, x, target, eta, step):
     """The projected step along ``q`` (``pmd``) or ``x q`` (``gradient``) whose first-order gain
-    ``sum_s x(s) (pi'(s) - pi(s)) . q(s)`` reaches ``target``, at most ``eta`` q-spreads."""
+    ``sum_s x(s) (pi'(s) - pi(s)) . q(s)`` reaches ``target``, at most ``eta`` q-spreads
+    (the step size by 30 halvings, in the core: ``simplex::PolyakStep``)."""
     direction = q if step == "pmd" else x[:, None] * q
     spread = float(np.max(direction.max(axis=1) - direction.min(axis=1)))
     if spread <= 0.0:
         return pi
-    alpha_max = eta / spread
-
-    def moved(alpha):
-        return project_simplex(pi + alpha * direction)
-
-    def gain(p):
-        return float(np.sum(x[:, None] * (p - pi) * q))
-
-    if gain(moved(alpha_max)) <= target:
-        return moved(alpha_max)
-    lo, hi = 0.0, alpha_max
-    for _ in range(30):
-        mid = 0.5 * (lo + hi)
-        if gain(moved(mid)) < target:
-            lo = mid
-        else:
-            hi = mid
-    return moved(hi)
+    flat = [np.ascontiguousarray(a, dtype=np.float64).ravel() for a in (pi, direction, x, q)]
+    moved = _core.polyak_step(*flat, pi.shape[1], float(target), eta / spread, POLYAK_HALVINGS)
+    return moved.reshape(pi.shape)
 
 
 def _min_norm_combination(G: np.ndarray) -> np.ndarray:
@@ -294,15 +284,14 @@ class _Search:
     """The inner loops of one run: the pieces, the step rule, the records and the best
     iterates (the best robustly feasible one, the least violating one)."""
 
-    def __init__(self, model, step, eta, relax, tol, threads, on_step, iterations):
-        self.model, self.step, self.eta, self.relax = model, step, eta, relax
+    def __init__(self, model, step, eta, relax, threads, on_step, iterations):
+        self.step, self.eta, self.relax = step, eta, relax
         self.pieces = _Pieces(model, threads)
         self.beta = betas(model)
         self.on_step, self.iterations = on_step, iterations
         self.steps, self.stopped, self.levels = 0, False, []
         self.best = None  # (return, pi): the best robustly feasible iterate
         self.least = None  # (violation, pi)
-        self.tol = tol
         # Where min-norm steps stall on a level, single-piece steps may still reach it; where
         # the trust region stalls at a kink of a rectangular worst case (its linear model fails
         # there), projected steps still creep past it.
@@ -329,19 +318,19 @@ class _Search:
         case), ``budget`` projected steps more (:attr:`fallback`): ``(pi, robust values,
         reached, weights)`` with ``pi`` the iterate of smallest ``Delta_b``."""
         found = self._inner(pi, b, budget, reach, step or self.step)
-        t = found[4]
+        steps, smallest = found[4], found[5]
         if not found[2] and not self.stopped and step is None and self.fallback is not None:
-            more = self._inner(found[0], b, max(1, budget // FALLBACK_SHARE), reach, self.fallback)
-            found, t = more[:4] + (min(found[5], more[5]),), t + more[4]
+            found = self._inner(found[0], b, max(1, budget // FALLBACK_SHARE), reach, self.fallback)
+            steps, smallest = steps + found[4], min(smallest, found[5])
         pi, values, reached, weights = found[:4]
-        self.levels.append(dict(level=b, inner=t, delta=found[-1], reached=reached, lo=lo,
+        self.levels.append(dict(level=b, inner=steps, delta=smallest, reached=reached, lo=lo,
                                 top=top, hi=hi))  # fmt: skip
         return pi, self.pieces.robust(values), reached, weights
 
     def _inner(self, pi, b, budget, reach, step):
         """``(pi, values, reached, weights, steps taken, smallest Delta_b)``: the last iterate
         when the level is reached, else the one of smallest ``Delta_b``."""
-        values, grads = self.pieces(pi)
+        values, grads, q, x = self.pieces(pi)
         rho, history, weights = TRUST_START, [], None
         best = (np.inf, pi, values)
         t = 0
@@ -365,32 +354,31 @@ class _Search:
             t += 1
             self.steps += 1
             if step != "trust":
-                pi = self._first_order(pi, gaps, grads, delta, step)
-                values, grads = self.pieces(pi)
+                pi = self._first_order(pi, gaps, grads, q, x, delta, step)
+                values, grads, q, x = self.pieces(pi)
                 continue
             found = _trust_step(pi, gaps, grads, rho)
             if found is None or delta - found[1] <= 1e-14 * max(1.0, abs(b)):
                 break  # no predicted decrease: a stationary point of the linearised problem
             moved, predicted, weights = found
-            new_values, new_grads = self.pieces(moved)
+            new_values, new_grads, new_q, new_x = self.pieces(moved)
             ratio = (delta - float(self.pieces.gaps(new_values, b, self.beta).max())) / (
                 delta - predicted)
             if ratio > 0.1:
                 if ratio > 0.75 and np.max(np.abs(moved - pi)) >= 0.99 * rho:
                     rho = min(1.0, 2.0 * rho)
-                pi, values, grads = moved, new_values, new_grads
+                pi, values, grads, q, x = moved, new_values, new_grads, new_q, new_x
             else:
                 rho /= 4.0
         return best[1], best[2], False, weights, t, best[0]
 
-    def _first_order(self, pi, gaps, grads, delta, step):
+    def _first_order(self, pi, gaps, grads, q, x, delta, step):
+        """The projected step on the pieces of largest gap: all near-active ones
+        (``"bundle"``), else the active one (``"gradient"``, ``"pmd"``)."""
         if step == "bundle":
             return _bundle_step(pi, gaps, grads, self.relax * delta)
         i = int(np.argmax(gaps))
-        model = self.pieces.models[i // len(self.pieces.keys)]
-        g = model.policy_gradient(pi, reward=self.pieces.keys[self.pieces.owner[i]],
-                                  nature="same", tol=VALUE_TOL)  # fmt: skip
-        return _polyak_step(pi, g.q, g.occupancy, self.relax * delta, self.eta, step)
+        return _polyak_step(pi, q[i], x[i], self.relax * delta, self.eta, step)
 
 
 def _return_bound(model, threads) -> float:
@@ -424,13 +412,13 @@ def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step,
         bound = upper_bound(model, threads, cands)
     except InfeasibleError:  # the run still returns the least violating policy it meets
         bound = UpperBound(_return_bound(model, threads), None)
-    search = _Search(model, step, eta, relax, tol, threads, on_step, iterations)
+    search = _Search(model, step, eta, relax, threads, on_step, iterations)
     pi = _warm_start(model, warm_start, cands)
     hi = bound.upper
     robust = search.pieces.robust(search.pieces(pi)[0])
     search.note(pi, robust)
     lo = min(robust[0], hi) if search.meets(robust) else _lower_level(model)
-    top, restarts = hi, None
+    top, restarts, missed = hi, None, []
 
     def width():
         return tol * max(1.0, abs(hi))
@@ -445,7 +433,9 @@ def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step,
             found, robust, reached, _ = search.level(start, top, inner, REACHED * width(), lo, top,
                                                      hi, step="trust")  # fmt: skip
             if reached:
-                pi, lo, top = found, max(lo, min(robust[0], hi)), hi
+                # reopened up to the next level missed above (each cost a full inner loop)
+                pi, lo = found, max(lo, min(robust[0], hi))
+                top = min([m for m in missed if m > lo], default=hi)
             continue
         b = 0.5 * (lo + top)
         pi, robust, reached, weights = search.level(pi, b, inner, REACHED * width(), lo, top, hi)
@@ -453,6 +443,7 @@ def _run(model, iterations, inner, step, eta, tol, warm_start, threads, on_step,
             lo = max(lo, min(robust[0], hi))
         else:
             top = b
+            missed.append(b)
             hi = _certify_level(model, weights, hi, threads)
             top = min(top, hi)
     final = search.best[1] if search.best is not None else search.least[1]
@@ -566,7 +557,11 @@ def epirc(
 
 def epigraph_solve(model: RCMDP, *, tol=1e-6, threads=None, iterations=20_000, **options):
     """``solve_constrained(method="epigraph")``: EpiRC to ``tol``, certified by the run's upper
-    bound (the upper end of its final bracket)."""
+    bound (the upper end of its final bracket). A solution has no history: unless a callback
+    asks for them, the steps after the first are not recorded (their values on the nominal
+    model cost a fifth of the run)."""
+    if options.get("callback") is None:
+        options.setdefault("record_every", UNRECORDED)
     res = epirc(model, iterations=iterations, seed=0, tol=tol, threads=threads, **options)
     sol = certify(model, res.policy, "epigraph", None, res.hyperparameters["steps"], threads)
     if not sol.feasible:

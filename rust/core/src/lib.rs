@@ -14,6 +14,7 @@
 //!   finite-horizon backward induction.
 //! - [`gradient`]: exact (robust) policy gradients of softmax policies.
 //! - [`sample`]: seeded, parallel episode and step sampling.
+//! - [`simplex`]: projection on the simplex and the epigraph method's projected step.
 pub mod ambiguity;
 pub mod bellman;
 pub mod error;
@@ -23,6 +24,7 @@ mod memory;
 pub mod model;
 pub mod oracle;
 pub mod sample;
+pub mod simplex;
 pub mod solve;
 pub mod srect;
 #[cfg(test)]

@@ -81,3 +81,42 @@ pub(crate) fn worst_case<'py>(
             .map_err(to_py_err)?;
     Ok((p.into_pyarray(py), value))
 }
+
+/// Every row (of `a` entries) of the flat `y` projected on the probability simplex.
+#[pyfunction]
+pub(crate) fn project_simplex<'py>(
+    py: Python<'py>,
+    y: PyReadonlyArray1<'py, f64>,
+    a: usize,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let p = core::simplex::project_simplex(slice(&y, "y")?, a).map_err(to_py_err)?;
+    Ok(p.into_pyarray(py))
+}
+
+/// The Polyak-sized projected step of the epigraph method (flat `S x a` policies):
+/// `core::simplex::PolyakStep::solve`.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn polyak_step<'py>(
+    py: Python<'py>,
+    pi: PyReadonlyArray1<'py, f64>,
+    direction: PyReadonlyArray1<'py, f64>,
+    x: PyReadonlyArray1<'py, f64>,
+    q: PyReadonlyArray1<'py, f64>,
+    a: usize,
+    target: f64,
+    alpha_max: f64,
+    iterations: usize,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let step = core::simplex::PolyakStep {
+        pi: slice(&pi, "pi")?,
+        direction: slice(&direction, "direction")?,
+        x: slice(&x, "x")?,
+        q: slice(&q, "q")?,
+        a,
+    };
+    let p = step
+        .solve(target, alpha_max, iterations)
+        .map_err(to_py_err)?;
+    Ok(p.into_pyarray(py))
+}

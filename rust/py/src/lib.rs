@@ -25,6 +25,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<sampling::Sampler>()?;
     m.add_function(wrap_pyfunction!(functions::worst_case_l1, m)?)?;
     m.add_function(wrap_pyfunction!(functions::worst_case, m)?)?;
+    m.add_function(wrap_pyfunction!(functions::project_simplex, m)?)?;
+    m.add_function(wrap_pyfunction!(functions::polyak_step, m)?)?;
     m.add_function(wrap_pyfunction!(functions::set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(functions::get_num_threads, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -22,8 +22,8 @@ pub use interval_lanes::{interval_values, INTERVAL_LANE_ROW};
 pub use kl_lanes::{kl_values, KL_LANE_ROW};
 pub use lanes::{weighted_l1_values, Lanes, DUAL_LANES, WIDE_LANES};
 
-use crate::bellman::dot;
 use crate::error::{Error, Result};
+use crate::kernels::dot;
 use crate::oracle::{moved_mass, take_from_top};
 
 /// One set's inner problem on one row.

@@ -13,6 +13,10 @@ use crate::ambiguity::{
 };
 use crate::error::{Error, Result};
 use crate::exec::Exec;
+use crate::kernels::dot;
+use crate::kernels::ordered_bits;
+#[cfg(target_arch = "x86_64")]
+use crate::kernels::prefetch_read;
 use crate::model::{Ambiguity, Kernel, Model, RowView, Support, Weights};
 use crate::oracle::{moved_mass, take_from_top};
 use rayon::prelude::*;
@@ -507,92 +511,6 @@ fn extremes_by_bits(x: &[f64]) -> (usize, usize) {
     (first, top)
 }
 
-/// Maps `x` to an integer with the order of `f64::total_cmp`.
-#[inline]
-fn ordered_bits(x: f64) -> u64 {
-    let b = x.to_bits();
-    if b >> 63 == 1 {
-        !b
-    } else {
-        b | (1 << 63)
-    }
-}
-
-/// Dot product with eight accumulators so that it vectorises; fixed order, so deterministic.
-///
-/// On x86-64 CPUs with AVX2 the same code is compiled with 256-bit vectors (no FMA, so every
-/// lane does the same multiply and add as the portable build: bit-identical results).
-#[inline]
-pub fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
-    #[cfg(target_arch = "x86_64")]
-    if n >= 16 && std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, checked just above.
-        return unsafe { dot_avx2(a, b) };
-    }
-    // Short rows (a sparse row's entries) take the portable arithmetic inline, without a call.
-    dot_portable(a, b)
-}
-
-/// [`dot_portable`] in AVX2 registers: lanes 0-3 and 4-7 of the eight accumulators, the same
-/// multiply and add per lane. `a` and `b` have the same length.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn dot_avx2(a: &[f64], b: &[f64]) -> f64 {
-    use std::arch::x86_64::*;
-    let body = b.len() / 8 * 8;
-    let mut acc = [_mm256_setzero_pd(); 2];
-    let mut at = 0;
-    while at < body {
-        // A dense sweep reads its rows one after the other: asking for the entries
-        // `DOT_PREFETCH` ahead (into the next row near a row's end) keeps the reads from
-        // memory going while the sweep walks the row it has just read.
-        prefetch_read(a.as_ptr().wrapping_add(at + DOT_PREFETCH));
-        for (half, acc) in acc.iter_mut().enumerate() {
-            // SAFETY: `at + 8 <= body <= a.len() == b.len()`.
-            let x = _mm256_loadu_pd(a.as_ptr().add(at + 4 * half));
-            let y = _mm256_loadu_pd(b.as_ptr().add(at + 4 * half));
-            *acc = _mm256_add_pd(*acc, _mm256_mul_pd(x, y));
-        }
-        at += 8;
-    }
-    let mut lanes = [0.0f64; 8];
-    // SAFETY: `lanes` holds eight values, two vectors of four.
-    unsafe {
-        _mm256_storeu_pd(lanes.as_mut_ptr(), acc[0]);
-        _mm256_storeu_pd(lanes.as_mut_ptr().add(4), acc[1]);
-    }
-    finish(&lanes, &a[body..], &b[body..])
-}
-
-/// How far ahead (in entries) [`dot`] asks for its row: 8 KiB, half a row of the dense
-/// benchmark's (S = 2000). Far enough that the reads of the next row are in flight while the
-/// greedy walk of the row just read runs: at 4 KiB a one-thread robust sweep paid 1.10-1.20x
-/// numpy's nominal sweep, at 8 KiB 1.06-1.11x (scratch measurements, 2026-12-24; at 6 cache
-/// lines and four rows side by side, 1.36-1.42x).
-#[cfg(target_arch = "x86_64")]
-const DOT_PREFETCH: usize = 1024;
-
-#[inline(always)]
-fn dot_portable(a: &[f64], b: &[f64]) -> f64 {
-    let body = b.len() / 8 * 8;
-    let mut acc = [0.0f64; 8];
-    for (x, y) in a[..body].chunks_exact(8).zip(b[..body].chunks_exact(8)) {
-        for k in 0..8 {
-            acc[k] += x[k] * y[k];
-        }
-    }
-    finish(&acc, &a[body..], &b[body..])
-}
-
-/// The eight accumulators' sum plus the tail's products, in that order.
-#[inline(always)]
-fn finish(acc: &[f64; 8], x: &[f64], y: &[f64]) -> f64 {
-    let tail: f64 = x.iter().zip(y).map(|(x, y)| x * y).sum();
-    acc.iter().sum::<f64>() + tail
-}
-
 /// Positions of the shared order that [`take_blocks_from_top`] weighs at once.
 const WALK_BLOCK: usize = 8;
 
@@ -645,16 +563,6 @@ fn take_blocks_from_top(
 #[inline(always)]
 fn block_sum(x: &[f64; WALK_BLOCK]) -> f64 {
     ((x[0] + x[4]) + (x[2] + x[6])) + ((x[1] + x[5]) + (x[3] + x[7]))
-}
-
-/// A hint to the cache; it reads nothing and never faults, whatever the address.
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-pub(crate) fn prefetch_read<T>(at: *const T) {
-    // SAFETY: a prefetch is a hint: it reads nothing and never faults.
-    unsafe {
-        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(at as *const i8)
-    };
 }
 
 impl<'m, 'v> Sweep<'m, 'v> {
@@ -2826,35 +2734,6 @@ mod tests {
             let bits =
                 |r: &[(u32, f64)]| r.iter().map(|e| (e.0, e.1.to_bits())).collect::<Vec<_>>();
             assert_eq!(bits(&merged), bits(&all), "case {case}");
-        }
-    }
-
-    /// The AVX2 build of [`dot`] and the portable one (what CPUs without AVX2 run) give the
-    /// same bits, for every length around the eight-entry blocks.
-    #[test]
-    fn dot_in_avx2_equals_the_portable_dot() {
-        let mut x = 0x9e37_79b9_7f4a_7c15u64;
-        let mut draw = |n: usize| -> Vec<f64> {
-            (0..n)
-                .map(|_| {
-                    x ^= x << 13;
-                    x ^= x >> 7;
-                    x ^= x << 17;
-                    let u = (x >> 11) as f64 / (1u64 << 53) as f64;
-                    (u - 0.4) * 10f64.powi((x % 7) as i32 - 3)
-                })
-                .collect()
-        };
-        for n in [0, 1, 5, 8, 13, 16, 31, 100, 257, 1001] {
-            let (a, b) = (draw(n), draw(n));
-            let portable = dot_portable(&a, &b);
-            assert_eq!(dot(&a, &b).to_bits(), portable.to_bits(), "n {n}");
-            #[cfg(target_arch = "x86_64")]
-            if n > 0 && std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: AVX2 is there, and the slices have the same length.
-                let avx2 = unsafe { dot_avx2(&a, &b) };
-                assert_eq!(avx2.to_bits(), portable.to_bits(), "n {n}");
-            }
         }
     }
 }

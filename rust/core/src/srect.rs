@@ -140,7 +140,7 @@ impl Norm<'_> {
 }
 
 fn nominal_value(pbar: &[f64], z: &[f64]) -> f64 {
-    crate::bellman::dot(pbar, z)
+    crate::kernels::dot(pbar, z)
 }
 
 /// L1: budget `xi` moves `xi / 2` to the smallest `z`, taken from the largest `z` down, so

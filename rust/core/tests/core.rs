@@ -589,7 +589,7 @@ fn eight_accumulator_dot(x: &[f64], y: &[f64]) -> f64 {
 
 #[test]
 fn dot_is_the_eight_accumulator_sum_written_out() {
-    use rcmdp_core::bellman::dot;
+    use rcmdp_core::kernels::dot;
     let mut rng = Rng(17);
     // lengths below, at and above the eight-entry blocks, and rows long enough to prefetch
     for n in [0, 1, 7, 8, 9, 15, 16, 17, 63, 64, 65, 200, 1001] {

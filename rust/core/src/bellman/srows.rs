@@ -2,8 +2,9 @@
 //! state is solved as a whole (see [`crate::srect`]): the responses of its rows, then the
 //! optimal randomised policy or nature's allocation against a given one, then (for kernels)
 //! each row's minimiser at its allocated budget from the set's own inner problem.
-use super::{assemble, merge_duplicates, ordered_bits, Csr, Policy, Scratch, Sweep, SHORT_ROW};
+use super::{assemble, merge_duplicates, Csr, Policy, Scratch, Sweep, SHORT_ROW};
 use crate::exec::Exec;
+use crate::kernels::ordered_bits;
 use crate::model::{Ambiguity, RowView, Support};
 use crate::srect::{allocate, optimal_policy, Knots, Norm};
 use rayon::prelude::*;

@@ -125,7 +125,7 @@ fn prefetch_state(model: &Model<'_>, order: &[u32], i: usize) {
         data,
     } = model.kernel
     {
-        use crate::bellman::prefetch_read;
+        use crate::kernels::prefetch_read;
         let a_n = model.n_actions;
         if let Some(&t) = order.get(i + 2 * AHEAD) {
             prefetch_read(indptr.as_ptr().wrapping_add(t as usize * a_n));

@@ -21,6 +21,7 @@
 use crate::bellman::Csr;
 use crate::error::Result;
 use crate::exec::{axpy_dot, det_dot, Exec};
+use crate::kernels::ordered_bits;
 use faer::linalg::solvers::Solve;
 use faer::Mat;
 use rayon::prelude::*;
@@ -395,16 +396,6 @@ impl GaussSeidel {
                 y[s] = part.upper.row_sum(o, y[s] / inv, y) * inv;
             }
         }
-    }
-}
-
-/// Maps `x` to an integer with the order of `f64::total_cmp`.
-fn ordered_bits(x: f64) -> u64 {
-    let b = x.to_bits();
-    if b >> 63 == 1 {
-        !b
-    } else {
-        b | (1 << 63)
     }
 }
 

@@ -22,9 +22,10 @@ pub use interval_lanes::{interval_values, INTERVAL_LANE_ROW};
 pub use kl_lanes::{kl_values, KL_LANE_ROW};
 pub use lanes::{weighted_l1_values, Lanes, DUAL_LANES, WIDE_LANES};
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::kernels::dot;
 use crate::oracle::{moved_mass, take_from_top};
+use crate::validate::check_l1_weights;
 
 /// One set's inner problem on one row.
 pub trait InnerProblem {
@@ -1334,7 +1335,7 @@ pub fn worst_case(
 ) -> Result<(Vec<f64>, f64)> {
     crate::oracle::validate_row(pbar, z, psi, mask)?;
     if let RowSet::WeightedL1(w) = set {
-        check_weights(w, pbar.len())?;
+        check_l1_weights(w, pbar.len())?;
     }
     let n = pbar.len();
     let allowed: Vec<usize> = (0..n).filter(|&j| mask.is_none_or(|m| m[j])).collect();
@@ -1358,33 +1359,6 @@ pub fn worst_case(
         p[j] = pc[k];
     }
     Ok((p, value))
-}
-
-/// Weighted-L1 weights: finite and positive (a zero weight leaves a transition free of the
-/// budget, so the budget would no longer bound the set).
-pub fn check_weights(w: &[f64], want: usize) -> Result<()> {
-    if w.len() != want {
-        return Err(Error::invalid(
-            "weights",
-            format!("expected {want} entries, got {}", w.len()),
-        ));
-    }
-    if let Some(j) = w.iter().position(|x| !x.is_finite()) {
-        return Err(Error::invalid(
-            "weights",
-            format!("entry {j} is not finite"),
-        ));
-    }
-    if let Some(j) = w.iter().position(|&x| x <= 0.0) {
-        return Err(Error::invalid(
-            "weights",
-            format!(
-                "entry {j} is {} but weights must be > 0 (a zero weight would leave that transition outside the budget)",
-                w[j]
-            ),
-        ));
-    }
-    Ok(())
 }
 
 // ---- Row kernels -------------------------------------------------------------------------

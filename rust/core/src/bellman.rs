@@ -61,7 +61,7 @@ impl Policy<'_> {
                     ));
                 }
                 for (s, row) in pi.chunks_exact(n_actions).enumerate() {
-                    crate::model::check_distribution("policy", row).map_err(|e| match e {
+                    crate::validate::check_distribution("policy", row).map_err(|e| match e {
                         Error::InvalidArgument { msg, .. } => {
                             Error::invalid("policy", format!("state {s}: {msg}"))
                         }

@@ -11,8 +11,9 @@
 use crate::bellman::{Csr, Policy, Sweep};
 use crate::error::{Error, Result};
 use crate::exec::Exec;
-use crate::model::{check_distribution, Kernel, Model, RowView, Weights};
+use crate::model::{Kernel, Model, RowView, Weights};
 use crate::solve::{linear::solve_evaluation, pi::evaluate_policy, pi::DEFAULT_MAX_ITER};
+use crate::validate::check_distribution;
 use rayon::prelude::*;
 
 /// Which kernel the gradient is taken on.

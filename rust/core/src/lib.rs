@@ -9,6 +9,7 @@
 //! - [`ambiguity`]: the inner problems of every set (L1, weighted L1, L-infinity, KL).
 //! - [`srect`]: s-rectangular sets (one budget per state): exact piecewise-linear responses,
 //!   the randomised optimal policy of a state, nature's allocation against a policy.
+//! - [`validate`]: the shared validators (distributions, finite entries, lengths, L1 weights).
 //! - [`model`]: borrowed, validated views of a model (dense or CSR kernels).
 //! - [`bellman`]: robust / RCMDP Bellman operators, sharing one sort per sweep.
 //! - [`solve`]: certified value iteration, partial policy iteration, robust policy evaluation,
@@ -31,6 +32,7 @@ pub mod solve;
 pub mod srect;
 #[cfg(test)]
 mod testing;
+pub mod validate;
 
 pub use bellman::{Csr, Policy, Sweep};
 pub use error::{Error, Result};

@@ -9,9 +9,7 @@
 //! layout (`S*A*S` dense entries, or one entry per stored CSR entry; transitions outside the
 //! pattern then earn 0).
 use crate::error::{Error, Result};
-
-/// Rows of `pbar` must sum to one within this tolerance.
-pub const ROW_SUM_TOL: f64 = 1e-9;
+use crate::validate::{check_finite, check_l1_weights, check_len, check_row};
 
 /// The nominal transition kernel.
 #[derive(Clone, Copy, Debug)]
@@ -153,46 +151,6 @@ impl Weights {
     pub fn constraint() -> Self {
         Weights { w_r: 0.0, w_d: 1.0 }
     }
-}
-
-pub(crate) fn check_distribution(arg: &'static str, p: &[f64]) -> Result<()> {
-    if let Some(j) = p.iter().position(|x| !x.is_finite()) {
-        return Err(Error::invalid(arg, format!("entry {j} is not finite")));
-    }
-    if let Some(j) = p.iter().position(|&x| x < 0.0) {
-        return Err(Error::invalid(
-            arg,
-            format!("entry {j} is negative ({})", p[j]),
-        ));
-    }
-    let sum: f64 = p.iter().sum();
-    if (sum - 1.0).abs() > ROW_SUM_TOL {
-        return Err(Error::invalid(
-            arg,
-            format!("expected a distribution summing to 1, got sum {sum}"),
-        ));
-    }
-    Ok(())
-}
-
-fn check_finite(arg: &'static str, x: &[f64]) -> Result<()> {
-    match x.iter().position(|v| !v.is_finite()) {
-        Some(j) => Err(Error::invalid(
-            arg,
-            format!("entry {j} is not finite ({})", x[j]),
-        )),
-        None => Ok(()),
-    }
-}
-
-fn check_len(arg: &'static str, got: usize, want: usize, what: &str) -> Result<()> {
-    if got != want {
-        return Err(Error::invalid(
-            arg,
-            format!("expected {want} entries ({what}), got {got}"),
-        ));
-    }
-    Ok(())
 }
 
 impl<'a> Model<'a> {
@@ -379,7 +337,7 @@ impl<'a> Model<'a> {
                 Kernel::Dense(_) if w.len() == self.n_states => self.n_states,
                 _ => self.kernel_data().len(),
             };
-            crate::ambiguity::check_weights(w, want)?;
+            check_l1_weights(w, want)?;
             if matches!(self.kernel, Kernel::Sparse { .. }) && self.support == Support::Simplex {
                 return Err(Error::invalid(
                     "support",
@@ -648,25 +606,6 @@ fn check_bounds(pbar: &[f64], lower: &[f64], upper: &[f64]) -> Result<()> {
                 format!("entry {j}: expected 0 <= lower <= P <= upper <= 1, got lower {lo}, P {p}, upper {hi}"),
             ));
         }
-    }
-    Ok(())
-}
-
-fn check_row(p: &[f64]) -> std::result::Result<(), String> {
-    let mut sum = 0.0;
-    for (j, &x) in p.iter().enumerate() {
-        if !x.is_finite() {
-            return Err(format!("entry {j} is not finite ({x})"));
-        }
-        if x < 0.0 {
-            return Err(format!("entry {j} is negative ({x})"));
-        }
-        sum += x;
-    }
-    if (sum - 1.0).abs() > ROW_SUM_TOL {
-        return Err(format!(
-            "probabilities sum to {sum}, expected 1 (within {ROW_SUM_TOL})"
-        ));
     }
     Ok(())
 }

@@ -93,7 +93,7 @@ pub(crate) fn validate_row(pbar: &[f64], z: &[f64], psi: f64, mask: Option<&[boo
             ),
         ));
     }
-    crate::model::check_distribution("pbar", pbar)?;
+    crate::validate::check_distribution("pbar", pbar)?;
     if let Some(j) = z.iter().position(|x| !x.is_finite()) {
         return Err(Error::invalid("z", format!("entry {j} is not finite")));
     }

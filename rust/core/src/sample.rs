@@ -173,7 +173,7 @@ pub fn sample_episodes(
 ) -> Result<Episodes> {
     let (s_n, a_n) = (model.n_states, model.n_actions);
     crate::bellman::Policy::Randomized(policy).validate(s_n, a_n)?;
-    crate::model::check_distribution("p0", p0)?;
+    crate::validate::check_distribution("p0", p0)?;
     if p0.len() != s_n {
         return Err(Error::invalid("p0", format!("expected {s_n} entries")));
     }

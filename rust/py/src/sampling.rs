@@ -143,7 +143,7 @@ fn validate_kernel(k: &core::Csr) -> core::Result<()> {
             return Err(bad(format!("row {row}: entries must be finite and >= 0")));
         }
         let sum: f64 = vals.iter().sum();
-        if (sum - 1.0).abs() > core::model::ROW_SUM_TOL {
+        if (sum - 1.0).abs() > core::validate::ROW_SUM_TOL {
             return Err(bad(format!("row {row}: probabilities sum to {sum}")));
         }
     }

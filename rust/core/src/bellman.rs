@@ -11,6 +11,7 @@ use crate::ambiguity::{
     interval_values, kl_values, weighted_l1_values, InnerProblem, Interval, Kl, Lanes, SharedKl,
     SharedWeightedL1, WeightedL1, DUAL_LANES, INTERVAL_LANE_ROW, KL_LANE_ROW, WIDE_LANES,
 };
+use crate::csr::Csr;
 use crate::error::{Error, Result};
 use crate::exec::Exec;
 use crate::kernels::dot;
@@ -19,150 +20,12 @@ use crate::kernels::ordered_bits;
 use crate::kernels::prefetch_read;
 use crate::model::{Ambiguity, Kernel, Model, RowView, Support, Weights};
 use crate::oracle::{moved_mass, take_from_top};
+use crate::policy::Policy;
 use rayon::prelude::*;
 use std::borrow::Cow;
 use std::mem::take;
 
 mod srows;
-
-/// A policy: one action per state, or a distribution over actions per state.
-#[derive(Clone, Copy, Debug)]
-pub enum Policy<'a> {
-    Deterministic(&'a [u32]),
-    /// `(S, A)`, row-major; every row a distribution.
-    Randomized(&'a [f64]),
-}
-
-impl Policy<'_> {
-    pub fn validate(&self, n_states: usize, n_actions: usize) -> Result<()> {
-        match *self {
-            Policy::Deterministic(a) => {
-                if a.len() != n_states {
-                    return Err(Error::invalid(
-                        "policy",
-                        format!(
-                            "expected {n_states} actions (one per state), got {}",
-                            a.len()
-                        ),
-                    ));
-                }
-                if let Some(s) = a.iter().position(|&x| x as usize >= n_actions) {
-                    return Err(Error::invalid(
-                        "policy",
-                        format!("state {s}: action {} is not in 0..{n_actions}", a[s]),
-                    ));
-                }
-            }
-            Policy::Randomized(pi) => {
-                if pi.len() != n_states * n_actions {
-                    return Err(Error::invalid(
-                        "policy",
-                        format!("expected shape ({n_states}, {n_actions})"),
-                    ));
-                }
-                for (s, row) in pi.chunks_exact(n_actions).enumerate() {
-                    crate::validate::check_distribution("policy", row).map_err(|e| match e {
-                        Error::InvalidArgument { msg, .. } => {
-                            Error::invalid("policy", format!("state {s}: {msg}"))
-                        }
-                        other => other,
-                    })?;
-                }
-            }
-        }
-        Ok(())
-    }
-
-    /// Calls `f(a, weight)` for the actions the policy plays in `s`.
-    #[inline]
-    pub fn for_actions(&self, s: usize, n_actions: usize, mut f: impl FnMut(usize, f64)) {
-        match *self {
-            Policy::Deterministic(a) => f(a[s] as usize, 1.0),
-            Policy::Randomized(pi) => {
-                for (a, &w) in pi[s * n_actions..(s + 1) * n_actions].iter().enumerate() {
-                    if w > 0.0 {
-                        f(a, w);
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// A sparse matrix in CSR form, owned.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct Csr {
-    pub n_rows: usize,
-    pub n_cols: usize,
-    pub indptr: Vec<u64>,
-    pub indices: Vec<u32>,
-    pub data: Vec<f64>,
-}
-
-impl Csr {
-    pub(crate) fn from_rows(n_cols: usize, rows: Vec<Vec<(u32, f64)>>) -> Self {
-        let nnz = rows.iter().map(Vec::len).sum();
-        let mut out = Csr {
-            n_rows: rows.len(),
-            n_cols,
-            indptr: Vec::with_capacity(rows.len() + 1),
-            indices: Vec::with_capacity(nnz),
-            data: Vec::with_capacity(nnz),
-        };
-        out.indptr.push(0);
-        for row in rows {
-            for (c, x) in row {
-                out.indices.push(c);
-                out.data.push(x);
-            }
-            out.indptr.push(out.indices.len() as u64);
-        }
-        out
-    }
-
-    /// The transpose (sorted indices), by a counting pass over the columns.
-    pub fn transpose(&self) -> Csr {
-        let mut count = vec![0u64; self.n_cols + 1];
-        for &c in &self.indices {
-            count[c as usize + 1] += 1;
-        }
-        for j in 0..self.n_cols {
-            count[j + 1] += count[j];
-        }
-        let indptr = count.clone();
-        let mut next = count;
-        let mut indices = vec![0u32; self.indices.len()];
-        let mut data = vec![0.0; self.data.len()];
-        for i in 0..self.n_rows {
-            let (lo, hi) = (self.indptr[i] as usize, self.indptr[i + 1] as usize);
-            for (&c, &x) in self.indices[lo..hi].iter().zip(&self.data[lo..hi]) {
-                let at = next[c as usize] as usize;
-                indices[at] = i as u32;
-                data[at] = x;
-                next[c as usize] += 1;
-            }
-        }
-        Csr {
-            n_rows: self.n_cols,
-            n_cols: self.n_rows,
-            indptr,
-            indices,
-            data,
-        }
-    }
-
-    /// `y = self * x`, rows in parallel (each row summed in order: thread-count independent).
-    pub fn matvec(&self, x: &[f64], y: &mut [f64]) {
-        y.par_iter_mut().enumerate().for_each(|(i, yi)| {
-            let (lo, hi) = (self.indptr[i] as usize, self.indptr[i + 1] as usize);
-            *yi = self.indices[lo..hi]
-                .iter()
-                .zip(&self.data[lo..hi])
-                .map(|(&c, &p)| p * x[c as usize])
-                .sum();
-        });
-    }
-}
 
 /// Per-thread scratch of a sweep.
 #[derive(Default)]
@@ -1980,7 +1843,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         let a_n = self.model.n_actions;
         if self.model.is_s_rectangular() {
             let (tv, pi) = self.s_optimality(exec);
-            return (tv, crate::solve::greedy(&pi, a_n));
+            return (tv, crate::policy::first_maximisers(&pi, a_n));
         }
         let (mut tv, mut policy) = (
             vec![0.0; self.model.n_states],

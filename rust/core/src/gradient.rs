@@ -8,10 +8,12 @@
 //! the objective reward itself, Danskin's theorem makes it the gradient of the robust return
 //! `rho_hat(pi, P, r')` (wherever the worst case is unique; otherwise a supergradient of the
 //! concave-in-`p` minimum, the one the sampler's kernel realises).
-use crate::bellman::{Csr, Policy, Sweep};
+use crate::bellman::Sweep;
+use crate::csr::Csr;
 use crate::error::{Error, Result};
 use crate::exec::Exec;
 use crate::model::{Kernel, Model, RowView, Weights};
+use crate::policy::Policy;
 use crate::solve::{linear::solve_evaluation, pi::evaluate_policy, pi::DEFAULT_MAX_ITER};
 use crate::validate::check_distribution;
 use rayon::prelude::*;

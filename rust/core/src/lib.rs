@@ -10,6 +10,7 @@
 //! - [`srect`]: s-rectangular sets (one budget per state): exact piecewise-linear responses,
 //!   the randomised optimal policy of a state, nature's allocation against a policy.
 //! - [`validate`]: the shared validators (distributions, finite entries, lengths, L1 weights).
+//! - [`policy`], [`csr`]: policies as the core reads them; owned CSR matrices.
 //! - [`model`]: borrowed, validated views of a model (dense or CSR kernels).
 //! - [`bellman`]: robust / RCMDP Bellman operators, sharing one sort per sweep.
 //! - [`solve`]: certified value iteration, partial policy iteration, robust policy evaluation,
@@ -19,6 +20,7 @@
 //! - [`simplex`]: projection on the simplex and the epigraph method's projected step.
 pub mod ambiguity;
 pub mod bellman;
+pub mod csr;
 pub mod error;
 pub mod exec;
 pub mod gradient;
@@ -26,6 +28,7 @@ pub mod kernels;
 mod memory;
 pub mod model;
 pub mod oracle;
+pub mod policy;
 pub mod sample;
 pub mod simplex;
 pub mod solve;
@@ -34,8 +37,10 @@ pub mod srect;
 mod testing;
 pub mod validate;
 
-pub use bellman::{Csr, Policy, Sweep};
+pub use bellman::Sweep;
+pub use csr::Csr;
 pub use error::{Error, Result};
 pub use exec::Exec;
 pub use model::{Ambiguity, Budget, Kernel, Model, Reward, Support, Weights};
+pub use policy::Policy;
 pub use solve::{evaluate, evaluate_from, solve, Method, Options, Solution};

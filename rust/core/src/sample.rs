@@ -4,7 +4,7 @@
 //! never O(S)); build a [`RowSampler`] once per kernel and reuse it. Every episode draws from
 //! its own generator, seeded from `(seed, episode index)`, so the episodes do not depend on the
 //! thread count or on how the batch is split.
-use crate::bellman::Csr;
+use crate::csr::Csr;
 use crate::error::{zeroed, Error, Result};
 use crate::exec::Exec;
 use crate::model::{Kernel, Model, Weights};
@@ -172,7 +172,7 @@ pub fn sample_episodes(
     exec: &Exec<'_>,
 ) -> Result<Episodes> {
     let (s_n, a_n) = (model.n_states, model.n_actions);
-    crate::bellman::Policy::Randomized(policy).validate(s_n, a_n)?;
+    crate::policy::Policy::Randomized(policy).validate(s_n, a_n)?;
     crate::validate::check_distribution("p0", p0)?;
     if p0.len() != s_n {
         return Err(Error::invalid("p0", format!("expected {s_n} entries")));

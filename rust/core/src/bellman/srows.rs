@@ -2,10 +2,12 @@
 //! state is solved as a whole (see [`crate::srect`]): the responses of its rows, then the
 //! optimal randomised policy or nature's allocation against a given one, then (for kernels)
 //! each row's minimiser at its allocated budget from the set's own inner problem.
-use super::{assemble, merge_duplicates, Csr, Policy, Scratch, Sweep, SHORT_ROW};
+use super::{assemble, merge_duplicates, Scratch, Sweep, SHORT_ROW};
+use crate::csr::Csr;
 use crate::exec::Exec;
 use crate::kernels::ordered_bits;
 use crate::model::{Ambiguity, RowView, Support};
+use crate::policy::Policy;
 use crate::srect::{allocate, optimal_policy, Knots, Norm};
 use rayon::prelude::*;
 

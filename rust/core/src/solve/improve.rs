@@ -192,14 +192,14 @@ fn row_value(
             taken[top] = true;
             Some(top)
         });
-        greedy(cols, vals, &at, lowest, psi, nominal, first, top_down)
+        l1_row_value(cols, vals, &at, lowest, psi, nominal, first, top_down)
     } else {
         let nominal: f64 = (0..n).map(|k| vals[k] * at(k)).sum();
         keys.clear();
         keys.extend((0..n).map(|k| (at(k), k as u32)));
         keys.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         let top_down = keys.iter().rev().map(|&(_, k)| k as usize);
-        greedy(
+        l1_row_value(
             cols,
             vals,
             &at,
@@ -218,11 +218,12 @@ fn row_value(
 /// 10^5-state model from 77 to 50 ms).
 const SHORT: usize = 32;
 
-/// The oracle's greedy on a row worth `nominal` under `pbar`: `eps = min(psi / 2, 1 -
-/// pbar_dest)` onto the destination (the row's lowest position `first`, or the frozen lowest
-/// state off the pattern), taken from the positions of `top_down` (decreasing value).
+/// The L1 worst-case value of a row worth `nominal` under `pbar`, by the oracle's greedy
+/// move: `eps = min(psi / 2, 1 - pbar_dest)` onto the destination (the row's lowest position
+/// `first`, or the frozen lowest state off the pattern), taken from the positions of
+/// `top_down` (decreasing value).
 #[allow(clippy::too_many_arguments)]
-fn greedy(
+fn l1_row_value(
     cols: &[u32],
     vals: &[f64],
     at: &impl Fn(usize) -> f64,
@@ -258,8 +259,9 @@ fn policy_value(model: &Model<'_>, w: &[f64], policy: &[u32], s: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::bellman::{Policy, Sweep};
+    use crate::bellman::Sweep;
     use crate::model::{Budget, Reward};
+    use crate::policy::Policy;
     use crate::solve::evaluate_policy;
 
     /// A random sparse model: `S` states, `A` actions, `k` successors per row (some rows with

@@ -18,7 +18,7 @@
 //! mixing models keep the parallel, unpreconditioned iteration. Right preconditioning keeps
 //! the true residual in GMRES's least-squares problem, so the stopping rule and its bound are
 //! unchanged.
-use crate::bellman::Csr;
+use crate::csr::Csr;
 use crate::error::Result;
 use crate::exec::{axpy_dot, det_dot, Exec};
 use crate::kernels::ordered_bits;

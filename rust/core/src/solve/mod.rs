@@ -13,10 +13,11 @@ pub(crate) mod linear;
 pub(crate) mod pi;
 mod vi;
 
-use crate::bellman::{Policy, Sweep};
+use crate::bellman::Sweep;
 use crate::error::{Error, Result};
 use crate::exec::Exec;
 use crate::model::{Model, Weights};
+use crate::policy::{first_maximisers, Policy};
 
 pub use horizon::{finite_horizon, FiniteHorizon};
 pub use pi::evaluate_policy;
@@ -142,10 +143,10 @@ pub fn solve(
     let sweep = Sweep::new(*model, w, &v, exec)?;
     let (policy, randomized, q) = if model.is_s_rectangular() {
         let (pi, q, _) = sweep.s_greedy(exec);
-        (greedy(&pi, model.n_actions), Some(pi), q)
+        (first_maximisers(&pi, model.n_actions), Some(pi), q)
     } else {
         let q = sweep.q_values(exec);
-        (greedy(&q, model.n_actions), None, q)
+        (first_maximisers(&q, model.n_actions), None, q)
     };
     Ok(Solution {
         v,
@@ -197,21 +198,6 @@ pub fn evaluate_from(
     pi::evaluate_policy(model, w, policy, start, opts.tol, max_iter, exec)
 }
 
-/// First maximiser of each row of `q`.
-pub fn greedy(q: &[f64], n_actions: usize) -> Vec<u32> {
-    q.chunks_exact(n_actions)
-        .map(|row| {
-            let mut best = 0;
-            for (a, &x) in row.iter().enumerate() {
-                if x > row[best] {
-                    best = a;
-                }
-            }
-            best as u32
-        })
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -238,13 +224,6 @@ mod tests {
         // gamma 0: T v is v* itself, whatever v
         let c = certificate(0.0, &[5.0, -5.0], &[1.0, 2.0]);
         assert_eq!((c.shift, c.bound), (0.0, 4.0 * f64::EPSILON * 5.0));
-    }
-
-    #[test]
-    fn greedy_takes_the_first_maximiser() {
-        assert_eq!(greedy(&[1.0, 3.0, 3.0, 0.0, -1.0, -2.0], 3), vec![1, 0]);
-        assert_eq!(greedy(&[2.0, 2.0], 1), vec![0, 0]);
-        assert_eq!(greedy(&[-1.0, 5.0, 5.0, 7.0], 4), vec![3]);
     }
 
     #[test]

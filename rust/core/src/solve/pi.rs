@@ -12,10 +12,12 @@
 use super::improve;
 use super::linear::LinearSolver;
 use super::{certificate, Evaluation, Options};
-use crate::bellman::{Csr, Policy, Sweep};
+use crate::bellman::Sweep;
+use crate::csr::Csr;
 use crate::error::Result;
 use crate::exec::Exec;
 use crate::model::{Model, RowView, Weights};
+use crate::policy::Policy;
 use rayon::prelude::*;
 
 pub(crate) const DEFAULT_MAX_ITER: usize = 10_000;
@@ -236,7 +238,7 @@ pub(crate) fn policy_iteration(
             q.par_chunks_exact(a_n)
                 .enumerate()
                 .map(|(s, row)| {
-                    let best = super::greedy(row, a_n)[0];
+                    let best = crate::policy::first_maximisers(row, a_n)[0];
                     match &policy {
                         Some(p) if row[p[s] as usize] >= row[best as usize] => p[s],
                         _ => best,
@@ -612,7 +614,7 @@ mod tests {
         let arrays = corridor(n);
         let model = corridor_model(&arrays, 0.0);
         let q = &arrays.3; // Q at v = 0
-        let mut policy = crate::solve::greedy(q, 2);
+        let mut policy = crate::policy::first_maximisers(q, 2);
         assert!(policy.iter().all(|&a| a == 0), "the first maximiser: left");
         let dist = steer_plateaus(&model, q, &mut policy).expect("steered");
         for s in 0..n - 1 {
@@ -624,7 +626,7 @@ mod tests {
         for s in 0..n {
             q2[2 * s + 1] += 1e-9 * (s % 2) as f64 - 1e-9 * ((s + 1) % 2) as f64;
         }
-        let mut greedy = crate::solve::greedy(&q2, 2);
+        let mut greedy = crate::policy::first_maximisers(&q2, 2);
         let before = greedy.clone();
         let steered = steer_plateaus(&model, &q2, &mut greedy);
         assert_eq!(greedy, before);

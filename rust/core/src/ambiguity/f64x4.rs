@@ -115,7 +115,7 @@ impl<const L: usize> F<L> {
     /// NaN for NaN and negative `x`, as libm.
     #[inline(always)]
     pub fn ln(self) -> F<L> {
-        use super::{LN2_HI, LN2_LO};
+        use super::row_kernels::{LN2_HI, LN2_LO};
         const LG: [f64; 7] = [
             0.666_666_666_666_673_5,
             0.399_999_999_994_094_2,

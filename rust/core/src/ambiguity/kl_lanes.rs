@@ -15,9 +15,9 @@
 //! result never depends on the other lanes. Short rows solved alone take this solve too
 //! (their row in every lane), so that a row's value is the same bits whichever way it is
 //! computed.
-use super::exp_nonpositive_fma;
 use super::f64x4::{F, F4, M4};
 use super::lanes::{Lanes, DUAL_LANES};
+use super::row_kernels::exp_nonpositive_fma;
 
 /// The largest final step, relative to `min(t, 1 / range)`, that the lanes take by the
 /// fifth-order step and a Taylor move of the tilt instead of a pass of exponentials: the
@@ -307,7 +307,7 @@ fn solve(psi: Lanes, pbar: &[Lanes], z: &[Lanes], e: &mut [Lanes]) -> Lanes {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ambiguity::series_start;
+    use crate::ambiguity::kl::series_start;
 
     /// The solve compiled for AVX2 and FMA (what [`kl_values`] runs here) gives the bits of
     /// the portable build of the same code (whose `mul_add` is libm's `fma`), on rows with

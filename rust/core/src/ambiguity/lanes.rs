@@ -10,7 +10,7 @@
 //! same tests, same number of steps: a lane that has finished is frozen while the others go
 //! on), so every value is bit-identical to [`super::WeightedL1::value`] on that row alone.
 use super::f64x4::{F, F4};
-use super::DUAL_STEPS;
+use super::weighted_l1::DUAL_STEPS;
 
 /// How many rows [`weighted_l1_values`] solves together.
 pub const DUAL_LANES: usize = 4;

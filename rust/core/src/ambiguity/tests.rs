@@ -1,0 +1,208 @@
+//! The sets' kernels against their references: libm's exponential, the portable builds, the
+//! row-by-row solves.
+use super::kl::*;
+use super::kl_shared::*;
+use super::row_kernels::*;
+use super::weighted_l1::*;
+use super::*;
+use crate::kernels::dot;
+
+#[test]
+fn exp_nonpositive_matches_libm_to_about_an_ulp() {
+    check_exp_against_libm(exp_nonpositive);
+}
+
+/// The FMA and Estrin variant is as accurate (its `mul_add` a libm call here, the same
+/// bits as the instruction).
+#[test]
+fn exp_nonpositive_fma_matches_libm_to_about_an_ulp() {
+    check_exp_against_libm(exp_nonpositive_fma);
+}
+
+fn check_exp_against_libm(exp_nonpositive: fn(f64) -> f64) {
+    let mut worst: f64 = 0.0;
+    for k in 0..=400_000 {
+        // Dense near 0, reaching into the subnormals and past the underflow.
+        let x = -750.0 * (k as f64 / 400_000.0).powi(2);
+        let (got, want) = (exp_nonpositive(x), x.exp());
+        if want >= f64::MIN_POSITIVE {
+            worst = worst.max(((got - want) / want).abs() / f64::EPSILON);
+        } else {
+            // Subnormal results: within one step of the subnormal grid.
+            assert!((got - want).abs() <= 5e-324, "x = {x}: {got} vs {want}");
+        }
+    }
+    assert!(worst <= 2.0, "worst error {worst} ulp");
+    for (x, want) in [
+        (0.0, 1.0),
+        (-0.0, 1.0),
+        (-1e-300, 1.0),
+        (3.0, 1.0), // clamped: callers pass x <= 0
+        (-800.0, 0.0),
+        (f64::NEG_INFINITY, 0.0),
+    ] {
+        assert_eq!(exp_nonpositive(x), want, "x = {x}");
+    }
+}
+
+/// Random row data of length `n`, some probabilities zero.
+fn row(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
+    let mut s = seed;
+    let mut next = || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let pbar: Vec<f64> = (0..n)
+        .map(|_| if next() < 0.2 { 0.0 } else { next() })
+        .collect();
+    let z = (0..n).map(|_| next() * 3.0 - 1.0).collect();
+    (pbar, z)
+}
+
+#[test]
+fn dispatched_kernels_equal_the_portable_ones_bit_for_bit() {
+    for n in [1, 7, 8, 9, 1003] {
+        let (pbar, z) = row(n, n as u64);
+        let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
+        let zmin = -1.0;
+        assert_eq!(
+            tilt(&pbar, &z, zmin, 1.7, &mut a),
+            tilt_portable(&pbar, &z, zmin, 1.7, &mut b)
+        );
+        assert_eq!(a, b);
+        assert_eq!(
+            retilt(&z, zmin, 1e-9, &mut a),
+            retilt_portable(&z, zmin, 1e-9, &mut b)
+        );
+        assert_eq!(a, b);
+        assert_eq!(
+            normalise_dot(&z, 3.0, &mut a),
+            normalise_dot_portable(&z, 3.0, &mut b)
+        );
+        assert_eq!(a, b);
+        assert_eq!(moments(&pbar, &z, zmin), moments_portable(&pbar, &z, zmin));
+        assert_eq!(support_range(&pbar, &z), support_range_portable(&pbar, &z));
+        assert_eq!(
+            copy_dot_min(&pbar, &z, &z, &mut a),
+            copy_dot_min_portable(&pbar, &z, &z, &mut b)
+        );
+        assert_eq!(a, b);
+        assert_eq!(
+            floor(&pbar, &z, None, 0.1, &mut a),
+            floor_portable(&pbar, &z, None, 0.1, &mut b)
+        );
+        assert_eq!(a, b);
+        let u: Vec<f64> = z.iter().map(|x| x / 4.0).collect();
+        assert_eq!(
+            power_sums(&pbar, None, &u),
+            power_sums_portable(&pbar, None, &u)
+        );
+        assert_eq!(
+            power_sums(&pbar, Some(&z), &u),
+            power_sums_portable(&pbar, Some(&z), &u)
+        );
+    }
+}
+
+#[test]
+fn kl_series_rows_agree_with_the_halley_solve() {
+    // Rows long enough for the series passes: the same root as the Halley solve on the
+    // row's tilts (up to a KL error of 1e-15 times d value / d psi), the value the same
+    // bits whether the minimiser is written or not.
+    let mut taken = 0;
+    for (case, n) in [64, 65, 100, 501, 2000].into_iter().enumerate() {
+        for zeros in [0.0, 0.5, 0.9] {
+            let (mut pbar, mut z) = row(n, 100 + case as u64);
+            if zeros > 0.0 {
+                let (mask, _) = row(n, 200 + case as u64);
+                for j in 0..n {
+                    if mask[j] < zeros {
+                        pbar[j] = 0.0;
+                    }
+                }
+            }
+            if case % 2 == 1 {
+                z.iter_mut().for_each(|x| *x = (*x * 2.0).floor()); // ties
+            }
+            let total: f64 = pbar.iter().sum();
+            pbar.iter_mut().for_each(|x| *x /= total);
+            for psi in [1e-6, 1e-3, 0.1, 0.7, 3.0, 40.0] {
+                let set = Kl { psi };
+                let (mut p, mut q) = (vec![0.0; n], vec![0.0; n]);
+                let halley = |psi: f64, q: &mut [f64]| Kl { psi }.solve_per_row(&pbar, &z, q);
+                let want = halley(psi, &mut q);
+                let got = set.solve(&pbar, &z, &[], &mut p);
+                assert_eq!(got.to_bits(), set.value(&pbar, &z, &mut q).to_bits());
+                if kl_series_row(psi, &pbar, &z, None).is_none() {
+                    continue;
+                }
+                taken += 1;
+                let slope = (halley(psi * 1.001, &mut q) - want) / (0.001 * psi);
+                assert!(
+                    (got - want).abs() <= 1e-12 + 1e-15 * slope.abs(),
+                    "n {n} zeros {zeros} psi {psi}: {got} vs {want}"
+                );
+                let kl: f64 = (0..n)
+                    .filter(|&j| p[j] > 0.0)
+                    .map(|j| p[j] * (p[j] / pbar[j]).ln())
+                    .sum();
+                assert!(
+                    (kl - psi).abs() <= 1e-12 * psi.max(1.0),
+                    "kl {kl} psi {psi}"
+                );
+                assert!((dot(&p, &z) - got).abs() <= 1e-12);
+            }
+        }
+    }
+    assert!(taken >= 40, "taken {taken}");
+}
+
+#[test]
+fn weighted_l1_scan_rounds_agree_with_a_full_scan() {
+    // Budgets whose crossing falls after the first, second and later scan rounds give the
+    // same answer as a walk over every event at once (floor = -inf): the early stop is
+    // exact.
+    let n = 500;
+    let (pbar, z) = row(n, 3);
+    let w: Vec<f64> = (0..n).map(|j| [0.5, 1.0, 2.0][j % 3]).collect();
+    let mut order: Vec<u32> = (0..n as u32).collect();
+    order.sort_by(|&i, &j| z[i as usize].total_cmp(&z[j as usize]).then(i.cmp(&j)));
+    for psi in [1e-4, 0.01, 0.05, 0.2, 0.8, 1.5, 3.0] {
+        let set = WeightedL1 { psi, w: &w };
+        let mut p = vec![0.0; n];
+        let value = set.solve(&pbar, &z, &order, &mut p);
+        // Every event, one walk.
+        let (nominal, wmin) = copy_dot_min(&pbar, &z, &w, &mut vec![0.0; n]);
+        let (mut lines, mut starts) = (Vec::new(), Vec::new());
+        lower_envelope(&z, &w, &order, wmin, &mut lines, &mut starts);
+        let mut events: Vec<(f64, Event)> = (1..lines.len())
+            .map(|k| (starts[k], Event::Receiver(k)))
+            .collect();
+        for (i, &pi) in pbar.iter().enumerate() {
+            let lam = set.threshold(&z, &lines, &starts, i);
+            if pi > 0.0 && lam > 0.0 {
+                events.push((lam, Event::Donor(i)));
+            }
+        }
+        let walk = Walk {
+            set: &set,
+            pbar: &pbar,
+            z: &z,
+            lines: &lines,
+            floor: f64::NEG_INFINITY,
+        };
+        let mut q = pbar.clone();
+        let Outcome::Value(full) = walk.run(&mut events, nominal, &mut q) else {
+            panic!("a walk over every event ends in a value");
+        };
+        assert!(
+            (value - full).abs() <= 1e-13,
+            "psi {psi}: {value} vs {full}"
+        );
+        for j in 0..n {
+            assert!((p[j] - q[j]).abs() <= 1e-15, "psi {psi}, entry {j}");
+        }
+    }
+}

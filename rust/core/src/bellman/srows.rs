@@ -2,7 +2,8 @@
 //! state is solved as a whole (see [`crate::srect`]): the responses of its rows, then the
 //! optimal randomised policy or nature's allocation against a given one, then (for kernels)
 //! each row's minimiser at its allocated budget from the set's own inner problem.
-use super::{assemble, merge_duplicates, Scratch, Sweep, SHORT_ROW};
+use super::assembly::{assemble, merge_duplicates};
+use super::{Scratch, Sweep, SHORT_ROW};
 use crate::csr::Csr;
 use crate::exec::Exec;
 use crate::kernels::ordered_bits;

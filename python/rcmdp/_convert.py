@@ -161,7 +161,7 @@ def model_weights(weights, ambiguity: str, n_states: int, n_actions: int, csr):
         elif arr.shape == (n_states, n_actions, n_states) and csr is None:
             flat = arr.reshape(-1, n_states)
             # Rows all equal: the (S,) form, which the core shares across rows (one homotopy
-            # per sweep instead of one per row; 5.6-5.8x faster at S = 2000, bench_weights.py).
+            # per sweep instead of one per row).
             w = flat[0] if np.array_equal(flat, np.broadcast_to(flat[0], flat.shape)) else arr.reshape(-1)
         else:
             shapes = f"({n_states},)" + ("" if csr is not None else f" or {(n_states, n_actions, n_states)}")

@@ -11,8 +11,7 @@ pub(super) const ASSEMBLY_BLOCK: usize = 1024;
 /// entries (sorted by state) to `out` and returns its value. Blocks of rows are built in
 /// parallel, each into one buffer, and copied in parallel into the final arrays: a vector per
 /// row and a sequential join cost about as much as the sweep itself on sparse rows, and a
-/// sequential copy of the blocks was a third of a policy kernel on the 316 x 316 grid
-/// (a deterministic policy, two threads: 10-11 ms a kernel before, 6-9 ms now).
+/// sequential copy of the blocks a large part of a policy kernel.
 pub(crate) fn assemble<F>(n_rows: usize, n_cols: usize, exec: &Exec<'_>, fill: F) -> (Csr, Vec<f64>)
 where
     F: Fn(usize, &mut Scratch, &mut Vec<(u32, f64)>) -> f64 + Sync,

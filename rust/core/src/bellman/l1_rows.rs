@@ -202,8 +202,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
     /// `pbar . v` over a short row, summed in order, with `v` at its states into `x`, the
     /// last repeated once where the row's length is odd ([`extremes`] reads pairs). On
     /// x86-64 each pair goes in with one 16-byte store: two 8-byte stores that a 16-byte load
-    /// then reads cannot be forwarded to it, and that stall cost the robust sweep of random
-    /// rows of 10 a fifth (one thread, extremes found pairwise: 14.4 ms against 11.1-11.5 ms).
+    /// then reads cannot be forwarded to it, and that stall cost the robust sweep of short
+    /// random rows a fifth of its time.
     #[inline]
     pub(super) fn gather_short(&self, cols: &[u32], vals: &[f64], x: &mut [f64; SHORT_ROW]) -> f64 {
         let n = cols.len();

@@ -297,9 +297,8 @@ impl Sweep<'_, '_> {
     /// A nominal sweep's kernel of a deterministic policy: P's sparse rows of the policy's
     /// actions, copied straight into their places, and their values (`None` where the sweep
     /// is robust or has per-transition rewards, or the rows are dense). The same entries and
-    /// values, bit for bit, as [`assemble`] builds them, without its buffers: a kernel of the
-    /// 316 x 316 grid took 4.5-5.7 ms instead of 5.4-8.0 on two threads, 6.7-8.5 instead of
-    /// 16.6 on one.
+    /// values, bit for bit, as `assemble` builds them, without its buffers (policy
+    /// iteration builds one such kernel an iteration).
     pub(super) fn nominal_policy_kernel(
         &self,
         actions: &[u32],

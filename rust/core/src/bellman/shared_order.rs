@@ -14,7 +14,7 @@ use crate::policy::Policy;
 impl<'m, 'v> Sweep<'m, 'v> {
     /// [`Sweep::best_actions`] one state at a time, each state's rows in their shared order
     /// where they have one. A loop of its own: the per-state test inside `best_actions`'s
-    /// loop cost the nominal sweep 17% (1.8 to 2.1 ms on the 316 x 316 grid).
+    /// loop slowed the nominal sweep, which never has a shared order.
     pub(super) fn best_actions_in_shared_order(
         &self,
         s0: usize,
@@ -169,8 +169,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
         // `take_from_top` without its branches: every position, each taking what is left
         // of `eps` up to its mass (then nothing). The same amounts and the same sums, but
         // for a value of exactly -0 that a zero amount may turn into +0. Whether a state
-        // still takes mass is random on a grid, and mispredicting it cost more (the grid's
-        // robust sweep 3.85 ms against 3.43 ms) than visiting its few other states in vain.
+        // still takes mass is random on a grid, and mispredicting it costs more than visiting
+        // its few other states in vain.
         let mut rest = eps;
         for &k in &order.top_down[..n] {
             let k = k as usize;

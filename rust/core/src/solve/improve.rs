@@ -102,7 +102,8 @@ fn chain_through(model: &Model<'_>, row: usize, chain: &[u32]) -> u32 {
     cols.iter().map(|&c| chain[c as usize]).max().unwrap_or(0)
 }
 
-/// States between two interrupt checks (on the 316 x 316 grid a whole sweep takes 25-60 ms).
+/// States between two interrupt checks (a fraction of a large grid's sweep: Ctrl-C answers
+/// within milliseconds, and the check costs nothing measurable).
 const CHECK_EVERY: usize = 1 << 16;
 
 /// Gains below this fraction of a q-value are rounding: they do not switch an action.
@@ -213,9 +214,8 @@ fn row_value(
     model.reward_sa(weights, row) + model.gamma * value
 }
 
-/// Rows up to this long are ordered by scans on the stack, longer ones sorted (the walk
-/// seldom takes more than two states: on rows of 10 the scans took the pass on a random
-/// 10^5-state model from 77 to 50 ms).
+/// Rows up to this long are ordered by scans on the stack, longer ones sorted: the walk
+/// seldom takes more than two states, so a full sort of a short row is wasted work.
 const SHORT: usize = 32;
 
 /// The L1 worst-case value of a row worth `nominal` under `pbar`, by the oracle's greedy

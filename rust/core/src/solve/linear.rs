@@ -33,7 +33,7 @@ const DENSE_LU_ALWAYS: usize = 512;
 /// Above [`DENSE_LU_ALWAYS`], a dense LU (`n^3 / 3` flops) is chosen only while it costs at most
 /// this many products with `K`: a slowly mixing system needs up to a few hundred
 /// preconditioned products, a fast one a few dozen, so on sparse rows GMRES is far cheaper
-/// (`random_cmdp(2000, 4, sparse=True)`: 270 ms a dense LU against about 1 ms of GMRES).
+/// (`benches/RESULTS.md`, "Measurements behind the core's choices").
 const DENSE_LU_PRODUCTS: f64 = 200.0;
 const RESTART: usize = 30;
 /// Vector operations shorter than this stay on one thread (splitting costs more).
@@ -92,9 +92,8 @@ pub(crate) struct LinearSolver {
     pub(crate) ties: Vec<u32>,
 }
 
-/// GMRES's vectors, reused: fresh ones of a large system cost a page fault every 4 KiB, about
-/// 3.8 us each on the 2-core test machine. Reusing them took 90,000 of the 230,000 page faults
-/// of three policy iterations on the 316 x 316 grid.
+/// GMRES's vectors, reused: fresh ones of a large system cost a page fault every 4 KiB, a
+/// large share of a policy iteration's faults on the big grids.
 #[derive(Debug, Default)]
 struct Workspace {
     /// The Krylov basis (a cycle uses as many of its vectors as it takes steps, plus one).
@@ -330,8 +329,7 @@ fn split_block(
 /// One symmetric Gauss-Seidel sweep for `(I - gamma K) y = z` in a fixed order of the states
 /// (forward, then backward): `M = (I - gamma (D + L)) (I - gamma D)^{-1} (I - gamma (D + U))`,
 /// `L` the entries towards states earlier in the order, `U` towards later ones. The backward
-/// half catches the slip against the flow; on the 316 x 316 grid it cut GMRES's products by
-/// 2.5x against the forward sweep alone, at twice the cost per application.
+/// half catches the slip against the flow, which saves GMRES more products than it costs.
 struct GaussSeidel {
     order: Vec<u32>,
     blocks: Vec<Split>,

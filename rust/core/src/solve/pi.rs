@@ -46,9 +46,7 @@ impl Stall {
 
 /// Nature's kernels before the last are solved only to this fraction of the current bound:
 /// an exact value of a kernel that nature is about to replace buys nothing (inexact policy
-/// iteration). RCPG's warm-started evaluations on the 100 x 100 grid took 4-5 of these
-/// iterations instead of 2-3, with 60-75 products instead of 80-130; 0.003 to 0.1 timed the
-/// same within the noise.
+/// iteration): a few more nature iterations, fewer products in all.
 const NATURE_RELATIVE: f64 = 0.01;
 /// A robust evaluation's final solve, as a fraction of `tol`: GMRES stops at
 /// `||T_K u - u||_2 <= (1 - gamma) * factor * tol`, so the certificate's half-width from the
@@ -56,14 +54,12 @@ const NATURE_RELATIVE: f64 = 0.01;
 const CERTIFY_FACTOR: f64 = 0.25;
 /// A kernel of nature that differs from the last one in at most this fraction of rows is
 /// solved to finish, as a repeated one is: nature's policy iteration has all but settled, and
-/// the certificate that follows usually holds without another kernel. On RCPG's warm-started
-/// evaluations (the 100 x 100 grid) the third kernel differed in 3-29 of 10^4 rows and the
-/// fourth repeated it: 3 nature iterations instead of 4-5. Should nature move again, the
-/// certificate fails and the iteration goes on; the bound is the same either way.
+/// the certificate that follows usually holds without another kernel, which saves a nature
+/// iteration. Should nature move again, the certificate fails and the iteration goes on; the
+/// bound is the same either way.
 const SETTLED_FRACTION: f64 = 0.01;
 /// Policy iteration's evaluations solve to this fraction of their tolerance: the outer loop
-/// gains from accurate evaluations (factors 0.03 to 0.5 took 22 to 32 iterations on the
-/// 316 x 316 grid against 19, 0.003 to 0.0001 fewer iterations at more products).
+/// gains from accurate evaluations (looser ones cost it iterations, tighter ones products).
 const PI_SOLVE_FACTOR: f64 = 0.01;
 
 /// Robust value of `policy`, starting from `u0`, to certified sup-norm accuracy `tol`.
@@ -280,10 +276,9 @@ pub(crate) fn policy_iteration(
     unreachable!("max_iter >= 1 was validated")
 }
 
-/// Chains of improvements this long keep the Gauss-Seidel greedy step on. The 316 x 316
-/// grid's passes found chains of 11 to 837 switches. A random model with 10 successors a row
-/// (10^5 states, fast mixing) had chains of 1 to 5 when the pass was forced on, and there a
-/// pass (25-75 ms) cost as much as an evaluation and saved no iteration.
+/// Chains of improvements this long keep the Gauss-Seidel greedy step on: slow-mixing grids
+/// find long chains, which the pass carries across in one iteration; on fast-mixing models
+/// the chains are short, and a pass costs as much as an evaluation and saves no iteration.
 const LONG_CHAIN: u32 = 8;
 
 /// The states by decreasing value: the last Gauss-Seidel order of the evaluation, which is
@@ -311,10 +306,8 @@ const PLATEAU_TIE: f64 = 1e-12;
 /// (against `v`, every action is as good), but it decides how far the next evaluation carries
 /// the values. The first maximiser everywhere walks a navigation grid into a wall, and policy
 /// iteration then wins one cell or a few per iteration. Steered, the first evaluation
-/// already has every state's path to the goal: on seven variants of the 316 x 316 grid
-/// (sizes 300 to 330, slips 0.09 to 0.11) the nominal solve took 86 iterations in all
-/// instead of 189, the robust ones 71 instead of 164 (simplex support) and 95 instead of
-/// 191 (nominal support).
+/// already has every state's path to the goal, and the solve takes about half the
+/// iterations on the grids.
 ///
 /// The steering is a breadth-first search over the actions' most likely successors, from
 /// the exits (states with an action whose most likely successor has a larger value) across

@@ -23,9 +23,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
-from rcmdp.constrained import betas, constraint_keys, expected_rewards, flow_matrix
+from rcmdp.certify import betas, constraint_keys
 from rcmdp.domains import navigation, random_cmdp
 from rcmdp.experiments.protocol import active_beta
+from rcmdp.occupancy_lp import expected_rewards, flow_matrix
 
 
 def model_of(kind: str, size: int, constraints: int = 1):

@@ -24,7 +24,7 @@ from reference import (
 from test_constrained import _stack_d, occupancy_lp_value
 
 import rcmdp
-from rcmdp.constrained import upper_bound
+from rcmdp.bounds import upper_bound
 from rcmdp.domains import kitamura_garnet, random_cmdp
 
 pytestmark = pytest.mark.filterwarnings("ignore::rcmdp.GapWarning")

@@ -159,13 +159,13 @@ def test_lp_column_generation_adds_the_missing_pairs(case, monkeypatch):
     """The restricted LP seeded with the start policy's pairs alone (not the search's other
     policies): the reduced-cost loop must add pairs until the full LP's optimum. (With K = 1
     the start basis, the policy and its entering pair, is already optimal: nothing to add.)"""
-    import rcmdp.constrained as constrained
+    import rcmdp.occupancy_lp as occupancy_lp  # where the LP's routes live and are looked up
 
     rounds = []
-    add = constrained.add_columns
-    monkeypatch.setattr(constrained, "dantzig_wolfe", lambda model, cands, threads: None)
-    monkeypatch.setattr(constrained, "seed_columns", lambda cands, S, A, first: first)
-    monkeypatch.setattr(constrained, "add_columns",
+    add = occupancy_lp.add_columns
+    monkeypatch.setattr(occupancy_lp, "dantzig_wolfe", lambda model, cands, threads: None)
+    monkeypatch.setattr(occupancy_lp, "seed_columns", lambda cands, S, A, first: first)
+    monkeypatch.setattr(occupancy_lp, "add_columns",
                         lambda h, cost, M, cols: rounds.append(cols.size) or add(h, cost, M, cols))
     model = LARGER_LPS[case]()
     expected = occupancy_lp_value(_dense(model))
@@ -178,10 +178,10 @@ def test_lp_column_generation_adds_the_missing_pairs(case, monkeypatch):
 def test_one_constraint_through_highs_reaches_the_full_lp(case, monkeypatch):
     """The HiGHS route for K = 1 (taken when neither the parametric walk nor the policy-space
     column generation closes its gap), forced."""
-    import rcmdp.constrained as constrained
+    import rcmdp.occupancy_lp as occupancy_lp  # where the LP's routes live and are looked up
 
-    monkeypatch.setattr(constrained, "parametric_optimum", lambda model, cands, threads: None)
-    monkeypatch.setattr(constrained, "dantzig_wolfe", lambda model, cands, threads: None)
+    monkeypatch.setattr(occupancy_lp, "parametric_optimum", lambda model, cands, threads: None)
+    monkeypatch.setattr(occupancy_lp, "dantzig_wolfe", lambda model, cands, threads: None)
     model = LARGER_LPS[case]()
     sol = model.solve_constrained("lp")
     expected = occupancy_lp_value(_dense(model))
@@ -195,7 +195,7 @@ def test_parametric_walk_from_a_far_multiplier_reaches_the_lp(seed):
     LP's dual as its multiplier."""
     from types import SimpleNamespace
 
-    from rcmdp.constrained import parametric_optimum
+    from rcmdp.multiplier_search import parametric_optimum
 
     model = random_cmdp(40, 4, sparse=True, seed=seed)
     mu = model.solve_constrained("lp").multipliers[0]
@@ -217,14 +217,15 @@ def test_dantzig_wolfe_mixes_at_most_k_plus_one_policies_at_the_lp_optimum(case,
     """Policy-space column generation alone (the route for K >= 2): its mixture's stationary
     policy must reach the full LP's optimum, from at most K + 1 deterministic policies, with
     multipliers that close the duality gap (numpy value iteration of ``r + mu . d``)."""
-    import rcmdp.constrained as constrained
+    import rcmdp.occupancy_lp as occupancy_lp  # where the LP's routes live and are looked up
+    from rcmdp.multiplier_search import multiplier_search
 
     weights = []
-    mixture = constrained.occupancy_mixture
-    monkeypatch.setattr(constrained, "occupancy_mixture", lambda model, policies, alpha: (
+    mixture = occupancy_lp.occupancy_mixture
+    monkeypatch.setattr(occupancy_lp, "occupancy_mixture", lambda model, policies, alpha: (
         weights.append(np.asarray(alpha)) or mixture(model, policies, alpha)))  # fmt: skip
     model = LARGER_LPS[case]()
-    policy, mu = constrained.dantzig_wolfe(model, constrained.multiplier_search(model))
+    policy, mu = occupancy_lp.dantzig_wolfe(model, multiplier_search(model))
     dense = _dense(model)
     P_pi = np.einsum("sa,sat->st", policy, dense.P)
     S = model.n_states

@@ -15,7 +15,7 @@ from ._core import worst_case_l1 as _worst_case_l1
 from ._validate import float_array, threads_value
 from .algorithms import TrainResult, train
 from .ambiguity import bayesian_budget, hoeffding_budget
-from .constrained import ConstrainedSolution, GapWarning, InfeasibleError
+from .certify import ConstrainedSolution, GapWarning, InfeasibleError
 from .model import RCMDP, FiniteHorizonSolution, PolicyGradient, Solution
 from .scenario import ScenarioRCMDP
 from .transitions import counts_from_samples

@@ -670,7 +670,7 @@ class RCMDP:
 
         The result's ``value`` and ``constraints`` are exact robust evaluations of its policy;
         ``upper`` bounds the best robust return over robustly feasible policies and ``gap =
-        upper - value`` how far the answer may be from it (:func:`rcmdp.constrained.upper_bound`;
+        upper - value`` how far the answer may be from it (:func:`rcmdp.bounds.upper_bound`;
         tight at budget 0, where it is the LP's dual bound; under ambiguity a weak-duality
         bound, which can be loose); when ``gap > tol * max(1, |value|)``, ``converged`` is
         False and a :class:`rcmdp.GapWarning` is issued. An infeasible problem raises

@@ -14,6 +14,8 @@ import numpy as np
 from .. import _progress
 from .._repr import fields_repr, summarize
 from .._validate import finite_scalar, fits_in_memory
+from ..bounds import upper_bound
+from ..certify import certify, with_upper
 from ..model import RCMDP
 from ..policy import softmax
 
@@ -320,10 +322,8 @@ class TrainResult:
         """The policy's certificate on ``model`` (a constrained one): a
         :class:`rcmdp.ConstrainedSolution` with its exact robust values, ``upper`` (an upper
         bound on the best robust return over robustly feasible policies,
-        :func:`rcmdp.constrained.upper_bound`) and ``gap = upper - value``; ``converged`` says whether the gap is within ``tol``
+        :func:`rcmdp.bounds.upper_bound`) and ``gap = upper - value``; ``converged`` says whether the gap is within ``tol``
         relative (no warning is issued)."""
-        from ..constrained import certify, upper_bound, with_upper
-
         _check_model(model)
         if model.n_constraints == 0:
             raise ValueError("model: has no constraint reward d, so nothing to certify")

@@ -11,7 +11,7 @@ multipliers: the best level ``b`` of the return is the largest one at which
 can be brought to ``<= 0``. One run:
 
 1. bracket ``[lo, hi]``: ``hi`` the certified upper bound of
-   :func:`rcmdp.constrained.upper_bound` (no robustly feasible policy does better: the LP's
+   :func:`rcmdp.bounds.upper_bound` (no robustly feasible policy does better: the LP's
    dual bound on a nominal model, weak duality by robust dynamic programming on a rectangular
    set, the best kernel's LP on a scenario set); ``lo`` the return of the warm start when it is
    feasible (default: the best robustly feasible deterministic policy of the multiplier search,
@@ -64,21 +64,20 @@ from scipy.optimize import linprog
 
 from .. import _core
 from .._validate import choice, real_scalar
-from ..constrained import (
+from ..bounds import UpperBound, upper_bound
+from ..certify import (
     InfeasibleError,
-    UpperBound,
     as_probabilities,
     betas,
     certify,
     constraint_keys,
     dual_bound,
     is_nominal,
-    multiplier_search,
     raise_infeasible,
-    upper_bound,
     with_upper,
 )
 from ..model import RCMDP
+from ..multiplier_search import multiplier_search
 from ..scenario import ScenarioRCMDP
 from ._common import TrainResult, check_count, check_options, check_seed
 

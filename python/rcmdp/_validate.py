@@ -137,3 +137,26 @@ def tol_value(tol) -> float:
     if not (t > 0 and np.isfinite(t)):
         raise ValueError(f"tol: expected a finite number > 0, got {t}")
     return t
+
+
+def check_seed(seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed: expected an integer >= 0, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed: expected an integer >= 0, got {seed}")
+    return int(seed)
+
+
+def check_count(x, name: str, minimum: int = 1) -> int:
+    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or not minimum <= x < 2**63:
+        raise ValueError(f"{name}: expected an integer in [{minimum}, 2**63), got {x!r}")
+    return int(x)
+
+
+def finite_nonnegative(x, name: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name}: expected a number >= 0, got {x!r}")
+    value = float(x)  # an int beyond 2**64 is a valid (huge) number; np.isfinite refuses it
+    if not (np.isfinite(value) and value >= 0):
+        raise ValueError(f"{name}: expected a finite number >= 0, got {x}")
+    return value

@@ -32,8 +32,7 @@ from __future__ import annotations
 
 import inspect
 
-from ._validate import choice, threads_value
-from .algorithms._common import check_count
+from ._validate import check_count, choice, threads_value
 from .algorithms.epirc import epigraph_solve, epirc
 from .bounds import (  # noqa: F401  (rcmdp.constrained's names, kept)
     UpperBound,

@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import inspect
 
-from .._validate import check_finite, choice, float_array
+from .._validate import check_finite, check_seed, choice, float_array
 from ..lyapunov import FORMS, shape
 from ..model import RCMDP
 from ..scenario import ScenarioRCMDP
-from ._common import Schedule, TrainResult, Units, check_discounted, check_seed
+from ._common import Schedule, TrainResult, Units, check_discounted
 from .epirc import epirc
 from .lrcpg import lrcpg
 from .rcac import rcac
@@ -128,4 +128,14 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
     return lrcpg(target, **kw)
 
 
-__all__ = ["ALGORITHMS", "Schedule", "TrainResult", "Units", "epirc", "lrcpg", "rcac", "rcpg", "train"]
+__all__ = [
+    "ALGORITHMS",
+    "Schedule",
+    "TrainResult",
+    "Units",
+    "epirc",
+    "lrcpg",
+    "rcac",
+    "rcpg",
+    "train",
+]

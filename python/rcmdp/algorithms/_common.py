@@ -13,7 +13,11 @@ import numpy as np
 
 from .. import _progress
 from .._repr import fields_repr, summarize
-from .._validate import finite_scalar, fits_in_memory
+from .._validate import (
+    check_count,
+    finite_scalar,
+    fits_in_memory,
+)
 from ..bounds import upper_bound
 from ..certify import certify, with_upper
 from ..model import RCMDP
@@ -59,29 +63,6 @@ def schedule(x, name: str) -> Callable[[int], float]:
 def iteration_seed(seed: int, k: int, stream: int = 0) -> int:
     """A 64-bit seed for iteration ``k`` (independent streams, reproducible)."""
     return int(np.random.SeedSequence([seed, k, stream]).generate_state(1, np.uint64)[0])
-
-
-def check_seed(seed) -> int:
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed: expected an integer >= 0, got {seed!r}")
-    if seed < 0:
-        raise ValueError(f"seed: expected an integer >= 0, got {seed}")
-    return int(seed)
-
-
-def check_count(x, name: str, minimum: int = 1) -> int:
-    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or not minimum <= x < 2**63:
-        raise ValueError(f"{name}: expected an integer in [{minimum}, 2**63), got {x!r}")
-    return int(x)
-
-
-def finite_nonnegative(x, name: str) -> float:
-    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name}: expected a number >= 0, got {x!r}")
-    value = float(x)  # an int beyond 2**64 is a valid (huge) number; np.isfinite refuses it
-    if not (np.isfinite(value) and value >= 0):
-        raise ValueError(f"{name}: expected a finite number >= 0, got {x}")
-    return value
 
 
 def check_actor(theta: np.ndarray, k: int) -> np.ndarray:
@@ -328,7 +309,9 @@ class TrainResult:
         if model.n_constraints == 0:
             raise ValueError("model: has no constraint reward d, so nothing to certify")
         tol = _nonnegative(tol, "tol")
-        sol = certify(model, self.policy, self.algorithm, None, len(self.history.get("iteration", ())))
+        sol = certify(
+            model, self.policy, self.algorithm, None, len(self.history.get("iteration", ()))
+        )
         return with_upper(sol, upper_bound(model).upper, tol)
 
 

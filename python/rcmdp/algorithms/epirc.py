@@ -63,7 +63,7 @@ import scipy.sparse as sp
 from scipy.optimize import linprog
 
 from .. import _core
-from .._validate import choice, real_scalar
+from .._validate import check_count, check_seed, choice, real_scalar
 from ..bounds import UpperBound, upper_bound
 from ..certify import (
     InfeasibleError,
@@ -79,7 +79,7 @@ from ..certify import (
 from ..model import RCMDP
 from ..multiplier_search import multiplier_search
 from ..scenario import ScenarioRCMDP
-from ._common import TrainResult, check_count, check_options, check_seed
+from ._common import TrainResult, check_options
 
 STEPS = ("auto", "trust", "gradient", "bundle", "pmd")
 #: Pieces whose gap is within this fraction of the largest take part in a bundle step.
@@ -249,7 +249,9 @@ def _warm_start(model, warm_start, cands):
         return _uniform(model)
     if isinstance(warm_start, str):
         if warm_start != "lagrangian":
-            raise ValueError(f"warm_start: expected 'lagrangian', None or a policy, got {warm_start!r}")
+            raise ValueError(
+                f"warm_start: expected 'lagrangian', None or a policy, got {warm_start!r}"
+            )
         if cands is None or cands.best is None:
             return _uniform(model)
         return as_probabilities(model, cands.best[1]).astype(np.float64)
@@ -346,8 +348,14 @@ class _Search:
                 break
             if self.meets(robust) and b - robust[0] <= reach:
                 return pi, values, True, weights, t, best[0]
-            stalled = step == "trust" and len(history) > STALL_STEPS and (
-                history[-1 - STALL_STEPS] - delta <= STALL_FRACTION * abs(history[-1 - STALL_STEPS]))
+            stalled = (
+                step == "trust"
+                and len(history) > STALL_STEPS
+                and (
+                    history[-1 - STALL_STEPS] - delta
+                    <= STALL_FRACTION * abs(history[-1 - STALL_STEPS])
+                )
+            )
             if t >= budget or self.steps >= self.iterations or stalled or rho < TRUST_MIN:
                 break
             t += 1
@@ -362,7 +370,8 @@ class _Search:
             moved, predicted, weights = found
             new_values, new_grads, new_q, new_x = self.pieces(moved)
             ratio = (delta - float(self.pieces.gaps(new_values, b, self.beta).max())) / (
-                delta - predicted)
+                delta - predicted
+            )
             if ratio > 0.1:
                 if ratio > 0.75 and np.max(np.abs(moved - pi)) >= 0.99 * rho:
                     rho = min(1.0, 2.0 * rho)

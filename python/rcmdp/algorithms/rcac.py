@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validate import choice, fits_in_memory
+from .._validate import check_count, choice, finite_nonnegative, fits_in_memory
 from ..model import RCMDP
 from ..policy import score_sum, softmax
 from ..sampler import Sampler
@@ -50,7 +50,6 @@ from ._common import (
     TrainResult,
     Units,
     check_actor,
-    check_count,
     check_options,
     default_horizon,
     iteration_seed,
@@ -238,8 +237,6 @@ def _rcac_exact(model, *, iterations, seed, walkers, horizon, zeta_theta, zeta_l
                 normalize, constrained, robust, lam_kp, select, theta0, terminal, record_every,
                 callback, progress, threads, report_on, label):  # fmt: skip
     """RC-AC with the exact critic (see the module docstring)."""
-    from ._common import finite_nonnegative
-
     zeta_theta = schedule(EXACT_ZETA_THETA if zeta_theta is None else zeta_theta, "zeta_theta")
     zeta_lam = schedule(EXACT_ZETA_LAM if zeta_lam is None else zeta_lam, "zeta_lam")
     lam_kp = finite_nonnegative(lam_kp, "lam_kp")
@@ -262,8 +259,16 @@ def _rcac_exact(model, *, iterations, seed, walkers, horizon, zeta_theta, zeta_l
     # (the analogue of RCPG's separate trajectory sets).
     s = _draw(rng, np.broadcast_to(model.p0, (n_parts * walkers, S))).reshape(n_parts, walkers)
     age = np.zeros((n_parts, walkers), dtype=np.int64)
-    recorder = Recorder(report_on or model, iterations, record_every, callback, progress, label,
-                        objective="robust" if robust else "nominal", constrained=constrained)
+    recorder = Recorder(
+        report_on or model,
+        iterations,
+        record_every,
+        callback,
+        progress,
+        label,
+        objective="robust" if robust else "nominal",
+        constrained=constrained,
+    )
 
     def model_lam(x):
         return x if model._d_vector else float(x[0]) if K else 0.0

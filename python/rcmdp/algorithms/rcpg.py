@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validate import choice
+from .._validate import check_count, choice, finite_nonnegative
 from ..model import RCMDP
 from ..policy import score_sum, softmax
 from ..sampler import Sampler
@@ -54,10 +54,8 @@ from ._common import (
     TrainResult,
     Units,
     check_actor,
-    check_count,
     check_options,
     default_horizon,
-    finite_nonnegative,
     iteration_seed,
     schedule,
 )
@@ -456,10 +454,22 @@ def rcpg(
         lam=model_lam(lam),
         history=recorder.history(),
         hyperparameters=dict(
-            episodes=episodes, horizon=horizon, zeta_theta=zeta_theta, zeta_lam=zeta_lam,
-            lam0=lam0, lam_max=lam_max, worst_case=worst_case, constrained=constrained,
-            gradient=gradient, direction=direction, reward_to_go=reward_to_go,
-            baseline=baseline, lam_kp=lam_kp, grow=grow, smooth=smooth, select=select,
+            episodes=episodes,
+            horizon=horizon,
+            zeta_theta=zeta_theta,
+            zeta_lam=zeta_lam,
+            lam0=lam0,
+            lam_max=lam_max,
+            worst_case=worst_case,
+            constrained=constrained,
+            gradient=gradient,
+            direction=direction,
+            reward_to_go=reward_to_go,
+            baseline=baseline,
+            lam_kp=lam_kp,
+            grow=grow,
+            smooth=smooth,
+            select=select,
             selected_iteration=recorder.best_iteration if select == "best" else None,
         ),  # fmt: skip
     )

@@ -62,6 +62,49 @@ def test_other_result_reprs_are_short(big_model):
     assert "kernel=sparse (1500, 300) nnz=" in _short(repr(sparse.policy_gradient(pi)))
 
 
+def test_model_repr_names_the_set_and_its_budget(big_model):
+    """Two models that differ only in nature's set or budget print differently (issue: FrozenLake
+    at budget 0 and 0.2 printed alike); an array budget is summarised, bounds are named."""
+    text = _short(repr(big_model))
+    assert "ambiguity='l1', budget=0.2," in text
+    assert repr(big_model.with_budget(0.0)) != text and "budget=0," in repr(big_model.with_budget(0.0))
+    assert "ambiguity='kl', budget=0.1," in repr(big_model.replace(ambiguity="kl", budget=0.1))
+    per_pair = big_model.replace(budget=np.linspace(0.0, 0.3, 1500).reshape(300, 5))
+    assert "budget=(300, 5) float64 in [0, 0.3]" in _short(repr(per_pair))
+    P = big_model.P
+    bounded = big_model.replace(ambiguity="linf", budget=0.0, bounds=(0.5 * P, np.minimum(1.0, 2.0 * P)))
+    assert "ambiguity='linf', bounds, " in _short(repr(bounded)) and "budget" not in repr(bounded)
+
+
+def test_model_constructors_show_their_real_parameters():
+    """``help(RCMDP.from_transitions)`` showed only ``**kwargs``: the wrappers list the
+    parameters of the functions they call, with the same defaults."""
+    import inspect
+
+    from rcmdp.adapters.mdptoolbox import from_mdptoolbox
+    from rcmdp.transitions import from_transitions
+
+    def params(f):
+        return {k: v.default for k, v in inspect.signature(f).parameters.items()
+                if k != "cls" and v.kind is not v.VAR_KEYWORD}  # fmt: skip
+
+    assert params(rcmdp.RCMDP.from_transitions) == params(from_transitions)
+    shown = params(rcmdp.RCMDP.from_mdptoolbox)
+    assert {"P", "R", "discount", "budget", "d", "beta", "p0", "support"} <= set(shown)
+    assert shown["budget"] == inspect.signature(from_mdptoolbox).parameters["budget"].default
+
+
+def test_an_unknown_training_option_suggests_and_lists_the_valid_ones():
+    model = rcmdp.domains.random_cmdp(5, 2, seed=0)
+    with pytest.raises(TypeError, match=r"^lam_kpp: not an option of algorithm 'rcpg' \(did you "
+                       r"mean 'lam_kp'\?\); its options: baseline, callback, .*zeta_theta$"):
+        rcmdp.train(model, "rcpg", iterations=2, seed=0, lam_kpp=1.0)
+    with pytest.raises(TypeError, match=r"^colour: not an option of algorithm 'epirc'; its "
+                       r"options: .*\binner\b.*\bstep\b"):
+        rcmdp.train(model, "epirc", iterations=2, seed=0, colour="red")
+    assert "table above" not in rcmdp.train.__doc__ and '"epirc"' in rcmdp.train.__doc__
+
+
 def test_train_result_repr_shows_the_final_record():
     model = rcmdp.domains.riverswim(n=6).with_budget(0.1)
     model = model.replace(d=-np.abs(model.r), beta=-1.0)

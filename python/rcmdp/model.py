@@ -37,6 +37,7 @@ from ._convert import (
     model_bounds,
     model_weights,
 )
+from ._repr import summarize
 from ._validate import (
     check_finite,
     choice,
@@ -247,19 +248,32 @@ class RCMDP:
         return cls(P, r, gamma, budget, d=d, beta=beta, p0=p0, support=support)
 
     @classmethod
-    def from_mdptoolbox(cls, P, R, discount, budget=0.0, **kwargs) -> RCMDP:
-        """A model from pymdptoolbox / mdptoolbox-hiive arrays (see :mod:`rcmdp.adapters`)."""
+    def from_mdptoolbox(cls, P, R, discount, budget=0.0, *, d=None, beta=0.0, p0=None,
+                        support="simplex", **options) -> RCMDP:  # fmt: skip
+        """A model from pymdptoolbox / mdptoolbox-hiive arrays: ``P`` (A, S, S) or A (S, S)
+        matrices (dense or scipy.sparse), ``R`` (S, A), (S,), (A, S, S) or A (S, S) matrices,
+        ``discount`` the model's ``gamma``; ``budget``, ``d``, ``beta``, ``p0``, ``support`` and
+        any other ``options`` (``ambiguity``, ...) as for :class:`RCMDP`
+        (:func:`rcmdp.adapters.mdptoolbox.from_mdptoolbox`)."""
         from .adapters.mdptoolbox import from_mdptoolbox
 
-        return from_mdptoolbox(P, R, discount, budget, **kwargs)
+        return from_mdptoolbox(P, R, discount, budget, d=d, beta=beta, p0=p0, support=support,
+                               **options)  # fmt: skip
 
     @classmethod
-    def from_transitions(cls, table, gamma, budget, **kwargs) -> RCMDP:
+    def from_transitions(cls, table, gamma, budget, *, n_states=None, n_actions=None, beta=0.0,
+                         p0=None, support="simplex", sparse=None, columns=None,
+                         reward_kind="auto") -> RCMDP:  # fmt: skip
         """A model from a table of rows ``(s, a, s_next, p, r[, d])`` (numpy or pandas):
-        duplicates summed, sparse when smaller (see :mod:`rcmdp.transitions`)."""
+        duplicates summed, sparse when smaller. ``n_states`` / ``n_actions`` default to the
+        largest index + 1; ``sparse`` (None: whichever takes less memory) picks the kernel's
+        layout; ``columns`` names a DataFrame's columns; ``reward_kind`` says whether ``r``
+        depends on ``s_next`` (:func:`rcmdp.transitions.from_transitions`)."""
         from .transitions import from_transitions
 
-        return from_transitions(table, gamma, budget, **kwargs)
+        return from_transitions(table, gamma, budget, n_states=n_states, n_actions=n_actions,
+                                beta=beta, p0=p0, support=support, sparse=sparse,
+                                columns=columns, reward_kind=reward_kind)  # fmt: skip
 
     def to_transitions(self, as_frame: bool = False):
         """The table of rows ``(s, a, s_next, p, r[, d])`` (see :mod:`rcmdp.transitions`)."""
@@ -367,10 +381,14 @@ class RCMDP:
         return self.budget_array()
 
     def __repr__(self) -> str:
+        # The set and its budget say what nature may do: two models that differ only there
+        # (FrozenLake at budget 0 and at 0.2) must not print alike.
         kind = f"sparse, nnz={self._p_flat.size}" if self.is_sparse else "dense"
+        nature = "bounds" if self.bounds is not None else f"budget={summarize(np.asarray(self.budget))}"
         return (
             f"RCMDP(S={self.n_states}, A={self.n_actions}, gamma={self.gamma}, {kind}, "
-            f"support={self.support!r}, constraints={self.n_constraints}"
+            f"ambiguity={self.ambiguity!r}, {nature}, support={self.support!r}, "
+            f"constraints={self.n_constraints}"
             + (", rectangular='s')" if self.rectangular == "s" else ")")
         )
 

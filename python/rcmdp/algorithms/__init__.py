@@ -19,6 +19,7 @@ the original model.
 
 from __future__ import annotations
 
+import difflib
 import inspect
 
 from .._validate import check_finite, check_seed, choice, float_array
@@ -48,7 +49,12 @@ def _check_hyperparameters(algorithm: str, hyperparameters: dict) -> None:
         if key in FIXED.get(algorithm, ()):
             raise TypeError(f"{key}: fixed by algorithm {algorithm!r}")
         if key not in accepted:
-            raise TypeError(f"{key}: not an option of algorithm {algorithm!r}")
+            near = difflib.get_close_matches(key, accepted, n=1)
+            raise TypeError(
+                f"{key}: not an option of algorithm {algorithm!r}"
+                + (f" (did you mean {near[0]!r}?)" if near else "")
+                + f"; its options: {', '.join(sorted(accepted))}"
+            )
 
 
 #: The algorithms that need rectangular machinery: RCAC's critic and its sampled worst-case
@@ -69,7 +75,11 @@ def _check_scenario(model, algorithm: str, shaping) -> None:
 
 def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=None,
           **hyperparameters) -> TrainResult:  # fmt: skip
-    """Train a tabular softmax policy on ``model`` with ``algorithm`` (see the table above).
+    """Train a tabular softmax policy on ``model`` with ``algorithm``: ``"pg"``, ``"rpg"``,
+    ``"cpg"`` (the nominal, robust and constrained baselines), ``"rcpg"`` (the paper's
+    Algorithm 1), ``"rcac"`` (its actor-critic, Algorithm 2), ``"lrcpg"`` (Lyapunov-stable
+    RCPG, section 4.1) or ``"epirc"`` (the epigraph form, Kitamura et al. 2025); the table in
+    :mod:`rcmdp.algorithms` says more.
 
     ``iterations`` and ``seed`` are required (every random choice derives from ``seed``; the
     result does not depend on the thread count). Hyperparameters go to the algorithm's

@@ -291,6 +291,7 @@ BAD_TABLES = [
     (3, 2, 1.5, r"is 1.5, expected a probability in \[0, 1\]"),
     (3, 4, np.nan, r"is nan, expected a probability"),
     (3, 4, 0.2, r"and the other rows of \(s=1, a=1\) sum to 0.9, expected 1"),
+    (2, 5, 7.0, r"is 7, a state that no row of column s leaves \(states with rows: 0\.\.1\)"),
     (4, 0, np.inf, r"is inf, expected a finite number"),
     (5, 3, np.nan, r"is nan, expected a finite number"),
 ]
@@ -304,6 +305,35 @@ def test_every_bad_table_names_the_column_and_the_row(column, row, value, messag
     name = ("s", "a", "s_next", "p", "r", "d")[column]
     with pytest.raises(ValueError, match=rf"^{name}: row {row} {message}"):
         rcmdp.RCMDP.from_transitions(table, 0.9, 0.1)
+
+
+def test_a_csv_path_is_a_table(tmp_path):
+    """``RCMDP.from_transitions("trans.csv", ...)`` failed with "expected 5 columns ... got
+    shape ()": a path (str or pathlib) is read by ``rcmdp.transitions.read_csv``."""
+    table = _good_table()
+    path = tmp_path / "trans.csv"
+    np.savetxt(path, table, delimiter=",", header="s,a,s_next,p,r,d", comments="", fmt="%.17g")
+    expected = rcmdp.RCMDP.from_transitions(table, 0.9, 0.1)
+    for given in (path, str(path)):
+        _assert_same_model(expected, rcmdp.RCMDP.from_transitions(given, 0.9, 0.1))
+    with pytest.raises(FileNotFoundError):
+        rcmdp.RCMDP.from_transitions(tmp_path / "missing.csv", 0.9, 0.1)
+
+
+def test_the_common_shape_mistakes_say_what_was_meant():
+    """A dense (S*A, S) P points at its sparse layout and the reshape; an (S,) reward names
+    the shapes a reward takes."""
+    P = np.full((3, 2, 3), 1.0 / 3.0)
+    with pytest.raises(ValueError, match=r"^P: expected a dense \(S, A, S\) array, got shape "
+                       r"\(6, 3\), the \(S\*A, S\) layout of a scipy.sparse matrix; pass "
+                       r"P.reshape\(3, 2, 3\) or scipy.sparse.csr_array\(P\)$"):
+        rcmdp.RCMDP(P.reshape(6, 3), np.zeros((3, 2)), 0.9, 0.1)
+    assert rcmdp.RCMDP(sp.csr_array(P.reshape(6, 3)), np.zeros((3, 2)), 0.9, 0.1).is_sparse
+    with pytest.raises(ValueError, match=r"^r: expected shape \(3, 2\) \(per state-action\) "
+                       r"or \(3, 2, 3\) \(per transition\), got \(3,\)"):
+        rcmdp.RCMDP(P, np.zeros(3), 0.9, 0.1)
+    with pytest.raises(ValueError, match=r"^d: expected shape \(3, 2\)"):
+        rcmdp.RCMDP(P, np.zeros((3, 2)), 0.9, 0.1, d=np.zeros(3))
 
 
 def test_bad_tables_out_of_range_missing_pairs_and_shapes():

@@ -41,6 +41,13 @@ def _kernel(P):
         raise TypeError(
             f"P: expected a numpy array or a scipy.sparse matrix, got {type(P).__name__}"
         )
+    if isinstance(P, np.ndarray) and P.ndim == 2 and P.shape[1] and P.shape[0] % P.shape[1] == 0:
+        # (S*A, S) is the sparse layout; a dense one given so is most likely meant as such
+        S, A = P.shape[1], P.shape[0] // P.shape[1]
+        raise ValueError(
+            f"P: expected a dense (S, A, S) array, got shape {P.shape}, the (S*A, S) layout of "
+            f"a scipy.sparse matrix; pass P.reshape({S}, {A}, {S}) or scipy.sparse.csr_array(P)"
+        )
     dense = float_array(P, "P", ndim=(3,))
     n_states, n_actions, n_next = dense.shape
     if n_states == 0 or n_actions == 0 or n_next != n_states:
@@ -62,6 +69,12 @@ def _reward(x, name: str, n_states: int, n_actions: int, csr):
             raise ValueError(f"{name}: has nonzero entries outside P's sparsity pattern")
         check_finite(on_pattern, name)
         return np.ascontiguousarray(on_pattern), "transition"
+    if np.ndim(x) == 1:
+        raise ValueError(
+            f"{name}: expected shape ({n_states}, {n_actions}) (per state-action) or "
+            f"({n_states}, {n_actions}, {n_states}) (per transition), got {np.shape(x)}; a reward "
+            f"per state is {name}[:, None].repeat({n_actions}, axis=1)"
+        )
     arr = float_array(x, name, ndim=(2, 3))
     if arr.shape == (n_states, n_actions):
         check_finite(arr, name)

@@ -32,6 +32,7 @@ Every bad table raises ValueError naming the column and the (0-based) row.
 from __future__ import annotations
 
 import numbers
+import os
 from collections.abc import Mapping
 
 import numpy as np
@@ -112,6 +113,18 @@ def _indices(values, name: str, what: str, limit, where) -> np.ndarray:
     return x.astype(np.int64)
 
 
+def _check_next_states_have_rows(s, s_next, where) -> None:
+    """Without ``n_states`` the states are those of the table; a next state that no row leaves
+    is most often a typo, and the error about its missing rows would hide where it came from."""
+    stray = np.flatnonzero(~np.isin(s_next, s))
+    if stray.size:
+        i = stray[0]
+        raise ValueError(
+            f"s_next: {where(i)} is {s_next[i]}, a state that no row of column s leaves (states "
+            f"with rows: {s.min()}..{s.max()}); fix the index, or give that state's rows"
+        )
+
+
 def _count(x, name: str):
     if x is None:
         return None
@@ -138,6 +151,8 @@ def _read(table, n_states, n_actions, columns):
     s = _indices(cols["s"], "s", "state", S, where)
     a = _indices(cols["a"], "a", "action", A, where)
     s_next = _indices(cols["s_next"], "s_next", "state", S, where)
+    if S is None:
+        _check_next_states_have_rows(s, s_next, where)
     S = S if S is not None else int(max(s.max(), s_next.max())) + 1
     A = A if A is not None else int(a.max()) + 1
     p = _numbers(cols["p"], "p", where)
@@ -256,6 +271,8 @@ def kernel_from_transitions(table, *, n_states=None, n_actions=None, sparse=None
     choice(reward_kind, "reward_kind", REWARD_KINDS)
     if sparse is not None and not isinstance(sparse, bool):
         raise TypeError(f"sparse: expected None, True or False, got {sparse!r}")
+    if isinstance(table, (str, os.PathLike)):
+        table = read_csv(table)
     s, a, s_next, p, r, d, S, A, where = _read(table, n_states, n_actions, columns)
     _check_sizes(S, A, "n_states", "n_actions")
     pair_of_row = s * A + a
@@ -284,7 +301,8 @@ def kernel_from_transitions(table, *, n_states=None, n_actions=None, sparse=None
 
 def from_transitions(table, gamma, budget, *, n_states=None, n_actions=None, beta=0.0, p0=None,
                      support="simplex", sparse=None, columns=None, reward_kind="auto"):  # fmt: skip
-    """An :class:`rcmdp.RCMDP` from a transition table ``(s, a, s_next, p, r[, d])``.
+    """An :class:`rcmdp.RCMDP` from a transition table ``(s, a, s_next, p, r[, d])``, or the
+    path of a CSV file of one (:func:`read_csv`).
 
     ``n_states`` / ``n_actions`` default to the largest index + 1; ``sparse`` (None: whichever
     takes less memory) picks the kernel's layout; ``gamma``, ``budget``, ``beta``, ``p0`` and

@@ -49,10 +49,40 @@ def test_solve_a_model_file(tmp_path, rng):
     _run("solve", str(path), "--output", str(out))
     sol = np.load(out)
     np.testing.assert_allclose(sol["v"], model.solve(method="pi").v, atol=1e-7)
+    # the default is Python's (value iteration), and nature's kernel comes with the values
+    assert "vi in" in _run("solve", str(path)).stdout
+    np.testing.assert_allclose(sol["kernel"], model.worst_case(sol["v"]), atol=1e-12)
     _run("solve", str(path), "--budget", "0", "--output", str(out), "--method", "vi")
     np.testing.assert_allclose(np.load(out)["v"], model.with_budget(0.0).solve().v, atol=1e-7)
     printed = _run("solve", str(path), "--support", "nominal").stdout
     assert "robust return" in printed and "policy =" in printed
+
+
+def test_solve_over_a_horizon_and_under_a_constraint(tmp_path, rng):
+    """``--horizon T`` is ``solve(horizon=T)``; ``--beta`` is ``solve_constrained()`` with the
+    model's ``d`` (the same value and upper bound), and a model without ``d`` is refused."""
+    from rcmdp.domains import random_cmdp
+
+    model = random_cmdp(6, 3, budget=0.1, seed=2)
+    path = tmp_path / "m.npz"
+    model.save(path)
+    out = tmp_path / "h.npz"
+    _run("solve", str(path), "--horizon", "4", "--output", str(out))
+    expected = model.solve(horizon=4)
+    np.testing.assert_array_equal(np.load(out)["v"], expected.v)
+    np.testing.assert_array_equal(np.load(out)["policy"], expected.policy)
+    beta = float(model.beta)
+    _run("solve", str(path), "--beta", repr(beta), "--output", str(out))
+    with pytest.warns(rcmdp.GapWarning):  # under ambiguity the bound stays loose
+        sol = model.solve_constrained()
+    got = np.load(out)
+    assert float(got["value"]) == pytest.approx(sol.value, abs=1e-9)
+    assert float(got["upper"]) == pytest.approx(sol.upper, abs=1e-9)
+    assert "feasible True; upper bound" in _run("solve", str(path), "--beta", repr(beta)).stdout
+    plain = tmp_path / "plain.npz"
+    rcmdp.RCMDP(model.P, model.r, 0.9, 0.1).save(plain)
+    bad = _run("solve", str(plain), "--beta", "0", check=False)
+    assert bad.returncode != 0 and "--beta needs a constraint reward" in bad.stderr
 
 
 def test_solve_rejects_a_bad_file(tmp_path):

@@ -93,19 +93,64 @@ def solve(args) -> int:
         changes["support"] = args.support
     if changes:
         model = model.replace(**changes)
+    if args.beta is not None:
+        return _solve_constrained(model.replace(beta=args.beta), args)
+    if args.horizon is not None:
+        return _solve_horizon(model, args)
     t0 = time.perf_counter()
-    sol = model.solve(lam=args.lam, method=args.method, tol=args.tol)
+    sol = model.solve(lam=args.lam, method=args.method, tol=1e-8 if args.tol is None else args.tol)
     elapsed = time.perf_counter() - t0
     print(f"{model!r}: {args.method} in {elapsed:.3f} s, {sol.iterations} iterations, "
           f"residual {sol.residual:.2e}, converged {sol.converged}")  # fmt: skip
     print(f"robust return p0 . v = {model.p0 @ sol.v:.6g}")
     if args.output:
-        np.savez(args.output, v=sol.v, policy=sol.policy, q=sol.q)
-        print(f"values and policy written to {args.output}")
+        kernel = model.worst_case(sol.v, lam=args.lam)
+        if hasattr(kernel, "tocsr"):  # sparse models: the kernel's CSR arrays
+            k = kernel.tocsr()
+            arrays = dict(kernel_data=k.data, kernel_indices=k.indices, kernel_indptr=k.indptr)
+        else:
+            arrays = dict(kernel=kernel)
+        np.savez(args.output, v=sol.v, policy=sol.policy, q=sol.q, **arrays)
+        print(f"values, policy, q and nature's worst-case kernel written to {args.output}")
     else:
-        with np.printoptions(precision=4, threshold=40):
-            print("v =", sol.v)
-            print("policy =", sol.policy)
+        _print(v=sol.v, policy=sol.policy)
+    return 0
+
+
+def _print(**arrays) -> None:
+    with np.printoptions(precision=4, threshold=40):
+        for name, x in arrays.items():
+            print(f"{name} =", x)
+
+
+def _solve_horizon(model, args) -> int:
+    """``--horizon T``: robust backward induction (exact, no iteration)."""
+    sol = model.solve(horizon=args.horizon, lam=args.lam)
+    print(f"{model!r}: backward induction over {args.horizon} stages")
+    print(f"robust return p0 . v[0] = {model.p0 @ sol.v[0]:.6g}")
+    if args.output:
+        np.savez(args.output, v=sol.v, policy=sol.policy)
+        print(f"values (T + 1, S) and stage policies (T, S) written to {args.output}")
+    else:
+        _print(v0=sol.v[0], policy0=sol.policy[0])
+    return 0
+
+
+def _solve_constrained(model, args) -> int:
+    """``--beta``: the robust constrained problem with the model's d (solve_constrained())."""
+    if model.n_constraints == 0:
+        raise ValueError(f"{args.model}: --beta needs a constraint reward (a d column or array)")
+    sol = model.solve_constrained(tol=1e-6 if args.tol is None else args.tol)
+    print(f"{model!r}: solve_constrained ({sol.method})")
+    print(f"robust return {sol.value:.6g}, constraint {np.round(sol.constraints, 6)} >= beta "
+          f"{np.round(sol.beta, 6)}: feasible {sol.feasible}; upper bound {sol.upper:.6g} "
+          f"(gap {sol.gap:.3g})")  # fmt: skip
+    if args.output:
+        np.savez(args.output, policy=sol.policy, value=sol.value, constraints=sol.constraints,
+                 upper=sol.upper)  # fmt: skip
+        print(f"policy, value, constraints and upper bound written to {args.output}")
+    else:
+        _print(policy=sol.policy)
     return 0
 
 
@@ -192,10 +237,18 @@ def main(argv=None) -> int:
     p.add_argument("--budget", type=float, help="L1 budget (overrides an .npz file's)")
     p.add_argument("--gamma", type=float, help="discount factor (overrides an .npz file's)")
     p.add_argument("--support", choices=["simplex", "nominal"], help="override the support")
-    p.add_argument("--method", choices=["vi", "pi"], default="pi")
+    p.add_argument("--method", choices=["vi", "pi"], default="vi",
+                   help="value iteration (the default, as RCMDP.solve) or policy iteration")
     p.add_argument("--lam", type=float, default=0.0, help="Lagrange multiplier: r + lam d")
-    p.add_argument("--tol", type=float, default=1e-8)
-    p.add_argument("--output", help="write v, policy, q to this .npz instead of printing")
+    p.add_argument("--tol", type=float, default=None,
+                   help="certified accuracy of v in the sup norm (default 1e-8; with --beta, "
+                        "the constrained solve's relative tolerance, default 1e-6)")
+    p.add_argument("--horizon", type=int, help="T stages of robust backward induction instead")
+    p.add_argument("--beta", type=float,
+                   help="constraint threshold: solve the robust constrained problem "
+                        "(needs a d column or array)")
+    p.add_argument("--output", help="write v, policy, q and nature's worst-case kernel (or the "
+                                    "constrained policy) to this .npz instead of printing")
     p.set_defaults(func=solve)
 
     p = sub.add_parser("train", help="train an algorithm on a built-in domain",

@@ -105,18 +105,39 @@ def test_an_unknown_training_option_suggests_and_lists_the_valid_ones():
     assert "table above" not in rcmdp.train.__doc__ and '"epirc"' in rcmdp.train.__doc__
 
 
-def test_train_result_repr_shows_the_final_record():
+def test_train_result_repr_shows_the_returned_policys_record():
     model = rcmdp.domains.riverswim(n=6).with_budget(0.1)
     model = model.replace(d=-np.abs(model.r), beta=-1.0)
     res = rcmdp.train(model, "rcpg", iterations=12, seed=0, progress=False, record_every=5)
     text = _short(repr(res))
     h = res.history
     assert text.startswith("TrainResult(algorithm='rcpg', S=6, A=2, iterations=12, records=4,")
-    for key in ("robust_r", "robust_d"):
-        assert f"{key}={h[key][-1]:.4g}" in text
-    assert f"lam={res.lam:.4g}" in text
+    # select="best": the best robustly feasible record, or the last one when none is feasible
+    selected = res.selected_iteration
+    i = -1 if selected is None else int(np.flatnonzero(h["iteration"] == selected)[0])
+    for key in ("robust_r", "robust_d", "lam"):
+        assert f"{key}={h[key][i]:.4g}" in text
+    last = rcmdp.train(model, "rcpg", iterations=12, seed=0, progress=False, record_every=5,
+                       select="last")  # fmt: skip
+    assert last.selected_iteration is None and f"lam={last.lam:.4g}" in repr(last)
     unconstrained = rcmdp.train(model.replace(d=None), "pg", iterations=3, seed=0, progress=False)
     assert "robust_d" not in repr(unconstrained)  # NaN: no constraint
+
+
+def test_train_result_repr_describes_the_selected_policy():
+    """With ``select="best"`` the policy is an earlier record's: the repr shows that record
+    (its returns and multiplier) and says which, ``selected_iteration`` names it."""
+    history = {"iteration": np.array([0, 5, 10]), "robust_r": np.array([1.0, 3.5, 2.0]),
+               "robust_d": np.array([-2.0, -1.25, -3.0]), "lam": np.array([0.0, 0.75, 2.0]),
+               "time": np.array([0.1, 0.2, 0.3])}  # fmt: skip
+    res = TrainResult("rcpg", np.full((2, 2), 0.5), np.zeros((2, 2)), 2.0, history,
+                      {"selected_iteration": 5})  # fmt: skip
+    assert res.selected_iteration == 5
+    text = _short(repr(res))
+    assert "iterations=11, records=3, selected=5, robust_r=3.5, robust_d=-1.25, lam=0.75" in text
+    last = TrainResult("rcpg", np.full((2, 2), 0.5), np.zeros((2, 2)), 2.0, history)
+    assert last.selected_iteration is None
+    assert "records=3, robust_r=2, robust_d=-3, lam=2" in repr(last) and "selected" not in repr(last)
 
 
 def test_summaries_of_vectors_and_arrays():

@@ -234,8 +234,10 @@ SATISFIED_TOL = 1e-10
 class TrainResult:
     """The outcome of :func:`rcmdp.train`.
 
-    ``policy`` (S, A) are the final probabilities ``softmax(theta)``; ``lam`` the final
-    multiplier; ``history`` maps names to per-record arrays: ``iteration``, ``robust_r`` and
+    ``policy`` (S, A) are the returned probabilities ``softmax(theta)``: with ``select="best"``
+    (RCPG's and RC-AC's default) the best robustly feasible recorded iterate, at
+    :attr:`selected_iteration`, else the last one; ``lam`` the last multiplier; ``history``
+    maps names to per-record arrays: ``iteration``, ``robust_r`` and
     ``robust_d`` (exact robust returns ``rho_hat(pi, P, r)`` and ``rho_hat(pi, P, d)`` of the
     model the algorithm was asked to solve), ``nominal_r``, ``nominal_d`` (on the nominal
     kernel), ``lam``, ``time`` (cumulative wall time of the algorithm's own steps, records
@@ -249,19 +251,35 @@ class TrainResult:
     history: dict[str, np.ndarray]
     hyperparameters: dict = field(default_factory=dict)
 
+    @property
+    def selected_iteration(self) -> int | None:
+        """The iteration whose recorded iterate ``policy`` is (``select="best"``), or None when
+        ``policy`` is the last iterate."""
+        it = self.hyperparameters.get("selected_iteration")
+        return None if it is None else int(it)
+
     def __repr__(self) -> str:
+        # Training has no convergence certificate: the repr reports where it stopped and the
+        # record of the policy it returns (the selected one, whose values and multiplier differ
+        # from the last record's).
         h = self.history
-        last = {k: (v[-1] if len(v) else None) for k, v in h.items()}
-        robust_d = last.get("robust_d")
+        iterations = h.get("iteration", np.array([]))
+        shown = len(iterations) - 1
+        selected = self.selected_iteration
+        at = np.flatnonzero(iterations == selected) if selected is not None else []
+        if len(at):
+            shown = int(at[0])
+        record = {k: (v[shown] if len(v) else None) for k, v in h.items()}
+        robust_d = record.get("robust_d")
         if robust_d is not None and np.all(np.isnan(robust_d)):
             robust_d = None  # no constraint
-        # Training has no convergence certificate: the repr reports where it stopped.
+        lam = record.get("lam", self.lam) if selected is not None else self.lam
         return fields_repr(
             "TrainResult", algorithm=self.algorithm, S=self.policy.shape[0],
             A=self.policy.shape[1],
-            iterations=None if last.get("iteration") is None else int(last["iteration"]) + 1,
-            records=len(h.get("iteration", ())), robust_r=last.get("robust_r"),
-            robust_d=robust_d, lam=self.lam, time_s=last.get("time"),
+            iterations=int(iterations[-1]) + 1 if len(iterations) else None,
+            records=len(iterations), selected=selected, robust_r=record.get("robust_r"),
+            robust_d=robust_d, lam=lam, time_s=h["time"][-1] if len(h.get("time", ())) else None,
         )  # fmt: skip
 
     def to_pandas(self):

@@ -140,6 +140,35 @@ def test_train_result_repr_describes_the_selected_policy():
     assert "records=3, robust_r=2, robust_d=-3, lam=2" in repr(last) and "selected" not in repr(last)
 
 
+def test_train_result_plots_its_learning_curves():
+    """``res.plot(model)``: the history's robust returns as lines over the iterations, beta as
+    a horizontal line, the selected iterate marked; without a constraint, one axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    history = {"iteration": np.array([0, 5, 10]), "robust_r": np.array([1.0, 3.5, 2.0]),
+               "robust_d": np.array([-2.0, -1.25, -3.0]), "lam": np.zeros(3)}  # fmt: skip
+    res = TrainResult("rcpg", np.full((2, 2), 0.5), np.zeros((2, 2)), 0.0, history,
+                      {"selected_iteration": 5})  # fmt: skip
+    model = rcmdp.domains.random_cmdp(2, 2, seed=0)
+    axes = res.plot(model)
+    assert len(axes) == 2
+    r_line, d_line = axes[0].lines[0], axes[1].lines[0]
+    np.testing.assert_array_equal(r_line.get_xdata(), [0, 5, 10])
+    np.testing.assert_array_equal(r_line.get_ydata(), history["robust_r"])
+    np.testing.assert_array_equal(d_line.get_ydata(), history["robust_d"])
+    beta = [ln for ln in axes[1].lines if ln.get_label() == "beta"]
+    assert len(beta) == 1 and beta[0].get_ydata()[0] == pytest.approx(float(model.beta))
+    assert any(ln.get_label() == "selected" and ln.get_xdata()[0] == 5 for ln in axes[0].lines)
+    plain = TrainResult("pg", np.full((2, 2), 0.5), np.zeros((2, 2)), 0.0,
+                        {"iteration": np.arange(3), "robust_r": np.ones(3),
+                         "robust_d": np.full(3, np.nan)})  # fmt: skip
+    assert len(plain.plot()) == 1
+    plt.close("all")
+
+
 def test_summaries_of_vectors_and_arrays():
     assert fields_repr("X", lam=0.5, lam2=np.array([0.5, 1.25]), skip=None) == (
         "X(lam=0.5, lam2=[0.5, 1.25])"

@@ -282,6 +282,39 @@ class TrainResult:
             robust_d=robust_d, lam=lam, time_s=h["time"][-1] if len(h.get("time", ())) else None,
         )  # fmt: skip
 
+    def plot(self, model=None, axes=None):
+        """Learning curves on matplotlib axes: the robust return of ``r`` and, with a
+        constraint, of each ``d_k`` over the iterations (the thresholds ``beta`` drawn when
+        ``model`` is given), the selected iterate marked. ``axes``: one axis, or two with a
+        constraint (default: a new figure). Returns the axes."""
+        import matplotlib.pyplot as plt
+
+        h = self.history
+        it = np.asarray(h.get("iteration", []))
+        robust_d = np.asarray(h.get("robust_d", np.full(len(it), np.nan)), dtype=float)
+        has_d = robust_d.size > 0 and not np.all(np.isnan(robust_d))
+        if axes is None:
+            _, axes = plt.subplots(1, 1 + has_d, figsize=(5 + 5 * has_d, 3.5), squeeze=False)
+            axes = axes[0]
+        axes = np.atleast_1d(axes)
+        axes[0].plot(it, h.get("robust_r", []), label=self.algorithm)
+        axes[0].set_ylabel("robust return of r")
+        if has_d:
+            columns = robust_d.reshape(len(it), -1)
+            for k in range(columns.shape[1]):
+                name = "d" if columns.shape[1] == 1 else f"d[{k}]"
+                axes[1].plot(it, columns[:, k], label=f"{self.algorithm} {name}")
+            if model is not None:
+                for b in np.atleast_1d(model.beta):
+                    axes[1].axhline(float(b), color="k", ls="--", lw=1, label="beta")
+            axes[1].set_ylabel("robust return of d")
+        for ax in axes[: 1 + has_d]:
+            if self.selected_iteration is not None:
+                ax.axvline(self.selected_iteration, color="grey", ls=":", lw=1, label="selected")
+            ax.set_xlabel("iteration")
+            ax.legend(fontsize=7)
+        return axes
+
     def to_pandas(self):
         """The history as a ``pandas.DataFrame``, one row per record (pandas is optional).
 

@@ -647,6 +647,9 @@ REGISTRY: dict[str, Spec] = {
     "InfeasibleError": _dataclass("InfeasibleError", rcmdp.InfeasibleError),
     "TrainResult.satisfied": _result_method("satisfied", _const(None, 0.0, 0.1)),
     "TrainResult.certify": _result_method("certify", _const(0.0, 1e-6, 0.1)),
+    "TrainResult.plot": Spec("TrainResult.plot", ("result",), optional=("model", "axes"),
+                             kinds={"result": Kind(lambda ctx: st.just(_train_result(ctx))),
+                                    "axes": Kind(_const(None, "x", 3, [None]))}),  # fmt: skip
     "GapWarning": _dataclass("GapWarning", rcmdp.GapWarning),
     "hoeffding_budget": Spec("hoeffding_budget", ("counts", "delta")),
     "bayesian_budget": Spec("bayesian_budget", ("counts", "delta")),

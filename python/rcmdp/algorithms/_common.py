@@ -288,7 +288,10 @@ class TrainResult:
         ``model`` is given), the selected iterate marked. ``axes``: one axis, or two with a
         constraint (default: a new figure). Returns the axes."""
         import matplotlib.pyplot as plt
+        from matplotlib.axes import Axes
 
+        if model is not None:
+            _check_model(model)
         h = self.history
         it = np.asarray(h.get("iteration", []))
         robust_d = np.asarray(h.get("robust_d", np.full(len(it), np.nan)), dtype=float)
@@ -296,7 +299,12 @@ class TrainResult:
         if axes is None:
             _, axes = plt.subplots(1, 1 + has_d, figsize=(5 + 5 * has_d, 3.5), squeeze=False)
             axes = axes[0]
-        axes = np.atleast_1d(axes)
+        axes = np.atleast_1d(np.asarray(axes, dtype=object))
+        if axes.ndim != 1 or len(axes) < 1 + has_d or not all(isinstance(a, Axes) for a in axes):
+            raise TypeError(
+                f"axes: expected {'two matplotlib axes (r and d)' if has_d else 'a matplotlib axis'}"
+                f" or None, got {type(axes.tolist()[0] if axes.size == 1 else axes).__name__}"
+            )
         axes[0].plot(it, h.get("robust_r", []), label=self.algorithm)
         axes[0].set_ylabel("robust return of r")
         if has_d:

@@ -29,15 +29,28 @@ def test_help_everywhere(command):
 
 
 def test_demo_prints_the_table_and_writes_a_figure(tmp_path):
-    proc = _run("demo", "--iterations", "60", "--out", str(tmp_path / "demo.png"))
+    proc = _run("demo", "--out", str(tmp_path / "demo.png"))  # the defaults: the README's demo
     out = proc.stdout
     for word in ("algorithm", "nominal return", "worst-case return", "worst-case constraint",
-                 "satisfied", "PG", "CPG", "RCPG"):  # fmt: skip
+                 "satisfied", "PG", "CPG", "RCPG", "Safe navigation"):  # fmt: skip
         assert word in out
+    satisfied = {line.split()[0]: line.split()[-2] for line in out.splitlines()
+                 if line.split() and line.split()[0] in ("PG", "CPG", "RCPG", "EpiRC")}  # fmt: skip
+    # the story the demo tells: the nominal constrained policy breaks the worst-case constraint
+    assert satisfied == {"PG": "no", "CPG": "no", "RCPG": "yes", "EpiRC": "yes"}
+    assert "PG, CPG break the worst-case constraint" in out and "RCPG, EpiRC keep it." in out
     assert (tmp_path / "demo.png").stat().st_size > 1000
     rows = list(csv.DictReader(open(tmp_path / "demo.csv")))
     assert {r["algorithm"] for r in rows} == {"PG", "CPG", "RCPG", "EpiRC"}
     assert proc.stderr == ""  # no progress output when not a terminal
+
+
+def test_demo_on_the_inventory(tmp_path):
+    out = _run("demo", "--domain", "inventory", "--iterations", "60", "--samples", "200",
+               "--out", str(tmp_path / "demo.png")).stdout  # fmt: skip
+    assert "Constrained inventory" in out and "200 samples per (s, a)" in out
+    bad = _run("demo", "--domain", "moon", check=False)
+    assert bad.returncode == 2 and "--domain" in bad.stderr and "navigation" in bad.stderr
 
 
 def test_solve_a_model_file(tmp_path, rng):

@@ -3,6 +3,7 @@ progress bar, ``python -m rcmdp``, and the README's quick start as printed."""
 
 from __future__ import annotations
 
+import csv
 import pathlib
 import re
 import subprocess
@@ -167,6 +168,32 @@ def test_train_result_plots_its_learning_curves():
                          "robust_d": np.full(3, np.nan)})  # fmt: skip
     assert len(plain.plot()) == 1
     plt.close("all")
+
+
+def test_learning_curves_take_train_results_and_keep_the_end_readable(tmp_path, monkeypatch):
+    """``plots.learning_curves`` accepts a TrainResult or a list of them; the constraint panel's
+    y-axis covers beta and the last 90% of training, not a far-off first iterate."""
+    import matplotlib.figure
+
+    from rcmdp.experiments import plots
+
+    limits = []
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig",
+                        lambda fig, *a, **k: limits.append([ax.get_ylim() for ax in fig.axes]))
+    it = np.arange(0, 101, 10)
+    d = np.r_[-90.0, np.linspace(-4.2, -3.9, 10)]  # the first iterate far below the rest
+    res = TrainResult("rcpg", np.full((2, 2), 0.5), np.zeros((2, 2)), 0.0,
+                      {"iteration": it, "robust_r": np.r_[-50.0, np.full(10, -12.0)],
+                       "robust_d": d, "lam": np.zeros(11)})  # fmt: skip
+    plots.learning_curves([res, res], -3.5, tmp_path / "c.png", "t")
+    plots.learning_curves(res, -3.5, tmp_path / "c.png", "t")
+    (r_lo, r_hi), (d_lo, d_hi) = limits[-1]
+    assert -4.2 > d_lo > -4.5 and -3.5 < d_hi < -3.3  # beta and the tail, not -90
+    assert r_lo > -13 and r_hi < -11
+    rows = list(csv.DictReader(open(tmp_path / "c.csv")))
+    assert len(rows) == 11 and rows[0]["algorithm"] == "rcpg" and float(rows[0]["robust_d"]) == -90
+    with pytest.raises(TypeError, match="curves: expected a TrainResult"):
+        plots.learning_curves(res.history, -3.5, tmp_path / "c.png", "t")
 
 
 def test_summaries_of_vectors_and_arrays():

@@ -12,13 +12,16 @@ import numpy as np
 
 DEMO_ALGORITHMS = (("PG", "pg", {}), ("CPG", "cpg", {}), ("RCPG", "rcpg", {}),
                    ("EpiRC", "epirc", {}))  # fmt: skip
+DEMO_TITLES = {"navigation": "Safe navigation (8 x 8 grid, 20% hazards)",
+               "inventory": "Constrained inventory"}  # fmt: skip
 
 #: What ``--help`` prints for the program and each command (plain text: argparse shows it as is).
 DESCRIPTIONS = {
     "rcmdp": "Robust and robust-constrained MDPs (Russel et al., arXiv:2108.02701). "
              "Run 'rcmdp COMMAND --help' for the options of a command.",
-    "demo": "Data-driven robust constrained inventory: trains PG, CPG and RCPG on a model "
-            "estimated from samples and judges them on its worst case.",
+    "demo": "Why robustness matters: trains PG, CPG, RCPG and EpiRC on a model estimated from "
+            "samples (navigation by default) and judges them on its worst case, where the "
+            "nominal constrained policy (CPG) breaks the constraint that RCPG and EpiRC keep.",
     "solve": "Robust solve of a model: an .npz file written by RCMDP.save, or a .csv table of "
              "transitions with columns s, a, s_next, p, r (and optionally d), with or without "
              "a header row (see rcmdp.transitions); a .csv needs --gamma and --budget.",
@@ -29,43 +32,62 @@ DESCRIPTIONS = {
 
 
 def demo(args) -> int:
-    """Data-driven robust constrained inventory: PG, CPG, RCPG and EpiRC judged on the worst
-    case."""
+    """The paper's point on a model estimated from data: the nominal constrained policy (CPG)
+    breaks the constraint on the model's worst case, the robust ones (RCPG, EpiRC) keep it."""
     from . import train
-    from .domains import constrained_inventory
-    from .experiments import plots, protocol
+    from .experiments import DOMAINS, plots, protocol
 
     t0 = time.perf_counter()
-    truth = constrained_inventory()
-    setup = protocol.build("inventory", truth, args.samples, args.delta, args.seed, n_models=0)
+    domain = DOMAINS[args.domain]()
+    samples = domain.n_per_pair if args.samples is None else args.samples
+    setup = protocol.build(args.domain, domain.truth, samples, args.delta, args.seed, n_models=0)
     model = setup.estimate
     print(
-        f"Constrained inventory: S={model.n_states}, A={model.n_actions}, gamma={model.gamma}; "
-        f"{args.samples} samples per (s, a), Hoeffding budgets at delta={args.delta} "
-        f"(mean psi {model.budget_array().mean():.3f}); constraint rho(pi, d) >= "
-        f"beta = {model.beta:.3f} (d = -expected unmet demand)"
+        f"{DEMO_TITLES[args.domain]}: S={model.n_states}, A={model.n_actions}, "
+        f"gamma={model.gamma}; {samples} samples per (s, a), Hoeffding budgets at "
+        f"delta={args.delta} (mean psi {model.budget_array().mean():.3f}); constraint "
+        f"rho(pi, d) >= beta = {model.beta:.3f} (d = -cost)"
     )
     curves, rows = [], []
     for label, algorithm, hyper in DEMO_ALGORITHMS:
         res = train(model, algorithm, iterations=args.iterations, seed=args.seed,
                     progress=args.progress, **hyper)  # fmt: skip
-        ev = protocol.evaluate(setup, res.policy)
-        rows.append((label, ev))
+        rows.append((label, protocol.evaluate(setup, res.policy)))
         h = res.history
         curves += [{"algorithm": label, "seed": args.seed, "iteration": int(i), "robust_r": r,
                     "robust_d": d, "lam": lam} for i, r, d, lam in
                    zip(h["iteration"], h["robust_r"], h["robust_d"], h["lam"])]  # fmt: skip
     print(f"{'algorithm':<10}{'nominal return':>16}{'worst-case return':>19}"
-          f"{'worst-case constraint':>23}{'satisfied':>11}{'true model d':>14}")  # fmt: skip
+          f"{'nominal constraint':>20}{'worst-case constraint':>23}{'satisfied':>11}"
+          f"{'true model d':>14}")  # fmt: skip
     for label, ev in rows:
-        print(f"{label:<10}{ev['nominal_r']:>16.2f}{ev['robust_r']:>19.2f}{ev['robust_d']:>23.3f}"
-              f"{'yes' if ev['robust_satisfied'] else 'no':>11}{ev['true_d']:>14.3f}")  # fmt: skip
+        print(f"{label:<10}{ev['nominal_r']:>16.2f}{ev['robust_r']:>19.2f}{ev['nominal_d']:>20.3f}"
+              f"{ev['robust_d']:>23.3f}{'yes' if ev['robust_satisfied'] else 'no':>11}"
+              f"{ev['true_d']:>14.3f}")  # fmt: skip
+    print(_demo_verdict(rows, model.beta))
     figure = Path(args.out)
     figure.parent.mkdir(parents=True, exist_ok=True)
-    plots.learning_curves(curves, model.beta, figure, "rcmdp demo: constrained inventory")
+    plots.learning_curves(curves, model.beta, figure, f"rcmdp demo: {DEMO_TITLES[args.domain]}")
     print(f"figure: {figure} (numbers: {figure.with_suffix('.csv')}); "
           f"{time.perf_counter() - t0:.1f} s")  # fmt: skip
     return 0
+
+
+def _demo_verdict(rows, beta) -> str:
+    """One line: which policies keep the worst-case constraint, and which only look safe."""
+    kept = [label for label, ev in rows if ev["robust_satisfied"]]
+    broken = [label for label, ev in rows if not ev["robust_satisfied"]]
+    fooled = [label for label, ev in rows
+              if not ev["robust_satisfied"] and ev["nominal_satisfied"]]  # fmt: skip
+    if not broken:
+        return f"Every policy keeps the worst-case constraint (beta = {beta:.3f})."
+    line = (f"{', '.join(broken)} break{'s' if len(broken) == 1 else ''} the worst-case "
+            f"constraint (beta = {beta:.3f})")  # fmt: skip
+    if fooled == broken:
+        line += f", though {'it meets' if len(fooled) == 1 else 'they meet'} it nominally"
+    elif fooled:
+        line += f", though {', '.join(fooled)} meet{'s' if len(fooled) == 1 else ''} it nominally"
+    return line + (f"; {', '.join(kept)} keep it." if kept else ".")
 
 
 def _load_model(args):
@@ -221,11 +243,15 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="rcmdp", description=DESCRIPTIONS["rcmdp"])
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("demo", help="robust constrained inventory from data: PG, CPG, RCPG",
+    p = sub.add_parser("demo", help="why robustness matters: PG, CPG, RCPG, EpiRC from data",
                        description=DESCRIPTIONS["demo"])  # fmt: skip
-    p.add_argument("--samples", type=int, default=1000, help="samples per state-action pair")
+    p.add_argument("--domain", choices=sorted(DEMO_TITLES), default="navigation",
+                   help="the true model the samples come from (default: navigation)")
+    p.add_argument("--samples", type=int, default=None,
+                   help="samples per state-action pair (default: the domain's, as in "
+                        "'rcmdp experiment': navigation 20000, inventory 1000)")
     p.add_argument("--delta", type=float, default=0.05, help="confidence level of the budgets")
-    p.add_argument("--iterations", type=int, default=1000, help="training iterations")
+    p.add_argument("--iterations", type=int, default=400, help="training iterations")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="rcmdp-demo.png", help="figure path (a .csv goes next to it)")
     _progress_flag(p)

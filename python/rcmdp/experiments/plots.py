@@ -40,15 +40,25 @@ def _bands(curves, key):
 
 
 def learning_curves(curves, beta, path: Path, title: str) -> None:
-    """Robust return of r and of d (on the estimate) over iterations, mean +- std over seeds."""
+    """Robust return of r and of d (on the estimate) over iterations, mean +- std over seeds.
+
+    ``curves``: records ``{"algorithm", "seed", "iteration", "robust_r", "robust_d"}``, or a
+    :class:`~rcmdp.TrainResult` or a list of them (one curve per algorithm). The constraint
+    panels' y-axes cover the last 90% of training (and beta), where the story is: the first
+    iterates, often far below, are clipped.
+    """
+    curves = _records(curves)
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for ax, key, name in ((axes[0], "robust_r", "robust return of r"),
-                          (axes[1], "robust_d", "robust return of d")):  # fmt: skip
+    for ax, key, name, also in ((axes[0], "robust_r", "robust return of r", []),
+                                (axes[1], "robust_d", "robust return of d", [beta])):  # fmt: skip
+        tails = [np.atleast_1d(np.asarray(also, dtype=float))]
         for label, (it, mean, std) in _bands(curves, key).items():
             frac = it / max(it.max(), 1)  # RC-AC runs more, shorter iterations
             ax.plot(frac, mean, label=label)
             ax.fill_between(frac, mean - std, mean + std, alpha=0.2)
+            tails.append(mean[frac >= 0.1])
+        ax.set_ylim(*_focus(np.concatenate(tails)))
         ax.set_xlabel("fraction of training")
         ax.set_ylabel(name)
     axes[1].axhline(beta, color="k", ls="--", lw=1, label="beta")
@@ -61,6 +71,39 @@ def learning_curves(curves, beta, path: Path, title: str) -> None:
         {"algorithm": c["algorithm"], "seed": c["seed"], "iteration": c["iteration"],
          "robust_r": c["robust_r"], "robust_d": c["robust_d"]} for c in curves
     ])  # fmt: skip
+
+
+def _focus(values: np.ndarray) -> tuple[float, float]:
+    """Y-limits around ``values`` (their finite range, padded by a tenth, never empty)."""
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return -1.0, 1.0
+    lo, hi = float(values.min()), float(values.max())
+    pad = 0.1 * (hi - lo) or 0.05 * max(abs(lo), 1.0)
+    return lo - pad, hi + pad
+
+
+def _records(curves) -> list:
+    """Curve records from records, a TrainResult or a list of TrainResults."""
+    from ..algorithms import TrainResult
+
+    results = [curves] if isinstance(curves, TrainResult) else curves
+    if isinstance(results, (list, tuple)) and results and all(
+        isinstance(r, TrainResult) for r in results
+    ):
+        return [
+            {"algorithm": res.algorithm, "seed": 0, "iteration": int(i), "robust_r": float(r),
+             "robust_d": float(np.ravel(d)[0]) if np.size(d) else np.nan}
+            for res in results
+            for i, r, d in zip(res.history["iteration"], res.history["robust_r"],
+                               res.history.get("robust_d", [np.nan] * len(res.history["iteration"])))
+        ]  # fmt: skip
+    if not isinstance(results, (list, tuple)) or not all(isinstance(c, dict) for c in results):
+        raise TypeError(
+            "curves: expected a TrainResult, a list of TrainResults, or a list of records "
+            f"(dicts with algorithm, seed, iteration, robust_r, robust_d), got {type(curves).__name__}"
+        )
+    return list(results)
 
 
 def lambda_curves(curves, path: Path, title: str) -> None:

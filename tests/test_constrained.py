@@ -92,14 +92,17 @@ def test_lp_duals_close_the_duality_gap_with_complementary_slackness(seed, K):
         sol = model.solve_constrained("lp")
     except rcmdp.InfeasibleError:
         pytest.skip("jointly infeasible instance")
-    mu = sol.multipliers
-    assert mu.shape == (K,) and np.all(mu >= 0)
+    # one constraint given as one array: floats, as the model's beta; several: (K,) arrays
+    assert np.shape(sol.multipliers) == np.shape(sol.constraints) == np.shape(model.beta)
+    assert np.shape(model.beta) == (() if K == 1 else (K,))
+    mu = np.atleast_1d(sol.multipliers)
+    assert np.all(mu >= 0)
     # Dual function at mu: max_pi rho(r + mu . d) - mu . beta (numpy value iteration).
     D = _stack_d(model)
     v, _ = numpy_nominal_vi(model.P, np.asarray(model.r) + np.tensordot(mu, D, 1), model.gamma)
     dual = model.p0 @ v - mu @ np.atleast_1d(model.beta)
     assert dual == pytest.approx(sol.value, abs=1e-6)  # zero duality gap
-    slack = sol.constraints - np.atleast_1d(model.beta)
+    slack = np.atleast_1d(sol.constraints) - np.atleast_1d(model.beta)
     np.testing.assert_allclose(mu * slack, 0.0, atol=1e-6)  # complementary slackness
     assert mu.max() > 1e-6  # the constraints are active: the test could fail
 
@@ -147,9 +150,9 @@ def test_lp_warm_start_and_column_generation_reach_the_full_lp(case):
     assert sol.value == pytest.approx(expected, abs=1e-7 * max(1.0, abs(expected)))
     assert sol.feasible
     unconstrained = model.solve(method="pi").policy
-    violated = np.atleast_1d(model.robust_return(unconstrained, reward="d")) < sol.beta - 1e-6
+    violated = np.atleast_1d(model.robust_return(unconstrained, reward="d")) < np.atleast_1d(sol.beta) - 1e-6
     assert violated.any()  # the constraints matter: the test could fail
-    assert np.all(sol.multipliers[violated] >= 0)
+    assert np.all(np.atleast_1d(sol.multipliers)[violated] >= 0)
     # the certificate: the dual bound at the multipliers meets the value
     assert abs(sol.gap) <= 1e-7 * max(1.0, abs(expected))
 
@@ -198,7 +201,7 @@ def test_parametric_walk_from_a_far_multiplier_reaches_the_lp(seed):
     from rcmdp.multiplier_search import parametric_optimum
 
     model = random_cmdp(40, 4, sparse=True, seed=seed)
-    mu = model.solve_constrained("lp").multipliers[0]
+    mu = np.atleast_1d(model.solve_constrained("lp").multipliers)[0]
     start = model.solve(lam=30.0 * mu, method="pi").policy
     cands = SimpleNamespace(best=(None, start, np.array([30.0 * mu])))
     policy, lam = parametric_optimum(model, cands, max_steps=10_000)
@@ -303,7 +306,7 @@ def test_multiplier_search_returns_a_feasible_deterministic_policy(budget):
             best = max(best, model.p0 @ lp_robust_policy_value(P, r, model.gamma, budget, pol))
     assert sol.feasible and sol.value <= best + 1e-7
     pol = sol.policy.argmax(axis=1)
-    assert sol.constraints[0] == pytest.approx(
+    assert np.atleast_1d(sol.constraints)[0] == pytest.approx(
         model.p0 @ lp_robust_policy_value(P, d, model.gamma, budget, pol), abs=1e-7)
 
 
@@ -333,7 +336,7 @@ def test_epigraph_beats_the_multiplier_search_and_meets_every_robust_constraint(
     # The certificate's constraint values, checked by row-wise LP evaluations of the policy.
     for k, dk in enumerate(_stack_d(model)):
         v = lp_robust_policy_value(model.P, dk, model.gamma, 0.3, epi.policy)
-        assert model.p0 @ v == pytest.approx(epi.constraints[k], abs=1e-6)
+        assert model.p0 @ v == pytest.approx(np.atleast_1d(epi.constraints)[k], abs=1e-6)
         assert model.p0 @ v >= np.atleast_1d(model.beta)[k] - 1e-6
 
 

@@ -587,3 +587,26 @@ def test_the_compiled_module_is_the_stable_abi_build():
         f"{path}: not the stable-ABI build; a per-version module left by an older build shadows "
         f"the abi3 one (delete python/rcmdp/_core.cpython-*.so and reinstall)"
     )
+
+
+# -- one constraint, scalars -----------------------------------------------------------------------
+@pytest.mark.parametrize("method", ["lp", "lagrangian", "epigraph"])
+def test_one_constraint_gives_scalars_and_several_give_arrays(method):
+    """A model whose ``d`` is one array has a float ``beta``; its solutions' ``constraints``,
+    ``beta`` and ``multipliers`` are floats and ``v_d`` is (S,), printed without brackets;
+    with ``d`` a list of K they are (K,) arrays and ``v_d`` is (K, S)."""
+    import warnings
+
+    one = rcmdp.domains.random_cmdp(6, 3, seed=0)
+    several = one.replace(d=[one.d, one.d], beta=[one.beta, one.beta - 1.0])
+    assert not one.several_constraints and several.several_constraints
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", rcmdp.GapWarning)
+        sol, sols = one.solve_constrained(method), several.solve_constrained(method)
+    assert isinstance(sol.constraints, float) and isinstance(sol.beta, float)
+    assert sol.beta == one.beta and sol.v_d.shape == (6,)
+    assert sol.multipliers is None if method == "epigraph" else isinstance(sol.multipliers, float)
+    assert f"beta={one.beta:.4g}," in repr(sol) and "constraints=[" not in repr(sol)
+    assert sol.constraints == pytest.approx(one.robust_return(sol.policy, reward="d"), abs=1e-8)
+    assert sols.constraints.shape == sols.beta.shape == (2,) and sols.v_d.shape == (2, 6)
+    assert "beta=[" in repr(sols)

@@ -53,7 +53,7 @@ def upper_bound(model, threads=None, cands=None) -> UpperBound:
         return UpperBound(best.upper, None, tuple(sol.policy for sol in found))
     if is_nominal(model):
         sol = solve_lp(model, threads, cands)
-        return UpperBound(sol.upper, sol.multipliers, (sol.policy,))
+        return UpperBound(sol.upper, np.atleast_1d(sol.multipliers), (sol.policy,))
     cands = multiplier_search(model, threads) if cands is None else cands
     if model.n_constraints == 1:
         _refine_one(cands)

@@ -49,11 +49,16 @@ class ConstrainedSolution:
     """Result of :meth:`rcmdp.RCMDP.solve_constrained`.
 
     ``policy`` (S, A) probabilities; ``value`` its robust return of ``r`` and ``constraints``
-    (K,) its robust returns of every ``d_k``, each on its own worst case (exact evaluations to
-    ``tol``); ``beta`` (K,) the thresholds; ``feasible`` whether every constraint holds (within
-    a relative 1e-6, :data:`FEASIBILITY_RTOL`); ``multipliers`` (K,) the LP duals (``"lp"``) or
+    its robust returns of every ``d_k``, each on its own worst case (exact evaluations to
+    ``tol``); ``beta`` the thresholds; ``feasible`` whether every constraint holds (within
+    a relative 1e-6, :data:`FEASIBILITY_RTOL`); ``multipliers`` the LP duals (``"lp"``) or
     the multiplier of the returned policy (``"lagrangian"``), None for ``"epigraph"``; ``v_r``
-    (S,) and ``v_d`` (K, S) the robust values behind ``value`` and ``constraints``.
+    (S,) and ``v_d`` the robust values behind ``value`` and ``constraints``.
+
+    Shapes follow the model's ``beta``: with one constraint given as one array,
+    ``constraints``, ``beta`` and ``multipliers`` are floats and ``v_d`` is (S,); with several
+    (``d`` a list or a stacked array, :attr:`rcmdp.RCMDP.several_constraints`) they are (K,)
+    arrays and ``v_d`` is (K, S).
 
     The certificate: ``upper`` is an upper bound on the best robust return of ``r`` over all
     robustly feasible policies (:func:`upper_bound`: the LP's dual bound on a nominal model,
@@ -81,7 +86,7 @@ class ConstrainedSolution:
     @property
     def violation(self) -> float:
         """``max_k (beta_k - constraints_k)``, clipped at 0."""
-        return float(max(0.0, np.max(self.beta - self.constraints)))
+        return float(max(0.0, np.max(np.subtract(self.beta, self.constraints))))
 
     def __repr__(self) -> str:
         S, A = self.policy.shape
@@ -106,7 +111,16 @@ def constraint_keys(model) -> list:
 
 def lam_arg(model, lam: np.ndarray):
     """The model's own multiplier type: a float (one constraint as one array) or (K,)."""
-    return lam if model._d_vector else float(lam[0])
+    return lam if model.several_constraints else float(lam[0])
+
+
+def own_shape(model, per_constraint):
+    """``per_constraint`` ((K,) values or (K, S) rows) in the model's own shape: its first
+    entry when the model has one constraint given as one array, else unchanged."""
+    if per_constraint is None or model.several_constraints:
+        return per_constraint
+    first = np.asarray(per_constraint)[0]
+    return float(first) if first.ndim == 0 else first
 
 
 def as_probabilities(model, policy) -> np.ndarray:
@@ -137,9 +151,10 @@ def certify(model, policy, method, multipliers, iterations, threads=None, tol=CE
     beta = betas(model)
     constraints = v_d @ model.p0
     return ConstrainedSolution(
-        policy=pi, value=float(model.p0 @ v_r), constraints=constraints, beta=beta,
-        feasible=is_feasible(constraints, beta), multipliers=multipliers, method=method,
-        v_r=v_r, v_d=v_d, tol=tol, iterations=int(iterations),
+        policy=pi, value=float(model.p0 @ v_r), constraints=own_shape(model, constraints),
+        beta=own_shape(model, beta), feasible=is_feasible(constraints, beta),
+        multipliers=own_shape(model, None if multipliers is None else np.atleast_1d(multipliers)),
+        method=method, v_r=v_r, v_d=own_shape(model, v_d), tol=tol, iterations=int(iterations),
     )  # fmt: skip
 
 
@@ -148,7 +163,7 @@ def best_constraint_values(model, threads=None) -> np.ndarray:
     (deterministic policies suffice for s,a-rectangular sets)."""
     best = []
     for key in constraint_keys(model):
-        core, w_r, w_d = model._target(0.0 if not model._d_vector else np.zeros(
+        core, w_r, w_d = model._target(0.0 if not model.several_constraints else np.zeros(
             model.n_constraints), key)  # fmt: skip
         v, policy, *_ = core.solve(w_r, w_d, CERT_TOL, "pi", None, threads)
         best.append(model.robust_return(policy.astype(np.int64), reward=key, tol=CERT_TOL,
@@ -213,6 +228,7 @@ def dual_bound(model, multipliers: np.ndarray, threads=None) -> float:
     set an upper bound too, since ``min_P (r + mu . d) >= min_P r + mu . min_P d`` gives, for
     every robustly feasible ``pi``, ``rho_hat(pi, r) <= rho_hat(pi, r) + mu . (rho_hat(pi, d) -
     beta) <= rho_hat(pi, r + mu . d) - mu . beta <= U(mu)``."""
+    multipliers = np.atleast_1d(np.asarray(multipliers, dtype=np.float64))
     v = model.solve(lam=lam_arg(model, multipliers), method="pi", tol=CERT_TOL,
                     threads=threads).v  # fmt: skip
     return float(model.p0 @ v) + CERT_TOL - float(multipliers @ betas(model))

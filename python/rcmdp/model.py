@@ -365,6 +365,12 @@ class RCMDP:
     def has_constraint(self) -> bool:
         return self.n_constraints > 0
 
+    @property
+    def several_constraints(self) -> bool:
+        """Whether ``d`` was given as several constraints (a list or a stacked array): then
+        ``beta``, multipliers and constraint values are (K,) arrays; else floats."""
+        return self._d_vector
+
     def budget_array(self) -> np.ndarray:
         """The budget as an (S, A) array (an (S,) array for ``rectangular="s"``)."""
         shape = (self.n_states,) if self.rectangular == "s" else (self.n_states, self.n_actions)

@@ -149,6 +149,11 @@ class ScenarioRCMDP:
         return self.n_constraints > 0
 
     @property
+    def several_constraints(self) -> bool:
+        """As :attr:`rcmdp.RCMDP.several_constraints` (the scenarios share ``d``)."""
+        return self._models[0].several_constraints
+
+    @property
     def nominal(self) -> RCMDP:
         """The uniform mixture of the scenarios' kernels as an :class:`RCMDP` (budget 0)."""
         if self._nominal is None:

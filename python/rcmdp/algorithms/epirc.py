@@ -573,5 +573,5 @@ def epigraph_solve(model: RCMDP, *, tol=1e-6, threads=None, iterations=20_000, *
     res = epirc(model, iterations=iterations, seed=0, tol=tol, threads=threads, **options)
     sol = certify(model, res.policy, "epigraph", None, res.hyperparameters["steps"], threads)
     if not sol.feasible:
-        raise_infeasible(model, threads, sol.constraints)
+        raise_infeasible(model, threads, np.atleast_1d(sol.constraints))
     return with_upper(sol, res.hyperparameters["upper"], tol)

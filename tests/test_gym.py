@@ -260,3 +260,43 @@ def test_terminal_horizon_and_bad_calls():
         env.reset(options={"state": 17})
     with pytest.raises(ValueError, match="^horizon: "):
         RCMDPEnv(lake, horizon=0)
+
+
+def test_policies_map_between_the_env_and_its_model():
+    """The model's robust-optimal policy, cut to the env's 16 states by ``to_env_states``, runs
+    in gymnasium's own FrozenLake: at budget 0 its Monte-Carlo discounted return matches the
+    model's value. An env's 16-entry policy is refused with a message that says why and how to
+    pad it; ``from_env_policy`` pads it, for actions and probabilities alike."""
+    from rcmdp.adapters.gym import from_env_policy, to_env_states
+
+    env = gym.make("FrozenLake-v1")
+    model = from_gymnasium(env, 0.9)
+    sol = model.solve()
+    policy = to_env_states(sol.policy, model)
+    assert policy.shape == (16,) and to_env_states(sol.v).shape == (16,)
+    rng = np.random.default_rng(0)
+    returns = []
+    for _ in range(3000):
+        s, _ = env.reset(seed=int(rng.integers(2**31)))
+        total, discount, done = 0.0, 1.0, False
+        while not done:
+            s, r, terminated, truncated, _ = env.step(int(policy[s]))
+            total, discount, done = total + discount * r, discount * 0.9, terminated or truncated
+        returns.append(total)
+    returns = np.array(returns)
+    se = returns.std() / np.sqrt(returns.size)
+    # FrozenLake's time limit (100 steps) truncates: 0.9**100 makes it negligible
+    assert abs(returns.mean() - model.p0 @ sol.v) < 4 * se + 1e-4
+    with pytest.raises(ValueError, match=r"one state short.*absorbing state, index 16.*from_env_policy"):
+        model.evaluate(policy)
+    with pytest.raises(ValueError, match="one state short"):
+        model.evaluate(np.full((16, 4), 0.25))
+    padded = from_env_policy(policy, model)
+    np.testing.assert_array_equal(padded, np.r_[policy, 0])
+    assert model.robust_return(padded) == pytest.approx(model.p0 @ sol.v, abs=1e-8)
+    uniform = from_env_policy(np.full((16, 4), 0.25), model)
+    assert uniform.shape == (17, 4) and np.allclose(uniform.sum(axis=1), 1)
+    with pytest.raises(ValueError, match=r"policy: expected the env's 16 integer actions"):
+        from_env_policy(np.zeros(17, dtype=int), model)
+    with pytest.raises(ValueError, match=r"x: expected 17 entries"):
+        to_env_states(policy, model)

@@ -534,6 +534,16 @@ class RCMDP:
         check_finite(v, "v")
         return v
 
+    def _one_state_short(self, policy) -> str:
+        # gymnasium models carry one absorbing state more than the env: say so where it bites.
+        if policy.shape[0] != self.n_states - 1:
+            return ""
+        return (
+            f" (one state short: a model from rcmdp.adapters.gym.from_gymnasium has the env's "
+            f"states and an absorbing state, index {self.n_states - 1}; "
+            f"rcmdp.adapters.gym.from_env_policy(policy, model) pads an env's policy)"
+        )
+
     def _policy(self, policy):
         """uint32 actions (S,) or flat float64 probabilities (S*A,)."""
         pol = np.asarray(policy)
@@ -543,7 +553,10 @@ class RCMDP:
                     f"policy: a 1-D policy must hold integer actions, got dtype {pol.dtype}"
                 )
             if pol.shape != (self.n_states,):
-                raise ValueError(f"policy: expected shape ({self.n_states},), got {pol.shape}")
+                raise ValueError(
+                    f"policy: expected shape ({self.n_states},), got {pol.shape}"
+                    f"{self._one_state_short(pol)}"
+                )
             bad = np.flatnonzero((pol < 0) | (pol >= self.n_actions))
             if bad.size:
                 raise ValueError(
@@ -551,6 +564,11 @@ class RCMDP:
                 )
             return np.ascontiguousarray(pol, dtype=np.uint32)
         if pol.ndim == 2:
+            if pol.shape != (self.n_states, self.n_actions):
+                raise ValueError(
+                    f"policy: expected shape ({self.n_states}, {self.n_actions}), got {pol.shape}"
+                    f"{self._one_state_short(pol)}"
+                )
             pi = float_array(pol, "policy", shape=(self.n_states, self.n_actions))
             check_finite(pi, "policy")
             if np.any(pi < 0):

@@ -6,6 +6,9 @@
   gymnasium 1.4), ``CliffWalking-v1``, ``CliffWalkingSlippery-v1``).
 * :class:`RCMDPEnv` runs an :class:`rcmdp.RCMDP` as a ``gymnasium.Env``, on its nominal kernel
   or on nature's worst case against a value vector.
+* The model has the env's ``S`` states and one absorbing state, index ``S``:
+  :func:`to_env_states` restricts a model's policy or values to the env's states (for rollouts
+  in the env), :func:`from_env_policy` pads an env's policy for the model.
 
 Needs the optional dependency ``gymnasium`` (tested with 1.4.0).
 """
@@ -93,7 +96,9 @@ def from_gymnasium(env, gamma, budget=0.0, *, sparse=None, **kwargs) -> RCMDP:
       FrozenLake's holes lead to the absorbing state; CliffWalking's goal state, only entered by
       terminated transitions, is unreachable). Time limits (truncation) are not modelled: the
       model is the infinite-horizon discounted MDP. Use ``RCMDPEnv(model,
-      terminal=np.arange(S + 1) == S)`` to stop episodes there.
+      terminal=np.arange(S + 1) == S)`` to stop episodes there. Policies and values of the
+      model have ``S + 1`` entries: :func:`to_env_states` gives their first ``S`` (the env's
+      states) for rollouts in ``env``; :func:`from_env_policy` pads an env's policy.
     * **rewards** are per transition, ``r(s, a, s')`` (a terminating transition keeps its reward,
       e.g. FrozenLake's +1 for reaching the goal or Taxi's +20, as ``r(s, a, S)``): the expected
       ``(S, A)`` reward would give the same nominal values but not the same robust ones. When
@@ -145,6 +150,36 @@ def from_gymnasium(env, gamma, budget=0.0, *, sparse=None, **kwargs) -> RCMDP:
     if "d" in kwargs:
         kwargs["d"] = _pad(kwargs["d"], S, A)
     return RCMDP(P, reward, gamma, _pad(budget, S, A), p0=_pad(p0, S, A), **kwargs)
+
+
+def to_env_states(x, model: RCMDP | None = None) -> np.ndarray:
+    """A policy ((S+1,) actions or (S+1, A) probabilities), values (S+1,) or any array whose
+    first axis runs over a :func:`from_gymnasium` model's states, on the env's ``S`` states:
+    the absorbing state ``S`` (the last) dropped. ``model``, when given, checks the length.
+
+    ``env.step(int(to_env_states(sol.policy)[s]))`` then runs the robust policy in the env."""
+    arr = np.asarray(x)
+    if arr.ndim == 0 or arr.shape[0] < 2:
+        raise ValueError(f"x: expected an array over the model's states (S + 1 >= 2), got shape "
+                         f"{arr.shape}")  # fmt: skip
+    if model is not None and arr.shape[0] != model.n_states:
+        raise ValueError(f"x: expected {model.n_states} entries on its first axis (the model's "
+                         f"states), got shape {arr.shape}")  # fmt: skip
+    return arr[:-1]
+
+
+def from_env_policy(policy, model: RCMDP) -> np.ndarray:
+    """An env's policy, ``(S,)`` actions or ``(S, A)`` probabilities over the env's states, as a
+    policy of the :func:`from_gymnasium` model ``model`` (``S + 1`` states): the absorbing state
+    gets action 0, or uniform probabilities (every action loops there with reward 0)."""
+    pol = np.asarray(policy)
+    S, A = model.n_states - 1, model.n_actions
+    if pol.shape == (S,) and np.issubdtype(pol.dtype, np.integer):
+        return np.concatenate([pol, np.zeros(1, dtype=pol.dtype)])
+    if pol.shape == (S, A):
+        return np.vstack([np.asarray(pol, dtype=np.float64), np.full((1, A), 1.0 / A)])
+    raise ValueError(f"policy: expected the env's {S} integer actions or ({S}, {A}) "
+                     f"probabilities, got shape {pol.shape} dtype {pol.dtype}")  # fmt: skip
 
 
 def _on_entries(x, rows, cols, S: int):

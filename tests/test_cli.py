@@ -180,3 +180,35 @@ def test_experiment_run_rejects_unknown_parts(tmp_path):
         run("navigation", out=tmp_path, parts=["comparison", "plots"])
     with pytest.raises(ValueError, match="^parts"):
         run("navigation", out=tmp_path, parts=[])
+
+
+def test_solve_a_log_of_samples(tmp_path, rng):
+    """``rcmdp solve log.csv --delta 0.05 --gamma 0.9``: the paper's data-driven model of the
+    log (empirical kernel, Hoeffding budgets, mean observed rewards), checked against counts and
+    means computed here with numpy; bad logs are refused naming what is wrong."""
+    S, A, n = 4, 2, 3000
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    s = rng.integers(S, size=n)
+    a = rng.integers(A, size=n)
+    s_next = np.array([rng.choice(S, p=P[i, j]) for i, j in zip(s, a)])
+    r = rng.normal(size=n) + s
+    path = tmp_path / "log.csv"
+    np.savetxt(path, np.c_[s, a, s_next, r], delimiter=",", header="s,a,s_next,r", comments="")
+    out = tmp_path / "sol.npz"
+    _run("solve", str(path), "--delta", "0.05", "--gamma", "0.9", "--output", str(out))
+    counts = np.zeros((S, A, S))
+    np.add.at(counts, (s, a, s_next), 1)
+    mean_r = np.zeros((S, A))
+    np.add.at(mean_r, (s, a), r)
+    mean_r /= counts.sum(axis=2)
+    model = rcmdp.RCMDP.from_counts(counts, mean_r, 0.9, 0.05)
+    np.testing.assert_allclose(np.load(out)["v"], model.solve().v, atol=1e-7)
+    np.savetxt(path, np.c_[s, a, s_next], delimiter=",")
+    bad = _run("solve", str(path), "--delta", "0.05", "--gamma", "0.9", check=False)
+    assert bad.returncode != 0 and "4 or 5 columns (s, a, s_next, r[, d])" in bad.stderr
+    both = _run("solve", str(path), "--delta", "0.05", "--gamma", "0.9", "--budget", "0.1",
+                check=False)  # fmt: skip
+    assert both.returncode != 0 and "--budget and --delta exclude each other" in both.stderr
+    np.savetxt(path, np.c_[s, a + 0.5, s_next, r], delimiter=",")
+    frac = _run("solve", str(path), "--delta", "0.05", "--gamma", "0.9", check=False)
+    assert frac.returncode != 0 and "column a, sample 0: expected an index >= 0" in frac.stderr

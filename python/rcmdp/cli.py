@@ -22,9 +22,11 @@ DESCRIPTIONS = {
     "demo": "Why robustness matters: trains PG, CPG, RCPG and EpiRC on a model estimated from "
             "samples (navigation by default) and judges them on its worst case, where the "
             "nominal constrained policy (CPG) breaks the constraint that RCPG and EpiRC keep.",
-    "solve": "Robust solve of a model: an .npz file written by RCMDP.save, or a .csv table of "
+    "solve": "Robust solve of a model: an .npz file written by RCMDP.save, a .csv table of "
              "transitions with columns s, a, s_next, p, r (and optionally d), with or without "
-             "a header row (see rcmdp.transitions); a .csv needs --gamma and --budget.",
+             "a header row (see rcmdp.transitions; needs --gamma and --budget), or, with "
+             "--delta, a .csv log of observed transitions s, a, s_next, r (and optionally d), "
+             "one row per sample (needs --gamma).",
     "train": "Train one algorithm on a built-in domain (its true model with the given budget).",
     "experiment": "Run one of the paper's experiments (see rcmdp.experiments): tables, "
                   "figures and their CSV files under --out.",
@@ -91,16 +93,73 @@ def _demo_verdict(rows, beta) -> str:
 
 
 def _load_model(args):
-    """The model of ``rcmdp solve``: an ``.npz`` model file or a ``.csv`` transitions table."""
+    """The model of ``rcmdp solve``: an ``.npz`` model file, a ``.csv`` transitions table, or
+    (``--delta``) a ``.csv`` log of observed transitions; and whether gamma and budget came
+    from the command line already."""
     from .model import RCMDP
 
-    if Path(args.model).suffix.lower() != ".csv":
+    is_csv = Path(args.model).suffix.lower() == ".csv"
+    if args.delta is not None:
+        if not is_csv:
+            raise ValueError(f"{args.model}: --delta reads a .csv log of samples")
+        return _model_from_log(args), True
+    if not is_csv:
         return RCMDP.load(args.model), False
     from .transitions import read_csv
 
     if args.gamma is None or args.budget is None:
         raise ValueError(f"{args.model}: a .csv transitions table needs --gamma and --budget")
     return RCMDP.from_transitions(read_csv(args.model), args.gamma, args.budget), True
+
+
+def _log_indices(column, name: str, path) -> np.ndarray:
+    """A log's state or action column (read as floats) as int64, naming the first bad row."""
+    x = np.asarray(column, dtype=np.float64)
+    bad = np.flatnonzero(~np.isfinite(x) | (x < 0) | (x != np.round(x)))
+    if bad.size:
+        raise ValueError(f"{path}: column {name}, sample {bad[0]}: expected an index >= 0, "
+                         f"got {x[bad[0]]!r}")  # fmt: skip
+    return x.astype(np.int64)
+
+
+def _model_from_log(args):
+    """A log of samples ``s, a, s_next, r[, d]`` (one row per observed transition) as the
+    paper's data-driven model: empirical kernel, Hoeffding budgets at ``--delta``
+    (:meth:`RCMDP.from_counts`), the mean observed reward of each pair (0 where unseen)."""
+    from .model import RCMDP
+    from .transitions import counts_from_samples, read_csv
+
+    if args.gamma is None:
+        raise ValueError(f"{args.model}: a log of samples needs --gamma")
+    if args.budget is not None:
+        raise ValueError(f"{args.model}: --budget and --delta exclude each other (a log's "
+                         "budgets come from its counts at confidence --delta)")  # fmt: skip
+    log = read_csv(args.model)
+    names = ("s", "a", "s_next", "r", "d")
+    if not isinstance(log, dict):
+        if log.shape[1] not in (4, 5):
+            raise ValueError(f"{args.model}: a log without a header needs 4 or 5 columns "
+                             f"(s, a, s_next, r[, d]), got {log.shape[1]}")  # fmt: skip
+        log = dict(zip(names, log.T))
+    missing = [n for n in names[:4] if n not in log]
+    if missing:
+        raise ValueError(f"{args.model}: a log of samples needs columns s, a, s_next, r "
+                         f"(and optionally d); missing {', '.join(missing)}")  # fmt: skip
+    s, a, s_next = (_log_indices(log[n], n, args.model) for n in names[:3])
+    if s.size == 0:
+        raise ValueError(f"{args.model}: the log holds no samples")
+    S = int(max(s.max(), s_next.max())) + 1
+    A = int(a.max()) + 1
+    counts = counts_from_samples(s, a, s_next, S, A)
+    pair = s.astype(np.int64) * A + a.astype(np.int64)
+    seen = np.maximum(np.bincount(pair, minlength=S * A), 1)
+
+    def per_pair(x):
+        return (np.bincount(pair, weights=np.asarray(x, dtype=np.float64), minlength=S * A)
+                / seen).reshape(S, A)  # fmt: skip
+
+    d = per_pair(log["d"]) if "d" in log else None
+    return RCMDP.from_counts(counts, per_pair(log["r"]), args.gamma, args.delta, d=d)
 
 
 def solve(args) -> int:
@@ -261,6 +320,10 @@ def main(argv=None) -> int:
                        description=DESCRIPTIONS["solve"])  # fmt: skip
     p.add_argument("model", help="an .npz file written by RCMDP.save, or a .csv transitions table")
     p.add_argument("--budget", type=float, help="L1 budget (overrides an .npz file's)")
+    p.add_argument("--delta", type=float,
+                   help="the .csv is a log of observed transitions (s, a, s_next, r[, d]): "
+                        "empirical kernel and Hoeffding budgets at confidence delta, the mean "
+                        "observed rewards (needs --gamma)")
     p.add_argument("--gamma", type=float, help="discount factor (overrides an .npz file's)")
     p.add_argument("--support", choices=["simplex", "nominal"], help="override the support")
     p.add_argument("--method", choices=["vi", "pi"], default="vi",

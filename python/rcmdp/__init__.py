@@ -6,6 +6,7 @@ arXiv:2108.02701 (2021): s,a-rectangular L1 ambiguity sets, robust and RCMDP Bel
 (``r' = r + lam * d``), certified robust value and policy iteration, on a Rust core.
 """
 
+from . import constrained as _constrained  # noqa: F401  (provides RCMDP.solve_constrained's solver)
 from . import lyapunov
 from ._convert import AMBIGUITIES, row_weights
 from ._core import __version__, get_num_threads

@@ -36,7 +36,7 @@ DESCRIPTIONS = {
 def demo(args) -> int:
     """The paper's point on a model estimated from data: the nominal constrained policy (CPG)
     breaks the constraint on the model's worst case, the robust ones (RCPG, EpiRC) keep it."""
-    from . import train
+    from .algorithms import train
     from .experiments import DOMAINS, plots, protocol
 
     t0 = time.perf_counter()
@@ -254,8 +254,7 @@ def _domain(name: str, size: int | None, budget: float):
 
 def train_command(args) -> int:
     """Train one algorithm on a built-in domain (its true model with the given budget)."""
-    from . import train
-    from .algorithms import ALGORITHMS
+    from .algorithms import ALGORITHMS, train
 
     if args.algorithm not in ALGORITHMS:
         raise SystemExit(f"--algorithm: expected one of {', '.join(ALGORITHMS)}")

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import inspect
 
+from ._seams import provide_constrained_solver
 from ._validate import check_count, choice, threads_value
 from .algorithms.epirc import epigraph_solve, epirc
 from .bounds import (  # noqa: F401  (rcmdp.constrained's names, kept)
@@ -120,6 +121,9 @@ def solve_constrained(model, method="auto", *, tol=1e-6, threads=None, **options
         sol = epigraph_solve(model, tol=tol, threads=threads, **options)
     warn_if_open(sol, tol, stacklevel=4)
     return sol
+
+
+provide_constrained_solver(solve_constrained)  # RCMDP.solve_constrained runs it (rcmdp._seams)
 
 
 def _method_options(method: str) -> tuple:

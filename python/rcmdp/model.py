@@ -26,7 +26,8 @@ import warnings
 import numpy as np
 import scipy.sparse as sp
 
-from . import _core
+from . import _seams
+from ._archive import model_arrays, read_arguments, write
 from ._convert import (
     AMBIGUITIES,
     RECTANGULARITIES,
@@ -37,7 +38,10 @@ from ._convert import (
     model_bounds,
     model_weights,
 )
+from ._core import Model as CoreModel
+from ._mdptoolbox import mdptoolbox_arrays
 from ._repr import summarize
+from ._tables import kernel_from_transitions, to_transitions
 from ._validate import (
     check_finite,
     choice,
@@ -205,7 +209,7 @@ class RCMDP:
 
     def _make_core(self, d_flat, d_kind):
         """A core model over this model's arrays with the constraint reward ``d_flat``."""
-        return _core.Model(
+        return CoreModel(
             *self._core_args, d_flat, d_kind, self._budget, self.gamma, self.support,
             self.shaping_r, self.shaping_d, self.ambiguity, self._set_weights, self.rectangular,
             self._bounds,
@@ -255,10 +259,9 @@ class RCMDP:
         ``discount`` the model's ``gamma``; ``budget``, ``d``, ``beta``, ``p0``, ``support`` and
         any other ``options`` (``ambiguity``, ...) as for :class:`RCMDP`
         (:func:`rcmdp.adapters.mdptoolbox.from_mdptoolbox`)."""
-        from .adapters.mdptoolbox import from_mdptoolbox
-
-        return from_mdptoolbox(P, R, discount, budget, d=d, beta=beta, p0=p0, support=support,
-                               **options)  # fmt: skip
+        kernel, r = mdptoolbox_arrays(P, R)
+        return cls(kernel, r, discount, budget, d=d, beta=beta, p0=p0, support=support,
+                   **options)  # fmt: skip
 
     @classmethod
     def from_transitions(cls, table, gamma, budget, *, n_states=None, n_actions=None, beta=0.0,
@@ -269,30 +272,28 @@ class RCMDP:
         largest index + 1; ``sparse`` (None: whichever takes less memory) picks the kernel's
         layout; ``columns`` names a DataFrame's columns; ``reward_kind`` says whether ``r``
         depends on ``s_next`` (:func:`rcmdp.transitions.from_transitions`)."""
-        from .transitions import from_transitions
-
-        return from_transitions(table, gamma, budget, n_states=n_states, n_actions=n_actions,
-                                beta=beta, p0=p0, support=support, sparse=sparse,
-                                columns=columns, reward_kind=reward_kind)  # fmt: skip
+        P, r, d = kernel_from_transitions(
+            table, n_states=n_states, n_actions=n_actions, sparse=sparse, columns=columns,
+            reward_kind=reward_kind,
+        )  # fmt: skip
+        return cls(P, r, gamma, budget, d=d, beta=beta, p0=p0, support=support)
 
     def to_transitions(self, as_frame: bool = False):
         """The table of rows ``(s, a, s_next, p, r[, d])`` (see :mod:`rcmdp.transitions`)."""
-        from .transitions import to_transitions
-
         return to_transitions(self, as_frame=as_frame)
 
     def save(self, path) -> None:
         """Write the model to an ``.npz`` file (format: :mod:`rcmdp.io`); exact round trip."""
-        from .io import save
-
-        save(self, path)
+        write(path, model_arrays(self))
 
     @classmethod
     def load(cls, path) -> RCMDP:
         """Read a model written by :meth:`save` (format: :mod:`rcmdp.io`)."""
-        from .io import load
-
-        return load(path)
+        path, args, kwargs = read_arguments(path)
+        try:
+            return cls(*args, **kwargs)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{path}: invalid model data ({exc})") from None
 
     def _constructor_args(self) -> dict:
         return dict(
@@ -364,6 +365,26 @@ class RCMDP:
     @property
     def has_constraint(self) -> bool:
         return self.n_constraints > 0
+
+    def flat_reward(self, reward="r") -> tuple[np.ndarray, str]:
+        """``(values, kind)``: the reward ``"r"``, ``"d"`` or ``("d", k)`` as the model holds
+        it, in the kernel's layout. ``kind="sa"``: one value per pair, row ``s*A + a``,
+        (S*A,); ``"transition"``: one per kernel entry, (S*A*S,) dense or, sparse, on ``P``'s
+        stored entries in ``P.data``'s order. A read-only view: do not modify it."""
+        if reward != "r" and not (reward == "d" or isinstance(reward, tuple)):
+            raise ValueError(f"reward: expected 'r', 'd' or ('d', k), got {reward!r}")
+        name, k = self._reward_key(reward)
+        return (self._r, self._r_kind) if name == "r" else self._ds[k]
+
+    def weights_array(self) -> np.ndarray | None:
+        """The weighted-L1 set's weights as validated, flat in ``P``'s layout ((S,) when given
+        per next state); None for other sets. A read-only view."""
+        return self._set_weights
+
+    def bounds_arrays(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The explicit bounds ``(lower, upper)`` of ``ambiguity="linf"`` as validated, flat
+        in ``P``'s layout; None without. Read-only views."""
+        return self._bounds
 
     @property
     def several_constraints(self) -> bool:
@@ -564,12 +585,12 @@ class RCMDP:
                 )
             return np.ascontiguousarray(pol, dtype=np.uint32)
         if pol.ndim == 2:
-            if pol.shape != (self.n_states, self.n_actions):
+            pi = float_array(pol, "policy", ndim=(2,))  # a TypeError names a wrong dtype first
+            if pi.shape != (self.n_states, self.n_actions):
                 raise ValueError(
-                    f"policy: expected shape ({self.n_states}, {self.n_actions}), got {pol.shape}"
-                    f"{self._one_state_short(pol)}"
+                    f"policy: expected shape ({self.n_states}, {self.n_actions}), got {pi.shape}"
+                    f"{self._one_state_short(pi)}"
                 )
-            pi = float_array(pol, "policy", shape=(self.n_states, self.n_actions))
             check_finite(pi, "policy")
             if np.any(pi < 0):
                 raise ValueError("policy: probabilities must be >= 0")
@@ -721,9 +742,7 @@ class RCMDP:
         (``iterations``, ``inner``, ``step``, ...), none for ``"lp"``; any other raises a
         TypeError naming it.
         """
-        from .constrained import solve_constrained
-
-        return solve_constrained(self, method, tol=tol, threads=threads, **options)
+        return _seams.solve_constrained(self, method, tol=tol, threads=threads, **options)
 
     def _discounted_steps(self) -> float:
         """``1 / (1 - gamma)``: how many rewards a discounted value sums, at most."""

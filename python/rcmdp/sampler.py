@@ -13,8 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from . import _core
+from ._core import Sampler as CoreSampler
 from ._validate import distribution, fits_in_memory, float_array, threads_value
+from .model import RCMDP
 
 
 @dataclass(frozen=True)
@@ -68,13 +69,11 @@ class Sampler:
     layout such as ``model.worst_case(v)``. Build one per kernel and reuse it."""
 
     def __init__(self, model, kernel=None):
-        from .model import RCMDP
-
         if not isinstance(model, RCMDP):
             raise TypeError(f"model: expected an rcmdp.RCMDP, got {type(model).__name__}")
         self.model = model
         arrays = None if kernel is None else _csr_arrays(model, kernel)
-        self._sampler = _core.Sampler(model._model, arrays)
+        self._sampler = CoreSampler(model._model, arrays)
 
     def episodes(self, policy, horizon, n_episodes, seed, p0=None, terminal=None, threads=None):
         """``n_episodes`` episodes of at most ``horizon`` steps under ``policy`` (deterministic

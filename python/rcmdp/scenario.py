@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from . import _seams
 from ._convert import _kernel
 from ._validate import choice
 from .model import RCMDP, REWARDS
@@ -273,9 +274,7 @@ class ScenarioRCMDP:
         optima (every robustly feasible policy is feasible on each kernel and does no better
         there). That bound is loose in general (2-32% on Kitamura et al.'s garnets), so a
         :class:`rcmdp.GapWarning` is the rule here, not a sign of failure."""
-        from .constrained import solve_constrained
-
-        return solve_constrained(self, method, tol=tol, threads=threads, **options)
+        return _seams.solve_constrained(self, method, tol=tol, threads=threads, **options)
 
     # -- dynamic programming: refused ------------------------------------------------------------
     def _refuse(self, name: str):

@@ -22,6 +22,7 @@ from ..bounds import upper_bound
 from ..certify import certify, with_upper
 from ..model import RCMDP
 from ..policy import softmax
+from ..scenario import ScenarioRCMDP
 
 
 @dataclass(frozen=True)
@@ -375,8 +376,6 @@ class TrainResult:
 
 
 def _check_model(model) -> None:
-    from ..scenario import ScenarioRCMDP
-
     if not isinstance(model, (RCMDP, ScenarioRCMDP)):
         raise TypeError(
             f"model: expected an rcmdp.RCMDP or rcmdp.ScenarioRCMDP, got {type(model).__name__}"

@@ -62,7 +62,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
-from .. import _core
+from .._core import polyak_step as core_polyak_step
+from .._core import project_simplex as core_project_simplex
 from .._validate import check_count, check_seed, choice, real_scalar
 from ..bounds import UpperBound, upper_bound
 from ..certify import (
@@ -115,7 +116,7 @@ def project_simplex(y: np.ndarray) -> np.ndarray:
     along ``(1, ..., 1)``): near gamma = 1 the steps reach 1e16, where ``tau`` computed from the
     raw row loses the 0.5 that separates two equal entries (rows summing to 2 came back)."""
     y = np.ascontiguousarray(y, dtype=np.float64)
-    return _core.project_simplex(y.ravel(), y.shape[1]).reshape(y.shape)
+    return core_project_simplex(y.ravel(), y.shape[1]).reshape(y.shape)
 
 
 class _Pieces:
@@ -188,7 +189,7 @@ def _polyak_step(pi, q, x, target, eta, step):
     if spread <= 0.0:
         return pi
     flat = [np.ascontiguousarray(a, dtype=np.float64).ravel() for a in (pi, direction, x, q)]
-    moved = _core.polyak_step(*flat, pi.shape[1], float(target), eta / spread, POLYAK_HALVINGS)
+    moved = core_polyak_step(*flat, pi.shape[1], float(target), eta / spread, POLYAK_HALVINGS)
     return moved.reshape(pi.shape)
 
 

@@ -22,25 +22,11 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from ..domains import constrained_inventory, navigation
 from . import plots
-from .comparison import Domain, comparison, shaping_speedup, summary
+from .comparison import comparison, shaping_speedup, summary
 from .sets import set_comparison, set_summary, set_table
+from .settings import DOMAINS, EXPERIMENTS
 from .sweep import sweep
-
-
-def _inventory() -> Domain:
-    truth = constrained_inventory()
-    return Domain("inventory", truth, goal=list(range(10, truth.n_states)), n_per_pair=1000)
-
-
-def _navigation() -> Domain:
-    truth = navigation(n=8, slip=0.1, hazard_fraction=0.2, gamma=0.95, seed=0)
-    return Domain("navigation", truth, goal=[truth.n_states - 1], n_per_pair=20000, horizon=100)
-
-
-DOMAINS = {"inventory": _inventory, "navigation": _navigation}
-EXPERIMENTS = tuple(DOMAINS)
 
 
 def table(rows) -> str:

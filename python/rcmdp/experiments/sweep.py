@@ -16,7 +16,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .. import _progress
+from ..algorithms import train
+from ..lyapunov import goal_lyapunov
 from . import protocol
+from .settings import DOMAINS
 
 BACKENDS = ("serial", "ray")
 
@@ -34,8 +37,6 @@ class Task:
 def _setup(domain: str, delta: float, budget_scale: float, seed: int, n_models: int):
     """The data-driven setup of one grid point; ``budget_scale`` multiplies the Hoeffding
     budgets (1: the paper's; 0: the nominal estimate)."""
-    from . import DOMAINS
-
     d = DOMAINS[domain]()
     setup = protocol.build(domain, d.truth, d.n_per_pair, delta, seed, n_models)
     if budget_scale != 1.0:
@@ -46,9 +47,6 @@ def _setup(domain: str, delta: float, budget_scale: float, seed: int, n_models: 
 
 
 def _hyper(setup, algorithm: str) -> dict:
-    from ..lyapunov import goal_lyapunov
-    from . import DOMAINS
-
     hyper = {}  # the algorithms' defaults
     if algorithm == "lrcpg":
         hyper["lyapunov"] = goal_lyapunov(setup.estimate, DOMAINS[setup.name]().goal)
@@ -57,8 +55,6 @@ def _hyper(setup, algorithm: str) -> dict:
 
 def run_task(task: Task, setup) -> dict:
     """Train ``task.algorithm`` on ``setup`` and evaluate it: one row of the sweep's table."""
-    from ..algorithms import train
-
     t0 = time.perf_counter()
     res = train(setup.estimate, task.algorithm, iterations=task.iterations, seed=task.seed,
                 progress=False, **_hyper(setup, task.algorithm))  # fmt: skip

@@ -74,7 +74,7 @@ def worst_case(pbar, z, budget, *, ambiguity="l1", weights=None, support=None):
     (``|p_j - pbar_j| <= budget`` for every ``j``) or ``"kl"`` (``KL(p || pbar) <= budget``; ``p``
     keeps ``pbar``'s zeros). ``support``, a boolean mask, restricts where ``p`` may put mass (it
     must contain every state with ``pbar > 0``). All exact, without an LP; see
-    ``docs`` in the README for the algorithms.
+    the user guide (docs/ambiguity-sets.md) for the algorithms.
     """
     import numpy as np
 

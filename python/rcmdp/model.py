@@ -1,6 +1,6 @@
 """The robust constrained MDP: model construction, robust solves and evaluation.
 
-Conventions (see README):
+Conventions (see the user guide, docs/data.md):
 
 * ``P`` is the nominal kernel ``pbar``: a dense ``(S, A, S)`` array, or a scipy.sparse matrix of
   shape ``(S*A, S)`` whose row ``s*A + a`` is ``pbar[s, a]``. Sparse input is canonicalised once

@@ -6,7 +6,7 @@
 3. the constraint threshold ``beta`` is set on that estimate so that the robust constraint is
    active and feasible: a quarter of the way from the robust constraint return of the robust
    reward-optimal policy to the best robust constraint return (a tighter constraint is out of
-   reach of the paper's policy gradient within the experiment's iterations; see the README);
+   reach of the paper's policy gradient within the experiment's iterations; see docs/experiments.md);
 4. each learned policy is evaluated (a) on the estimated nominal model, (b) on the worst case in
    the ambiguity set, (c) on the true model and on ``n_models`` plausible models drawn from the
    posterior ``Dirichlet(counts + prior)`` of every observed row (entries never observed keep

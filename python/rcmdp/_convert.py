@@ -24,7 +24,7 @@ def _canonical_csr(P, name: str) -> sp.csr_array:
     return csr
 
 
-def _kernel(P):
+def kernel_arrays(P):
     """(S, A, flat data, indptr, indices, csr or None) from dense or sparse P."""
     if sp.issparse(P):
         csr = _canonical_csr(P, "P")
@@ -55,7 +55,7 @@ def _kernel(P):
     return n_states, n_actions, dense.reshape(-1), None, None, None
 
 
-def _reward(x, name: str, n_states: int, n_actions: int, csr):
+def reward_arrays(x, name: str, n_states: int, n_actions: int, csr):
     """(flat float64 array, 'sa' | 'transition') in the kernel's layout."""
     if sp.issparse(x):
         if csr is None:
@@ -93,7 +93,7 @@ def _reward(x, name: str, n_states: int, n_actions: int, csr):
     )
 
 
-def _budget(budget, n_states: int, n_actions: int, rectangular: str = "sa"):
+def budget_arg(budget, n_states: int, n_actions: int, rectangular: str = "sa"):
     """A float, or a flat array: (S*A,) for s,a-rectangular sets, (S,) for s-rectangular ones."""
     if np.ndim(budget) == 0:
         psi = real_scalar(budget, "budget")
@@ -112,7 +112,7 @@ def _budget(budget, n_states: int, n_actions: int, rectangular: str = "sa"):
     return arr.reshape(-1)
 
 
-def _shaping(spec, name: str, n_states: int):
+def shaping_arg(spec, name: str, n_states: int):
     if spec is None:
         return None
     try:
@@ -164,7 +164,7 @@ def model_weights(weights, ambiguity: str, n_states: int, n_actions: int, csr):
     if weights is None:
         raise ValueError("weights: ambiguity='l1w' needs weights, (S,) or in P's layout")
     if sp.issparse(weights):
-        w, kind = _reward(weights, "weights", n_states, n_actions, csr)
+        w, kind = reward_arrays(weights, "weights", n_states, n_actions, csr)
         if kind != "transition":
             raise ValueError("weights: expected a sparse matrix with P's pattern")
     else:
@@ -189,7 +189,7 @@ def _bound_array(x, name: str, n_states: int, n_actions: int, csr) -> np.ndarray
     with P's pattern or the (nnz,) values on P's stored entries (in P's CSR order)."""
     if csr is not None:
         if sp.issparse(x):
-            return _reward(x, name, n_states, n_actions, csr)[0]
+            return reward_arrays(x, name, n_states, n_actions, csr)[0]
         arr = float_array(x, name, shape=(csr.nnz,))
     else:
         arr = float_array(x, name, shape=(n_states, n_actions, n_states))

@@ -138,11 +138,12 @@ def bayesian_budget(counts, delta, *, prior=1.0, samples=2000, seed=0, weights=N
     quantile is used, so small ``samples`` err on the large side. Sparse counts put the prior
     on each row's stored entries; a row without any gets budget 2. Clipped to 2.
     """
-    return _bayes(counts, delta, prior, samples, seed, weights)[1]
+    return bayes_budgets(counts, delta, prior, samples, seed, weights)[1]
 
 
-def _bayes(counts, delta, prior, samples, seed, weights):
-    """(posterior-mean rows, psi (S, A))."""
+def bayes_budgets(counts, delta, prior, samples, seed, weights):
+    """``(posterior-mean rows, psi (S, A))``: the Bayesian model of :meth:`rcmdp.RCMDP.from_counts`
+    (``method="bayes"``); the arguments as for :func:`bayesian_budget`."""
     _bayes_options(delta, prior, samples, seed)
     n, n_states, n_actions = _visit_counts(counts)
     fits_in_memory(samples, "samples", samples * n_states)  # one row's draws
@@ -167,7 +168,7 @@ def _bayes(counts, delta, prior, samples, seed, weights):
 
 
 def posterior_mean_kernel(means, n_states, n_actions, sparse):
-    """The nominal kernel of a Bayesian model from ``_bayes``'s rows (a self-loop for a row
+    """The nominal kernel of a Bayesian model from ``bayes_budgets``'s rows (a self-loop for a row
     without support), dense ``(S, A, S)`` or CSR ``(S*A, S)``."""
     if not sparse:
         P = np.stack([m for _, m in means]).reshape(n_states, n_actions, n_states)

@@ -163,11 +163,8 @@ def best_constraint_values(model, threads=None) -> np.ndarray:
     (deterministic policies suffice for s,a-rectangular sets)."""
     best = []
     for key in constraint_keys(model):
-        core, w_r, w_d = model._target(0.0 if not model.several_constraints else np.zeros(
-            model.n_constraints), key)  # fmt: skip
-        v, policy, *_ = core.solve(w_r, w_d, CERT_TOL, "pi", None, threads)
-        best.append(model.robust_return(policy.astype(np.int64), reward=key, tol=CERT_TOL,
-                                        threads=threads))  # fmt: skip
+        policy = model.solve(reward=key, tol=CERT_TOL, method="pi", threads=threads).policy
+        best.append(model.robust_return(policy, reward=key, tol=CERT_TOL, threads=threads))
     return np.array(best)
 
 

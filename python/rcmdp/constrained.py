@@ -103,7 +103,7 @@ def solve_constrained(model, method="auto", *, tol=1e-6, threads=None, **options
             "method: no method of solve_constrained supports s-rectangular models "
             "(rectangular='s') yet; use rectangular='sa'"
         )
-    model._check_discounted()
+    model.check_discounted()
     scenario = isinstance(model, ScenarioRCMDP)
     if method == "auto":
         method = "lp" if is_nominal(model) and not options else "epigraph"

@@ -173,7 +173,7 @@ def descent_check(
     _check_sa(model)
     tol = finite_scalar(tol, "tol")
     robust, strict = _flag(robust, "robust"), _flag(strict, "strict")
-    pi = model._policy(policy)
+    pi = model.core_policy(policy)
     if pi.dtype == np.uint32:
         probs = np.zeros((model.n_states, model.n_actions))
         probs[np.arange(model.n_states), pi] = 1.0

@@ -31,12 +31,12 @@ from ._archive import model_arrays, read_arguments, write
 from ._convert import (
     AMBIGUITIES,
     RECTANGULARITIES,
-    _budget,
-    _kernel,
-    _reward,
-    _shaping,
+    budget_arg,
+    kernel_arrays,
     model_bounds,
     model_weights,
+    reward_arrays,
+    shaping_arg,
 )
 from ._core import Model as CoreModel
 from ._mdptoolbox import mdptoolbox_arrays
@@ -54,7 +54,7 @@ from ._validate import (
     threads_value,
     tol_value,
 )
-from .ambiguity import _bayes, hoeffding_budget, posterior_mean_kernel
+from .ambiguity import bayes_budgets, hoeffding_budget, posterior_mean_kernel
 from .results import FiniteHorizonSolution, PolicyGradient, Solution
 
 SUPPORTS = ("simplex", "nominal")
@@ -73,7 +73,7 @@ def _constraints(d, n_states: int, n_actions: int, csr):
     if isinstance(d, (list, tuple)):
         if len(d) == 0:
             raise ValueError("d: expected at least one constraint reward (K >= 1), got none")
-        return [_reward(x, f"d[{k}]", n_states, n_actions, csr) for k, x in enumerate(d)], True
+        return [reward_arrays(x, f"d[{k}]", n_states, n_actions, csr) for k, x in enumerate(d)], True
     if isinstance(d, np.ndarray) and d.ndim in (3, 4) and d.shape != (n_states, n_actions, n_states):
         arr = float_array(d, "d")
         if arr.shape[0] == 0:
@@ -83,8 +83,8 @@ def _constraints(d, n_states: int, n_actions: int, csr):
                 f"d: expected (S, A), (S, A, S), (K, S, A) or (K, S, A, S) with S = {n_states}, "
                 f"A = {n_actions}, got {arr.shape}"
             )
-        return [_reward(x, f"d[{k}]", n_states, n_actions, csr) for k, x in enumerate(arr)], True
-    return [_reward(d, "d", n_states, n_actions, csr)], False
+        return [reward_arrays(x, f"d[{k}]", n_states, n_actions, csr) for k, x in enumerate(arr)], True
+    return [reward_arrays(d, "d", n_states, n_actions, csr)], False
 
 
 def _beta(beta, n_constraints: int, vector: bool):
@@ -175,23 +175,23 @@ class RCMDP:
                 "'l1', 'l1w' and 'linf', not 'kl'"
             )
         self.gamma = gamma_value(gamma)
-        n_states, n_actions, data, indptr, indices, csr = _kernel(P)
+        n_states, n_actions, data, indptr, indices, csr = kernel_arrays(P)
         self.n_states, self.n_actions = n_states, n_actions
         self._csr = csr
         self._p_flat = data
-        r_flat, r_kind = _reward(r, "r", n_states, n_actions, csr)
+        r_flat, r_kind = reward_arrays(r, "r", n_states, n_actions, csr)
         self._ds, self._d_vector = _constraints(d, n_states, n_actions, csr)
         self.n_constraints = len(self._ds)
         d_flat, d_kind = self._ds[0] if self._ds else (None, "sa")
         self._r, self._r_kind, self._d, self._d_kind = r_flat, r_kind, d_flat, d_kind
         # float, or flat (S*A,) ("sa") or (S,) ("s")
-        self._budget = _budget(budget, n_states, n_actions, self.rectangular)
+        self._budget = budget_arg(budget, n_states, n_actions, self.rectangular)
         self.beta = _beta(beta, self.n_constraints, self._d_vector)
         self.p0 = (
             np.full(n_states, 1.0 / n_states) if p0 is None else distribution(p0, "p0", n_states)
         )
-        self.shaping_r = _shaping(shaping_r, "shaping_r", n_states)
-        self.shaping_d = _shaping(shaping_d, "shaping_d", n_states)
+        self.shaping_r = shaping_arg(shaping_r, "shaping_r", n_states)
+        self.shaping_d = shaping_arg(shaping_d, "shaping_d", n_states)
         if self.shaping_d is not None and d_flat is None:
             raise ValueError("shaping_d: needs a model with a constraint reward d (zeros are fine)")
         if self.shaping_d is not None and self.n_constraints > 1:
@@ -229,7 +229,7 @@ class RCMDP:
         (``prior``, ``samples``, ``seed`` are passed to it); far smaller at equal ``delta``.
         """
         if choice(method, "method", ("hoeffding", "bayes")) == "bayes":
-            means, budget = _bayes(counts, delta, prior, samples, seed, None)
+            means, budget = bayes_budgets(counts, delta, prior, samples, seed, None)
             P = posterior_mean_kernel(means, *budget.shape, sp.issparse(counts))
             return cls(P, r, gamma, budget, d=d, beta=beta, p0=p0, support=support)
         budget = hoeffding_budget(counts, delta)
@@ -366,6 +366,11 @@ class RCMDP:
     def has_constraint(self) -> bool:
         return self.n_constraints > 0
 
+    @property
+    def core_model(self):
+        """The compiled core's model (``rcmdp._core.Model``) behind this one, for the sampler."""
+        return self._model
+
     def flat_reward(self, reward="r") -> tuple[np.ndarray, str]:
         """``(values, kind)``: the reward ``"r"``, ``"d"`` or ``("d", k)`` as the model holds
         it, in the kernel's layout. ``kind="sa"``: one value per pair, row ``s*A + a``,
@@ -373,7 +378,7 @@ class RCMDP:
         stored entries in ``P.data``'s order. A read-only view: do not modify it."""
         if reward != "r" and not (reward == "d" or isinstance(reward, tuple)):
             raise ValueError(f"reward: expected 'r', 'd' or ('d', k), got {reward!r}")
-        name, k = self._reward_key(reward)
+        name, k = self.check_reward(reward)
         return (self._r, self._r_kind) if name == "r" else self._ds[k]
 
     def weights_array(self) -> np.ndarray | None:
@@ -419,9 +424,10 @@ class RCMDP:
             + (", rectangular='s')" if self.rectangular == "s" else ")")
         )
 
-    # -- internals ----------------------------------------------------------------------------
-    def _reward_key(self, reward) -> tuple[str, int | None]:
-        """``"lagrangian" | "r" | "d" | ("d", k)`` as ``(name, k)``; ``k`` is None unless "d"."""
+    # -- the interface of the solvers and learners above the model ----------------------------
+    def check_reward(self, reward) -> tuple[str, int | None]:
+        """``"lagrangian" | "r" | "d" | ("d", k)`` as ``(name, k)``; ``k`` is None unless "d".
+        Raises ValueError naming ``reward`` for anything else (or "d" with several)."""
         if isinstance(reward, tuple):
             if len(reward) != 2 or reward[0] != "d":
                 raise ValueError(f"reward: expected ('d', k), got {reward!r}")
@@ -528,7 +534,7 @@ class RCMDP:
     def _target(self, lam, reward="lagrangian", steps=1.0):
         """``(core model, w_r, w_d)``: the reward ``w_r r + w_d d`` of one core model, whose
         values (sums of ``steps`` rewards) are checked to fit in float64."""
-        name, k = self._reward_key(reward)
+        name, k = self.check_reward(reward)
         lam = self._lam(lam)
         self._check_value_scale(name, k, lam, steps)
         if name == "r":
@@ -565,8 +571,9 @@ class RCMDP:
             f"rcmdp.adapters.gym.from_env_policy(policy, model) pads an env's policy)"
         )
 
-    def _policy(self, policy):
-        """uint32 actions (S,) or flat float64 probabilities (S*A,)."""
+    def core_policy(self, policy):
+        """``policy`` validated in the core's form: uint32 actions (S,), or flat float64
+        probabilities (S*A,), row ``s*A + a``; ValueError / TypeError naming ``policy``."""
         pol = np.asarray(policy)
         if pol.ndim == 1:
             if not np.issubdtype(pol.dtype, np.integer):
@@ -660,7 +667,7 @@ class RCMDP:
 
     def _policy_probabilities(self, policy) -> np.ndarray:
         """A validated policy as flat (S*A,) probabilities (actions become one-hot rows)."""
-        pol = self._policy(policy)
+        pol = self.core_policy(policy)
         if pol.dtype == np.uint32:
             onehot = np.zeros((self.n_states, self.n_actions))
             onehot[np.arange(self.n_states), pol] = 1.0
@@ -669,9 +676,10 @@ class RCMDP:
 
     def solve(
         self, lam=0.0, tol=1e-8, method="vi", max_iter=None, threads=None, horizon=None,
-        terminal=None,
+        terminal=None, reward="lagrangian",
     ) -> Solution | FiniteHorizonSolution:  # fmt: skip
-        """Robust optimal value and policy for ``r' = r + lam * d``.
+        """Robust optimal value and policy for ``r' = r + lam * d`` (``reward``: that
+        ``"lagrangian"``, or ``"r"``, ``"d"``, ``("d", k)`` alone, as for :meth:`q`).
 
         ``method="vi"``: synchronous (Jacobi) value iteration, stopped by the MacQueen bounds
         (valid for the robust operator, which is monotone and shift-equivariant), so that
@@ -691,12 +699,12 @@ class RCMDP:
         Returns a :class:`FiniteHorizonSolution` (``tol``, ``method`` and ``max_iter`` unused).
         """
         if horizon is not None:
-            return self._solve_horizon(lam, horizon, terminal, threads)
+            return self._solve_horizon(lam, horizon, terminal, threads, reward)
         if terminal is not None:
             raise ValueError("terminal: only meaningful with a finite horizon")
-        self._check_discounted()
+        self.check_discounted()
         choice(method, "method", METHODS)
-        core, w_r, w_d = self._target(lam, steps=self._discounted_steps())
+        core, w_r, w_d = self._target(lam, reward, steps=self._discounted_steps())
         v, policy, q, iterations, residual, converged, randomized = core.solve(
             w_r, w_d, tol_value(tol), method, max_iter_value(max_iter), threads_value(threads)
         )
@@ -748,19 +756,20 @@ class RCMDP:
         """``1 / (1 - gamma)``: how many rewards a discounted value sums, at most."""
         return 1.0 / (1.0 - self.gamma)
 
-    def _check_discounted(self) -> None:
+    def check_discounted(self) -> None:
+        """ValueError naming ``gamma`` unless ``gamma < 1`` (infinite-horizon work)."""
         if self.gamma >= 1.0:
             raise ValueError(
                 "gamma: gamma = 1 needs a finite horizon (solve(horizon=T)); infinite-horizon "
                 "solves, evaluations and gradients need gamma < 1"
             )
 
-    def _solve_horizon(self, lam, horizon, terminal, threads) -> FiniteHorizonSolution:
+    def _solve_horizon(self, lam, horizon, terminal, threads, reward) -> FiniteHorizonSolution:
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 0:
             raise ValueError(f"horizon: expected an integer >= 0, got {horizon!r}")
         if horizon >= 2**63:
             raise ValueError(f"horizon: expected an integer < 2**63, got {horizon}")
-        core, w_r, w_d = self._target(lam, steps=float(horizon))
+        core, w_r, w_d = self._target(lam, reward, steps=float(horizon))
         if terminal is not None:
             terminal = float_array(terminal, "terminal", shape=(self.n_states,))
             check_finite(terminal, "terminal")
@@ -787,10 +796,10 @@ class RCMDP:
         Policy-gradient theorem: ``grad[s, a] = x(s) pi(a|s) (q(s, a) - v(s))``, ``x`` the
         discounted occupancy; the linear solves are faer LU (S <= 2048) or GMRES, to ``tol``.
         """
-        self._check_discounted()
+        self.check_discounted()
         if not isinstance(nature, tuple):
             choice(nature, "nature", ("same", "nominal") + REWARDS)
-        pi = self._policy(policy)
+        pi = self.core_policy(policy)
         if pi.dtype == np.uint32:
             raise TypeError("policy: a softmax gradient needs (S, A) probabilities")
         core, w_r, w_d = self._target(lam, reward, steps=self._discounted_steps())
@@ -835,8 +844,8 @@ class RCMDP:
         ``max_iter`` raises RuntimeError. ``start`` (S,) warm-starts nature's policy iteration
         (e.g. from the previous value of a slowly changing policy): same certificate.
         """
-        self._check_discounted()
-        pol = self._policy(policy)
+        self.check_discounted()
+        pol = self.core_policy(policy)
         if self._d_vector and reward == "d":
             self._lam(lam)
             if start is not None:

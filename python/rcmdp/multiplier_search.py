@@ -141,8 +141,10 @@ class _Candidates:
 
 def _lam_scale(model) -> float:
     """Multipliers in units of r per d: ``max|r| / max|d|``."""
-    r = float(np.abs(model._r).max()) if model._r.size else 1.0
-    d = max((float(np.abs(flat).max()) for flat, _ in model._ds if flat.size), default=1.0)
+    flat_r = model.flat_reward("r")[0]
+    flat_ds = [model.flat_reward(("d", k))[0] for k in range(model.n_constraints)]
+    r = float(np.abs(flat_r).max()) if flat_r.size else 1.0
+    d = max((float(np.abs(flat).max()) for flat in flat_ds if flat.size), default=1.0)
     return (r if r > 0 else 1.0) / (d if d > 0 else 1.0)
 
 

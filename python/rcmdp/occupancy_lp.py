@@ -37,14 +37,14 @@ DUAL_TOL = 1e-7
 def expected_rewards(nominal, key) -> np.ndarray:
     """(S, A) expected one-step rewards under the nominal kernel (the core's q of v = 0, which
     folds in per-transition rewards and shaping)."""
-    lam = np.zeros(nominal.n_constraints) if nominal._d_vector else 0.0
+    lam = np.zeros(nominal.n_constraints) if nominal.several_constraints else 0.0
     return nominal.q(np.zeros(nominal.n_states), lam=lam, reward=key)
 
 
 def flow_matrix(model) -> sp.csr_array:
     """``E x = p0``: ``sum_a x(s', a) - gamma sum_{s,a} P(s'|s,a) x(s,a)``, sparse (S, S*A)."""
     S, A = model.n_states, model.n_actions
-    P = model._csr if model.is_sparse else sp.csr_array(model.P.reshape(S * A, S))
+    P = model.P if model.is_sparse else sp.csr_array(model.P.reshape(S * A, S))
     own = sp.csr_array((np.ones(S * A), (np.repeat(np.arange(S), A), np.arange(S * A))),
                        shape=(S, S * A))  # fmt: skip
     return sp.csr_array(own - model.gamma * P.T)

@@ -73,14 +73,14 @@ class Sampler:
             raise TypeError(f"model: expected an rcmdp.RCMDP, got {type(model).__name__}")
         self.model = model
         arrays = None if kernel is None else _csr_arrays(model, kernel)
-        self._sampler = CoreSampler(model._model, arrays)
+        self._sampler = CoreSampler(model.core_model, arrays)
 
     def episodes(self, policy, horizon, n_episodes, seed, p0=None, terminal=None, threads=None):
         """``n_episodes`` episodes of at most ``horizon`` steps under ``policy`` (deterministic
         ``(S,)`` actions or ``(S, A)`` probabilities), starting from ``p0`` (default: the
         model's), stopping early in states where the boolean ``terminal`` mask is True."""
         m = self.model
-        pol = m._policy(policy)
+        pol = m.core_policy(policy)
         if pol.dtype == np.uint32:
             pi = np.zeros((m.n_states, m.n_actions))
             pi[np.arange(m.n_states), pol] = 1.0

@@ -17,7 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import _seams
-from ._convert import _kernel
+from ._convert import kernel_arrays
 from ._validate import choice
 from .model import RCMDP, REWARDS
 
@@ -53,7 +53,7 @@ def _check_shapes(kernels: list) -> None:
     first = None
     for k, P in enumerate(kernels):
         try:
-            S, A, *_ = _kernel(P)
+            S, A, *_ = kernel_arrays(P)
         except (TypeError, ValueError) as exc:
             raise _renamed(exc, k) from None
         if first is None:
@@ -117,8 +117,6 @@ class ScenarioRCMDP:
         first = models[0]
         self.gamma, self.n_states, self.n_actions = first.gamma, first.n_states, first.n_actions
         self.p0, self.beta, self.n_constraints = first.p0, first.beta, first.n_constraints
-        # What the learning algorithms read of a model (reward scales, constraint layout).
-        self._r, self._d, self._ds, self._d_vector = first._r, first._d, first._ds, first._d_vector
         self.shaping_r = self.shaping_d = None
         self._nominal = None
 
@@ -150,11 +148,6 @@ class ScenarioRCMDP:
         return self.n_constraints > 0
 
     @property
-    def several_constraints(self) -> bool:
-        """As :attr:`rcmdp.RCMDP.several_constraints` (the scenarios share ``d``)."""
-        return self._models[0].several_constraints
-
-    @property
     def nominal(self) -> RCMDP:
         """The uniform mixture of the scenarios' kernels as an :class:`RCMDP` (budget 0)."""
         if self._nominal is None:
@@ -177,12 +170,27 @@ class ScenarioRCMDP:
             f"scenarios={self.n_scenarios}, constraints={self.n_constraints})"
         )
 
-    # -- internals the algorithms share with RCMDP --------------------------------------------
-    def _check_discounted(self) -> None:
-        self._models[0]._check_discounted()
+    # -- the interface of the solvers and learners, shared with RCMDP (the scenarios share r, d)
+    def check_discounted(self) -> None:
+        """As :meth:`rcmdp.RCMDP.check_discounted`."""
+        self._models[0].check_discounted()
 
-    def _policy(self, policy):
-        return self._models[0]._policy(policy)
+    def core_policy(self, policy):
+        """As :meth:`rcmdp.RCMDP.core_policy`."""
+        return self._models[0].core_policy(policy)
+
+    def check_reward(self, reward):
+        """As :meth:`rcmdp.RCMDP.check_reward`."""
+        return self._models[0].check_reward(reward)
+
+    def flat_reward(self, reward="r"):
+        """As :meth:`rcmdp.RCMDP.flat_reward` (every scenario holds the same rewards)."""
+        return self._models[0].flat_reward(reward)
+
+    @property
+    def several_constraints(self) -> bool:
+        """As :attr:`rcmdp.RCMDP.several_constraints`."""
+        return self._models[0].several_constraints
 
     def _scenario_values(self, policy, lam, reward, tol, max_iter, threads, start):
         """Every scenario's exact values: (K, S), or (K, J, S) for ``reward="d"`` with several
@@ -234,11 +242,11 @@ class ScenarioRCMDP:
         ``"lagrangian"``, ``"r"``, ``"d"`` or ``("d", j)`` the scenario minimising that return
         (the gradient then holds the kernel fixed); ``"nominal"`` the mixture kernel. The
         result's ``kernel`` is the scenario's kernel."""
-        self._check_discounted()
-        pi = self._policy(policy)
+        self.check_discounted()
+        pi = self.core_policy(policy)
         if pi.dtype == np.uint32:
             raise TypeError("policy: a softmax gradient needs (S, A) probabilities")
-        self._models[0]._reward_key(reward)  # one function: "d" needs ("d", j) with several
+        self.check_reward(reward)  # one function: "d" needs ("d", j) with several
         target = self._nature(nature, reward)
         if target == "nominal":
             model = self.nominal
@@ -251,7 +259,7 @@ class ScenarioRCMDP:
         """The reward whose return picks the gradient's scenario (or ``"nominal"``)."""
         if isinstance(nature, tuple):
             try:
-                self._models[0]._reward_key(nature)
+                self.check_reward(nature)
             except (TypeError, ValueError) as exc:
                 raise type(exc)(f"nature:{str(exc).split(':', 1)[1]}") from None
             return nature

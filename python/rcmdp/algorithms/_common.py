@@ -201,8 +201,10 @@ class Units:
 
     @classmethod
     def of(cls, model) -> Units:
-        r = float(np.abs(model._r).max()) if model._r.size else 0.0
-        d = float(np.abs(model._d).max()) if model._d is not None and model._d.size else 0.0
+        flat_r = model.flat_reward("r")[0]
+        flat_d = model.flat_reward(("d", 0))[0] if model.has_constraint else None
+        r = float(np.abs(flat_r).max()) if flat_r.size else 0.0
+        d = float(np.abs(flat_d).max()) if flat_d is not None and flat_d.size else 0.0
         for sh, target in ((model.shaping_r, "r"), (model.shaping_d, "d")):
             if sh is not None:
                 extra = _shaping_scale(model, *sh)

@@ -231,7 +231,8 @@ def _bundle_step(pi, gaps, grads, target):
 def _lower_level(model) -> float:
     """A return no policy falls below: the smallest one-step reward (shaping included) for
     ever (nature may move mass anywhere, so per-transition minima count)."""
-    low = float(np.min(model._r)) if model._r.size else 0.0
+    flat_r = model.flat_reward("r")[0]
+    low = float(np.min(flat_r)) if flat_r.size else 0.0
     if model.shaping_r is not None:
         phi, nxt = model.shaping_r
         low += float(np.min(phi)) - max(nxt * float(np.max(phi)), nxt * float(np.min(phi)))
@@ -257,7 +258,7 @@ def _warm_start(model, warm_start, cands):
             return _uniform(model)
         return as_probabilities(model, cands.best[1]).astype(np.float64)
     try:
-        model._policy(warm_start)  # validates
+        model.core_policy(warm_start)  # validates
     except (TypeError, ValueError) as exc:  # the model names it "policy"; here it is warm_start
         raise type(exc)(f"warm_start: {str(exc).removeprefix('policy: ')}") from None
     return as_probabilities(model, warm_start).astype(np.float64)
@@ -521,7 +522,7 @@ def epirc(
     relax = _positive(relax, "relax", "a finite step factor > 0")
     if model.n_constraints == 0:
         raise ValueError("model: EpiRC needs a model with a constraint reward d")
-    model._check_discounted()
+    model.check_discounted()
     check_options(model, record_every=record_every, callback=callback, progress=progress,
                   report_on=report_on, label=label)  # fmt: skip
     rows, t0, spent = [], time.perf_counter(), [0.0]
@@ -551,7 +552,7 @@ def epirc(
     history = {key: np.array([row[key] for row in rows]) for key in
                ("iteration", "level", "delta", "robust_r", "robust_d", "nominal_r", "nominal_d",
                 "lam", "time", "record_time")}  # fmt: skip
-    if not model._d_vector:
+    if not model.several_constraints:
         for key in ("robust_d", "nominal_d"):
             if history[key].ndim == 2:
                 history[key] = history[key][:, 0]

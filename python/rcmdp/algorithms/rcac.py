@@ -40,26 +40,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validate import check_count, choice, finite_nonnegative, fits_in_memory
+from .._validate import check_count
 from ..model import RCMDP
 from ..policy import score_sum, softmax
 from ..sampler import Sampler
-from ._common import (
-    Recorder,
-    Schedule,
-    TrainResult,
-    Units,
-    check_actor,
-    check_options,
-    default_horizon,
-    iteration_seed,
-    schedule,
-)
+from . import options
+from ._common import Recorder, TrainResult, check_actor, iteration_seed
+from .options import CriticEstimator, Recording, Steps, resolve_rcac
 
-#: Default step sizes: critics, actor, multiplier (fastest to slowest).
-ZETA_W = Schedule(0.5, 0.55, 1000.0)
-ZETA_THETA = Schedule(0.5, 0.75, 1000.0)
-ZETA_LAM = Schedule(0.01, 0.95, 1000.0)
+#: Default step sizes of the TD critic: critics, actor, multiplier (fastest to slowest); those
+#: of the exact critic. Every default is resolved in :func:`~rcmdp.algorithms.options.resolve_rcac`.
+ZETA_W, ZETA_THETA, ZETA_LAM = options.RCAC_ZETA_W, options.RCAC_ZETA_THETA, options.RCAC_ZETA_LAM
+EXACT_ZETA_THETA, EXACT_ZETA_LAM = options.RCAC_EXACT_ZETA_THETA, options.RCAC_EXACT_ZETA_LAM
 
 
 def _draw(rng, probs):
@@ -109,61 +101,42 @@ def rcac(
     scales, fastest first; the defaults decay as ``k^-0.55``, ``k^-0.75``, ``k^-0.95``.
     ``robust=False`` samples from the nominal kernel (a constrained actor-critic baseline).
     ``normalize`` measures the actor and multiplier steps in the model's reward units, as in
-    :func:`~rcmdp.algorithms.rcpg.rcpg`.
+    :func:`~rcmdp.algorithms.rcpg.rcpg`. The keywords are grouped into
+    :class:`~rcmdp.algorithms.options.Steps`, :class:`~rcmdp.algorithms.options.CriticEstimator`
+    and :class:`~rcmdp.algorithms.options.Recording`, whose critic-dependent defaults are
+    resolved (and every option checked) by :func:`~rcmdp.algorithms.options.resolve_rcac`.
     """
     iterations = check_count(iterations, "iterations")
-    walkers = check_count(walkers, "walkers")
-    kernel_every = check_count(kernel_every, "kernel_every")
-    choice(select, "select", ("best", "last"))
-    choice(critic, "critic", ("exact", "td"))
-    horizon = default_horizon(model.gamma) if horizon is None else check_count(horizon, "horizon")
-    check_options(
+    steps, estimator, recording = resolve_rcac(
         model,
-        lam0=lam0,
-        lam_max=lam_max,
-        normalize=normalize,
-        constrained=constrained,
-        robust=robust,
-        theta0=theta0,
-        terminal=terminal,
-        record_every=1 if record_every is None else record_every,
-        callback=callback,
-        progress=progress,
-        report_on=report_on,
-        label=label,
-    )
-    if constrained and model.n_constraints == 0:
-        raise ValueError("constrained: the model has no constraint reward d")
-    # Each walker (one group per part r, d_1..d_K) draws its next state from a row of S
-    # cumulative probabilities: beyond memory, refuse by name before the first allocation.
-    fits_in_memory(walkers, "walkers", (1 + model.n_constraints) * walkers * model.n_states)
-    if critic == "exact":
-        return _rcac_exact(model, iterations=iterations, seed=seed, walkers=walkers,
-                           horizon=horizon, zeta_theta=zeta_theta, zeta_lam=zeta_lam, lam0=lam0,
-                           lam_max=lam_max, normalize=normalize, constrained=constrained,
-                           robust=robust, lam_kp=lam_kp, select=select, theta0=theta0,
-                           terminal=terminal, record_every=record_every or 1,
-                           callback=callback, progress=progress, threads=threads,
-                           report_on=report_on, label=label)  # fmt: skip
-    zeta_theta = ZETA_THETA if zeta_theta is None else zeta_theta
-    zeta_lam = ZETA_LAM if zeta_lam is None else zeta_lam
-    record_every = 100 if record_every is None else record_every
-    model._check_discounted()
-    horizon = default_horizon(model.gamma) if horizon is None else check_count(horizon, "horizon")
-    if critic == "td" and model.n_constraints > 1:
-        raise ValueError("critic: the TD critic handles one constraint; use critic='exact'")
-    zeta_w, zeta_theta = schedule(zeta_w, "zeta_w"), schedule(zeta_theta, "zeta_theta")
-    zeta_lam = schedule(zeta_lam, "zeta_lam")
+        Steps(zeta_w=zeta_w, zeta_theta=zeta_theta, zeta_lam=zeta_lam, theta0=theta0,
+              lam0=lam0, lam_max=lam_max, lam_kp=lam_kp, normalize=normalize,
+              constrained=constrained),
+        CriticEstimator(critic=critic, walkers=walkers, horizon=horizon, robust=robust,
+                        kernel_every=kernel_every, terminal=terminal),
+        Recording(record_every=record_every, select=select, callback=callback,
+                  progress=progress, report_on=report_on, label=label),
+    )  # fmt: skip
+    run = _rcac_exact if estimator.critic == "exact" else _rcac_td
+    return run(model, iterations, seed, steps, estimator, recording, threads)
+
+
+def _rcac_td(model, iterations: int, seed: int, steps: Steps, estimator: CriticEstimator,
+             recording: Recording, threads) -> TrainResult:  # fmt: skip
+    """Algorithm 2 with its TD critic, on options resolved by
+    :func:`~rcmdp.algorithms.options.resolve_rcac`."""
+    zeta_w, zeta_theta, zeta_lam = steps.zeta_w, steps.zeta_theta, steps.zeta_lam
+    constrained, robust, walkers = steps.constrained, estimator.robust, estimator.walkers
     S, A, gamma = model.n_states, model.n_actions, model.gamma
-    theta = np.zeros((S, A)) if theta0 is None else np.array(theta0, dtype=np.float64)
+    theta = np.zeros((S, A)) if steps.theta0 is None else np.array(steps.theta0, dtype=np.float64)
     if theta.shape != (S, A):
         raise ValueError(f"theta0: expected shape ({S}, {A})")
+    terminal = estimator.terminal
     stop_at = np.zeros(S, dtype=bool) if terminal is None else np.asarray(terminal, dtype=bool)
     w = np.zeros(S)  # Lagrangian critic (Algorithm 2's w(s, f), tabular f)
     u = np.zeros(S)  # constraint critic, for the lam update
-    units = Units.of(model) if normalize else Units.raw()
-    lam_max = units.lam_max() if lam_max is None else float(lam_max)
-    lam = float(lam0) if constrained else 0.0
+    units = steps.units(model)
+    lam = float(steps.lam0) if constrained else 0.0
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
     try:
         s = _draw(rng, np.broadcast_to(model.p0, (walkers, S)))
@@ -171,14 +144,16 @@ def rcac(
     except MemoryError:
         raise ValueError(f"walkers: {walkers} walkers do not fit in memory") from None
     sampler = None if robust else Sampler(model)
-    recorder = Recorder(report_on or model, iterations, record_every, callback, progress, label,
-                        objective="robust" if robust else "nominal", constrained=constrained)  # fmt: skip
+    recorder = Recorder(recording.report_on or model, iterations, recording.record_every,
+                        recording.callback, recording.progress, recording.label,
+                        objective="robust" if robust else "nominal",
+                        constrained=constrained)  # fmt: skip
 
     for k in range(iterations):
         recorder.start()
         pi = softmax(theta)
         a = _draw(rng, pi[s])  # step 1
-        if robust and k % kernel_every == 0:  # step 2: worst case against the critic
+        if robust and k % estimator.kernel_every == 0:  # step 2: worst case against the critic
             sampler = Sampler(model, model.worst_case(w, lam=lam, threads=threads))
         nxt, r, d = sampler.transitions(s, a, iteration_seed(seed, k), threads=threads)  # 3
         done = stop_at[nxt]
@@ -192,10 +167,10 @@ def rcac(
         theta = check_actor(theta + step * score_sum(pi, s, a, delta), k)
         if constrained:  # step 6: slowest time scale
             lam = lam - zeta_lam(k) * units.lam_factor() * (model.p0 @ u - model.beta)
-            lam = float(np.clip(lam, 0.0, lam_max))
+            lam = float(np.clip(lam, 0.0, steps.lam_max))
         # Walkers that end their episode restart from p0.
         age += 1
-        restart = done | (age >= horizon)
+        restart = done | (age >= estimator.horizon)
         s = nxt
         if restart.any():
             s[restart] = _draw(rng, np.broadcast_to(model.p0, (int(restart.sum()), S)))
@@ -203,55 +178,50 @@ def rcac(
         if recorder(k, theta, lam):
             break
 
-    if select == "best" and recorder.best_theta is not None:
+    if recording.select == "best" and recorder.best_theta is not None:
         theta = recorder.best_theta
     return TrainResult(
-        algorithm=label,
+        algorithm=recording.label,
         policy=softmax(theta),
         theta=theta,
         lam=lam,
         history=recorder.history(),
         hyperparameters=dict(
             walkers=walkers,
-            horizon=horizon,
+            horizon=estimator.horizon,
             zeta_w=zeta_w,
             zeta_theta=zeta_theta,
             zeta_lam=zeta_lam,
-            lam0=lam0,
-            lam_max=lam_max,
+            lam0=steps.lam0,
+            lam_max=steps.lam_max,
             constrained=constrained,
             robust=robust,
-            kernel_every=kernel_every,
+            kernel_every=estimator.kernel_every,
             critic=w,
             constraint_critic=u,
         ),  # fmt: skip
     )
 
 
-#: Default steps of the exact critic (constant actor step, as RCPG's exact default).
-EXACT_ZETA_THETA = Schedule(5.0)
-EXACT_ZETA_LAM = Schedule(1.0, 0.6, 100.0)
-
-
-def _rcac_exact(model, *, iterations, seed, walkers, horizon, zeta_theta, zeta_lam, lam0, lam_max,
-                normalize, constrained, robust, lam_kp, select, theta0, terminal, record_every,
-                callback, progress, threads, report_on, label):  # fmt: skip
-    """RC-AC with the exact critic (see the module docstring)."""
-    zeta_theta = schedule(EXACT_ZETA_THETA if zeta_theta is None else zeta_theta, "zeta_theta")
-    zeta_lam = schedule(EXACT_ZETA_LAM if zeta_lam is None else zeta_lam, "zeta_lam")
-    lam_kp = finite_nonnegative(lam_kp, "lam_kp")
+def _rcac_exact(model, iterations: int, seed: int, steps: Steps, estimator: CriticEstimator,
+                recording: Recording, threads) -> TrainResult:  # fmt: skip
+    """RC-AC with the exact critic (see the module docstring), on options resolved by
+    :func:`~rcmdp.algorithms.options.resolve_rcac`."""
+    zeta_theta, zeta_lam = steps.zeta_theta, steps.zeta_lam
+    lam_max, lam_kp, constrained = steps.lam_max, steps.lam_kp, steps.constrained
+    robust, walkers, horizon = estimator.robust, estimator.walkers, estimator.horizon
     S, A, K, gamma = model.n_states, model.n_actions, model.n_constraints, model.gamma
-    theta = np.zeros((S, A)) if theta0 is None else np.array(theta0, dtype=np.float64)
+    theta = np.zeros((S, A)) if steps.theta0 is None else np.array(steps.theta0, dtype=np.float64)
     if theta.shape != (S, A) or not np.all(np.isfinite(theta)):
         raise ValueError(f"theta0: expected finite values of shape ({S}, {A})")
+    terminal = estimator.terminal
     stop_at = np.zeros(S, dtype=bool) if terminal is None else np.asarray(terminal, dtype=bool)
-    units = Units.of(model) if normalize else Units.raw()
-    lam_max = units.lam_max() if lam_max is None else finite_nonnegative(lam_max, "lam_max")
+    units = steps.units(model)
     lam = np.zeros(K)
     if constrained:
-        lam = np.broadcast_to(np.asarray(lam0, dtype=np.float64), (K,)).copy()
+        lam = np.broadcast_to(np.asarray(steps.lam0, dtype=np.float64), (K,)).copy()
     beta = np.atleast_1d(np.asarray(model.beta, dtype=np.float64)) if K else np.zeros(0)
-    keys = ["r"] + ([("d", k) for k in range(K)] if model._d_vector else ["d"] * K)
+    keys = ["r"] + ([("d", k) for k in range(K)] if model.several_constraints else ["d"] * K)
     nature = "same" if robust else "nominal"
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
     n_parts = 1 + (K if constrained else 0)
@@ -259,19 +229,13 @@ def _rcac_exact(model, *, iterations, seed, walkers, horizon, zeta_theta, zeta_l
     # (the analogue of RCPG's separate trajectory sets).
     s = _draw(rng, np.broadcast_to(model.p0, (n_parts * walkers, S))).reshape(n_parts, walkers)
     age = np.zeros((n_parts, walkers), dtype=np.int64)
-    recorder = Recorder(
-        report_on or model,
-        iterations,
-        record_every,
-        callback,
-        progress,
-        label,
-        objective="robust" if robust else "nominal",
-        constrained=constrained,
-    )
+    recorder = Recorder(recording.report_on or model, iterations, recording.record_every,
+                        recording.callback, recording.progress, recording.label,
+                        objective="robust" if robust else "nominal",
+                        constrained=constrained)  # fmt: skip
 
     def model_lam(x):
-        return x if model._d_vector else float(x[0]) if K else 0.0
+        return x if model.several_constraints else float(x[0]) if K else 0.0
 
     for k in range(iterations):
         recorder.start()
@@ -307,13 +271,14 @@ def _rcac_exact(model, *, iterations, seed, walkers, horizon, zeta_theta, zeta_l
         if recorder(k, theta, model_lam(lam)):
             break
 
+    select = recording.select
     if select == "best" and recorder.best_theta is not None:
         theta = recorder.best_theta
     return TrainResult(
-        algorithm=label, policy=softmax(theta), theta=theta, lam=model_lam(lam),
+        algorithm=recording.label, policy=softmax(theta), theta=theta, lam=model_lam(lam),
         history=recorder.history(),
         hyperparameters=dict(walkers=walkers, horizon=horizon, zeta_theta=zeta_theta,
-                             zeta_lam=zeta_lam, lam0=lam0, lam_max=lam_max,
+                             zeta_lam=zeta_lam, lam0=steps.lam0, lam_max=lam_max,
                              constrained=constrained, robust=robust, critic="exact",
                              lam_kp=lam_kp, select=select,
                              selected_iteration=recorder.best_iteration),

@@ -43,52 +43,23 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validate import check_count, choice, finite_nonnegative
+from .._validate import check_count
 from ..model import RCMDP
 from ..policy import score_sum, softmax
 from ..sampler import Sampler
-from ..scenario import ScenarioRCMDP
-from ._common import (
-    Recorder,
-    Schedule,
-    TrainResult,
-    Units,
-    check_actor,
-    check_options,
-    default_horizon,
-    iteration_seed,
-    schedule,
-)
+from . import options
+from ._common import Recorder, TrainResult, Units, check_actor, iteration_seed
+from .options import Estimator, Recording, Steps, initial_lam, picks_scenarios, resolve_rcpg
 
-NATURES = ("lagrangian", "r", "d", "separate", "nominal")
-#: Default step sizes (assumption A2: both Robbins-Monro, zeta_1 = o(zeta_2)).
-ZETA_THETA = Schedule(1.0, 0.6, 100.0)
-ZETA_LAM = Schedule(0.1, 0.9, 100.0)
-#: Default theta step with exact gradients: constant (no noise to average out), in reward units.
-EXACT_ZETA_THETA = Schedule(1.0)
-#: Default multiplier step with exact gradients (in reward units). Measured with the natural
-#: direction: from ``Schedule(1, 0.6, 100)`` the multiplier of the 8x8 navigation grid's hazard
-#: constraint (``benches/bench_algorithms.py``) grew too slowly and the policy settled where it
-#: violates the constraint by 1.6%; scales 3 to 5 meet it, 2 does not; the single-kernel
-#: garnet (gamma 0.995) ends 0.33%, 0.27% and 0.46% from its LP at 3, 4 and 5.
-EXACT_ZETA_LAM = Schedule(4.0, 0.6, 100.0)
-#: Defaults on a scenario set (:class:`~rcmdp.ScenarioRCMDP`, exact gradients), measured on
-#: ``kitamura_garnet`` seeds 0-3 (``benches/bench_rcpg_step.py --scenario``): the soft-minimum
-#: temperature over the scenarios (:class:`_SoftMin`, relative to the function's scale
-#: ``max|x| / (1 - gamma)``), a smaller theta step and a stiffer damping of the multiplier.
-#: The general defaults ended 0.75-2.20% below the optimum there (rcpg), these 0.08-0.37%.
-SCENARIO_SMOOTH = 1e-3
-SCENARIO_ZETA_THETA = Schedule(0.1)
-SCENARIO_LAM_KP = 20.0
-#: Growth of the exact natural step while no multiplier acts (:func:`_boost`): linear
-#: convergence with growing steps is a property of rectangular sets (Li, Zhao & Lan 2022), and
-#: on a scenario set the growing step overshot (``rpg`` with the soft minimum on the garnet,
-#: seeds 0 and 1: 0.66% and 0.59% below the SLSQP optimum with ``grow=2``, 0.17% and 0.46%
-#: with the constant step).
-GROW = 2.0
-SCENARIO_GROW = 1.0
-#: Default damping of the multiplier elsewhere.
-LAM_KP = 0.5
+# RCPG's defaults (the step sizes of assumption A2, those with exact gradients, those on a
+# scenario set, the multiplier's damping, the step's growth) and their measurements live where
+# its options are resolved, rcmdp.algorithms.options; here too, where the docs name them.
+NATURES, ZETA_THETA, ZETA_LAM = options.NATURES, options.ZETA_THETA, options.ZETA_LAM
+EXACT_ZETA_THETA, EXACT_ZETA_LAM = options.EXACT_ZETA_THETA, options.EXACT_ZETA_LAM
+SCENARIO_SMOOTH, SCENARIO_ZETA_THETA = options.SCENARIO_SMOOTH, options.SCENARIO_ZETA_THETA
+SCENARIO_LAM_KP, LAM_KP = options.SCENARIO_LAM_KP, options.LAM_KP
+GROW, SCENARIO_GROW = options.GROW, options.SCENARIO_GROW
+
 #: Accuracy of the exact robust values the algorithm computes (step 1).
 VALUE_TOL = 1e-8
 
@@ -126,7 +97,7 @@ def monte_carlo_gradient(pi, gamma, rewards, episodes, reward_to_go=False, basel
 def constraint_steps(model, k, episodes) -> np.ndarray:
     """Per-step rewards of constraint ``d_k`` along ``episodes`` (n, T): read from the model's
     arrays at ``(s_t, a_t, s_{t+1})`` (the sampler returns ``d_0``'s only)."""
-    flat, kind = model._ds[k]
+    flat, kind = model.flat_reward(("d", k))
     s, a, s_next = episodes.states[:, :-1], episodes.actions, episodes.states[:, 1:]
     S, A = model.n_states, model.n_actions
     if kind == "sa":
@@ -134,7 +105,7 @@ def constraint_steps(model, k, episodes) -> np.ndarray:
     elif not model.is_sparse:
         out = flat[(s * A + a) * S + s_next]
     else:
-        csr = model._csr
+        csr = model.P
         rows = s * A + a
         start = csr.indptr[rows]
         # position of s' in its row (sorted indices): a binary search per step
@@ -226,15 +197,6 @@ MAX_BOOSTED_STEP = 10.0
 LOGIT_FLOOR = -60.0
 
 
-def _growth(grow, gradient, direction):
-    grow = finite_nonnegative(grow, "grow")
-    if grow < 1.0:
-        raise ValueError(f"grow: expected a factor >= 1 (1: a constant step), got {grow!r}")
-    # On a nominal MDP the exact natural step improves monotonically at any size (Agarwal et
-    # al. 2021); on a robust one _boost checks the rise. Noisy or plain steps keep their size.
-    return grow if gradient == "exact" and direction == "natural" else 1.0
-
-
 def _boost(boost, grow, lam_theta, value_r, last_r, base_step):
     """The step's factor: multiplied by ``grow`` after every iteration in which no multiplier
     acts and the robust return of ``r`` rose, reset to 1 otherwise (so also before a first
@@ -301,9 +263,9 @@ def rcpg(
     return of ``r`` among those meeting every robust constraint, else the last one). Default
     steps with exact gradients: ``zeta_theta = 1`` (constant: there is no noise to average
     out) and ``zeta_lam = EXACT_ZETA_LAM = Schedule(4, 0.6, 100)``; with Monte-Carlo ones the
-    A2 schedules below (and the vanilla direction). While no multiplier acts (every constraint
-    slack, or none: PG, RPG) the exact natural step doubles after every iteration that raised
-    the robust return of ``r`` (``grow=2``; :func:`_boost`, at most ``MAX_BOOSTED_STEP`` logits
+    A2 schedules ``ZETA_THETA``, ``ZETA_LAM`` (and the vanilla direction). While no
+    multiplier acts (every constraint slack, or none: PG, RPG) the exact natural step doubles
+    after every iteration that raised the robust return of ``r`` (``grow=2``; :func:`_boost`, at most ``MAX_BOOSTED_STEP`` logits
     a step, logits floored ``LOGIT_FLOOR`` below their state's best); ``grow=1`` is the
     constant step. On the inventory experiment's estimate (slack constraint) the constant step
     ended 1.77% below the optimum after 2000 iterations, the growing one at it.
@@ -332,95 +294,76 @@ def rcpg(
     reward units (:class:`~rcmdp.algorithms._common.Units`), so the defaults work whatever the
     rewards' size. Episodes (``gradient="mc"``) have ``horizon`` steps (default: until
     ``gamma^T < 1e-3``) and stop early in ``terminal`` states.
+
+    The keywords are grouped into :class:`~rcmdp.algorithms.options.Steps`,
+    :class:`~rcmdp.algorithms.options.Estimator` and
+    :class:`~rcmdp.algorithms.options.Recording`; every default above that depends on the model
+    or on another option is resolved (and every option checked) in one place,
+    :func:`~rcmdp.algorithms.options.resolve_rcpg`.
     """
     iterations = check_count(iterations, "iterations")
-    episodes = check_count(episodes, "episodes")
-    model._check_discounted()
-    # nature picks among several scenarios (pg and cpg run on the mixture kernel, and one
-    # scenario is an ordinary MDP)
-    scenario = (isinstance(model, ScenarioRCMDP) and model.n_scenarios > 1
-                and worst_case != "nominal")  # fmt: skip
-    if lam_kp is None:
-        lam_kp = SCENARIO_LAM_KP if scenario and gradient == "exact" else LAM_KP
-    if smooth is None:
-        smooth = SCENARIO_SMOOTH
-    if grow is None:
-        grow = SCENARIO_GROW if scenario else GROW
-    smooth = finite_nonnegative(smooth, "smooth")
-    horizon = default_horizon(model.gamma) if horizon is None else check_count(horizon, "horizon")
-    check_options(model, lam0=lam0, lam_max=lam_max, lam_kp=lam_kp, normalize=normalize,
-                  constrained=constrained, reward_to_go=reward_to_go, baseline=baseline,
-                  theta0=theta0, terminal=terminal, record_every=record_every, callback=callback,
-                  progress=progress, report_on=report_on, label=label, worst_case=worst_case,
-                  gradient=gradient)  # fmt: skip
-    choice(worst_case, "worst_case", NATURES)
-    choice(gradient, "gradient", ("mc", "exact"))
-    choice(direction, "direction", ("natural", "vanilla"))
-    choice(select, "select", ("best", "last"))
-    if constrained and model.n_constraints == 0:
-        raise ValueError("constrained: the model has no constraint reward d (use 'pg' / 'rpg')")
-    if gradient == "mc" and isinstance(model, ScenarioRCMDP):
-        raise ValueError(
-            "gradient: 'mc' samples episodes from the worst-case kernel of a value, which a "
-            "scenario set does not have (its worst case depends on the policy); use 'exact'"
-        )
-    if gradient == "mc" and direction == "natural":
-        direction = "vanilla"  # the preconditioner needs the occupancies of exact gradients
-    if zeta_theta is None:
-        zeta_theta = EXACT_ZETA_THETA if gradient == "exact" else ZETA_THETA
-        zeta_theta = SCENARIO_ZETA_THETA if scenario and gradient == "exact" else zeta_theta
-    if zeta_lam is None:
-        zeta_lam = EXACT_ZETA_LAM if gradient == "exact" else ZETA_LAM
-    zeta_theta, zeta_lam = schedule(zeta_theta, "zeta_theta"), schedule(zeta_lam, "zeta_lam")
-    lam_kp = finite_nonnegative(lam_kp, "lam_kp")
+    steps, estimator, recording = resolve_rcpg(
+        model,
+        Steps(zeta_theta=zeta_theta, zeta_lam=zeta_lam, theta0=theta0, lam0=lam0,
+              lam_max=lam_max, lam_kp=lam_kp, grow=grow, normalize=normalize,
+              constrained=constrained),
+        Estimator(gradient=gradient, direction=direction, worst_case=worst_case,
+                  episodes=episodes, horizon=horizon, reward_to_go=reward_to_go,
+                  baseline=baseline, smooth=smooth, terminal=terminal),
+        Recording(record_every=record_every, select=select, callback=callback,
+                  progress=progress, report_on=report_on, label=label),
+    )  # fmt: skip
+    return _rcpg(model, iterations, seed, steps, estimator, recording, threads)
+
+
+def _rcpg(model, iterations: int, seed: int, steps: Steps, estimator: Estimator,
+          recording: Recording, threads) -> TrainResult:  # fmt: skip
+    """Algorithm 1 on options resolved by :func:`~rcmdp.algorithms.options.resolve_rcpg`."""
+    zeta_theta, zeta_lam = steps.zeta_theta, steps.zeta_lam  # the paper's zeta_2, zeta_1
+    lam_max, lam_kp, constrained = steps.lam_max, steps.lam_kp, steps.constrained
+    worst_case = estimator.worst_case
     S, A, K = model.n_states, model.n_actions, model.n_constraints
-    theta = np.zeros((S, A)) if theta0 is None else np.array(theta0, dtype=np.float64)
+    theta = np.zeros((S, A)) if steps.theta0 is None else np.array(steps.theta0, dtype=np.float64)
     if theta.shape != (S, A) or not np.all(np.isfinite(theta)):
         raise ValueError(f"theta0: expected finite values of shape ({S}, {A})")
-    units = Units.of(model) if normalize else Units.raw()
+    units = steps.units(model)
     scales = Units.of(model)  # the soft minimum's temperature is in reward units either way
-    lam_max = units.lam_max() if lam_max is None else finite_nonnegative(lam_max, "lam_max")
-    lam = np.zeros(K)
-    if constrained:
-        lam = np.broadcast_to(np.asarray(lam0, dtype=np.float64), (K,)).copy()
-        if not np.all(np.isfinite(lam)) or np.any(lam < 0):
-            raise ValueError(f"lam0: expected finite multipliers >= 0, got {lam0!r}")
+    lam = initial_lam(steps.lam0, K) if constrained else np.zeros(K)
     beta = np.atleast_1d(np.asarray(model.beta, dtype=np.float64)) if K else np.zeros(0)
-    keys = [("d", k) for k in range(K)] if model._d_vector else ["d"] * K
+    keys = [("d", k) for k in range(K)] if model.several_constraints else ["d"] * K
     # Which kernel each part (r, d_1..d_K) is taken on: one shared trajectory set
     # (Proposition 1's simplification), or every part's own worst case ("separate").
-    if K > 1 and worst_case in ("lagrangian", "d"):
-        raise ValueError(
-            f"worst_case: {worst_case!r} is one shared kernel; with {K} constraints use "
-            f"'separate' (each constraint on its own worst case), 'r' or 'nominal'"
-        )
     if worst_case == "separate":
         part_nature = ["separate"] * (K + 1)
     else:
         part_nature = [keys[0] if worst_case == "d" else worst_case] * (K + 1)
-    nominal_sampler = Sampler(model) if "nominal" in part_nature and gradient == "mc" else None
-    grow = _growth(grow, gradient, direction)
+    # the soft minimum over the scenarios, where nature picks among several
+    smooth = estimator.smooth if picks_scenarios(model, worst_case) else 0.0
+    exact = estimator.gradient == "exact"
+    nominal_sampler = Sampler(model) if "nominal" in part_nature and not exact else None
     boost, last_r = 1.0, np.nan  # no rise seen yet
     v_hat = {}  # nature's exact values, kept to warm-start the next evaluation
-    recorder = Recorder(report_on or model, iterations, record_every, callback, progress, label,
+    recorder = Recorder(recording.report_on or model, iterations, recording.record_every,
+                        recording.callback, recording.progress, recording.label,
                         objective="nominal" if worst_case == "nominal" else "robust",
                         constrained=constrained)  # fmt: skip
 
     def model_lam(x):
-        return x if model._d_vector else float(x[0]) if K else 0.0
+        return x if model.several_constraints else float(x[0]) if K else 0.0
 
     for k in range(iterations):
         recorder.start()
         pi = softmax(theta)
-        if gradient == "exact":
-            parts = _exact_parts(model, pi, model_lam(lam), part_nature, keys, threads,
-                                 smooth if scenario else 0.0, scales)  # fmt: skip
+        if exact:
+            parts = _exact_parts(model, pi, model_lam(lam), part_nature, keys, threads, smooth,
+                                 scales)  # fmt: skip
             dir_r, dir_d = parts[0].grad, [p.grad for p in parts[1:]]
             g_d = np.array([p.value for p in parts[1:]])
         else:
             dir_r, dir_d, g_d = _monte_carlo_parts(
-                model, pi, model_lam(lam), part_nature, keys, horizon, episodes, seed, k,
-                terminal, reward_to_go, baseline, v_hat, nominal_sampler, threads,
+                model, pi, model_lam(lam), part_nature, keys, estimator.horizon,
+                estimator.episodes, seed, k, estimator.terminal, estimator.reward_to_go,
+                estimator.baseline, v_hat, nominal_sampler, threads,
             )  # fmt: skip
 
         # Step 4: theta ascent on the fast time scale, projected lam descent on the slow one;
@@ -429,13 +372,13 @@ def rcpg(
         if constrained and lam_kp:
             lam_theta = np.clip(lam + lam_kp * units.lam_factor() * (beta - g_d), 0.0, lam_max)
         weights = np.concatenate(([1.0], lam_theta))
-        if direction == "natural":
+        if estimator.direction == "natural":
             step = _natural(parts, weights, model.gamma)
         else:
             step = sum(w * g for w, g in zip(weights, [dir_r, *dir_d]))
         scale = units.theta_divisor(float(np.sum(lam_theta)) if K else 0.0)
-        if grow > 1.0:
-            boost, last_r = _boost(boost, grow, lam_theta, parts[0].value, last_r,
+        if steps.grow > 1.0:
+            boost, last_r = _boost(boost, steps.grow, lam_theta, parts[0].value, last_r,
                                    zeta_theta(k) * np.abs(step).max() / scale)  # fmt: skip
         theta = check_actor(theta + boost * zeta_theta(k) * step / scale, k)
         if boost > 1.0:
@@ -445,30 +388,31 @@ def rcpg(
         if recorder(k, theta, model_lam(lam)):
             break
 
+    select = recording.select
     final_theta = recorder.best_theta if select == "best" and recorder.best_theta is not None \
         else theta  # fmt: skip
     return TrainResult(
-        algorithm=label,
+        algorithm=recording.label,
         policy=softmax(final_theta),
         theta=final_theta,
         lam=model_lam(lam),
         history=recorder.history(),
         hyperparameters=dict(
-            episodes=episodes,
-            horizon=horizon,
+            episodes=estimator.episodes,
+            horizon=estimator.horizon,
             zeta_theta=zeta_theta,
             zeta_lam=zeta_lam,
-            lam0=lam0,
+            lam0=steps.lam0,
             lam_max=lam_max,
             worst_case=worst_case,
             constrained=constrained,
-            gradient=gradient,
-            direction=direction,
-            reward_to_go=reward_to_go,
-            baseline=baseline,
+            gradient=estimator.gradient,
+            direction=estimator.direction,
+            reward_to_go=estimator.reward_to_go,
+            baseline=estimator.baseline,
             lam_kp=lam_kp,
-            grow=grow,
-            smooth=smooth,
+            grow=steps.grow,
+            smooth=estimator.smooth,
             select=select,
             selected_iteration=recorder.best_iteration if select == "best" else None,
         ),  # fmt: skip
@@ -501,7 +445,7 @@ def _monte_carlo_parts(model, pi, lam, part_nature, keys, horizon, episodes, see
         batch = batches[natures[i]]
         if i == 0:
             x = batch.rewards
-        elif not model._d_vector:
+        elif not model.several_constraints:
             x = batch.constraint
         else:
             x = constraint_steps(model, i - 1, batch)

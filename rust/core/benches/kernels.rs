@@ -1,5 +1,6 @@
 //! Criterion benchmarks of the core kernels: the L1 oracle, one robust / nominal Bellman
-//! optimality sweep on dense and CSR kernels, and the two solvers on a small sparse model.
+//! optimality sweep on dense and CSR kernels, one sweep per other ambiguity set, and the two
+//! solvers on a small sparse model.
 //!
 //! Run with `cargo bench -p rcmdp-core` (add `-- --quick` for a fast pass, or a filter such as
 //! `-- sweep_sparse`). Sweeps and solves run on rayon's global pool (`Exec::default()`), so set
@@ -311,12 +312,74 @@ fn bench_weighted_l1_rows(c: &mut Criterion) {
     group.finish();
 }
 
+/// One Bellman optimality sweep per ambiguity set other than L1 (the layouts of
+/// `examples/set_sweeps.rs`, smaller): sparse rows of ten entries, which the lane solves take
+/// side by side (KL, L-infinity, weighted L1 with one weight per stored entry), and dense rows
+/// that share `z`, which take the shared passes (KL, weighted L1 with one weight per next
+/// state); throughput counts stored kernel entries.
+fn bench_sweep_sets(c: &mut Criterion) {
+    use rcmdp_core::Ambiguity;
+    let mut group = c.benchmark_group("sweep_sets");
+    group
+        .sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3));
+    let exec = Exec::default();
+    let levels = [0.5, 1.0, 2.0];
+    let (n_states, n_actions, nnz) = (20_000usize, 4usize, 10usize);
+    let mut rng = SplitMix64(5);
+    let k = SparseKernel::random(&mut rng, n_states, n_actions, nnz);
+    let r = rng.uniform_vec(n_states * n_actions);
+    let v = rng.uniform_vec(n_states);
+    let w: Vec<f64> = (0..k.nnz()).map(|_| levels[rng.below(3)]).collect();
+    group.throughput(Throughput::Elements(k.nnz() as u64));
+    for (name, amb) in [
+        ("kl", Ambiguity::Kl),
+        ("linf", Ambiguity::Linf),
+        ("weighted_l1", Ambiguity::WeightedL1(&w)),
+    ] {
+        // Nature moves mass within the stored entries (the weights are given on them).
+        let m = Model::new(
+            n_states,
+            n_actions,
+            k.kernel(),
+            Reward::StateAction(&r),
+            None,
+            Budget::Uniform(PSI),
+            GAMMA,
+            Support::Nominal,
+        )
+        .and_then(|m| m.with_ambiguity(amb))
+        .expect("valid set");
+        let id = BenchmarkId::new(name, format!("S{n_states}_A{n_actions}_nnz{nnz}"));
+        group.bench_function(id, |b| b.iter(|| sweep(m, black_box(&v), &exec)));
+    }
+    let (n_states, n_actions) = (500usize, 8usize);
+    let p = dense_kernel(&mut rng, n_states, n_actions);
+    let r = rng.uniform_vec(n_states * n_actions);
+    let v = rng.uniform_vec(n_states);
+    let w: Vec<f64> = (0..n_states).map(|_| levels[rng.below(3)]).collect();
+    group.throughput(Throughput::Elements(p.len() as u64));
+    for (name, amb) in [
+        ("kl", Ambiguity::Kl),
+        ("weighted_l1", Ambiguity::WeightedL1(&w)),
+    ] {
+        let m = model(n_states, n_actions, Kernel::Dense(&p), &r, PSI)
+            .with_ambiguity(amb)
+            .expect("valid set");
+        let id = BenchmarkId::new(name, format!("S{n_states}_A{n_actions}_dense"));
+        group.bench_function(id, |b| b.iter(|| sweep(m, black_box(&v), &exec)));
+    }
+    group.finish();
+}
+
 criterion_group!(
     benches,
     bench_oracle,
     bench_weighted_l1_rows,
     bench_sweep_dense,
     bench_sweep_sparse,
+    bench_sweep_sets,
     bench_solve
 );
 criterion_main!(benches);

@@ -4,7 +4,8 @@
 //! ambiguity sets, after Russel, Benosman, Van Baar, Corcodel, "Lyapunov Robust
 //! Constrained-MDPs". Pure Rust: the Python package `rcmdp` is a thin binding over it.
 //!
-//! - [`kernels`]: the bottom layer, arithmetic kernels that import nothing of the crate.
+//! - [`kernels`]: the bottom layer and the one SIMD layer, arithmetic kernels that import
+//!   nothing of the crate, with the determinism rule every SIMD build keeps.
 //! - [`oracle`]: the exact L1 worst case `min { p . z : p in simplex, ||p - pbar||_1 <= psi }`.
 //! - [`ambiguity`]: the inner problems of every set (L1, weighted L1, L-infinity, KL).
 //! - [`srect`]: s-rectangular sets (one budget per state): exact piecewise-linear responses,

@@ -1,5 +1,5 @@
 //! Interval sets `lower <= p <= upper`: the L-infinity ball or explicit bounds.
-use super::row_kernels::floor;
+use super::row_passes::floor;
 use super::InnerProblem;
 /// `lower <= p <= upper` entrywise: the L-infinity ball `|p_j - pbar_j| <= psi` (bounds
 /// `pbar -+ psi` clipped to `[0, 1]`) or explicit bounds (the interval-MDP convention).

@@ -7,37 +7,29 @@
 //! its largest value at a breakpoint. On a short row that is `n^2` independent terms with no
 //! order and no branch, where the greedy from the lower bounds (the minimiser's algorithm,
 //! [`super::Interval`]) picks entries in increasing `z` one dependent step at a time.
-use super::lanes::{Lanes, DUAL_LANES};
+use crate::kernels::{simd_fn, Lanes, DUAL_LANES};
 
 /// The longest row [`interval_values`] takes.
 pub const INTERVAL_LANE_ROW: usize = 16;
 
-/// The interval set's value `min { p . z : lo <= p <= up, sum p = 1 }` of `DUAL_LANES` rows,
-/// with `lo_j = max(pbar_j - psi, 0)` and `up_j = live_j * min(pbar_j + psi, 1)`: lane `l` is
-/// the row with entries `pbar[j][l]`, `z[j][l]` and budget `psi[l]`. Entries with `live = 0`
-/// (padding, to the longest row) add nothing; `live = 1` otherwise. A row's value does not
-/// depend on the other lanes or on its padding, bit for bit (a zero is returned as `+0`).
-pub fn interval_values(psi: Lanes, pbar: &[Lanes], z: &[Lanes], live: &[Lanes]) -> Lanes {
+simd_fn!(
+    /// The interval set's value `min { p . z : lo <= p <= up, sum p = 1 }` of `DUAL_LANES`
+    /// rows, with `lo_j = max(pbar_j - psi, 0)` and `up_j = live_j * min(pbar_j + psi, 1)`:
+    /// lane `l` is the row with entries `pbar[j][l]`, `z[j][l]` and budget `psi[l]`. Entries
+    /// with `live = 0` (padding, to the longest row) add nothing; `live = 1` otherwise. A row's
+    /// value does not depend on the other lanes or on its padding, bit for bit (a zero is
+    /// returned as `+0`).
+    pub fn interval_values(psi: Lanes, pbar: &[Lanes], z: &[Lanes], live: &[Lanes]) -> Lanes
+        => avx2 values
+);
+
+#[inline(always)]
+fn values(psi: Lanes, pbar: &[Lanes], z: &[Lanes], live: &[Lanes]) -> Lanes {
     let n = pbar.len();
     assert!(
         (1..=INTERVAL_LANE_ROW).contains(&n) && z.len() == n && live.len() == n,
         "rows of equal length, 1 to {INTERVAL_LANE_ROW} entries"
     );
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        #[target_feature(enable = "avx2")]
-        unsafe fn avx2(psi: Lanes, pbar: &[Lanes], z: &[Lanes], live: &[Lanes]) -> Lanes {
-            values(psi, pbar, z, live)
-        }
-        // SAFETY: the CPU supports AVX2, checked just above.
-        return unsafe { avx2(psi, pbar, z, live) };
-    }
-    values(psi, pbar, z, live)
-}
-
-#[inline(always)]
-fn values(psi: Lanes, pbar: &[Lanes], z: &[Lanes], live: &[Lanes]) -> Lanes {
-    let n = pbar.len();
     let mut lo = [[0.0; DUAL_LANES]; INTERVAL_LANE_ROW];
     let mut up = [[0.0; DUAL_LANES]; INTERVAL_LANE_ROW];
     for j in 0..n {

@@ -3,14 +3,14 @@
 use super::kl_lanes::kl_values;
 use super::kl_lanes::KL_LANE_ROW;
 use super::kl_shared::kl_series_row;
-use super::lanes::DUAL_LANES;
-use super::row_kernels::moments;
-use super::row_kernels::normalise_dot;
-use super::row_kernels::retilt;
-use super::row_kernels::support_range;
-use super::row_kernels::tilt;
+use super::row_passes::moments;
+use super::row_passes::normalise_dot;
+use super::row_passes::retilt;
+use super::row_passes::support_range;
+use super::row_passes::tilt;
 use super::InnerProblem;
 use crate::kernels::dot;
+use crate::kernels::DUAL_LANES;
 /// `KL(p || pbar) <= psi`. The dual `max_{lam > 0} -lam psi - lam log sum pbar exp(-z / lam)`
 /// is solved in the inverse temperature `t = 1 / lam`: the tilted `q_t ~ pbar exp(-t z)` has
 /// `KL(q_t || pbar)` increasing in `t` (derivative `t Var_q(z)`), from 0 to `-log M`, `M` the
@@ -19,18 +19,17 @@ use crate::kernels::dot;
 ///
 /// Cost: rows of at most [`KL_LANE_ROW`] entries take the Halley solve below in vector lanes
 /// ([`kl_values`]; a sweep solves four such rows side by side; its final fifth-order step
-/// starts from up to `1e-3` of the scale, with a fifth-order move of the tilt). Rows of 64 entries or more
-/// first try the series passes of [`SharedKl`] with the row's own scaling (range, sums of
-/// powers, then usually one pass of exponentials with its sums; the minimiser, when wanted,
-/// one more). The rows between and the rows the series decline (the vertex) take the Halley
-/// solve row by row: two passes without exponentials (range and moments of `z`
-/// under `pbar`, which give a start from the fourth-order expansion of `KL(q_t)` at `t = 0`),
-/// one pass of vectorised exponentials ([`exp_nonpositive`]) per Halley step (its sums give
-/// the second derivative too: cubic convergence), and a last pass without exponentials that
-/// moves the tilt by a final step below `1e-5` of the scale and normalises it: that step is
+/// starts from up to `1e-3` of the scale, with a fifth-order move of the tilt). Rows of 64
+/// entries or more first try the series passes of [`SharedKl`] with the row's own scaling
+/// (range, sums of powers, then usually one pass of exponentials with its sums; the minimiser,
+/// when wanted, one more). The rows between and the rows the series decline (the vertex) take
+/// the Halley solve row by row: two passes without exponentials (range and moments of `z` under
+/// `pbar`, which give a start from the fourth-order expansion of `KL(q_t)` at `t = 0`), one
+/// pass of vectorised exponentials ([`exp_nonpositive`]) per Halley step (its sums give the
+/// second derivative too: cubic convergence), and a last pass without exponentials that moves
+/// the tilt by a final step below `1e-5` of the scale and normalises it: that step is
 /// fifth-order, from the tilt's sums of `y^k`, `k <= 5` ([`quintic_step`]), so that the second
-/// pass of exponentials usually ends the solve (the Halley step alone had to fall below `1e-8`,
-/// which took a third pass on most rows of ten entries).
+/// pass of exponentials usually ends the solve.
 #[derive(Clone, Copy, Debug)]
 pub struct Kl {
     pub psi: f64,

@@ -15,15 +15,13 @@
 //! result never depends on the other lanes. Short rows solved alone take this solve too
 //! (their row in every lane), so that a row's value is the same bits whichever way it is
 //! computed.
-use super::f64x4::{F, F4, M4};
-use super::lanes::{Lanes, DUAL_LANES};
-use super::row_kernels::exp_nonpositive_fma;
+use crate::kernels::{exp_nonpositive_fma, simd_fn, Lanes, DUAL_LANES, F, F4, M4};
 
 /// The largest final step, relative to `min(t, 1 / range)`, that the lanes take by the
 /// fifth-order step and a Taylor move of the tilt instead of a pass of exponentials: the
 /// step's error is of order `FINE^5 / 6!` of it and the move's `FINE^6 / 6!`, both below
-/// rounding. (The row-by-row solve stops at `1e-5` with a third-order move; `1e-3` spares the
-/// lanes the third pass that a group of four rows otherwise needs about once in three.)
+/// rounding. (The row-by-row solve stops at `1e-5` with a third-order move; the larger step
+/// spares a group of four rows many a third pass.)
 const FINE: f64 = 1e-3;
 
 /// Rows up to this length take [`kl_values`] (longer ones the row-by-row solve).
@@ -34,11 +32,18 @@ fn each<T>(f: impl FnMut(usize) -> T) -> [T; DUAL_LANES] {
     std::array::from_fn(f)
 }
 
-/// [`super::Kl`]'s value and minimiser for `DUAL_LANES` rows: lane `l` is the row with
-/// entries `pbar[j][l]`, `z[j][l]` (`j < pbar.len() <= KL_LANE_ROW`) and budget
-/// `psi[l] >= 0`. Rows shorter than the longest are padded with `pbar = 0` and any finite `z`
-/// (zeros of `pbar` stay zero). Writes each lane's minimiser into `p` when given.
-pub fn kl_values(psi: Lanes, pbar: &[Lanes], z: &[Lanes], p: Option<&mut [Lanes]>) -> Lanes {
+simd_fn!(
+    /// [`super::Kl`]'s value and minimiser for `DUAL_LANES` rows: lane `l` is the row with
+    /// entries `pbar[j][l]`, `z[j][l]` (`j < pbar.len() <= KL_LANE_ROW`) and budget
+    /// `psi[l] >= 0`. Rows shorter than the longest are padded with `pbar = 0` and any finite
+    /// `z` (zeros of `pbar` stay zero). Writes each lane's minimiser into `p` when given.
+    pub fn kl_values(psi: Lanes, pbar: &[Lanes], z: &[Lanes], p: Option<&mut [Lanes]>) -> Lanes
+        => avx2_fma checked_solve
+);
+
+/// [`kl_values`]' checks, then [`solve`] on a tilt on the stack.
+#[inline(always)]
+fn checked_solve(psi: Lanes, pbar: &[Lanes], z: &[Lanes], p: Option<&mut [Lanes]>) -> Lanes {
     let n = pbar.len();
     assert!(
         (1..=KL_LANE_ROW).contains(&n) && z.len() == n && p.as_ref().is_none_or(|p| p.len() == n),
@@ -46,19 +51,6 @@ pub fn kl_values(psi: Lanes, pbar: &[Lanes], z: &[Lanes], p: Option<&mut [Lanes]
     );
     let mut e = [[0.0; DUAL_LANES]; KL_LANE_ROW];
     let e = &mut e[..n];
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        #[target_feature(enable = "avx2,fma")]
-        fn avx2(psi: Lanes, pbar: &[Lanes], z: &[Lanes], e: &mut [Lanes]) -> Lanes {
-            solve(psi, pbar, z, e)
-        }
-        // SAFETY: the CPU supports AVX2 and FMA, checked just above.
-        let value = unsafe { avx2(psi, pbar, z, e) };
-        if let Some(p) = p {
-            p.copy_from_slice(e);
-        }
-        return value;
-    }
     let value = solve(psi, pbar, z, e);
     if let Some(p) = p {
         p.copy_from_slice(e);

@@ -1,10 +1,10 @@
 //! KL rows that share `z`: the dual's sums as a power series, one pass per row.
-use super::row_kernels::exp_tilts;
-use super::row_kernels::normalise_dot;
-use super::row_kernels::power_sums;
-use super::row_kernels::support_range;
-use super::row_kernels::tilt;
-use super::row_kernels::KL_POWERS;
+use super::row_passes::exp_tilts;
+use super::row_passes::normalise_dot;
+use super::row_passes::support_range;
+use super::row_passes::tilt;
+use super::row_passes::KL_POWERS;
+use crate::kernels::power_sums;
 use std::cell::RefCell;
 use std::sync::OnceLock;
 /// `|s| <= KL_CELL` keeps the truncated series of [`SharedKl`] exact to rounding: with
@@ -113,9 +113,9 @@ impl SharedKl {
         let mut g = self.start;
         for _ in 0..8 {
             let sums = if g == 0 {
-                power_sums(pbar, None, &self.u)
+                power_sums::<KL_POWERS>(pbar, None, &self.u)
             } else {
-                power_sums(pbar, Some(self.table(g)), &self.u)
+                power_sums::<KL_POWERS>(pbar, Some(self.table(g)), &self.u)
             };
             // The tilt at tau_g must not underflow (its terms then lose nothing that counts).
             if !(sums[0] > 1e-250 && sums[0].is_finite()) {
@@ -249,8 +249,8 @@ pub(super) fn kl_series_pass(m: &[f64; KL_POWERS], tau_g: f64, psi: f64) -> Opti
     })
 }
 
-/// Rows shorter than this take [`Kl`]'s Halley solve (measured on rows of ten entries: the
-/// series' scalar work outweighs the passes it saves).
+/// Rows shorter than this take [`Kl`]'s Halley solve (on short rows the series' scalar work
+/// outweighs the passes it saves).
 pub(super) const KL_SERIES_MIN_LEN: usize = 64;
 
 thread_local! {
@@ -287,11 +287,11 @@ pub(super) fn kl_series_row(
         let mut tau_g = 0.0;
         for _ in 0..8 {
             let m = if tau_g == 0.0 {
-                power_sums(pbar, None, u)
+                power_sums::<KL_POWERS>(pbar, None, u)
             } else {
                 e.resize(u.len(), 0.0);
                 exp_tilts(u, tau_g, e);
-                power_sums(pbar, Some(e), u)
+                power_sums::<KL_POWERS>(pbar, Some(e), u)
             };
             if !(m[0] > 1e-250 && m[0].is_finite()) {
                 return None;

@@ -12,28 +12,28 @@
 //! "Fast Bellman updates for robust MDPs": a homotopy in the budget), [`Interval`] (L-infinity
 //! or explicit bounds, greedy), [`Kl`] (Nilim & El Ghaoui 2005: exact one-dimensional dual).
 
-mod f64x4;
 mod interval;
 mod interval_lanes;
 mod kl;
 mod kl_lanes;
 mod kl_shared;
 mod l1;
-mod lanes;
 mod row;
-mod row_kernels;
+mod row_passes;
 mod weighted_l1;
+mod weighted_l1_lanes;
 mod weighted_l1_shared;
+pub use crate::kernels::{Lanes, DUAL_LANES};
 pub use interval::Interval;
 pub use interval_lanes::{interval_values, INTERVAL_LANE_ROW};
 pub use kl::Kl;
 pub use kl_lanes::{kl_values, KL_LANE_ROW};
 pub use kl_shared::SharedKl;
 pub use l1::L1;
-pub use lanes::{weighted_l1_values, Lanes, DUAL_LANES, WIDE_LANES};
 pub use row::{worst_case, RowSet};
 pub(crate) use weighted_l1::lower_envelope;
 pub use weighted_l1::WeightedL1;
+pub use weighted_l1_lanes::{weighted_l1_values, WIDE_LANES};
 pub use weighted_l1_shared::SharedWeightedL1;
 
 /// One set's inner problem on one row.

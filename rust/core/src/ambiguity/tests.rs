@@ -1,49 +1,10 @@
-//! The sets' kernels against their references: libm's exponential, the portable builds, the
-//! row-by-row solves.
+//! The sets' kernels against their references: the portable builds, the row-by-row solves.
 use super::kl::*;
 use super::kl_shared::*;
-use super::row_kernels::*;
+use super::row_passes::*;
 use super::weighted_l1::*;
 use super::*;
-use crate::kernels::dot;
-
-#[test]
-fn exp_nonpositive_matches_libm_to_about_an_ulp() {
-    check_exp_against_libm(exp_nonpositive);
-}
-
-/// The FMA and Estrin variant is as accurate (its `mul_add` a libm call here, the same
-/// bits as the instruction).
-#[test]
-fn exp_nonpositive_fma_matches_libm_to_about_an_ulp() {
-    check_exp_against_libm(exp_nonpositive_fma);
-}
-
-fn check_exp_against_libm(exp_nonpositive: fn(f64) -> f64) {
-    let mut worst: f64 = 0.0;
-    for k in 0..=400_000 {
-        // Dense near 0, reaching into the subnormals and past the underflow.
-        let x = -750.0 * (k as f64 / 400_000.0).powi(2);
-        let (got, want) = (exp_nonpositive(x), x.exp());
-        if want >= f64::MIN_POSITIVE {
-            worst = worst.max(((got - want) / want).abs() / f64::EPSILON);
-        } else {
-            // Subnormal results: within one step of the subnormal grid.
-            assert!((got - want).abs() <= 5e-324, "x = {x}: {got} vs {want}");
-        }
-    }
-    assert!(worst <= 2.0, "worst error {worst} ulp");
-    for (x, want) in [
-        (0.0, 1.0),
-        (-0.0, 1.0),
-        (-1e-300, 1.0),
-        (3.0, 1.0), // clamped: callers pass x <= 0
-        (-800.0, 0.0),
-        (f64::NEG_INFINITY, 0.0),
-    ] {
-        assert_eq!(exp_nonpositive(x), want, "x = {x}");
-    }
-}
+use crate::kernels::{dot, power_sums, power_sums_portable};
 
 /// Random row data of length `n`, some probabilities zero.
 fn row(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
@@ -96,12 +57,12 @@ fn dispatched_kernels_equal_the_portable_ones_bit_for_bit() {
         assert_eq!(a, b);
         let u: Vec<f64> = z.iter().map(|x| x / 4.0).collect();
         assert_eq!(
-            power_sums(&pbar, None, &u),
-            power_sums_portable(&pbar, None, &u)
+            power_sums::<KL_POWERS>(&pbar, None, &u),
+            power_sums_portable::<KL_POWERS>(&pbar, None, &u)
         );
         assert_eq!(
-            power_sums(&pbar, Some(&z), &u),
-            power_sums_portable(&pbar, Some(&z), &u)
+            power_sums::<KL_POWERS>(&pbar, Some(&z), &u),
+            power_sums_portable::<KL_POWERS>(&pbar, Some(&z), &u)
         );
     }
 }

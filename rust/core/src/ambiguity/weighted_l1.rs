@@ -1,6 +1,6 @@
 //! The weighted L1 ball `sum_j w_j |p_j - pbar_j| <= psi`: a homotopy in the budget (Ho,
 //! Petrik & Wiesemann, ICML 2018) and its dual on long rows.
-use super::row_kernels::copy_dot_min;
+use super::row_passes::copy_dot_min;
 use super::InnerProblem;
 use std::cell::RefCell;
 /// `sum_j w_j |p_j - pbar_j| <= psi` with `w > 0`.

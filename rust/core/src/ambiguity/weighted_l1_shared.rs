@@ -1,10 +1,10 @@
 //! Weighted L1 on dense rows that share `z` and the weights: one sort per sweep.
-use super::row_kernels::min_lanes;
 use super::weighted_l1::donors;
 use super::weighted_l1::lower_envelope;
 use super::weighted_l1::Event;
 use super::weighted_l1::WeightedL1;
 use crate::kernels::dot;
+use crate::kernels::min_lanes;
 /// [`WeightedL1`] on dense rows that share `z` and the weights (one per next state, no
 /// per-transition reward): the lower envelope, every candidate's donor threshold and the
 /// events sorted by decreasing multiplier depend on `z` and `w` only, so a sweep builds them

@@ -1,7 +1,5 @@
 //! L1 rows: dense, sparse and short sparse rows by the oracle's greedy walk in the sweep's
 //! order, and the kernels they record.
-use super::row_extremes::short_row_extremes;
-use super::row_extremes::store_pair;
 use super::v_key;
 use super::walk::take_blocks_from_top;
 use super::walk::WALK_BLOCK;
@@ -12,6 +10,8 @@ use super::Scratch;
 use super::Sweep;
 use super::SHORT_ROW;
 use crate::kernels::ordered_bits;
+use crate::kernels::short_row_extremes;
+use crate::kernels::store_pair;
 use crate::model::RowView;
 use crate::model::Support;
 use crate::oracle::moved_mass;
@@ -148,7 +148,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
 
     /// A short sparse row against the shared order, held on the stack: its values are
     /// gathered as the nominal sweep gathers them, its extremes found side by side
-    /// ([`extremes`]), and the walk usually stops after the highest state or one more, found
+    /// ([`crate::kernels::extremes`]), and the walk usually stops after the highest state or
+    /// one more, found
     /// by a scan of their order's keys.
     pub(super) fn short_sparse_row(
         &self,
@@ -200,10 +201,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
     }
 
     /// `pbar . v` over a short row, summed in order, with `v` at its states into `x`, the
-    /// last repeated once where the row's length is odd ([`extremes`] reads pairs). On
-    /// x86-64 each pair goes in with one 16-byte store: two 8-byte stores that a 16-byte load
-    /// then reads cannot be forwarded to it, and that stall cost the robust sweep of short
-    /// random rows a fifth of its time.
+    /// last repeated once where the row's length is odd ([`crate::kernels::extremes`] reads
+    /// pairs). On x86-64 each pair goes in with one 16-byte store: two 8-byte stores that a
+    /// 16-byte load then reads cannot be forwarded to it, a stall on every short row.
     #[inline]
     pub(super) fn gather_short(&self, cols: &[u32], vals: &[f64], x: &mut [f64; SHORT_ROW]) -> f64 {
         let n = cols.len();

@@ -21,7 +21,6 @@ use std::borrow::Cow;
 mod assembly;
 mod l1_rows;
 mod operators;
-mod row_extremes;
 mod set_rows;
 mod shared_order;
 mod srows;
@@ -472,7 +471,6 @@ impl<'m, 'v> Sweep<'m, 'v> {
 #[cfg(test)]
 mod tests {
     use super::assembly::{merge_duplicates, merge_run};
-    use super::row_extremes::{extremes, extremes_by_bits, extremes_scalar, short_row_extremes};
     use super::*;
     use crate::model::{Budget, Kernel, Reward, Support};
     use crate::policy::Policy;
@@ -491,32 +489,6 @@ mod tests {
     /// all its rows: the same bits as each row on its own (`Sweep::row`), whose values the LP
     /// tests cover. 3000 states in blocks; rows of 1 to 17 entries (17 takes the long-row
     /// path), tied values, both supports, and some states whose actions differ.
-    #[test]
-    fn extremes_in_pairs_are_the_scalar_scans_and_zeros_follow_the_keys() {
-        let mut next = xorshift(0x9e37_79b9_7f4a_7c15);
-        for case in 0..30_000 {
-            let n = 1 + case % SHORT_ROW;
-            let mut x = [0.0; SHORT_ROW];
-            for e in &mut x[..n] {
-                // Few values: ties at the extremes; zeros of both signs.
-                let sign = if next() % 2 == 0 { 1.0 } else { -1.0 };
-                *e = sign * ((next() % 5) as f64 - 2.0) * 0.5;
-            }
-            if n % 2 == 1 && n < SHORT_ROW {
-                x[n] = x[n - 1];
-            }
-            let (first, low, top, high) = extremes(&x, n);
-            let scalar = extremes_scalar(&x[..n]);
-            assert_eq!((first, top), (scalar.0, scalar.2), "{:?}", &x[..n]);
-            assert!(low == scalar.1 && high == scalar.3, "{:?}", &x[..n]);
-            let keys = extremes_by_bits(&x[..n]);
-            if low != 0.0 && high != 0.0 {
-                assert_eq!((first, top), keys, "{:?}", &x[..n]);
-            }
-            assert_eq!(short_row_extremes(&x, n), keys, "{:?}", &x[..n]);
-        }
-    }
-
     #[test]
     fn rows_sharing_their_states_give_each_rows_own_bits() {
         let (n, a_n, gamma) = (3000usize, 3usize, 0.9);

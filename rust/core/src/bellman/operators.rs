@@ -82,7 +82,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             {
                 return self.best_actions_in_shared_order(s0, values, policy, scr);
             }
-            // One row at a time (the loop below costs the nominal sweep a fifth more).
+            // One row at a time (the side-by-side loop below would slow the nominal sweep).
             for (i, value) in values.iter_mut().enumerate() {
                 let mut best = (f64::NEG_INFINITY, 0u32);
                 for a in 0..a_n {

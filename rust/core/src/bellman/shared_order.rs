@@ -189,8 +189,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
     /// `scr.shared`, appended to `out`; returns the policy's q-value. The rows have the same
     /// stored states and the same destination, so they add position by position, in the
     /// order of actions: the sums of [`Sweep::push_row_kernel`] merged by `merge_run`,
-    /// without its searches, insertions and copies (a third of RCPG's evaluations went into
-    /// those kernels).
+    /// without its searches, insertions and copies (RCPG's evaluations assemble many such
+    /// kernels).
     pub(super) fn push_shared_kernel(
         &self,
         s: usize,

@@ -2,6 +2,7 @@
 //! and without AVX2.
 #[cfg(target_arch = "x86_64")]
 use super::prefetch_read;
+use super::simd_fn;
 
 /// Dot product with eight accumulators so that it vectorises; fixed order, so deterministic.
 ///
@@ -11,14 +12,17 @@ use super::prefetch_read;
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
-    #[cfg(target_arch = "x86_64")]
-    if n >= 16 && std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, checked just above.
-        return unsafe { dot_avx2(a, b) };
+    if n >= 16 {
+        return dot_long(a, b);
     }
     // Short rows (a sparse row's entries) take the portable arithmetic inline, without a call.
     dot_portable(a, b)
 }
+
+simd_fn!(
+    /// [`dot`] of rows of equal length, in AVX2 intrinsics where the CPU has it.
+    fn dot_long(a: &[f64], b: &[f64]) -> f64 => avx2 dot_portable, dot_avx2
+);
 
 /// [`dot_portable`] in AVX2 registers: lanes 0-3 and 4-7 of the eight accumulators, the same
 /// multiply and add per lane. `a` and `b` have the same length.
@@ -51,9 +55,9 @@ unsafe fn dot_avx2(a: &[f64], b: &[f64]) -> f64 {
     finish(&lanes, &a[body..], &b[body..])
 }
 
-/// How far ahead (in entries) [`dot`] asks for its row: 8 KiB, half a row of the dense
-/// benchmark's (S = 2000), far enough that the reads of the next row are in flight while the
-/// greedy walk of the row just read runs (the distance measured in `benches/RESULTS.md`).
+/// How far ahead (in entries) [`dot`] asks for its row: 8 KiB, far enough that the reads of
+/// the next row are in flight while the greedy walk of the row just read runs (the distance
+/// chosen in `benches/RESULTS.md`).
 #[cfg(target_arch = "x86_64")]
 const DOT_PREFETCH: usize = 1024;
 
@@ -101,7 +105,7 @@ mod tests {
             let portable = dot_portable(&a, &b);
             assert_eq!(dot(&a, &b).to_bits(), portable.to_bits(), "n {n}");
             #[cfg(target_arch = "x86_64")]
-            if n > 0 && std::arch::is_x86_feature_detected!("avx2") {
+            if n > 0 && crate::kernels::has_avx2() {
                 // SAFETY: AVX2 is there, and the slices have the same length.
                 let avx2 = unsafe { dot_avx2(&a, &b) };
                 assert_eq!(avx2.to_bits(), portable.to_bits(), "n {n}");

@@ -3,9 +3,9 @@
 //!
 //! The plain greedy step improves every state against the last evaluation's values. Where an
 //! improvement pays only once the state it leads to has improved too, policy iteration wins
-//! one state of such a chain per iteration: on the 316 x 316 grid the actions near the far
-//! corner were corrected one row per iteration, six or seven of the nominal solve's 13
-//! iterations. A sweep in decreasing order of value passes each improvement on at once.
+//! one state of such a chain per iteration (on a navigation grid, one row of cells near the
+//! goal per iteration). A sweep in decreasing order of value passes each improvement on at
+//! once.
 //!
 //! The sweep starts from the lower end of the evaluation's bracket, `w0 = v - residual`, which
 //! satisfies `w0 <= T_pi w0` (MacQueen: the lower end `T_pi u + gamma m / (1 - gamma)` of the

@@ -98,8 +98,7 @@ pub(crate) fn evaluate_policy_with(
     // Whether `u` solves `previous` to the final accuracy (not only to NATURE_RELATIVE).
     let mut solved_to_finish = false;
     // A nominal model's kernel does not depend on `u`: after one solve it can only repeat, so
-    // the certificate needs `T_pi u` alone, not the kernel built again (on the 316 x 316
-    // grid that assembly was about a tenth of a policy-iteration step).
+    // the certificate needs `T_pi u` alone, not the kernel built again.
     let fixed_kernel = model.is_nominal() && !model.is_s_rectangular();
     let done = |it, tu: Vec<f64>, u: &[f64]| {
         let c = certificate(gamma, u, &tu);
@@ -116,7 +115,7 @@ pub(crate) fn evaluate_policy_with(
         exec.check()?;
         let sweep = Sweep::new(*model, w, &u, exec)?;
         // After a final solve the certificate most likely holds: try it with `T_pi u` alone
-        // before assembling nature's next kernel (a fifth of an RCPG evaluation's sweeps).
+        // before assembling nature's next kernel.
         if solved_to_finish || (fixed_kernel && previous.is_some()) {
             let (ev, at_floor) = done(it, sweep.evaluation(policy, exec), &u);
             if fixed_kernel || ev.converged || at_floor {
@@ -306,8 +305,7 @@ const PLATEAU_TIE: f64 = 1e-12;
 /// (against `v`, every action is as good), but it decides how far the next evaluation carries
 /// the values. The first maximiser everywhere walks a navigation grid into a wall, and policy
 /// iteration then wins one cell or a few per iteration. Steered, the first evaluation
-/// already has every state's path to the goal, and the solve takes about half the
-/// iterations on the grids.
+/// already has every state's path to the goal, and the solve takes fewer iterations.
 ///
 /// The steering is a breadth-first search over the actions' most likely successors, from
 /// the exits (states with an action whose most likely successor has a larger value) across

@@ -1,4 +1,4 @@
-//! Four `f64` lanes as plain arrays, for the lane solves' scalar steps.
+//! `f64` lanes as plain arrays (four: [`F4`]), for the lane solves' scalar steps.
 //!
 //! Every operation is the IEEE operation on each lane, written as a loop of four that the
 //! compiler turns into one vector instruction where the caller is compiled for AVX2 (and into
@@ -7,7 +7,13 @@
 //! scalar chains one after another.
 use std::ops::{Add, BitAnd, BitOr, Div, Mul, Neg, Not, Sub};
 
-use super::lanes::DUAL_LANES;
+use super::exp::{LN2_HI, LN2_LO};
+
+/// The rows a lane solve takes side by side: four, one AVX2 vector of `f64` per operation.
+pub const DUAL_LANES: usize = 4;
+
+/// One `f64` per lane.
+pub type Lanes = [f64; DUAL_LANES];
 
 /// One `f64` per lane, `L` lanes.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -17,7 +23,7 @@ pub(crate) struct F<const L: usize>(pub [f64; L]);
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct M<const L: usize>(pub [u64; L]);
 
-/// The four lanes of the KL and L-infinity solves (one row per lane, [`DUAL_LANES`]).
+/// The four lanes of the KL and weighted-L1 solves (one row per lane, [`DUAL_LANES`]).
 pub(crate) type F4 = F<DUAL_LANES>;
 pub(crate) type M4 = M<DUAL_LANES>;
 
@@ -115,7 +121,6 @@ impl<const L: usize> F<L> {
     /// NaN for NaN and negative `x`, as libm.
     #[inline(always)]
     pub fn ln(self) -> F<L> {
-        use super::row_kernels::{LN2_HI, LN2_LO};
         const LG: [f64; 7] = [
             0.666_666_666_666_673_5,
             0.399_999_999_994_094_2,

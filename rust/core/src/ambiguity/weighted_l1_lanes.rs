@@ -5,27 +5,33 @@
 //! `DUAL_LANES` rows side by side (a state's actions) gives the processor that many
 //! independent chains, and the lane loops vectorise. A sweep solves [`WIDE_LANES`] rows at
 //! once: the steps between the passes (a division, tests, selects) are a chain too, and two
-//! groups of four overlap theirs (7-8% off the sparse sweep, `benches/RESULTS.md`). Each lane
-//! performs exactly the scalar solve's operations in the scalar solve's order (same sums,
-//! same tests, same number of steps: a lane that has finished is frozen while the others go
-//! on), so every value is bit-identical to [`super::WeightedL1::value`] on that row alone.
-use super::f64x4::{F, F4};
+//! groups of four overlap theirs (`benches/RESULTS.md`). Each lane performs exactly the scalar
+//! solve's operations in the scalar solve's order (same sums, same tests, same number of
+//! steps: a lane that has finished is frozen while the others go on), so every value is
+//! bit-identical to [`super::WeightedL1::value`] on that row alone.
 use super::weighted_l1::DUAL_STEPS;
+use crate::kernels::{simd_fn, DUAL_LANES, F, F4};
 
-/// How many rows [`weighted_l1_values`] solves together.
-pub const DUAL_LANES: usize = 4;
+simd_fn!(
+    /// [`super::WeightedL1::value`] of `L` rows, `L` a multiple of `DUAL_LANES` (a state's
+    /// actions, or [`WIDE_LANES`] for a sweep's rows): lane `l` is the row with entries
+    /// `pbar[j][l]`, `z[j][l]`, `w[j][l]` (`j < pbar.len()`) and budget `psi[l]`. Rows of
+    /// different lengths are padded to the longest with copies of their first entry's `z` and
+    /// `w` and `pbar = 0`, which changes no sum, minimum or test of the solve. Unused lanes may
+    /// hold any finite row (a copy of another lane, for example). `None` where the scalar
+    /// solve returns `None`.
+    pub fn weighted_l1_values<const L: usize>(
+        psi: [f64; L],
+        pbar: &[[f64; L]],
+        z: &[[f64; L]],
+        w: &[[f64; L]],
+    ) -> [Option<f64>; L]
+        => avx2 checked_values
+);
 
-/// One `f64` per lane.
-pub type Lanes = [f64; DUAL_LANES];
-
-/// [`super::WeightedL1::value`] of `L` rows, `L` a multiple of `DUAL_LANES` (a state's
-/// actions, or [`WIDE_LANES`] for a sweep's rows): lane `l` is the row with entries
-/// `pbar[j][l]`, `z[j][l]`, `w[j][l]` (`j < pbar.len()`) and budget `psi[l]`. Rows of
-/// different lengths are padded to the longest with copies of their first entry's `z` and
-/// `w` and `pbar = 0`, which changes no sum, minimum or test of the solve. Unused lanes may
-/// hold any finite row (a copy of another lane, for example). `None` where the scalar solve
-/// returns `None`.
-pub fn weighted_l1_values<const L: usize>(
+/// [`weighted_l1_values`]' checks, then [`values_in_lanes`].
+#[inline(always)]
+fn checked_values<const L: usize>(
     psi: [f64; L],
     pbar: &[[f64; L]],
     z: &[[f64; L]],
@@ -42,21 +48,6 @@ pub fn weighted_l1_values<const L: usize>(
         !pbar.is_empty() && z.len() == pbar.len() && w.len() == pbar.len(),
         "rows of equal, positive length"
     );
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        #[target_feature(enable = "avx2")]
-        unsafe fn avx2<const L: usize>(
-            psi: [f64; L],
-            pbar: &[[f64; L]],
-            z: &[[f64; L]],
-            w: &[[f64; L]],
-        ) -> [Option<f64>; L] {
-            // The lane operations compiled for AVX2 (one or two vector instructions each).
-            values_in_lanes(psi, pbar, z, w)
-        }
-        // SAFETY: the CPU supports AVX2, checked just above.
-        return unsafe { avx2(psi, pbar, z, w) };
-    }
     values_in_lanes(psi, pbar, z, w)
 }
 

@@ -82,7 +82,7 @@ def test_kl_vertex_case_is_pbar_on_argmin():
 @pytest.mark.parametrize(
     "kwargs, arg",
     [
-        ({"ambiguity": "l2"}, "ambiguity"),
+        ({"ambiguity": "l3"}, "ambiguity"),
         ({"ambiguity": "l1w"}, "weights"),
         ({"ambiguity": "l1w", "weights": np.ones(2)}, "weights"),
         ({"ambiguity": "l1w", "weights": np.array([1.0, 0.0, 1.0])}, "weights"),

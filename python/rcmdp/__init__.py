@@ -71,8 +71,12 @@ def worst_case(pbar, z, budget, *, ambiguity="l1", weights=None, support=None):
 
     ``ambiguity``: ``"l1"`` (``||p - pbar||_1 <= budget``), ``"l1w"`` (``sum_j weights_j
     |p_j - pbar_j| <= budget``, ``weights`` of shape ``(S,)``, finite and > 0), ``"linf"``
-    (``|p_j - pbar_j| <= budget`` for every ``j``) or ``"kl"`` (``KL(p || pbar) <= budget``; ``p``
-    keeps ``pbar``'s zeros). ``support``, a boolean mask, restricts where ``p`` may put mass (it
+    (``|p_j - pbar_j| <= budget`` for every ``j``), ``"kl"`` (``KL(p || pbar) <= budget``; ``p``
+    keeps ``pbar``'s zeros) or ``"kl_penalty"`` (``budget`` a temperature ``tau >= 0``: ``p``
+    minimises ``p @ z + tau KL(p || pbar)``, the Gibbs tilt ``p ~ pbar exp(-z / tau)``, and
+    ``value`` is that penalised minimum ``-tau log sum_j pbar_j exp(-z_j / tau)``, not ``p @ z``;
+    ``tau = 0``: the minimum of ``z`` over ``pbar``'s support) or ``"l2"`` (``||p - pbar||_2 <=
+    budget``). ``support``, a boolean mask, restricts where ``p`` may put mass (it
     must contain every state with ``pbar > 0``). All exact, without an LP; see
     the user guide (docs/ambiguity-sets.md) for the algorithms.
     """

@@ -261,7 +261,9 @@ def warn_if_open(sol: ConstrainedSolution, tol: float, stacklevel: int = 3) -> N
 
 def is_nominal(model) -> bool:
     """Whether ``model`` is a plain CMDP that Altman's LP solves exactly: budget 0 without
-    explicit bounds, or a scenario set of one kernel."""
+    explicit bounds (nor a penalised KL nature), or a scenario set of one kernel."""
     if isinstance(model, ScenarioRCMDP):
         return model.n_scenarios == 1
+    if getattr(model, "ambiguity", None) == "kl_penalty":
+        return False  # a temperature of 0 is the plain minimum, not the nominal kernel
     return bool(np.all(model.budget_array() == 0.0)) and getattr(model, "bounds", None) is None

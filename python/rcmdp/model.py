@@ -133,10 +133,21 @@ class RCMDP:
         Initial distribution; uniform by default.
     support : "simplex" or "nominal"
         Where nature may move mass (see module docstring).
-    ambiguity : "l1", "l1w", "linf" or "kl"
+    ambiguity : "l1", "l1w", "linf", "kl", "kl_penalty" or "l2"
         The set around each row: ``||p - pbar||_1 <= budget`` (default), ``sum_j weights_j
         |p_j - pbar_j| <= budget``, ``max_j |p_j - pbar_j| <= budget``, or ``KL(p || pbar) <=
-        budget`` (KL keeps ``pbar``'s support whatever ``support`` says).
+        budget`` (KL keeps ``pbar``'s support whatever ``support`` says). ``"kl_penalty"``: a
+        penalised KL nature (the KL setting of Kitamura et al., ICLR 2025), ``budget`` the
+        temperature ``tau >= 0``: nature minimises ``p . v + tau KL(p || pbar)``, its kernel is
+        the Gibbs tilt ``p ~ pbar exp(-v / tau)``, and a row's robust value is the penalised
+        minimum ``r + gamma (-tau log sum_j pbar_j exp(-v_j / tau))`` (as in the paper; not
+        ``r + gamma p . v``), so ``evaluate``, ``robust_return`` and the gradients include the
+        penalty. ``tau = 0`` is the plain minimum over ``pbar``'s support; large ``tau`` tends to
+        the nominal MDP, and ``with_budget(0)`` gives the nominal MDP itself (as for ``bounds``).
+        The tilt keeps ``pbar``'s support whatever ``support`` says; ``rectangular="s"`` is
+        refused. ``"l2"``: ``||p - pbar||_2 <= budget`` (exact, by the projection path
+        ``proj_simplex(pbar - t z)``); a sparse P needs ``support="nominal"``; s,a-rectangular
+        only.
     weights : with ``ambiguity="l1w"``, (S,) (per next state), (S, A, S) (dense P) or a sparse
         matrix with P's pattern; finite and > 0. A sparse P needs ``support="nominal"``.
     bounds : (lower, upper), optional; only with ``ambiguity="linf"``
@@ -169,10 +180,10 @@ class RCMDP:
         self.support = choice(support, "support", SUPPORTS)
         self.ambiguity = choice(ambiguity, "ambiguity", AMBIGUITIES)
         self.rectangular = choice(rectangular, "rectangular", RECTANGULARITIES)
-        if self.rectangular == "s" and self.ambiguity == "kl":
+        if self.rectangular == "s" and self.ambiguity in ("kl", "kl_penalty", "l2"):
             raise ValueError(
                 "rectangular: s-rectangular sets (rectangular='s') are implemented for ambiguity "
-                "'l1', 'l1w' and 'linf', not 'kl'"
+                f"'l1', 'l1w' and 'linf', not {self.ambiguity!r}"
             )
         self.gamma = gamma_value(gamma)
         n_states, n_actions, data, indptr, indices, csr = kernel_arrays(P)
@@ -320,7 +331,9 @@ class RCMDP:
     def with_budget(self, budget) -> RCMDP:
         """The same model with another budget (0 gives the nominal MDP). A model with explicit
         ``bounds`` has no budget: ``with_budget(0)`` drops the bounds (the nominal MDP), any
-        other budget raises ValueError."""
+        other budget raises ValueError. With ``ambiguity="kl_penalty"`` the budget is a
+        temperature and ``tau = 0`` the plain minimum: ``with_budget(0)`` drops the set (the
+        nominal MDP, ``ambiguity="l1"``); ``replace(budget=0)`` keeps it."""
         if self.bounds is not None:
             if np.any(np.asarray(budget) != 0):
                 raise ValueError(
@@ -328,6 +341,10 @@ class RCMDP:
                     "only with_budget(0), the nominal MDP, is defined"
                 )
             return self.replace(budget=budget, bounds=None)
+        if self.ambiguity == "kl_penalty" and np.all(np.asarray(budget) == 0):
+            # A temperature of 0 is the plain minimum, not the nominal MDP: drop the set
+            # (replace(budget=0) keeps it).
+            return self.replace(budget=budget, ambiguity="l1")
         return self.replace(budget=budget)
 
     # -- views ------------------------------------------------------------------------------

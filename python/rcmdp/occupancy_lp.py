@@ -122,10 +122,10 @@ def solve_lp(model, threads=None, cands=None) -> ConstrainedSolution:
     so any size the solves handle. HiGHS on the LP itself (:func:`highs_lp`) is the fallback.
     Every answer carries its certificate of optimality, ``gap``: the dual bound at the
     returned multipliers minus the value (0 up to the solves' accuracy at the optimum)."""
-    if np.any(model.budget_array() != 0.0):
+    if np.any(model.budget_array() != 0.0) or getattr(model, "ambiguity", None) == "kl_penalty":
         raise ValueError(
-            "method: 'lp' solves the nominal CMDP (budget 0); this model's budget is positive: "
-            "use method='epigraph' or method='lagrangian'"
+            "method: 'lp' solves the nominal CMDP (budget 0); this model is robust (a positive "
+            "budget, or a penalised KL nature): use method='epigraph' or method='lagrangian'"
         )
     if getattr(model, "bounds", None) is not None:
         raise ValueError(

@@ -12,7 +12,7 @@ use crate::bellman::Sweep;
 use crate::csr::Csr;
 use crate::error::{Error, Result};
 use crate::exec::Exec;
-use crate::model::{Kernel, Model, RowView, Weights};
+use crate::model::{Ambiguity, Kernel, Model, RowView, Weights};
 use crate::policy::Policy;
 use crate::solve::{linear::solve_evaluation, pi::evaluate_policy, pi::DEFAULT_MAX_ITER};
 use crate::validate::check_distribution;
@@ -72,6 +72,30 @@ pub fn nominal_kernel(model: &Model<'_>) -> Csr {
             Csr::from_rows(model.n_states, rows)
         }
     }
+}
+
+/// `KL(p || pbar)` of a kernel row `p` (its stored `cols`, `vals`) against row `row` of the
+/// nominal kernel (normalised by its mass).
+fn kl_to_nominal(model: &Model<'_>, row: usize, cols: &[u32], vals: &[f64]) -> f64 {
+    let (pbar, mass): (Vec<f64>, f64) = match model.row_view(row) {
+        RowView::Dense(p) => (
+            cols.iter().map(|&c| p[c as usize]).collect(),
+            p.iter().sum(),
+        ),
+        RowView::Sparse {
+            cols: nc, vals: nv, ..
+        } => (
+            cols.iter()
+                .map(|c| nc.binary_search(c).map_or(0.0, |k| nv[k]))
+                .collect(),
+            nv.iter().sum(),
+        ),
+    };
+    vals.iter()
+        .zip(&pbar)
+        .filter(|e| *e.0 > 0.0)
+        .map(|(&x, &q)| x * (x * mass / q).ln())
+        .sum()
 }
 
 /// `K_pi(s, .) = sum_a pi(a|s) K(s*A + a, .)`, an `S x S` CSR.
@@ -154,17 +178,27 @@ pub fn softmax_gradient(
         }
     };
     let gamma = model.gamma;
+    // A penalised KL nature pays `gamma tau KL(p || pbar)` in every row of its own kernel:
+    // part of the row's value, so part of the reward the kernel's values are taken with.
+    let penalised =
+        matches!(nature, Nature::WorstCase(_)) && matches!(model.ambiguity, Ambiguity::KlPenalty);
     // Expected one-step reward of every row under the kernel.
     let rbar: Vec<f64> = exec.run(|| {
         (0..model.n_rows())
             .into_par_iter()
             .map(|row| {
                 let (lo, hi) = (kernel.indptr[row] as usize, kernel.indptr[row + 1] as usize);
-                kernel.indices[lo..hi]
+                let (cols, vals) = (&kernel.indices[lo..hi], &kernel.data[lo..hi]);
+                let reward: f64 = cols
                     .iter()
-                    .zip(&kernel.data[lo..hi])
+                    .zip(vals)
                     .map(|(&c, &p)| p * model.reward_at(objective, row, c))
-                    .sum()
+                    .sum();
+                if penalised {
+                    reward + gamma * model.psi(row) * kl_to_nominal(model, row, cols, vals)
+                } else {
+                    reward
+                }
             })
             .collect()
     });

@@ -71,6 +71,17 @@ pub enum Ambiguity<'a> {
     Bounds { lower: &'a [f64], upper: &'a [f64] },
     /// `KL(p || pbar) <= psi`; nature keeps `pbar`'s support whatever [`Support`] says.
     Kl,
+    /// The penalised KL nature (the KL setting of Kitamura et al., ICLR 2025): the budget is
+    /// a temperature `tau >= 0` and nature minimises `p . v + tau KL(p || pbar)`, so a row's
+    /// value is `r + gamma (-tau log sum_j pbar_j exp(-v_j / tau))`, the penalised minimum
+    /// (see [`crate::ambiguity::KlPenalty`]). `tau = 0` is the plain minimum over `pbar`'s
+    /// support; no `tau` gives the nominal model (it is robust whatever the budget, see
+    /// [`Model::is_nominal`]). Nature keeps `pbar`'s support whatever [`Support`] says.
+    KlPenalty,
+    /// `||p - pbar||_2 <= psi` (see [`crate::ambiguity::L2`]). A sparse kernel needs
+    /// [`Support::Nominal`] (in the simplex, ties among the states off the pattern would share
+    /// the mass, so every state would be a candidate of every row).
+    L2,
 }
 
 /// Where nature may move probability mass.
@@ -331,6 +342,15 @@ impl<'a> Model<'a> {
                 ));
             }
         }
+        if matches!(ambiguity, Ambiguity::L2)
+            && matches!(self.kernel, Kernel::Sparse { .. })
+            && self.support == Support::Simplex
+        {
+            return Err(Error::invalid(
+                "support",
+                "the L2 set on a sparse P moves mass within P's stored entries: pass support='nominal' (store explicit zeros to widen the pattern; in the simplex every state would be a candidate of every row)",
+            ));
+        }
         if let Ambiguity::WeightedL1(w) = ambiguity {
             // Dense kernels also take one weight per next state, shared by every row.
             let want = match self.kernel {
@@ -363,6 +383,18 @@ impl<'a> Model<'a> {
                 return Err(Error::invalid(
                     "rectangular",
                     "s-rectangular sets (rectangular='s') are implemented for ambiguity 'l1', 'l1w' and 'linf', not 'kl'",
+                ));
+            }
+            if matches!(self.ambiguity, Ambiguity::KlPenalty) {
+                return Err(Error::invalid(
+                    "rectangular",
+                    "s-rectangular sets (rectangular='s') are implemented for ambiguity 'l1', 'l1w' and 'linf', not 'kl_penalty'",
+                ));
+            }
+            if matches!(self.ambiguity, Ambiguity::L2) {
+                return Err(Error::invalid(
+                    "rectangular",
+                    "s-rectangular sets (rectangular='s') are implemented for ambiguity 'l1', 'l1w' and 'linf', not 'l2'",
                 ));
             }
             if let Budget::PerStateAction(_) = self.budget {
@@ -528,9 +560,13 @@ impl<'a> Model<'a> {
     }
 
     /// True when every budget is zero (and the set is read from the budget, not from explicit
-    /// bounds): the model is a nominal MDP and no sort is needed.
+    /// bounds, nor a temperature: the penalised KL nature at `tau = 0` is the plain minimum):
+    /// the model is a nominal MDP and no sort is needed.
     pub fn is_nominal(&self) -> bool {
-        if matches!(self.ambiguity, Ambiguity::Bounds { .. }) {
+        if matches!(
+            self.ambiguity,
+            Ambiguity::Bounds { .. } | Ambiguity::KlPenalty
+        ) {
             return false;
         }
         match self.budget {

@@ -39,7 +39,8 @@ pub(crate) fn get_num_threads() -> usize {
     pool::default_threads()
 }
 
-/// The exact worst case of one row under `ambiguity` (`"l1"`, `"l1w"`, `"linf"`, `"kl"`):
+/// The exact worst case of one row under `ambiguity` (`"l1"`, `"l1w"`, `"linf"`, `"kl"`,
+/// `"kl_penalty"`, `"l2"`; `"kl_penalty"`'s value is the penalised minimum `p . z + budget KL(p || pbar)`):
 /// `(p, value)`.
 #[pyfunction]
 #[pyo3(signature = (pbar, z, budget, ambiguity, weights=None, mask=None))]
@@ -66,9 +67,11 @@ pub(crate) fn worst_case<'py>(
         }
         ("linf", _) => core::ambiguity::RowSet::Linf,
         ("kl", _) => core::ambiguity::RowSet::Kl,
+        ("kl_penalty", _) => core::ambiguity::RowSet::KlPenalty,
+        ("l2", _) => core::ambiguity::RowSet::L2,
         _ => {
             return Err(PyValueError::new_err(format!(
-                "ambiguity: expected 'l1', 'l1w', 'linf' or 'kl', got {ambiguity:?}"
+                "ambiguity: expected 'l1', 'l1w', 'linf', 'kl', 'kl_penalty' or 'l2', got {ambiguity:?}"
             )))
         }
     };

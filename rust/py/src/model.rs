@@ -55,6 +55,8 @@ pub(crate) enum AmbiguityKind {
     WeightedL1,
     Linf,
     Kl,
+    KlPenalty,
+    L2,
 }
 
 pub(crate) fn parse_rectangular(s: &str) -> PyResult<Rectangular> {
@@ -73,8 +75,10 @@ pub(crate) fn parse_ambiguity(s: &str) -> PyResult<AmbiguityKind> {
         "l1w" => Ok(AmbiguityKind::WeightedL1),
         "linf" => Ok(AmbiguityKind::Linf),
         "kl" => Ok(AmbiguityKind::Kl),
+        "kl_penalty" => Ok(AmbiguityKind::KlPenalty),
+        "l2" => Ok(AmbiguityKind::L2),
         _ => Err(PyValueError::new_err(format!(
-            "ambiguity: expected 'l1', 'l1w', 'linf' or 'kl', got {s:?}"
+            "ambiguity: expected 'l1', 'l1w', 'linf', 'kl', 'kl_penalty' or 'l2', got {s:?}"
         ))),
     }
 }
@@ -198,6 +202,8 @@ impl Model {
                 }
                 (AmbiguityKind::Linf, _) => core::Ambiguity::Linf,
                 (AmbiguityKind::Kl, _) => core::Ambiguity::Kl,
+                (AmbiguityKind::KlPenalty, _) => core::Ambiguity::KlPenalty,
+                (AmbiguityKind::L2, _) => core::Ambiguity::L2,
             },
             rectangular: self.rectangular,
             shaping_r: shaping(&v.phi_r, &self.shaping_r)?,

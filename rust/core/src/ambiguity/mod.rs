@@ -10,14 +10,19 @@
 //!
 //! Sets (see docs in each type): [`L1`], [`WeightedL1`] (Ho, Petrik & Wiesemann, ICML 2018,
 //! "Fast Bellman updates for robust MDPs": a homotopy in the budget), [`Interval`] (L-infinity
-//! or explicit bounds, greedy), [`Kl`] (Nilim & El Ghaoui 2005: exact one-dimensional dual).
+//! or explicit bounds, greedy), [`Kl`] (Nilim & El Ghaoui 2005: exact one-dimensional dual),
+//! [`KlPenalty`] (the penalised KL nature: the Gibbs tilt in closed form; its value is the
+//! penalised minimum `p . z + tau KL(p || pbar)`, not `p . z`), [`L2`] (the projection path
+//! `proj_simplex(pbar - t z)`, exact on its piecewise-quadratic distance).
 
 mod interval;
 mod interval_lanes;
 mod kl;
 mod kl_lanes;
+mod kl_penalty;
 mod kl_shared;
 mod l1;
+mod l2;
 mod row;
 mod row_passes;
 mod weighted_l1;
@@ -28,8 +33,10 @@ pub use interval::Interval;
 pub use interval_lanes::{interval_values, INTERVAL_LANE_ROW};
 pub use kl::Kl;
 pub use kl_lanes::{kl_values, KL_LANE_ROW};
+pub use kl_penalty::{KlPenalty, SharedTilt};
 pub use kl_shared::SharedKl;
 pub use l1::L1;
+pub use l2::L2;
 pub use row::{worst_case, RowSet};
 pub(crate) use weighted_l1::lower_envelope;
 pub use weighted_l1::WeightedL1;

@@ -1,5 +1,5 @@
 //! The one-row API: any set's worst case of one row, validated.
-use super::{InnerProblem, Interval, Kl, WeightedL1, L1};
+use super::{InnerProblem, Interval, Kl, KlPenalty, WeightedL1, L1, L2};
 use crate::error::Result;
 use crate::validate::check_l1_weights;
 /// Which set a one-row call uses (parameters validated by [`worst_case`]).
@@ -9,6 +9,10 @@ pub enum RowSet<'a> {
     WeightedL1(&'a [f64]),
     Linf,
     Kl,
+    /// `min p . z + tau KL(p || pbar)`, `tau` the budget: the value is the penalised minimum.
+    KlPenalty,
+    /// `||p - pbar||_2 <= psi`.
+    L2,
 }
 
 /// The worst case of one dense row under `set` with budget `psi`; `mask` restricts where
@@ -40,6 +44,8 @@ pub fn worst_case(
         }
         RowSet::Linf => Interval::Ball { psi }.solve(&pb, &zc, &order, &mut pc),
         RowSet::Kl => Kl { psi }.solve(&pb, &zc, &order, &mut pc),
+        RowSet::KlPenalty => KlPenalty { tau: psi }.solve(&pb, &zc, &order, &mut pc),
+        RowSet::L2 => L2 { psi }.solve(&pb, &zc, &order, &mut pc),
     };
     let mut p = vec![0.0; n];
     for (k, &j) in allowed.iter().enumerate() {

@@ -167,3 +167,156 @@ fn weighted_l1_scan_rounds_agree_with_a_full_scan() {
         }
     }
 }
+
+#[test]
+fn kl_penalty_rows_match_the_naive_log_sum_exp() {
+    for n in [1, 3, 7, 8, 9, 64, 1003] {
+        let (mut pbar, mut z) = row(n, 7 * n as u64 + 1);
+        if pbar.iter().all(|&x| x == 0.0) {
+            pbar[0] = 1.0;
+        }
+        let mass: f64 = pbar.iter().sum();
+        // Ties: a few entries share the row's smallest z.
+        for j in (0..n).step_by(5) {
+            z[j] = -1.0;
+        }
+        let zmin = (0..n)
+            .filter(|&j| pbar[j] > 0.0)
+            .map(|j| z[j])
+            .fold(f64::INFINITY, f64::min);
+        let order: Vec<u32> = (0..n as u32).collect();
+        for tau in [0.0, 1e-300, 1e-6, 1e-3, 0.1, 1.0, 100.0] {
+            let mut p = vec![0.0; n];
+            let value = KlPenalty { tau }.solve(&pbar, &z, &order, &mut p);
+            let reference = if tau == 0.0 {
+                zmin
+            } else {
+                let s: f64 = (0..n)
+                    .filter(|&j| pbar[j] > 0.0)
+                    .map(|j| pbar[j] / mass * (-(z[j] - zmin) / tau).exp())
+                    .sum();
+                zmin - tau * s.ln()
+            };
+            assert!(
+                (value - reference).abs() <= 1e-12 * (1.0 + reference.abs()),
+                "n {n} tau {tau}: {value} vs {reference}"
+            );
+            assert!((p.iter().sum::<f64>() - 1.0).abs() <= 1e-12);
+            assert!((0..n).all(|j| pbar[j] > 0.0 || p[j] == 0.0));
+            // The returned kernel reproduces the penalised value.
+            let kl: f64 = (0..n)
+                .filter(|&j| p[j] > 0.0)
+                .map(|j| p[j] * (p[j] * mass / pbar[j]).ln())
+                .sum();
+            let penalised = dot(&p, &z) + if tau == 0.0 { 0.0 } else { tau * kl };
+            assert!(
+                (penalised - value).abs() <= 1e-9 * (1.0 + value.abs()),
+                "n {n} tau {tau}: {penalised} vs {value}"
+            );
+        }
+    }
+}
+
+/// `min p . z` over the L2 ball by bisection on the projection path (a reference).
+fn l2_by_bisection(pbar: &[f64], z: &[f64], psi: f64) -> f64 {
+    let proj = |t: f64| {
+        let y: Vec<f64> = pbar.iter().zip(z).map(|(p, z)| p - t * z).collect();
+        let mut u = y.clone();
+        u.sort_by(|a, b| b.total_cmp(a));
+        let (mut sum, mut mu) = (0.0, 0.0);
+        for (i, &x) in u.iter().enumerate() {
+            sum += x;
+            if x - (sum - 1.0) / (i + 1) as f64 > 0.0 {
+                mu = (sum - 1.0) / (i + 1) as f64;
+            }
+        }
+        y.iter().map(|x| (x - mu).max(0.0)).collect::<Vec<f64>>()
+    };
+    let dist = |p: &[f64]| {
+        p.iter()
+            .zip(pbar)
+            .map(|(a, b)| (a - b) * (a - b))
+            .sum::<f64>()
+            .sqrt()
+    };
+    // The end of the path: pbar projected onto the simplex over argmin z.
+    let zmin = z.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+    let arg: Vec<bool> = z.iter().map(|&x| x == zmin).collect();
+    let k = arg.iter().filter(|&&a| a).count() as f64;
+    let m: f64 = (0..z.len()).filter(|&j| arg[j]).map(|j| pbar[j]).sum();
+    let end: Vec<f64> = (0..z.len())
+        .map(|j| if arg[j] { pbar[j] + (1.0 - m) / k } else { 0.0 })
+        .collect();
+    if dist(&end) <= psi {
+        return zmin;
+    }
+    let (mut lo, mut hi) = (0.0, 1.0);
+    while dist(&proj(hi)) < psi {
+        hi *= 2.0;
+    }
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if dist(&proj(mid)) < psi {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    dot(&proj(hi), z)
+}
+
+#[test]
+fn l2_rows_match_the_path_bisection() {
+    for n in [1, 2, 5, 9, 64, 300] {
+        let (mut pbar, mut z) = row(n, 3 * n as u64 + 5);
+        if pbar.iter().all(|&x| x == 0.0) {
+            pbar[0] = 1.0;
+        }
+        let mass: f64 = pbar.iter().sum();
+        pbar.iter_mut().for_each(|x| *x /= mass);
+        for j in (0..n).step_by(4) {
+            z[j] = (z[j] * 2.0).round() / 2.0;
+        }
+        let order: Vec<u32> = (0..n as u32).collect();
+        for psi in [0.0, 1e-9, 1e-4, 0.05, 0.3, 1.0, 2.0] {
+            let mut p = vec![0.0; n];
+            let value = L2 { psi }.solve(&pbar, &z, &order, &mut p);
+            let reference = l2_by_bisection(&pbar, &z, psi);
+            assert!(
+                (value - reference).abs() <= 1e-9 * (1.0 + reference.abs()),
+                "n {n} psi {psi}: {value} vs {reference}"
+            );
+            let d: f64 = p.iter().zip(&pbar).map(|(a, b)| (a - b) * (a - b)).sum();
+            assert!(d.sqrt() <= psi * (1.0 + 1e-9) + 1e-15, "n {n} psi {psi}");
+            assert!((p.iter().sum::<f64>() - 1.0).abs() <= 1e-12);
+            assert!(p.iter().all(|&x| x >= 0.0));
+            assert!((dot(&p, &z) - value).abs() <= 1e-12 * (1.0 + value.abs()));
+        }
+    }
+}
+
+#[test]
+fn shared_tilt_rows_match_the_row_solve() {
+    let n = 300;
+    let (_, z) = row(n, 11);
+    for tau in [1e-3, 0.05, 1.0, 100.0] {
+        let shared = SharedTilt::new(&z, tau).unwrap();
+        for seed in 0..20 {
+            let (mut pbar, _) = row(n, 100 + seed);
+            let mass: f64 = pbar.iter().sum();
+            pbar.iter_mut().for_each(|x| *x /= mass);
+            let order: Vec<u32> = (0..n as u32).collect();
+            let (mut p, mut q) = (vec![0.0; n], vec![0.0; n]);
+            let alone = KlPenalty { tau }.solve(&pbar, &z, &order, &mut p);
+            let Some(value) = shared.solve(&pbar, Some(&mut q)) else {
+                continue;
+            };
+            assert!(
+                (value - alone).abs() <= 1e-12 * (1.0 + alone.abs()),
+                "tau {tau} seed {seed}: {value} vs {alone}"
+            );
+            assert!(p.iter().zip(&q).all(|(a, b)| (a - b).abs() <= 1e-12));
+        }
+    }
+    assert!(SharedTilt::new(&z, 0.0).is_none());
+}

@@ -7,14 +7,14 @@
 //! When `r'` does not depend on `s'`, the order of `z = r' + gamma v` over next states is the
 //! order of `v` for every row, so a sweep sorts once ([`Sweep::new`]) and each row pays its
 //! nonzeros plus the greedy walk. Rows whose reward depends on `s'` sort on their own.
-use crate::ambiguity::{SharedKl, SharedWeightedL1, DUAL_LANES, WIDE_LANES};
+use crate::ambiguity::{SharedKl, SharedTilt, SharedWeightedL1, DUAL_LANES, WIDE_LANES};
 use crate::error::{Error, Result};
 use crate::exec::Exec;
 use crate::kernels::dot;
 use crate::kernels::ordered_bits;
 #[cfg(target_arch = "x86_64")]
 use crate::kernels::prefetch_read;
-use crate::model::{Ambiguity, Kernel, Model, RowView, Support, Weights};
+use crate::model::{Ambiguity, Budget, Kernel, Model, RowView, Support, Weights};
 use rayon::prelude::*;
 use std::borrow::Cow;
 
@@ -155,6 +155,9 @@ pub struct Sweep<'m, 'v> {
     shared_l1w: Option<SharedWeightedL1>,
     /// KL on dense rows: the exponentials of the shared `z` (see [`SharedKl`]).
     shared_kl: Option<SharedKl>,
+    /// The penalised KL nature on dense rows at one temperature: the tilt's exponentials of
+    /// the shared `z` (see [`SharedTilt`]).
+    shared_tilt: Option<SharedTilt>,
     /// Sparse rows of weighted L1 or L-infinity (nominal support) or KL, whose values the
     /// optimality sweeps may solve side by side ([`Sweep::dual_rows`]).
     side_by_side: bool,
@@ -305,7 +308,10 @@ impl<'m, 'v> Sweep<'m, 'v> {
         // rule); only rows in simplex support look off their pattern in the shared order:
         // the sets other than L1, and L1 rows whose reward depends on s' (the other L1 rows
         // read its first state alone). KL reads no order at all.
-        let kl = matches!(model.ambiguity, Ambiguity::Kl);
+        let kl = matches!(
+            model.ambiguity,
+            Ambiguity::Kl | Ambiguity::KlPenalty | Ambiguity::L2
+        );
         let simplex = model.support == Support::Simplex;
         let shared_order = robust && !kl && (dense || (simplex && (other_set || per_row_sort)));
         let mut order = Vec::new();
@@ -373,6 +379,13 @@ impl<'m, 'v> Sweep<'m, 'v> {
             }),
             _ => None,
         };
+        let shared_tilt = match (model.ambiguity, model.budget) {
+            // Rows take the temperature `gamma tau` on `z = gamma v` (see `Sweep::kl_penalty`).
+            (Ambiguity::KlPenalty, Budget::Uniform(tau)) if !gz.is_empty() => {
+                SharedTilt::new(&gz, model.gamma * tau)
+            }
+            _ => None,
+        };
         let side_by_side = robust
             && !per_row_sort
             && matches!(model.kernel, Kernel::Sparse { .. })
@@ -395,6 +408,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             z_in_order,
             shared_l1w,
             shared_kl,
+            shared_tilt,
             side_by_side,
         })
     }
@@ -462,7 +476,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
         self.robust
             && match self.model.ambiguity {
                 Ambiguity::L1 => false,
-                Ambiguity::Bounds { .. } => true,
+                // Bounds define the set whatever the budget; a temperature of 0 is the plain
+                // minimum over the support, not the nominal row.
+                Ambiguity::Bounds { .. } | Ambiguity::KlPenalty => true,
                 _ => psi > 0.0,
             }
     }

@@ -1,4 +1,4 @@
-//! Rows of the sets other than L1 (weighted L1, intervals, KL): gathering a row's
+//! Rows of the sets other than L1 (weighted L1, intervals, KL, penalised KL): gathering a row's
 //! candidates, dual and lane solves of several rows at once, dense and sparse rows.
 use super::sparse_order;
 use super::Candidates;
@@ -10,10 +10,12 @@ use crate::ambiguity::interval_values;
 use crate::ambiguity::InnerProblem;
 use crate::ambiguity::Interval;
 use crate::ambiguity::Kl;
+use crate::ambiguity::KlPenalty;
 use crate::ambiguity::WeightedL1;
 use crate::ambiguity::DUAL_LANES;
 use crate::ambiguity::INTERVAL_LANE_ROW;
 use crate::ambiguity::KL_LANE_ROW;
+use crate::ambiguity::L2;
 use crate::kernels::ordered_bits;
 use crate::model::Ambiguity;
 use crate::model::Kernel;
@@ -34,10 +36,11 @@ impl<'m, 'v> Sweep<'m, 'v> {
         record: bool,
     ) -> f64 {
         let set = self.model.ambiguity;
-        let sorted = !matches!(set, Ambiguity::Kl);
+        let sorted = !matches!(set, Ambiguity::Kl | Ambiguity::KlPenalty | Ambiguity::L2);
+        let keeps_support = matches!(set, Ambiguity::Kl | Ambiguity::KlPenalty);
         if let (RowView::Dense(p), false) = (view, self.gz.is_empty()) {
             // KL never leaves pbar's support, whatever the model's support says.
-            if !sorted || self.model.support == Support::Simplex {
+            if keeps_support || self.model.support == Support::Simplex {
                 return self.dense_set_row(p, row, psi, scr, record);
             }
         }
@@ -93,6 +96,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
             // Without recording, only the value (the same either way).
             Ambiguity::Kl if record => Kl { psi }.solve(pbar, z, order, p),
             Ambiguity::Kl => Kl { psi }.value(pbar, z, p),
+            // `z = t + gamma v`: nature's penalty `gamma tau KL` is a temperature `gamma tau`.
+            Ambiguity::KlPenalty => self.kl_penalty(psi).solve(pbar, z, order, p),
+            Ambiguity::L2 => L2 { psi }.solve(pbar, z, order, p),
             Ambiguity::L1 => unreachable!("L1 rows take the greedy fast path"),
         };
         if record {
@@ -293,7 +299,10 @@ impl<'m, 'v> Sweep<'m, 'v> {
                 Some(set.solve(psi, pbar, z, w, record.then_some(&mut p[..])))
             }
             (_, Some(set), Ambiguity::Kl) => set.solve(psi, pbar, z, record.then_some(&mut p[..])),
-            _ => None,
+            _ => match &self.shared_tilt {
+                Some(set) => set.solve(pbar, record.then_some(&mut p[..])),
+                None => None,
+            },
         };
         if let Some(value) = shared {
             if record {
@@ -321,6 +330,9 @@ impl<'m, 'v> Sweep<'m, 'v> {
             // Without recording, only the value (the same either way).
             Ambiguity::Kl if record => Kl { psi }.solve(pbar, z, order, p),
             Ambiguity::Kl => Kl { psi }.value(pbar, z, p),
+            // `z = t + gamma v`: nature's penalty `gamma tau KL` is a temperature `gamma tau`.
+            Ambiguity::KlPenalty => self.kl_penalty(psi).solve(pbar, z, order, p),
+            Ambiguity::L2 => L2 { psi }.solve(pbar, z, order, p),
             Ambiguity::L1 => unreachable!("L1 rows take the greedy fast path"),
         };
         if record {
@@ -475,6 +487,14 @@ impl<'m, 'v> Sweep<'m, 'v> {
         value
     }
 
+    /// The penalised KL nature of a row with temperature `tau`: the row's `z` is `t + gamma v`
+    /// and nature's penalty is discounted with `v` (`gamma tau KL`), a temperature `gamma tau`.
+    pub(super) fn kl_penalty(&self, tau: f64) -> KlPenalty {
+        KlPenalty {
+            tau: self.model.gamma * tau,
+        }
+    }
+
     /// Sparse kernels keep their stored entries in the worst-case kernel (zeros included).
     pub(super) fn keeps_zeros(&self) -> bool {
         matches!(self.model.kernel, Kernel::Sparse { .. })
@@ -491,8 +511,8 @@ impl<'m, 'v> Sweep<'m, 'v> {
     ) {
         cand.clear();
         let g = self.model.gamma;
-        let nominal_only =
-            self.model.support == Support::Nominal || matches!(self.model.ambiguity, Ambiguity::Kl);
+        let nominal_only = self.model.support == Support::Nominal
+            || matches!(self.model.ambiguity, Ambiguity::Kl | Ambiguity::KlPenalty);
         let n_states = self.model.n_states;
         let weight = |pos: usize| match self.model.ambiguity {
             // One weight per next state (dense kernels only): position `row * S + j` reads `j`.

@@ -173,9 +173,10 @@ def test_bad_kl_budget_and_sparse_weighted_simplex():
     P = np.full((2, 1, 2), 0.5)
     with pytest.raises(ValueError, match="^budget"):
         rcmdp.RCMDP(P, np.zeros((2, 1)), 0.9, np.inf, ambiguity="kl")
+    # Weights on the stored entries only leave the states off the pattern unweighed.
     with pytest.raises(ValueError, match="^support"):
         rcmdp.RCMDP(sp.csr_array(P.reshape(2, 2)), np.zeros((2, 1)), 0.9, 0.1, ambiguity="l1w",
-                    weights=np.ones(2))  # fmt: skip
+                    weights=sp.csr_array(np.ones((2, 2))))  # fmt: skip
     # s-rectangular KL is refused (tests/test_srect.py covers the s-rectangular sets).
     with pytest.raises(ValueError, match="^rectangular: .*'kl'"):
         rcmdp.RCMDP(P, np.zeros((2, 1)), 0.9, 0.1, ambiguity="kl", rectangular="s")

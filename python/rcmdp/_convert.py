@@ -55,6 +55,68 @@ def kernel_arrays(P):
     return n_states, n_actions, dense.reshape(-1), None, None, None
 
 
+#: A dense P with at least this many states whose nonzeros (with those of the per-transition
+#: rewards) fill at most ``PATTERN_SHARE`` of its ``S*A*S`` entries is swept as that sparse
+#: pattern (:func:`dense_pattern`); the crossover is measured in benches/RESULTS.md (Issue 34).
+PATTERN_MIN_STATES = 64
+PATTERN_SHARE = 0.125
+
+
+def dense_pattern(p_flat, n_states: int, n_actions: int, transition, support: str,
+                  ambiguity: str, weights, bounds):  # fmt: skip
+    """``(data, indptr, indices, positions)``: the CSR under which a dense P is swept as a
+    sparse one, the same model; None where the dense path stays (a dense enough P, or a set
+    that the sparse layout cannot hold exactly).
+
+    ``transition`` lists the per-transition rewards (flat ``S*A*S``) of ``r`` and every ``d``;
+    ``positions`` are the stored entries' flat positions in the dense layout, in CSR order.
+
+    * Simplex support: nature may move mass to any state, and on a sparse P the transitions
+      off the pattern earn 0. The pattern holds P's nonzeros and those of every
+      per-transition reward (stored with ``pbar = 0``), so that every transition off it earns
+      0 as in the dense model. L2, and weighted L1 with weights per transition, keep the
+      dense path (no sparse row holds what lies off its pattern); weighted L1 with one weight
+      per next state keeps them for the states off the pattern. Explicit bounds add the
+      entries where ``upper > 0`` (no other state can receive mass), and the core then reads
+      the pattern in nominal support.
+    * Nominal support: a sparse P's stored entries, explicit zeros included, are the support,
+      so the pattern is P's nonzeros alone, and a reward that is nonzero off them keeps the
+      dense path (the sampler would read 0 there).
+    """
+    S = n_states
+    if S < PATTERN_MIN_STATES:
+        return None
+    simplex = support == "simplex"
+    if simplex and (ambiguity == "l2" or (ambiguity == "l1w" and weights.size != S)):
+        return None
+    limit = PATTERN_SHARE * p_flat.size
+    mask = p_flat != 0
+    if np.count_nonzero(mask) > limit:
+        return None
+    extra = [x != 0 for x in transition]
+    if simplex and bounds is not None:
+        extra.append(bounds[1] > 0)
+    for more in extra:
+        if not simplex and np.any(more & ~mask):
+            return None
+        mask |= more
+    pos = np.flatnonzero(mask)
+    if pos.size > limit:
+        return None
+    rows, cols = np.divmod(pos, S)
+    indptr = np.zeros(S * n_actions + 1, dtype=np.uint64)
+    np.cumsum(np.bincount(rows, minlength=S * n_actions), out=indptr[1:])
+    return p_flat[pos], indptr, cols.astype(np.uint32), pos
+
+
+def on_pattern(flat, kind: str, pattern):
+    """A flat array of the dense layout (``"transition"``: ``S*A*S``) on a pattern's entries;
+    per-pair arrays (``"sa"``), None, and every array without a pattern as they are."""
+    if pattern is None or flat is None or kind != "transition":
+        return flat
+    return np.ascontiguousarray(flat[pattern[3]])
+
+
 def reward_arrays(x, name: str, n_states: int, n_actions: int, csr):
     """(flat float64 array, 'sa' | 'transition') in the kernel's layout."""
     if sp.issparse(x):
@@ -151,12 +213,14 @@ def row_weights(weights, ambiguity: str, n: int):
     return w
 
 
-def model_weights(weights, ambiguity: str, n_states: int, n_actions: int, csr):
+def model_weights(weights, ambiguity: str, n_states: int, n_actions: int, csr,
+                  support: str = "nominal"):  # fmt: skip
     """Weighted-L1 weights in the kernel's layout (flat ``S*A*S``, or one per stored entry of a
     sparse P), from ``(S,)`` (per next state), ``(S, A, S)`` (dense P) or a sparse matrix with
     P's pattern; None for the other sets (which take no weights). A dense P keeps ``(S,)``
     weights as they are, and ``(S, A, S)`` weights whose rows are all equal become ``(S,)``:
-    the core shares them across rows (and sweeps faster with them)."""
+    the core shares them across rows (and sweeps faster with them). A sparse P in simplex
+    support keeps ``(S,)`` weights too (the states off the pattern need theirs)."""
     if ambiguity != "l1w":
         if weights is not None:
             raise ValueError(f"weights: only ambiguity='l1w' takes weights, got ambiguity={ambiguity!r}")
@@ -170,7 +234,7 @@ def model_weights(weights, ambiguity: str, n_states: int, n_actions: int, csr):
     else:
         arr = float_array(weights, "weights", ndim=(1, 3))
         if arr.shape == (n_states,):
-            w = arr if csr is None else arr[csr.indices]
+            w = arr if csr is None or support == "simplex" else arr[csr.indices]
         elif arr.shape == (n_states, n_actions, n_states) and csr is None:
             flat = arr.reshape(-1, n_states)
             # Rows all equal: the (S,) form, which the core shares across rows (one homotopy

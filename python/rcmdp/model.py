@@ -32,9 +32,11 @@ from ._convert import (
     AMBIGUITIES,
     RECTANGULARITIES,
     budget_arg,
+    dense_pattern,
     kernel_arrays,
     model_bounds,
     model_weights,
+    on_pattern,
     reward_arrays,
     shaping_arg,
 )
@@ -149,7 +151,8 @@ class RCMDP:
         ``proj_simplex(pbar - t z)``); a sparse P needs ``support="nominal"``; s,a-rectangular
         only.
     weights : with ``ambiguity="l1w"``, (S,) (per next state), (S, A, S) (dense P) or a sparse
-        matrix with P's pattern; finite and > 0. A sparse P needs ``support="nominal"``.
+        matrix with P's pattern; finite and > 0. A sparse P in simplex support needs ``(S,)``
+        weights (the states off its pattern are weighed too).
     bounds : (lower, upper), optional; only with ``ambiguity="linf"``
         Explicit interval sets (the interval-MDP convention): nature picks each row ``p`` in
         the simplex with ``lower <= p <= upper``. Each bound is (S, A, S) for a dense P; for a
@@ -207,23 +210,58 @@ class RCMDP:
             raise ValueError("shaping_d: needs a model with a constraint reward d (zeros are fine)")
         if self.shaping_d is not None and self.n_constraints > 1:
             raise ValueError("shaping_d: shapes a single constraint; this model has several")
-        self._set_weights = model_weights(weights, self.ambiguity, n_states, n_actions, csr)
+        self._set_weights = model_weights(
+            weights, self.ambiguity, n_states, n_actions, csr, self.support
+        )
         self.weights = weights
         self._bounds = model_bounds(
             bounds, self.ambiguity, self.rectangular, self._budget, data, n_states, n_actions, csr
         )
         self.bounds = bounds
-        self._core_args = (n_states, n_actions, data, indptr, indices, r_flat, r_kind)
+        self._core_arrays(data, indptr, indices, r_flat, r_kind)
         self._model = self._make_core(d_flat, d_kind)
         self._cores = {0: self._model}  # one core model per constraint, built when first used
         self._lagrangian_core = (None, None)  # (lam bytes, core) of the last vector lam
 
+    def _core_arrays(self, data, indptr, indices, r_flat, r_kind) -> None:
+        """The arrays the core models borrow: this model's own, or, for a dense P sparse
+        enough, those on the sparse pattern of its nonzeros (:func:`dense_pattern`), which the
+        core sweeps at the cost of its stored entries: the same model as that sparse P."""
+        S, A = self.n_states, self.n_actions
+        pattern = None
+        w = self._set_weights
+        if self._csr is None:
+            transition = [flat for flat, kind in [(r_flat, r_kind), *self._ds] if kind == "transition"]
+            pattern = dense_pattern(
+                data, S, A, transition, self.support, self.ambiguity, w, self._bounds
+            )
+        self._pattern = pattern
+        self._core_support, self._core_weights, self._core_bounds = (
+            self.support, self._set_weights, self._bounds
+        )
+        simplex_w = w is not None and self.support == "simplex" and w.size == S
+        if pattern is None:
+            self._core_args = (S, A, data, indptr, indices, r_flat, r_kind)
+            if simplex_w and self._csr is not None:
+                # The stored entries' weights, then one per next state (off each pattern).
+                self._core_weights = np.concatenate([w[self._csr.indices], w])
+            return
+        p_data, p_indptr, p_indices, pos = pattern
+        self._core_args = (S, A, p_data, p_indptr, p_indices, on_pattern(r_flat, r_kind, pattern), r_kind)
+        if w is not None:
+            on = w[p_indices] if w.size == S else w[pos]
+            self._core_weights = np.concatenate([on, w]) if simplex_w else np.ascontiguousarray(on)
+        if self._bounds is not None:
+            self._core_bounds = tuple(on_pattern(b, "transition", pattern) for b in self._bounds)
+            # No state off the pattern has room (upper = 0 there): the pattern is the support.
+            self._core_support = "nominal"
+
     def _make_core(self, d_flat, d_kind):
         """A core model over this model's arrays with the constraint reward ``d_flat``."""
         return CoreModel(
-            *self._core_args, d_flat, d_kind, self._budget, self.gamma, self.support,
-            self.shaping_r, self.shaping_d, self.ambiguity, self._set_weights, self.rectangular,
-            self._bounds,
+            *self._core_args, on_pattern(d_flat, d_kind, self._pattern), d_kind, self._budget,
+            self.gamma, self._core_support, self.shaping_r, self.shaping_d, self.ambiguity,
+            self._core_weights, self.rectangular, self._core_bounds,
         )  # fmt: skip
 
     # -- construction helpers -------------------------------------------------------------
@@ -433,6 +471,8 @@ class RCMDP:
         # The set and its budget say what nature may do: two models that differ only there
         # (FrozenLake at budget 0 and at 0.2) must not print alike.
         kind = f"sparse, nnz={self._p_flat.size}" if self.is_sparse else "dense"
+        if self._pattern is not None:
+            kind = f"dense, swept as its sparse pattern, nnz={self._pattern[0].size}"
         nature = "bounds" if self.bounds is not None else f"budget={summarize(np.asarray(self.budget))}"
         return (
             f"RCMDP(S={self.n_states}, A={self.n_actions}, gamma={self.gamma}, {kind}, "

@@ -60,7 +60,9 @@ pub enum Ambiguity<'a> {
     L1,
     /// `sum_j w_j |p_j - pbar_j| <= psi`, weights `> 0` in the kernel's layout (`S*A*S` dense
     /// entries, or one per stored CSR entry), or for a dense kernel `S` weights, one per next
-    /// state, shared by every row (see [`Model::dense_weights`]).
+    /// state, shared by every row (see [`Model::dense_weights`]). A sparse kernel in simplex
+    /// support takes one per stored entry followed by `S` more, one per next state, for the
+    /// states off each row's pattern.
     WeightedL1(&'a [f64]),
     /// `|p_j - pbar_j| <= psi` for every `j`.
     Linf,
@@ -352,18 +354,23 @@ impl<'a> Model<'a> {
             ));
         }
         if let Ambiguity::WeightedL1(w) = ambiguity {
-            // Dense kernels also take one weight per next state, shared by every row.
-            let want = match self.kernel {
-                Kernel::Dense(_) if w.len() == self.n_states => self.n_states,
-                _ => self.kernel_data().len(),
-            };
-            check_l1_weights(w, want)?;
-            if matches!(self.kernel, Kernel::Sparse { .. }) && self.support == Support::Simplex {
+            let nnz = self.kernel_data().len();
+            let sparse = matches!(self.kernel, Kernel::Sparse { .. });
+            if sparse && self.support == Support::Simplex && w.len() == nnz {
                 return Err(Error::invalid(
                     "support",
-                    "weighted L1 on a sparse P has weights on P's stored entries only, so nature moves mass within them: pass support='nominal' (store explicit zeros to widen the pattern)",
+                    "weighted L1 on a sparse P in simplex support needs a weight for every next state, off P's pattern too: pass one weight per next state, shape (S,), or support='nominal'",
                 ));
             }
+            // Dense kernels also take one weight per next state, shared by every row; sparse
+            // ones in simplex support take those after the stored entries' (for the states
+            // off each row's pattern).
+            let want = match self.kernel {
+                Kernel::Dense(_) if w.len() == self.n_states => self.n_states,
+                Kernel::Sparse { .. } if self.support == Support::Simplex => nnz + self.n_states,
+                _ => nnz,
+            };
+            check_l1_weights(w, want)?;
         }
         Ok(Model { ambiguity, ..self })
     }

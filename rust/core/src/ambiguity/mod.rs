@@ -38,6 +38,7 @@ pub use kl_shared::SharedKl;
 pub use l1::L1;
 pub use l2::L2;
 pub use row::{worst_case, RowSet};
+pub(crate) use weighted_l1::envelope_layers;
 pub(crate) use weighted_l1::lower_envelope;
 pub use weighted_l1::WeightedL1;
 pub use weighted_l1_lanes::{weighted_l1_values, WIDE_LANES};

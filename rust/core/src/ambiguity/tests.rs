@@ -320,3 +320,61 @@ fn shared_tilt_rows_match_the_row_solve() {
     }
     assert!(SharedTilt::new(&z, 0.0).is_none());
 }
+
+/// The states of [`envelope_layers`] that a row does not store give, for every multiplier,
+/// the same cheapest receiver cost `min_j z_j + lam w_j` as all the states the row does not
+/// store (brute force over a grid of multipliers and the lines' own crossings), on points with
+/// tied values and tied weights, rows storing up to `layers - 1` states.
+#[test]
+fn envelope_layers_hold_every_cheapest_receiver_off_a_row() {
+    let mut s = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = move |m: u64| {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        s % m
+    };
+    for case in 0..400 {
+        let n = 2 + (case % 40) as usize;
+        let z: Vec<f64> = (0..n).map(|_| next(6) as f64 * 0.5).collect();
+        let w: Vec<f64> = (0..n)
+            .map(|_| [0.25, 0.5, 1.0, 2.0][next(4) as usize])
+            .collect();
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        order.sort_by(|&a, &b| z[a as usize].total_cmp(&z[b as usize]).then(a.cmp(&b)));
+        let layers = 1 + (case % 5) as usize;
+        let kept = envelope_layers(&z, &w, &order, layers);
+        assert!(
+            kept.windows(2).all(|x| x[0] < x[1]),
+            "case {case}: sorted, distinct"
+        );
+        let stored: Vec<u32> = (0..n as u32)
+            .filter(|_| next(3) == 0)
+            .take(layers - 1)
+            .collect();
+        let off = |j: &u32| !stored.contains(j);
+        let mut lams = vec![0.0, 1e-3, 0.1, 1.0, 10.0, 1e6];
+        for i in 0..n {
+            for j in 0..n {
+                if w[i] != w[j] {
+                    lams.push(((z[j] - z[i]) / (w[i] - w[j])).abs());
+                }
+            }
+        }
+        for lam in lams {
+            let cost = |j: &u32| z[*j as usize] + lam * w[*j as usize];
+            let all = (0..n as u32)
+                .filter(off)
+                .map(|j| cost(&j))
+                .fold(f64::INFINITY, f64::min);
+            let ours = kept
+                .iter()
+                .filter(|j| off(j))
+                .map(cost)
+                .fold(f64::INFINITY, f64::min);
+            if all.is_finite() {
+                assert_eq!(ours, all, "case {case} lam {lam}: stored {stored:?}");
+            }
+        }
+    }
+}

@@ -99,6 +99,36 @@ pub(crate) fn lower_envelope(
     }
 }
 
+/// The states on the first `layers` lower envelopes of the lines `z_j + lam w_j`, `lam >= 0`,
+/// each envelope built from the states the earlier ones left (`order`: the states in increasing
+/// `z`), sorted. A row that stores fewer than `layers` states leaves one of these envelopes
+/// whole, and every state on none of them lies on or above that envelope for every `lam`: so
+/// off a row's pattern (where `pbar` is 0 and only receiving is possible) these are the states
+/// that can receive mass, and the others change no row's value (weighted L1 in the simplex).
+pub(crate) fn envelope_layers(z: &[f64], w: &[f64], order: &[u32], layers: usize) -> Vec<u32> {
+    let mut left = order.to_vec();
+    let (mut lines, mut starts) = (Vec::new(), Vec::new());
+    let mut taken = vec![false; z.len()];
+    let mut out = Vec::new();
+    for _ in 0..layers {
+        if left.is_empty() {
+            break;
+        }
+        let wmin = left
+            .iter()
+            .map(|&j| w[j as usize])
+            .fold(f64::INFINITY, f64::min);
+        lower_envelope(z, w, &left, wmin, &mut lines, &mut starts);
+        for &j in &lines {
+            taken[j] = true;
+            out.push(j as u32);
+        }
+        left.retain(|&j| !taken[j as usize]);
+    }
+    out.sort_unstable();
+    out
+}
+
 impl WeightedL1<'_> {
     /// The multiplier below which candidate `i` donates (0: never).
     pub(crate) fn threshold(&self, z: &[f64], lines: &[usize], starts: &[f64], i: usize) -> f64 {

@@ -7,7 +7,9 @@
 //! When `r'` does not depend on `s'`, the order of `z = r' + gamma v` over next states is the
 //! order of `v` for every row, so a sweep sorts once ([`Sweep::new`]) and each row pays its
 //! nonzeros plus the greedy walk. Rows whose reward depends on `s'` sort on their own.
-use crate::ambiguity::{SharedKl, SharedTilt, SharedWeightedL1, DUAL_LANES, WIDE_LANES};
+use crate::ambiguity::{
+    envelope_layers, SharedKl, SharedTilt, SharedWeightedL1, DUAL_LANES, WIDE_LANES,
+};
 use crate::error::{Error, Result};
 use crate::exec::Exec;
 use crate::kernels::dot;
@@ -161,6 +163,10 @@ pub struct Sweep<'m, 'v> {
     /// Sparse rows of weighted L1 or L-infinity (nominal support) or KL, whose values the
     /// optimality sweeps may solve side by side ([`Sweep::dual_rows`]).
     side_by_side: bool,
+    /// Weighted L1 on sparse rows in simplex support: the states that can receive mass off a
+    /// row's pattern, sorted (the first envelopes of [`envelope_layers`], one more than the
+    /// longest row stores; empty otherwise).
+    off_envelope: Vec<u32>,
 }
 
 /// States per parallel task of a sweep of dense rows.
@@ -386,6 +392,17 @@ impl<'m, 'v> Sweep<'m, 'v> {
             }
             _ => None,
         };
+        let off_envelope = match (model.ambiguity, model.kernel) {
+            (Ambiguity::WeightedL1(w), Kernel::Sparse { indptr, data, .. })
+                if robust && simplex =>
+            {
+                let longest = indptr.windows(2).map(|x| x[1] - x[0]).max().unwrap_or(0);
+                // Off the pattern z is 0 + gamma u, the states' own part of every row's z.
+                let z: Vec<f64> = v.iter().map(|x| 0.0 + model.gamma * x).collect();
+                envelope_layers(&z, &w[data.len()..], &order, longest as usize + 1)
+            }
+            _ => Vec::new(),
+        };
         let side_by_side = robust
             && !per_row_sort
             && matches!(model.kernel, Kernel::Sparse { .. })
@@ -410,6 +427,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             shared_kl,
             shared_tilt,
             side_by_side,
+            off_envelope,
         })
     }
 

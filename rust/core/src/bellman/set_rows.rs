@@ -576,8 +576,10 @@ impl<'m, 'v> Sweep<'m, 'v> {
                     (0..cols.len()).for_each(add);
                 }
                 (cand.bits, cand.keys, cand.order) = (bits, keys, order);
-                if !nominal_only {
-                    self.gather_off_pattern(cols, psi, cand);
+                match self.model.ambiguity {
+                    _ if nominal_only => {}
+                    Ambiguity::WeightedL1(w) => self.gather_off_envelope(cols, w, cand),
+                    _ => self.gather_off_pattern(cols, psi, cand),
                 }
             }
         }
@@ -600,6 +602,23 @@ impl<'m, 'v> Sweep<'m, 'v> {
         }
         if !self.per_row_sort {
             // Merge into the sorted candidates: one more sort of a short list.
+            self.sort_merged(cand);
+        }
+    }
+
+    /// Weighted L1 on a sparse row with simplex support: the states off the pattern that can
+    /// receive mass are those of the sweep's envelopes ([`crate::ambiguity::envelope_layers`])
+    /// that the row does not store, each with its weight (the `S` weights after the stored
+    /// entries', one per next state) and `z = gamma v` (their reward part is 0).
+    pub(super) fn gather_off_envelope(&self, cols: &[u32], w: &[f64], cand: &mut Candidates) {
+        let g = self.model.gamma;
+        let off = &w[w.len() - self.model.n_states..];
+        for &s in &self.off_envelope {
+            if cols.binary_search(&s).is_err() {
+                cand.push(s, 0.0, g * self.v[s as usize], off[s as usize]);
+            }
+        }
+        if !self.per_row_sort {
             self.sort_merged(cand);
         }
     }

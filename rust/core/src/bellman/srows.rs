@@ -161,10 +161,14 @@ impl Sweep<'_, '_> {
                 norm.response(p, &self.gz, &self.order, kappa, knots);
             }
             _ => {
-                // L-infinity lets each off-pattern state take up to kappa; L1 needs only
-                // the cheapest one.
-                let reach = match self.model.ambiguity {
-                    Ambiguity::Linf => kappa,
+                // L-infinity at budget `xi` takes at most `xi` from each of the `k` stored
+                // entries and gives at most `xi` to each state, so at every `xi` of the
+                // response it fills at most `k` states: off the pattern the cheapest `k` (a
+                // reach of `1 / k`; `kappa`'s own `ceil(1 / kappa)` misses them at smaller
+                // `xi`). L1 needs only the cheapest one.
+                let reach = match (self.model.ambiguity, view) {
+                    (Ambiguity::Linf, RowView::Sparse { cols, .. }) => 1.0 / cols.len() as f64,
+                    (Ambiguity::Linf, _) => kappa,
                     _ => 1.0,
                 };
                 self.gather(view, row, reach, true, cand);

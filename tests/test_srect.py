@@ -322,8 +322,10 @@ def test_bad_input_names_the_argument():
     with pytest.raises(ValueError, match="^rectangular: expected one of"):
         rcmdp.RCMDP(P, r, GAMMA, 0.1, rectangular="x")
     m = rcmdp.RCMDP(P, r, GAMMA, kappa, rectangular="s")
-    with pytest.raises(ValueError, match="^horizon: "):
-        m.solve(horizon=3)
+    with pytest.raises(ValueError, match="^horizon: expected an integer >= 0"):
+        m.solve(horizon=-1)
+    with pytest.raises(ValueError, match="^terminal: expected shape"):
+        m.solve(horizon=3, terminal=np.zeros(S + 1))
     with pytest.raises(ValueError, match="^policy: only s-rectangular"):
         rcmdp.RCMDP(P, r, GAMMA, 0.1).worst_case(np.zeros(S), policy=np.zeros(S, dtype=int))
     with pytest.raises(ValueError, match="^model: train does not support"):

@@ -123,7 +123,9 @@ class Model:
         horizon: int,
         terminal: npt.NDArray[np.float64] | None = None,
         threads: int | None = None,
-    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.uint32]]: ...
+    ) -> tuple[
+        npt.NDArray[np.float64], npt.NDArray[np.uint32], npt.NDArray[np.float64] | None
+    ]: ...
     def gradient(
         self,
         pi: npt.NDArray[np.float64],

@@ -713,7 +713,9 @@ class RCMDP:
 
         ``horizon=T`` solves the ``T``-stage problem instead, by robust backward induction from
         the terminal value ``terminal`` (S,) (zeros by default); ``gamma`` may then be 1.
-        Returns a :class:`FiniteHorizonSolution` (``tol``, ``method`` and ``max_iter`` unused).
+        Returns a :class:`FiniteHorizonSolution` (``tol``, ``method`` and ``max_iter`` unused);
+        s-rectangular models: its ``policy`` is (T, S, A), each stage's optimal randomised
+        policy.
         """
         if horizon is not None:
             return self._solve_horizon(lam, horizon, terminal, threads, reward)
@@ -790,13 +792,18 @@ class RCMDP:
         if terminal is not None:
             terminal = float_array(terminal, "terminal", shape=(self.n_states,))
             check_finite(terminal, "terminal")
-        v, policy = core.finite_horizon(
+        v, policy, randomized = core.finite_horizon(
             w_r, w_d, int(horizon), terminal, threads_value(threads)
         )
-        t, n = int(horizon), self.n_states
-        return FiniteHorizonSolution(
-            v=v.reshape(t + 1, n), policy=policy.reshape(t, n).astype(np.int64), horizon=t
-        )
+        t, n, a_n = int(horizon), self.n_states, self.n_actions
+        if self.rectangular == "s":
+            if randomized is None:  # budget 0: the nominal MDP's greedy actions, one-hot
+                randomized = np.zeros((t * n, a_n))
+                randomized[np.arange(t * n), policy] = 1.0
+            stages = randomized.reshape(t, n, a_n)
+        else:
+            stages = policy.reshape(t, n).astype(np.int64)
+        return FiniteHorizonSolution(v=v.reshape(t + 1, n), policy=stages, horizon=t)
 
     def policy_gradient(
         self, policy, lam=0.0, reward="lagrangian", nature="same", tol=1e-10, threads=None

@@ -42,7 +42,9 @@ class FiniteHorizonSolution:
 
     ``v[t]`` (shape ``(T + 1, S)``) is the robust optimal value with ``T - t`` stages to go
     (``v[T]`` the terminal value) and ``policy[t]`` (shape ``(T, S)``) the greedy action at stage
-    ``t``. Exact: no iteration, no certificate.
+    ``t``. s-rectangular models (``rectangular="s"``): ``policy`` is ``(T, S, A)``, the optimal
+    randomised policy of every stage (as :class:`Solution`'s ``(S, A)``), against which nature's
+    worst case at stage ``t`` gives ``v[t]``. Exact: no iteration, no certificate.
     """
 
     v: np.ndarray

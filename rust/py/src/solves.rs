@@ -11,6 +11,13 @@ use pyo3::prelude::*;
 use rcmdp_core as core;
 use rcmdp_core::Weights;
 
+/// `finite_horizon`'s arrays: values, greedy actions, and the s-rectangular stages' policies.
+type HorizonArrays<'py> = (
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<u32>>,
+    Option<Bound<'py, PyArray1<f64>>>,
+);
+
 #[pymethods]
 impl Model {
     #[new]
@@ -233,7 +240,8 @@ impl Model {
         ))
     }
 
-    /// Finite-horizon robust backward induction: `(v (T+1)*S, policy T*S)`, flat.
+    /// Finite-horizon robust backward induction: `(v (T+1)*S, policy T*S, randomized)`, flat;
+    /// `randomized` (T*S*A) holds the stages' randomised policies of s-rectangular sets.
     #[pyo3(signature = (w_r, w_d, horizon, terminal=None, threads=None))]
     fn finite_horizon<'py>(
         &self,
@@ -243,7 +251,7 @@ impl Model {
         horizon: usize,
         terminal: Option<PyReadonlyArray1<'py, f64>>,
         threads: Option<usize>,
-    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<u32>>)> {
+    ) -> PyResult<HorizonArrays<'py>> {
         let views = self.views(py);
         let m = self.core(&views)?;
         let terminal = match &terminal {
@@ -253,7 +261,11 @@ impl Model {
         let fh = run_detached(py, threads, |exec| {
             core::solve::finite_horizon(&m, Weights { w_r, w_d }, horizon, terminal, exec)
         })?;
-        Ok((fh.v.into_pyarray(py), fh.policy.into_pyarray(py)))
+        Ok((
+            fh.v.into_pyarray(py),
+            fh.policy.into_pyarray(py),
+            fh.randomized.map(|pi| pi.into_pyarray(py)),
+        ))
     }
 
     /// Exact softmax policy gradient of `w_r r + w_d d` on the nominal kernel (`nature=None`)

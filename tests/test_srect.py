@@ -328,8 +328,6 @@ def test_bad_input_names_the_argument():
         m.solve(horizon=3, terminal=np.zeros(S + 1))
     with pytest.raises(ValueError, match="^policy: only s-rectangular"):
         rcmdp.RCMDP(P, r, GAMMA, 0.1).worst_case(np.zeros(S), policy=np.zeros(S, dtype=int))
-    with pytest.raises(ValueError, match="^model: train does not support"):
-        rcmdp.train(m, "pg", iterations=1, seed=0)
 
 
 def test_save_load_round_trip(tmp_path):

@@ -17,14 +17,18 @@ References, independent of the core's s-rectangular machinery:
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from test_srect import (
     CASES,
+    NORMS,
     A,
     S,
     allowed_mask,
     build,
+    dense,
     inner_lp,
     model_arrays,
     reference_reward,
@@ -32,6 +36,9 @@ from test_srect import (
 )
 
 import rcmdp
+from rcmdp.algorithms._common import nature_kernel
+from rcmdp.algorithms.rcpg import discounted_returns
+from rcmdp.sampler import Sampler
 
 
 def stage_data(r, v, s, gamma):
@@ -105,3 +112,114 @@ def test_finite_horizon_zero_budget_is_the_nominal_one_hot_and_threads_agree():
     np.testing.assert_array_equal(one.policy, two.policy)
     zero = m.solve(horizon=0)
     assert zero.policy.shape == (0, S, A) and zero.v.shape == (1, S)
+
+
+# -- gradients and training ---------------------------------------------------------------------
+
+
+def with_constraint(m, seed):
+    d = -np.random.default_rng(seed).random((S, A))
+    return m.replace(d=d, beta=0.0)
+
+
+@pytest.mark.parametrize("ambiguity,sparse,support,trans", CASES[::2])
+def test_gradients_match_finite_differences_of_the_robust_return(ambiguity, sparse, support,
+                                                                 trans):  # fmt: skip
+    P, r, kappa, w = model_arrays(21, transition_reward=trans)
+    m = with_constraint(build(P, r, kappa, w, ambiguity, sparse=sparse, support=support), 3)
+    rng = np.random.default_rng(4)
+    eps = 1e-6
+    for reward, lam in [("r", 0.0), ("d", 0.0), ("lagrangian", 0.7)]:
+        theta = rng.normal(size=(S, A))
+        g = m.policy_gradient(softmax(theta), lam=lam, reward=reward, tol=1e-12)
+        rho = m.robust_return(softmax(theta), lam=lam, reward=reward, tol=1e-13)
+        assert g.value == pytest.approx(rho, abs=1e-9)
+        for s, a in itertools.product(range(S), range(A)):
+            tp, tm = theta.copy(), theta.copy()
+            tp[s, a] += eps
+            tm[s, a] -= eps
+            fd = (m.robust_return(softmax(tp), lam=lam, reward=reward, tol=1e-13)
+                  - m.robust_return(softmax(tm), lam=lam, reward=reward, tol=1e-13)) / (2 * eps)
+            assert g.grad[s, a] == pytest.approx(fd, abs=2e-6), (reward, s, a)
+
+
+@pytest.mark.parametrize("ambiguity", NORMS)
+def test_sampled_kernel_is_natures_answer_to_the_policy(ambiguity):
+    """The kernel the Monte-Carlo learners sample is nature's answer to the current policy: the
+    policy's value on it (a numpy solve) is its robust value, it is the exact gradient's kernel,
+    and episodes drawn from it return that value on average (not the value of nature's answer
+    to the optimal policy of the same v, which differs)."""
+    P, r, kappa, w = model_arrays(5)
+    m = build(P, r, np.full(S, 0.8), w, ambiguity, sparse=False, support="simplex")
+    gamma = m.gamma
+    pi = softmax(np.random.default_rng(8).normal(size=(S, A)) * 1.5)
+    v = m.evaluate(pi, reward="r", tol=1e-12)
+    K = dense(nature_kernel(m, v, pi, 0.0, "r", None))
+    K_pi = np.einsum("sa,sat->st", pi, K)
+    value = np.linalg.solve(np.eye(S) - gamma * K_pi, np.sum(pi * r, axis=1))
+    np.testing.assert_allclose(value, v, atol=1e-9)
+    np.testing.assert_array_equal(K, dense(m.policy_gradient(pi, reward="r").kernel))
+    # Nature's answer to the optimal policy of v is another kernel, worse for pi's designer
+    # only by accident: pi's value on it is not pi's robust value.
+    other = np.einsum("sa,sat->st", pi, dense(m.worst_case(v)[0]))
+    wrong = m.p0 @ np.linalg.solve(np.eye(S) - gamma * other, np.sum(pi * r, axis=1))
+    eps = Sampler(m, nature_kernel(m, v, pi, 0.0, "r", None)).episodes(pi, 250, 40_000, seed=3)
+    g = discounted_returns(eps.rewards, gamma)
+    se = g.std() / np.sqrt(g.size)
+    assert abs(g.mean() - m.p0 @ v) < 4 * se
+    if abs(wrong - m.p0 @ v) > 20 * se:
+        assert abs(g.mean() - wrong) > 10 * se
+
+
+@pytest.mark.parametrize("ambiguity", NORMS)
+def test_robust_policy_gradient_reaches_the_s_rectangular_optimum(ambiguity):
+    P, r, kappa, w = model_arrays(4)
+    m = build(P, r, np.full(S, 0.6), w, ambiguity, sparse=False, support="simplex")
+    best = float(m.p0 @ m.solve(tol=1e-12).v)
+    res = rcmdp.train(m, "rpg", iterations=300, seed=0, progress=False)
+    got = m.robust_return(res.policy, reward="r", tol=1e-12)
+    start = m.robust_return(np.full((S, A), 1.0 / A), reward="r", tol=1e-12)
+    assert got <= best + 1e-9
+    # The robust return has a kink at a randomised optimum (nature's allocation switches
+    # there), where the constant natural step zigzags: 300 steps end 2e-6 to 5e-4 below it.
+    assert best - got <= 1e-3 * abs(best) and got > start
+
+
+@pytest.mark.parametrize("algorithm,extra", [
+    ("pg", {}), ("rpg", {"gradient": "mc"}), ("cpg", {}), ("rcpg", {}),
+    ("rcpg", {"gradient": "mc", "worst_case": "lagrangian"}), ("rcac", {}),
+    ("rcac", {"critic": "td"}), ("epirc", {}), ("lrcpg", {"goal": [0]}),
+    ("lrcpg", {"lyapunov": np.arange(S, dtype=float)}),
+])  # fmt: skip
+def test_every_learner_trains_on_s_rectangular_models(algorithm, extra):
+    P, r, kappa, w = model_arrays(6)
+    m = rcmdp.RCMDP(P, r, 0.9, kappa, d=-np.random.default_rng(1).random((S, A)),
+                    ambiguity="l1w", weights=w, rectangular="s")  # fmt: skip
+    uniform = np.full((S, A), 1.0 / A)
+    beta = m.robust_return(uniform, reward="d") - 0.05
+    m = m.replace(beta=float(beta))
+    res = rcmdp.train(m, algorithm, iterations=60, seed=0, progress=False, **extra)
+    assert res.policy.shape == (S, A) and np.all(np.isfinite(res.history["robust_r"]))
+    again = rcmdp.train(m, algorithm, iterations=60, seed=0, progress=False, **extra)
+    np.testing.assert_array_equal(res.policy, again.policy)
+    if algorithm in ("rcpg", "epirc") and not extra:
+        assert res.satisfied(m)
+        assert m.robust_return(res.policy, reward="r") > m.robust_return(uniform, reward="r")
+
+
+def test_goal_lyapunov_descends_under_its_randomised_policy():
+    """V = -(robust value of -1 a step) on the s-rectangular set: V = 0 on the goal, >= 1
+    elsewhere, and the fixed point V(s) = 1 + gamma max_P E[V] of its minimising policy."""
+    P, r, kappa, w = model_arrays(3)
+    m = rcmdp.RCMDP(P, r, 0.9, np.full(S, 0.5), ambiguity="linf", rectangular="s")
+    V = rcmdp.lyapunov.goal_lyapunov(m, [0], gamma=0.95)
+    assert abs(V[0]) <= 1e-9 and np.all(V[1:] >= 1.0 - 1e-9)
+    # -V is the fixed point of the s-rectangular update of the reward -1 (goal absorbing).
+    for s in range(1, S):
+        c, z = -np.ones(A), np.broadcast_to(0.95 * -V, (A, S)).copy()
+        best = update_lp(c, z, P[s], np.ones((A, S), dtype=bool), 0.5, "linf", w[s])
+        assert best == pytest.approx(-V[s], abs=1e-7), s
+    sa = rcmdp.lyapunov.goal_lyapunov(m.replace(rectangular="sa", budget=0.0), [0], gamma=0.95)
+    assert np.all(V >= sa - 1e-9)  # nature delays the goal at least as much as pbar
+    with pytest.raises(ValueError, match="^model: descent_check takes s,a-rectangular"):
+        rcmdp.lyapunov.descent_check(m, V, np.zeros(S, dtype=int))

@@ -37,10 +37,10 @@ def _check_model(model) -> None:
 
 
 def _check_sa(model) -> None:
-    """goal_lyapunov and descent_check reason per action (s,a-rectangular worst cases)."""
+    """descent_check reasons per action (s,a-rectangular worst cases)."""
     if model.rectangular == "s":
         raise ValueError(
-            "model: goal_lyapunov and descent_check take s,a-rectangular models; this one has "
+            "model: descent_check takes s,a-rectangular models; this one has "
             "rectangular='s' (its sets lie inside rectangular='sa' with budget kappa per pair)"
         )
 
@@ -124,9 +124,10 @@ def goal_lyapunov(model: RCMDP, goal, gamma: float = 0.999, robust: bool = True)
     (with budget 0 there), negated. ``V = 0`` on the goal, ``V >= 1`` elsewhere, and under that policy
     ``max_p E_p[V(s')] <= (V(s) - 1) / gamma <= V(s)`` (descent against every kernel in the
     set). States that cannot reach the goal get ``V`` close to ``1 / (1 - gamma)``.
+    s-rectangular models: the same on the model's s-rectangular set (its norm and each
+    state's shared budget), under the randomised policy that minimises it.
     """
     _check_model(model)
-    _check_sa(model)
     robust = _flag(robust, "robust")
     mask = _state_mask(goal, "goal", model.n_states)
     if not mask.any():
@@ -138,6 +139,13 @@ def goal_lyapunov(model: RCMDP, goal, gamma: float = 0.999, robust: bool = True)
             "bounds (pass robust=False for the nominal Lyapunov function)"
         )
     # The goal stays absorbing in every plausible model: nature may not move mass out of it.
+    if robust and model.rectangular == "s":
+        # The state's shared budget on the model's own norm; the minimising policy (and so the
+        # descent) is randomised.
+        helper = RCMDP(_absorbing(model, mask), r, gamma, model.budget_array() * ~mask,
+                       support=model.support, ambiguity=model.ambiguity, weights=model.weights,
+                       rectangular="s")  # fmt: skip
+        return -helper.solve(method="pi", tol=1e-9).v
     budget = model.budget_array() * ~mask[:, None] if robust else 0.0
     helper = RCMDP(_absorbing(model, mask), r, gamma, budget, support=model.support)
     return -helper.solve(method="pi", tol=1e-9).v

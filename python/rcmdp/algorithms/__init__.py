@@ -89,6 +89,11 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
     ``model`` may be a :class:`rcmdp.ScenarioRCMDP` (finite scenario set) for every algorithm
     but ``"rcac"`` and ``"lrcpg"`` (they need the robust Bellman operator; TypeError), with
     exact gradients only and without ``shaping``.
+    s-rectangular models (``rectangular="s"``) train with every algorithm: nature's kernel is
+    its answer to the current policy (:meth:`rcmdp.RCMDP.worst_case` with ``policy``), on which
+    the exact gradients are taken (Danskin's theorem: the robust gradient, as for s,a-sets) and
+    the Monte-Carlo episodes and RC-AC's transitions drawn; ``"lrcpg"`` with ``goal`` builds its
+    Lyapunov function on the s-rectangular set too (:func:`rcmdp.lyapunov.goal_lyapunov`).
     The model needs ``gamma < 1`` (training reports discounted returns); an option the
     algorithm does not take, or fixes (``constrained`` for ``"pg"``), raises TypeError naming it.
     """
@@ -100,12 +105,6 @@ def train(model: RCMDP, algorithm: str, *, iterations: int, seed: int, shaping=N
         )
     if isinstance(model, ScenarioRCMDP):
         _check_scenario(model, algorithm, shaping)
-    elif model.rectangular == "s":
-        raise ValueError(
-            "model: train does not support s-rectangular models (rectangular='s'): the "
-            "algorithms sample from per-action worst cases; use model.solve (randomised optimal "
-            "policy) or model.policy_gradient"
-        )
     check_seed(seed)
     check_discounted(model.gamma)
     _check_hyperparameters(algorithm, hyperparameters)

@@ -66,6 +66,16 @@ def iteration_seed(seed: int, k: int, stream: int = 0) -> int:
     return int(np.random.SeedSequence([seed, k, stream]).generate_state(1, np.uint64)[0])
 
 
+def nature_kernel(model, v, pi, lam, reward, threads):
+    """Nature's worst-case kernel against the value ``v`` of ``pi`` (P's layout): on an
+    s-rectangular set nature answers the policy itself (its kernel depends on ``pi``), so the
+    episodes are drawn from its answer to ``pi``; on s,a-rectangular sets from the per-pair
+    worst case of ``v``."""
+    if model.rectangular == "s":
+        return model.worst_case(v, lam=lam, reward=reward, threads=threads, policy=pi)[0]
+    return model.worst_case(v, lam=lam, reward=reward, threads=threads)
+
+
 def check_actor(theta: np.ndarray, k: int) -> np.ndarray:
     """``theta`` after the actor step of iteration ``k``, refused when a step size too large
     for the rewards (``zeta_theta=1e308``) overflowed it (the policy would be NaN)."""

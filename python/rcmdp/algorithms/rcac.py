@@ -45,7 +45,7 @@ from ..model import RCMDP
 from ..policy import score_sum, softmax
 from ..sampler import Sampler
 from . import options
-from ._common import Recorder, TrainResult, check_actor, iteration_seed
+from ._common import Recorder, TrainResult, check_actor, iteration_seed, nature_kernel
 from .options import CriticEstimator, Recording, Steps, resolve_rcac
 
 #: Default step sizes of the TD critic: critics, actor, multiplier (fastest to slowest); those
@@ -154,7 +154,7 @@ def _rcac_td(model, iterations: int, seed: int, steps: Steps, estimator: CriticE
         pi = softmax(theta)
         a = _draw(rng, pi[s])  # step 1
         if robust and k % estimator.kernel_every == 0:  # step 2: worst case against the critic
-            sampler = Sampler(model, model.worst_case(w, lam=lam, threads=threads))
+            sampler = Sampler(model, nature_kernel(model, w, pi, lam, "lagrangian", threads))
         nxt, r, d = sampler.transitions(s, a, iteration_seed(seed, k), threads=threads)  # 3
         done = stop_at[nxt]
         delta = r + lam * d + gamma * np.where(done, 0.0, w[nxt]) - w[s]  # step 4

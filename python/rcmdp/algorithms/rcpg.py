@@ -48,7 +48,7 @@ from ..model import RCMDP
 from ..policy import score_sum, softmax
 from ..sampler import Sampler
 from . import options
-from ._common import Recorder, TrainResult, Units, check_actor, iteration_seed
+from ._common import Recorder, TrainResult, Units, check_actor, iteration_seed, nature_kernel
 from .options import Estimator, Recording, Steps, initial_lam, picks_scenarios, resolve_rcpg
 
 # RCPG's defaults (the step sizes of assumption A2, those with exact gradients, those on a
@@ -435,7 +435,7 @@ def _monte_carlo_parts(model, pi, lam, part_nature, keys, horizon, episodes, see
             tag = str(nature)
             v_hat[tag] = model.evaluate(pi, lam=lam, reward=nature, tol=VALUE_TOL,
                                         threads=threads, start=v_hat.get(tag))  # fmt: skip
-            kernel = model.worst_case(v_hat[tag], lam=lam, reward=nature, threads=threads)
+            kernel = nature_kernel(model, v_hat[tag], pi, lam, nature, threads)
             kernels_base[nature] = kernel
             sampler = Sampler(model, kernel)
         batches[nature] = sampler.episodes(pi, horizon, episodes, iteration_seed(seed, k, stream),

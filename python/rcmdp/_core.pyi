@@ -7,6 +7,7 @@ import numpy.typing as npt
 
 __all__ = [
     "Model",
+    "BlockModel",
     "Sampler",
     "worst_case_l1",
     "worst_case",
@@ -172,3 +173,70 @@ class Sampler:
         seed: int,
         threads: int | None = None,
     ) -> tuple[npt.NDArray[np.uint32], npt.NDArray[np.float64], npt.NDArray[np.float64]]: ...
+
+@final
+class BlockModel:
+    def __new__(
+        cls,
+        lo: int,
+        hi: int,
+        n_states: int,
+        n_actions: int,
+        p: npt.NDArray[np.float64],
+        indptr: npt.NDArray[np.uint64] | None,
+        indices: npt.NDArray[np.uint32] | None,
+        r: npt.NDArray[np.float64],
+        r_kind: str,
+        d: npt.NDArray[np.float64] | None,
+        d_kind: str,
+        budget: float | npt.NDArray[np.float64],
+        gamma: float,
+        support: str,
+        shaping_r: tuple[npt.NDArray[np.float64], float] | None = None,
+        shaping_d: tuple[npt.NDArray[np.float64], float] | None = None,
+        ambiguity: str = "l1",
+        weights: npt.NDArray[np.float64] | None = None,
+        rectangular: str = "sa",
+        bounds: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None,
+    ) -> BlockModel: ...
+    @property
+    def lo(self) -> int: ...
+    @property
+    def hi(self) -> int: ...
+    def bellman(
+        self, v: npt.NDArray[np.float64], w_r: float, w_d: float, threads: int | None = None
+    ) -> tuple[
+        npt.NDArray[np.float64], npt.NDArray[np.uint32], npt.NDArray[np.float64] | None
+    ]: ...
+    def q(
+        self, v: npt.NDArray[np.float64], w_r: float, w_d: float, threads: int | None = None
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]: ...
+    def evaluation(
+        self,
+        v: npt.NDArray[np.float64],
+        policy: npt.NDArray[np.uint32] | npt.NDArray[np.float64],
+        w_r: float,
+        w_d: float,
+        threads: int | None = None,
+    ) -> npt.NDArray[np.float64]: ...
+    def worst_case(
+        self,
+        v: npt.NDArray[np.float64],
+        w_r: float,
+        w_d: float,
+        threads: int | None = None,
+        policy: npt.NDArray[np.float64] | None = None,
+    ) -> tuple[npt.NDArray[np.uint64], npt.NDArray[np.uint32], npt.NDArray[np.float64]]: ...
+    def policy_kernel(
+        self,
+        v: npt.NDArray[np.float64],
+        policy: npt.NDArray[np.uint32] | npt.NDArray[np.float64],
+        w_r: float,
+        w_d: float,
+        threads: int | None = None,
+    ) -> tuple[
+        npt.NDArray[np.uint64],
+        npt.NDArray[np.uint32],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+    ]: ...

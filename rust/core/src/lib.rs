@@ -13,6 +13,7 @@
 //! - [`validate`]: the shared validators (distributions, finite entries, lengths, L1 weights).
 //! - [`policy`], [`csr`]: policies as the core reads them; owned CSR matrices.
 //! - [`model`]: borrowed, validated views of a model (dense or CSR kernels).
+//! - [`block`]: models of a block of states' rows (the shards of a model spread over machines).
 //! - [`bellman`]: robust / RCMDP Bellman operators, sharing one sort per sweep.
 //! - [`solve`]: certified value iteration, partial policy iteration, robust policy evaluation,
 //!   finite-horizon backward induction.
@@ -21,6 +22,7 @@
 //! - [`simplex`]: projection on the simplex and the epigraph method's projected step.
 pub mod ambiguity;
 pub mod bellman;
+pub mod block;
 pub mod csr;
 pub mod error;
 pub mod exec;

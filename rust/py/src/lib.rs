@@ -2,6 +2,7 @@
 //! around every kernel, a thread pool we own, Ctrl-C between sweeps. No algorithm lives here.
 //!
 //! - `model`: the `Model` class, conversion of arrays into a borrowed core model.
+//! - `block`: the `BlockModel` class, one shard's rows and its part of each operator.
 //! - `solves`: `Model`'s methods (Bellman operators, solves, evaluation).
 //! - `gradients`: policy gradients.
 //! - `sampling`: the `Sampler` class.
@@ -11,6 +12,7 @@
 #![allow(clippy::type_complexity)]
 use pyo3::prelude::*;
 
+mod block;
 mod detach;
 mod functions;
 mod gradients;
@@ -22,6 +24,7 @@ mod solves;
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<model::Model>()?;
+    m.add_class::<block::BlockModel>()?;
     m.add_class::<sampling::Sampler>()?;
     m.add_function(wrap_pyfunction!(functions::worst_case_l1, m)?)?;
     m.add_function(wrap_pyfunction!(functions::worst_case, m)?)?;

@@ -256,7 +256,8 @@ pub(crate) fn check_v(v: &[f64], n: usize) -> PyResult<()> {
 }
 
 impl Model {
-    /// Builds the model from `Model.__new__`'s arguments and validates it in full.
+    /// Builds the model from `Model.__new__`'s arguments and validates it in full (a block's
+    /// rows only, for the model of a block of states).
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn build(
         py: Python<'_>,
@@ -278,6 +279,7 @@ impl Model {
         weights: Option<Py<PyArray1<f64>>>,
         rectangular: &str,
         bounds: Option<(Py<PyArray1<f64>>, Py<PyArray1<f64>>)>,
+        block: Option<core::block::Block>,
     ) -> PyResult<Self> {
         let (budget_scalar, budget) = match budget.extract::<f64>() {
             Ok(x) => (x, None),
@@ -316,16 +318,14 @@ impl Model {
         let m = model.core(&views)?;
         // Full validation, without the GIL: O(nnz) over the arrays.
         py.detach(|| {
-            let checked = core::Model::new(
-                m.n_states,
-                m.n_actions,
-                m.kernel,
-                m.r,
-                m.d,
-                m.budget,
-                m.gamma,
-                m.support,
-            )?
+            let (n, a_n) = (m.n_states, m.n_actions);
+            let checked = match block {
+                // A shard: only the block's rows are stored (see `rcmdp_core::block`).
+                Some(block) => core::Model::block(
+                    n, a_n, m.kernel, m.r, m.d, m.budget, m.gamma, m.support, block,
+                ),
+                None => core::Model::new(n, a_n, m.kernel, m.r, m.d, m.budget, m.gamma, m.support),
+            }?
             .with_ambiguity(m.ambiguity)?
             .with_rectangular(m.rectangular)?;
             let checked = match m.shaping_r {

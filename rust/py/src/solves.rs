@@ -57,6 +57,7 @@ impl Model {
             weights,
             rectangular,
             bounds,
+            None,
         )
     }
 

@@ -19,6 +19,7 @@ use rayon::prelude::*;
 use std::borrow::Cow;
 
 mod assembly;
+mod block;
 mod l1_rows;
 mod operators;
 mod set_rows;

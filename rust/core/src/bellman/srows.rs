@@ -14,7 +14,7 @@ use rayon::prelude::*;
 
 /// Nature's answer in one state: each row's distribution (sorted by state) and q-value.
 #[derive(Default)]
-struct Answer {
+pub(super) struct Answer {
     rows: Vec<Vec<(u32, f64)>>,
     q: Vec<f64>,
 }
@@ -25,7 +25,7 @@ pub(super) struct StateScratch {
     knots: Vec<Knots>,
     /// The responses built so far in decreasing nominal value ([`Sweep::needed_dense_responses`]).
     ranked: Vec<Knots>,
-    pi: Vec<f64>,
+    pub(super) pi: Vec<f64>,
     xi: Vec<f64>,
 }
 
@@ -231,7 +231,7 @@ impl Sweep<'_, '_> {
     }
 
     /// `(T v)(s)` of state `s`; its optimal policy is left in `scr.state.pi`.
-    fn state_optimal(&self, s: usize, scr: &mut Scratch) -> f64 {
+    pub(super) fn state_optimal(&self, s: usize, scr: &mut Scratch) -> f64 {
         let kappa = self.model.kappa(s);
         let lazy = kappa > 0.0 && (self.dense_in_place(s) || self.short_sparse_l1(s));
         if lazy && self.dense_in_place(s) {
@@ -267,7 +267,7 @@ impl Sweep<'_, '_> {
 
     /// Nature's allocation against the policy's row `pi` in state `s` (into `scr.state.xi`);
     /// returns `(T_pi v)(s)`.
-    fn state_allocation(&self, s: usize, pi: &[f64], scr: &mut Scratch) -> f64 {
+    pub(super) fn state_allocation(&self, s: usize, pi: &[f64], scr: &mut Scratch) -> f64 {
         self.responses(s, scr);
         let st = &mut scr.state;
         st.xi.resize(self.model.n_actions, 0.0);
@@ -276,7 +276,7 @@ impl Sweep<'_, '_> {
 
     /// Appends the rows of state `s` at the allocated budgets `scr.state.xi`, each scaled by
     /// `weight(a)` (rows of weight 0 skipped), to `out`; returns their q-values in `q` (0 for skipped rows).
-    fn allocated_rows(
+    pub(super) fn allocated_rows(
         &self,
         s: usize,
         weight: impl Fn(usize) -> f64,
@@ -317,7 +317,7 @@ impl Sweep<'_, '_> {
 
     /// Nature's answer to the policy row `pi` of state `s`: every row at its allocated budget
     /// (weight 1) and its q-value.
-    fn answered(&self, s: usize, pi: &[f64], scr: &mut Scratch) -> Answer {
+    pub(super) fn answered(&self, s: usize, pi: &[f64], scr: &mut Scratch) -> Answer {
         let a_n = self.model.n_actions;
         self.state_allocation(s, pi, scr);
         let xi = scr.state.xi.clone();
@@ -367,7 +367,7 @@ impl Sweep<'_, '_> {
         self.collect(answers)
     }
 
-    fn collect(&self, answers: Vec<Answer>) -> (Csr, Vec<f64>) {
+    pub(super) fn collect(&self, answers: Vec<Answer>) -> (Csr, Vec<f64>) {
         let mut rows = Vec::with_capacity(self.model.n_rows());
         let mut q = Vec::with_capacity(self.model.n_rows());
         for answer in answers {
@@ -414,7 +414,7 @@ fn below_level(nominal: f64, level: f64) -> bool {
 }
 
 /// The policy's distribution over actions in state `s`.
-fn policy_row(policy: &Policy<'_>, s: usize, a_n: usize) -> Vec<f64> {
+pub(super) fn policy_row(policy: &Policy<'_>, s: usize, a_n: usize) -> Vec<f64> {
     let mut pi = vec![0.0; a_n];
     policy.for_actions(s, a_n, |a, w| pi[a] = w);
     pi

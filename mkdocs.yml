@@ -28,6 +28,7 @@ nav:
       - Ambiguity sets: ambiguity-sets.md
       - Solvers: solvers.md
       - Constrained optimisation: constrained.md
+      - Distributed solves: distributed.md
       - Examples: examples.md
   - Results:
       - The paper's experiments: experiments.md
@@ -37,6 +38,7 @@ nav:
       - rcmdp: api/index.md
       - Algorithms and Lyapunov: api/algorithms.md
       - Data, files, adapters: api/data.md
+      - Distributed: api/distributed.md
       - Domains and experiments: api/domains.md
       - Command line: api/cli.md
   - Project:

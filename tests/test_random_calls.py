@@ -340,6 +340,16 @@ KINDS: dict[str, Kind] = {
         lambda ctx: st.just(os.path.join(ctx.tmp, "model.npz")),
         odd("/", "/nonexistent/dir/m.npz", os.devnull),
     ),  # fmt: skip
+    # shards (a directory is created: the odd ones are files or inside files, never "/")
+    "directory": Kind(
+        lambda ctx: st.just(os.path.join(ctx.tmp, "shards")),
+        odd(os.devnull, os.path.join(os.devnull, "shards")),
+    ),  # fmt: skip
+    "n_shards": Kind(lambda ctx: st.sampled_from([None, 1, ctx.S]), odd(lambda ctx: ctx.S + 1)),
+    "ranges": Kind(
+        lambda ctx: st.sampled_from([None, [(0, ctx.S)], [(0, 1), (1, ctx.S)] if ctx.S > 1 else [(0, 1)]]),
+        odd([(0, 1, 2)], [(1, 0)], [(0, 0.5)], lambda ctx: [(0, ctx.S + 1)], lambda ctx: [(1, ctx.S)]),
+    ),  # fmt: skip
     # oracle
     "pbar": Kind(lambda ctx: _distribution(ctx, 3), arrays_odd(lambda ctx: (3,))),
     "z": Kind(
@@ -589,6 +599,8 @@ REGISTRY: dict[str, Spec] = {
         kinds={"path": Kind(lambda ctx: st.just(_saved(ctx)), KINDS["path"].odd)},
     ),
     "RCMDP.save": _method("RCMDP", "save", ("path",), also=(OSError,)),
+    "RCMDP.save_shards": _method("RCMDP", "save_shards", ("directory",), names=("d",),
+                                 also=(OSError,)),  # fmt: skip
     "RCMDP.replace": _method("RCMDP", "replace", optional=(), names=MODEL_NAMES + ("replace",)),
     "RCMDP.with_budget": _method("RCMDP", "with_budget", ("budget",)),
     "RCMDP.budget_array": _method("RCMDP", "budget_array"),

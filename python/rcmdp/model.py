@@ -41,6 +41,7 @@ from ._convert import (
 from ._core import Model as CoreModel
 from ._mdptoolbox import mdptoolbox_arrays
 from ._repr import summarize
+from ._shards import check_directory, shard_ranges, write_model
 from ._tables import kernel_from_transitions, to_transitions
 from ._validate import (
     check_finite,
@@ -296,6 +297,34 @@ class RCMDP:
     def save(self, path) -> None:
         """Write the model to an ``.npz`` file (format: :mod:`rcmdp.io`); exact round trip."""
         write(path, model_arrays(self))
+
+    def save_shards(self, directory, n_shards=None, *, ranges=None) -> None:
+        """Write the model as shards for :class:`rcmdp.distributed.ShardedRCMDP`: one file per
+        contiguous range of states (every action's row of P over global state indices, and
+        the rows' rewards, budgets, weights or bounds) and a manifest (gamma, the set's
+        options, p0, beta, S, A, the ranges); format in docs/distributed.md.
+
+        ``n_shards`` even ranges, or ``ranges``: ``[(lo, hi), ...]`` in state order, tiling
+        ``[0, S)`` (uneven sizes allowed). Files are written atomically, the manifest last.
+        Models given several constraints are refused (one ``d`` at most)."""
+        check_directory(directory)
+        if self.n_constraints > 1:
+            raise ValueError("d: shards hold one constraint reward; this model has several")
+        ranges = shard_ranges(self.n_states, n_shards, ranges)
+        arrays = dict(
+            kernel="dense" if self._csr is None else "sparse", p=self._p_flat,
+            indptr=self._core_args[3], indices=self._core_args[4], r=self._r,
+            r_kind=self._r_kind, d=self._d, d_kind=self._d_kind, budget=self._budget,
+            rectangular=self.rectangular, weights=self._set_weights, bounds=self._bounds,
+        )  # fmt: skip
+        fields = dict(
+            n_states=self.n_states, n_actions=self.n_actions, gamma=self.gamma,
+            support=self.support, ambiguity=self.ambiguity,
+            beta=float(np.ravel(self.beta)[0]) if np.ndim(self.beta) else float(self.beta),
+            p0=self.p0,
+            shaping_r=self.shaping_r, shaping_d=self.shaping_d,
+        )  # fmt: skip
+        write_model(directory, ranges, arrays, fields)
 
     @classmethod
     def load(cls, path) -> RCMDP:

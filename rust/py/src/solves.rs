@@ -64,6 +64,7 @@ impl Model {
             weights,
             rectangular,
             bounds,
+            None,
         )
     }
 

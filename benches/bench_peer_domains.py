@@ -15,8 +15,10 @@ pymdptoolbox's forest by :func:`rcmdp.adapters.mdptoolbox.from_mdptoolbox`) or o
 twin is the same model as CSR (P's nonzeros, r on them). Every set at budget 0.1 (the
 penalised KL nature: temperature 0.1; ``l1-s``: s-rectangular L1, ``kappa = 0.1``), simplex
 support, gamma 0.95; ``l1w`` with per-next-state weights from {0.5, 1, 2}. Each round sweeps
-every model once against a fixed random ``v`` (medians over the rounds); solves are
-``solve(method="pi")``, medians of ``--solves`` runs.
+every model once against a fixed random ``v`` (medians over the rounds; dense and sparse in
+alternating order), beside the same dense input on today's dense path (the pattern switched
+off: the sweep before this change); solves are ``solve(method="pi")``, medians of ``--solves``
+runs.
 """
 
 import argparse
@@ -78,13 +80,18 @@ def their_format(P, r):
 
 
 def model(P, r, ambiguity, weights):
+    """The model of one set, or None where the layout refuses it (L2 on a sparse P in simplex
+    support)."""
     kw = {}
     if ambiguity == "l1-s":
         kw["rectangular"] = "s"
         ambiguity = "l1"
     if ambiguity == "l1w":
         kw["weights"] = weights
-    return rcmdp.RCMDP(P, r, GAMMA, BUDGET, ambiguity=ambiguity, **kw)
+    try:
+        return rcmdp.RCMDP(P, r, GAMMA, BUDGET, ambiguity=ambiguity, **kw)
+    except ValueError:
+        return None
 
 
 def median_ms(m, n):
@@ -104,7 +111,7 @@ def crossover(sets, rounds):
     print("| S | A | k | share | set | reward | dense path | pattern | dense / pattern |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     A = 4
-    for S in (32, 64, 128, 500, 2000):
+    for S in (16, 32, 64, 128, 500, 2000):
         for k in sorted({1, 3, max(S // 32, 1), max(S // 16, 1), S // 8, S // 4, S // 2}):
             rng = np.random.default_rng(S + k)
             P = np.zeros((S, A, S))
@@ -117,10 +124,14 @@ def crossover(sets, rounds):
             for amb in sets:
                 for label, r in (("r(s,a,s')", r3), ("r(s,a)", rng.normal(size=(S, A)))):
                     built = {}
+                    saved = (_convert.PATTERN_MIN_STATES, _convert.PATTERN_SHARE,
+                             _convert.PATTERN_SHARE_TRANSITION)  # fmt: skip
                     for path, (least, share) in (("dense", (10**9, 0.0)), ("pattern", (0, 1.0))):
-                        _convert.PATTERN_MIN_STATES, _convert.PATTERN_SHARE = least, share
+                        _convert.PATTERN_MIN_STATES = least
+                        _convert.PATTERN_SHARE = _convert.PATTERN_SHARE_TRANSITION = share
                         built[path] = model(P, r, amb, np.ones(S))
-                    _convert.PATTERN_MIN_STATES, _convert.PATTERN_SHARE = 64, 0.125
+                    (_convert.PATTERN_MIN_STATES, _convert.PATTERN_SHARE,
+                     _convert.PATTERN_SHARE_TRANSITION) = saved  # fmt: skip
                     times = {path: [] for path in built}
                     for m in built.values():
                         m.bellman(v)
@@ -148,9 +159,9 @@ def main():
         return
     chosen = None if args.only is None else set(args.only.split(","))
     print(f"# gamma {GAMMA}, budget {BUDGET}, simplex support; median ms; ratio = dense / sparse")
-    print("| domain | S | A | entries a row | set | layout swept | sweep dense | sweep sparse | "
-          "ratio | solve dense | solve sparse | ratio |")  # fmt: skip
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| domain | S | A | entries a row | set | layout swept | sweep, dense path (before) | "
+          "sweep dense | sweep sparse | ratio | solve dense | solve sparse | ratio |")  # fmt: skip
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for name, (P, r) in domains().items():
         if chosen is not None and name not in chosen:
             continue
@@ -159,24 +170,41 @@ def main():
         per_row = Ps.nnz / (S * A)
         weights = np.random.default_rng(5).choice([0.5, 1.0, 2.0], size=S)
         v = np.random.default_rng(2).random(S)
-        pairs = {amb: (model(P, dense_r, amb, weights), model(Ps, rs, amb, weights))
-                 for amb in sets}  # fmt: skip
-        times = {amb: ([], []) for amb in sets}
-        for dense, sparse in pairs.values():
-            dense.bellman(v)
-            sparse.bellman(v)
-        for _ in range(args.rounds):
-            for amb, (dense, sparse) in pairs.items():
-                for m, out in zip((dense, sparse), times[amb]):
-                    t0 = time.perf_counter()
+        pairs = {}
+        for amb in sets:
+            # Today's dense path of the same input (the pattern switched off), for the record.
+            least, _convert.PATTERN_MIN_STATES = _convert.PATTERN_MIN_STATES, 10**9
+            before = model(P, dense_r, amb, weights)
+            _convert.PATTERN_MIN_STATES = least
+            pairs[amb] = (model(P, dense_r, amb, weights), model(Ps, rs, amb, weights), before)
+        times = {amb: ([], [], []) for amb in sets}
+        for pair in pairs.values():
+            for m in pair:
+                if m is not None:
                     m.bellman(v)
-                    out.append(time.perf_counter() - t0)
-        for amb, (dense, sparse) in pairs.items():
-            td, ts = (1e3 * float(np.median(t)) for t in times[amb])
-            sd, ss = median_ms(dense, args.solves), median_ms(sparse, args.solves)
+        for k in range(args.rounds):
+            for amb, pair in pairs.items():
+                # Dense first in even rounds, sparse first in odd ones.
+                both = list(zip(pair, times[amb]))
+                for m, out in both[:2][:: 1 - 2 * (k % 2)] + both[2:]:
+                    if m is not None:
+                        t0 = time.perf_counter()
+                        m.bellman(v)
+                        out.append(time.perf_counter() - t0)
+        for amb, (dense, sparse, _) in pairs.items():
+            td = 1e3 * float(np.median(times[amb][0]))
+            tb = 1e3 * float(np.median(times[amb][2]))
+            sd = median_ms(dense, args.solves)
             layout = "sparse pattern" if "pattern" in repr(dense) else "dense"
-            print(f"| {name} | {S} | {A} | {per_row:.2f} | {amb} | {layout} | {td:.3f} | "
-                  f"{ts:.3f} | {td / ts:.2f}x | {sd:.1f} | {ss:.1f} | {sd / ss:.2f}x |",
+            if sparse is None:
+                cells = f"{td:.3f} | refused | - | {sd:.1f} | refused | - |"
+            else:
+                ts = 1e3 * float(np.median(times[amb][1]))
+                ss = median_ms(sparse, args.solves)
+                cells = (
+                    f"{td:.3f} | {ts:.3f} | {td / ts:.2f}x | {sd:.1f} | {ss:.1f} | {sd / ss:.2f}x |"
+                )
+            print(f"| {name} | {S} | {A} | {per_row:.2f} | {amb} | {layout} | {tb:.3f} | {cells}",
                   flush=True)  # fmt: skip
 
 

@@ -144,7 +144,9 @@ BUDGETS = [0.0, 1e-3, 0.3, 2.0]
 @pytest.mark.parametrize("psi", BUDGETS)
 def test_l1_against_its_sparse_twin_and_the_lp(psi, support, trans):
     for seed in range(3):
-        P, r, v = kernel_model(seed, extra=2 if support == "simplex" else 0, trans=trans)
+        # Without rewards per transition the pattern pays (and is taken) at 1/32 of the entries.
+        extra = 2 if support == "simplex" else 0
+        P, r, v = kernel_model(seed, k=3 if trans else 2, extra=extra, trans=trans)
         budget = np.full((S, A), psi)
         budget[::5, 0] = 0.0
         Ps, rs, _ = twin(P, r)

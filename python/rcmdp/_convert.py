@@ -57,9 +57,12 @@ def kernel_arrays(P):
 
 #: A dense P with at least this many states whose nonzeros (with those of the per-transition
 #: rewards) fill at most ``PATTERN_SHARE`` of its ``S*A*S`` entries is swept as that sparse
-#: pattern (:func:`dense_pattern`); the crossover is measured in benches/RESULTS.md (Issue 34).
+#: pattern (:func:`dense_pattern`); ``PATTERN_SHARE_TRANSITION`` where a reward is per
+#: transition (the dense rows then sort all S states each). The crossover is measured in
+#: benches/RESULTS.md (Issue 34).
 PATTERN_MIN_STATES = 64
-PATTERN_SHARE = 0.125
+PATTERN_SHARE = 1 / 32
+PATTERN_SHARE_TRANSITION = 1 / 2
 
 
 def dense_pattern(p_flat, n_states: int, n_actions: int, transition, support: str,
@@ -89,7 +92,7 @@ def dense_pattern(p_flat, n_states: int, n_actions: int, transition, support: st
     simplex = support == "simplex"
     if simplex and (ambiguity == "l2" or (ambiguity == "l1w" and weights.size != S)):
         return None
-    limit = PATTERN_SHARE * p_flat.size
+    limit = (PATTERN_SHARE_TRANSITION if transition else PATTERN_SHARE) * p_flat.size
     mask = p_flat != 0
     if np.count_nonzero(mask) > limit:
         return None

@@ -18,9 +18,12 @@ References, independent of the core's s-rectangular machinery:
 from __future__ import annotations
 
 import itertools
+import warnings
 
 import numpy as np
 import pytest
+from scipy.optimize import minimize
+from test_constrained import occupancy_lp_value
 from test_srect import (
     CASES,
     NORMS,
@@ -38,6 +41,7 @@ from test_srect import (
 import rcmdp
 from rcmdp.algorithms._common import nature_kernel
 from rcmdp.algorithms.rcpg import discounted_returns
+from rcmdp.certify import dual_bound
 from rcmdp.sampler import Sampler
 
 
@@ -223,3 +227,141 @@ def test_goal_lyapunov_descends_under_its_randomised_policy():
     assert np.all(V >= sa - 1e-9)  # nature delays the goal at least as much as pbar
     with pytest.raises(ValueError, match="^model: descent_check takes s,a-rectangular"):
         rcmdp.lyapunov.descent_check(m, V, np.zeros(S, dtype=int))
+
+
+# -- the constrained solvers and their certificate ---------------------------------------------
+
+TS, TA = 3, 2  # tiny problems: brute force over the A^S deterministic policies
+
+
+def tiny(seed, ambiguity, kappa=0.6, tightness=0.6, support="simplex"):
+    rng = np.random.default_rng(seed)
+    P = rng.dirichlet(np.full(TS, 0.6), size=(TS, TA))
+    P[0, 0] = [0.0, 0.4, 0.6]  # a zero of pbar
+    r = rng.random((TS, TA))
+    d = -rng.random((TS, TA))
+    w = rng.choice([0.5, 1.0, 2.0], size=(TS, TA, TS))
+    m = rcmdp.RCMDP(P, r, 0.9, kappa, d=d, ambiguity=ambiguity, support=support,
+                    weights=w if ambiguity == "l1w" else None, rectangular="s")  # fmt: skip
+    worst = m.robust_return(m.solve(tol=1e-12).policy, reward="d")
+    best = float(m.p0 @ m.solve(reward="d", tol=1e-12).v)
+    return m.replace(beta=float(worst + tightness * (best - worst))), (P, r, d, w)
+
+
+def brute_force_deterministic(m):
+    best = -np.inf
+    for actions in itertools.product(range(TA), repeat=TS):
+        pol = np.array(actions)
+        if m.robust_return(pol, reward="d", tol=1e-12) >= m.beta:
+            best = max(best, m.robust_return(pol, reward="r", tol=1e-12))
+    return best
+
+
+def slsqp_randomised(m, restarts=12, seed=0):
+    """The best feasible robust return SLSQP finds over randomised policies (one probability
+    per state, A = 2), from random starts; returns ``(value, policy)``."""
+    rng = np.random.default_rng(seed)
+
+    def policy(x):
+        x = np.clip(x, 0.0, 1.0)
+        return np.column_stack([x, 1.0 - x])
+
+    best = (-np.inf, None)
+    for _ in range(restarts):
+        res = minimize(
+            lambda x: -m.robust_return(policy(x), reward="r", tol=1e-12), rng.random(TS),
+            method="SLSQP", bounds=[(0.0, 1.0)] * TS,
+            constraints=[{"type": "ineq",
+                          "fun": lambda x: m.robust_return(policy(x), reward="d", tol=1e-12)
+                          - m.beta}],
+            options={"maxiter": 200, "ftol": 1e-12},
+        )  # fmt: skip
+        pi = policy(res.x)
+        if m.robust_return(pi, reward="d", tol=1e-12) >= m.beta - 1e-9:
+            value = m.robust_return(pi, reward="r", tol=1e-12)
+            if value > best[0]:
+                best = (value, pi)
+    return best
+
+
+def assert_lp_fixed_point(m, arrays, ambiguity, pi, reward):
+    """The core's robust value of ``pi`` is the fixed point of nature's LP in every state
+    (``inner_lp``; unique, the update being a contraction)."""
+    P, r, d, w = arrays
+    x = r if reward == "r" else d
+    v = m.evaluate(pi, reward=reward, tol=1e-12)
+    for s in range(TS):
+        z = np.broadcast_to(m.gamma * v, (TA, TS))
+        got = inner_lp(pi[s], x[s], z, P[s], np.ones((TA, TS), dtype=bool), m.budget, ambiguity,
+                       w[s])  # fmt: skip
+        assert got == pytest.approx(v[s], abs=1e-9), s
+
+
+@pytest.mark.filterwarnings("ignore::rcmdp.GapWarning")
+@pytest.mark.parametrize("ambiguity", NORMS)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_certificate_bounds_every_feasible_policy(ambiguity, seed):
+    m, arrays = tiny(seed, ambiguity)
+    det = brute_force_deterministic(m)
+    rand, pi = slsqp_randomised(m)
+    # SLSQP's best, its values checked independently of the core's evaluation.
+    if pi is not None:
+        assert_lp_fixed_point(m, arrays, ambiguity, pi, "r")
+        assert_lp_fixed_point(m, arrays, ambiguity, pi, "d")
+    found = max(det, rand)
+    for method in ("epigraph", "lagrangian"):  # "auto" is "epigraph" under ambiguity
+        try:
+            sol = m.solve_constrained(method)
+        except rcmdp.InfeasibleError:
+            assert method == "lagrangian"
+            continue
+        assert sol.feasible, method
+        assert sol.upper >= sol.value and sol.gap == sol.upper - sol.value
+        assert sol.upper >= found - 1e-9, (method, sol.upper, found)
+        assert sol.policy.shape == (TS, TA)
+        # The reported values are the policy's robust values.
+        assert sol.value == pytest.approx(m.robust_return(sol.policy, reward="r"), abs=1e-8)
+    # Weak duality at any multiplier: U(mu) bounds every feasible policy found.
+    for mu in (0.0, 0.3, 1.0, 3.0, 10.0):
+        assert dual_bound(m, np.array([mu])) >= found - 1e-9
+
+
+@pytest.mark.filterwarnings("ignore::rcmdp.GapWarning")
+def test_epigraph_finds_a_randomised_optimum_that_no_deterministic_policy_reaches():
+    """On tiny s-rectangular problems the epigraph solver ends at least at the best
+    deterministic feasible value, and close to SLSQP's randomised optimum; on some seed the
+    randomised optimum lies strictly above every deterministic one."""
+    strict = 0
+    for seed in range(3):
+        m, _ = tiny(seed, "l1", kappa=1.0)
+        det = brute_force_deterministic(m)
+        rand, _ = slsqp_randomised(m)
+        sol = m.solve_constrained("epigraph")
+        assert sol.value >= det - 1e-6 * max(1.0, abs(det))
+        assert sol.value >= rand - 1e-3 * abs(rand)
+        strict += rand > det + 1e-4
+    assert strict > 0
+
+
+def test_budget_zero_lp_is_the_nominal_cmdp():
+    m, _ = tiny(3, "l1")
+    nominal = m.with_budget(0.0)
+    ref = occupancy_lp_value(nominal)
+    for method in ("auto", "lp"):
+        got = nominal.solve_constrained(method)
+        assert got.method == "lp" and got.converged and got.feasible
+        assert got.value == pytest.approx(ref, abs=1e-8)
+        assert got.upper >= ref - 1e-9 and got.gap <= 1e-7
+    with pytest.raises(ValueError, match="^method: 'lp' solves the nominal CMDP"):
+        m.solve_constrained("lp")
+
+
+def test_lagrangian_infeasible_message_names_the_multiplier_search():
+    m, _ = tiny(0, "l1")
+    best = float(m.p0 @ m.solve(reward="d", tol=1e-12).v)
+    impossible = m.replace(beta=best + 1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(rcmdp.InfeasibleError, match="^beta: the robust constrained problem "
+                                                        "is infeasible"):  # fmt: skip
+            impossible.solve_constrained("lagrangian")

@@ -160,7 +160,8 @@ def certify(model, policy, method, multipliers, iterations, threads=None, tol=CE
 
 def best_constraint_values(model, threads=None) -> np.ndarray:
     """``max_pi rho_hat(pi, d_k)`` for every k: exact robust solves of each ``d_k`` alone
-    (deterministic policies suffice for s,a-rectangular sets)."""
+    (deterministic policies suffice for s,a-rectangular sets; s-rectangular solves return the
+    optimal randomised policy)."""
     best = []
     for key in constraint_keys(model):
         policy = model.solve(reward=key, tol=CERT_TOL, method="pi", threads=threads).policy
@@ -198,6 +199,15 @@ def raise_infeasible(model, threads=None, found=None, deterministic=False):
     if found is not None:
         detail = (f"; the least violating policy found has constraint values "
                   f"{np.array2string(found, precision=6, separator=', ')}")  # fmt: skip
+    if np.all(best >= beta) and deterministic and getattr(model, "rectangular", None) == "s":
+        raise InfeasibleError(
+            f"beta: no policy of method='lagrangian' (the multiplier search's optimal policies of "
+            f"r + lam . d) meets every robust constraint; this does not prove the problem "
+            f"infeasible, since other randomised policies may meet them: use the default method "
+            f"(solve_constrained()). The largest robust constraint values, each maximised alone: "
+            f"{alone}{detail}",
+            best,
+        )
     if np.all(best >= beta) and deterministic:
         raise InfeasibleError(
             f"beta: no deterministic policy of method='lagrangian' (the multiplier search) meets "

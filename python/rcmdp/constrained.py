@@ -20,6 +20,12 @@
 * ``method="auto"`` (default): ``"lp"`` wherever it is exact (a nominal model: budget 0 without
   explicit bounds, or a scenario set of one kernel), else ``"epigraph"``.
 
+s-rectangular models (``rectangular="s"``) take every method: ``"lp"`` at budget 0 (the
+nominal CMDP), ``"lagrangian"`` over the optimal randomised policies of ``r + lam . d``,
+``"epigraph"`` with Danskin's gradients on nature's answer to the current policy; the
+weak-duality bound holds for them as for any set (nature picks one kernel for ``r + mu . d``,
+and a minimum of a sum is at least the sum of the minima).
+
 Every method returns a :class:`ConstrainedSolution` whose ``value`` and ``constraints`` are
 exact robust evaluations of the returned policy (to ``tol``), each function on its own worst
 case, and whose ``upper`` bounds the optimum from above (:func:`upper_bound`), so that ``gap =
@@ -98,11 +104,6 @@ def solve_constrained(model, method="auto", *, tol=1e-6, threads=None, **options
     threads = threads_value(threads)
     if model.n_constraints == 0:
         raise ValueError("d: solve_constrained needs a model with a constraint reward d")
-    if model.rectangular == "s":
-        raise ValueError(
-            "method: no method of solve_constrained supports s-rectangular models "
-            "(rectangular='s') yet; use rectangular='sa'"
-        )
     model.check_discounted()
     scenario = isinstance(model, ScenarioRCMDP)
     if method == "auto":

@@ -162,8 +162,9 @@ class RCMDP:
         budget per state shared by its actions, ``sum_a ||p_a - pbar[s, a]|| <= kappa[s]``
         (``ambiguity`` "l1", "l1w" or "linf"; exact, after Ho, Petrik & Wiesemann 2021). Their
         optimal policies are randomised: ``solve`` returns (S, A) probabilities,
-        ``worst_case`` the kernel together with the policy it answers. Finite horizons,
-        ``train`` and ``solve_constrained`` refuse them.
+        ``solve(horizon=T)`` (T, S, A) stage policies, ``worst_case`` the kernel together with
+        the policy it answers; ``train`` and ``solve_constrained`` take them (nature answers
+        the current policy).
     shaping_r, shaping_d : (phi, next), optional
         Potential shaping of ``r`` (or ``d``): every transition earns
         ``phi[s] - next * phi[s']`` on top (paper, eq. "shape_reward", with ``next = 1``;
@@ -753,7 +754,8 @@ class RCMDP:
         of Altman's occupancy LP (a parametric walk on the multiplier for one constraint,
         policy-space column generation for several, HiGHS as the fallback), with the LP duals
         as multipliers. ``"lagrangian"``: a search over the multiplier(s) with exact robust
-        solves of ``r + lam . d``; the best robustly feasible deterministic policy found.
+        solves of ``r + lam . d``; the best robustly feasible deterministic policy found (on
+        s-rectangular sets, the best of the solves' optimal randomised policies).
         ``"epigraph"``: the epigraph form of Kitamura et al. (EpiRC) with exact gradients and
         trust-region steps, warm-started from the multiplier search, to the relative level
         tolerance ``tol`` (:mod:`rcmdp.algorithms.epirc`).

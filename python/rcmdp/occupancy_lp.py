@@ -132,6 +132,10 @@ def solve_lp(model, threads=None, cands=None) -> ConstrainedSolution:
             "method: 'lp' solves the nominal CMDP; this model is robust (explicit bounds): "
             "use method='epigraph' or method='lagrangian'"
         )
+    if getattr(model, "rectangular", None) == "s":
+        # Budget 0: the nominal CMDP, the same as its s,a-rectangular twin's, whose walks and
+        # columns are deterministic policies (the s-rectangular solves return probabilities).
+        return solve_lp(model.replace(rectangular="sa", budget=0.0), threads)
     cands = multiplier_search(model, threads) if cands is None else cands
     routes = [dantzig_wolfe] if model.n_constraints > 1 else [parametric_optimum, dantzig_wolfe]
     for route in routes if cands.best is not None else []:

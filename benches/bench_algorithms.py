@@ -17,6 +17,10 @@
   (the LP at budget 0, else the better of ``solve_constrained("lagrangian")`` and
   ``("epigraph")``), ``lrcpg`` the robust CMDP of its stability constraint.
 
+* ``srect``: as ``defaults``, on s-rectangular instances (``rectangular="s"``: random dense and
+  sparse CMDPs, L1 and L-infinity, one and two constraints, the navigation grid), thresholds set
+  as :func:`rcmdp.domains.random_cmdp` sets them (:func:`_s_rectangular`).
+
 * ``epigraph``: the constrained solvers with their defaults on Kitamura et al.'s garnets (ICLR
   2025; :func:`rcmdp.domains.kitamura_garnet`, 20 seeds each): one kernel (gamma 0.99, a plain
   CMDP) against the occupancy LP, five kernels (gamma 0.995) against the best of ``--restarts``
@@ -25,7 +29,7 @@
   random CMDPs of ``defaults`` at budget 0-0.3 against ``"lagrangian"``. Runs on older builds too
   (``PYTHONPATH=...``), for side-by-side tables.
 
-Usage: ``python benches/bench_algorithms.py [--only estimators|lp|defaults|epigraph]
+Usage: ``python benches/bench_algorithms.py [--only estimators|lp|defaults|srect|epigraph]
 [--family one|five|random] [--seeds N] [--restarts N]``.
 """
 
@@ -145,16 +149,50 @@ def _time_to_one_percent(history, ref, beta, constrained, prefix="robust"):
     return float(history["time"][hit[0]]) if hit.size else float("nan")
 
 
-def defaults():
+def _s_rectangular(model, kappa, ambiguity="l1", tightness=0.5):
+    """``model`` with s-rectangular sets of budget ``kappa`` (per state, shared by its
+    actions) and each threshold ``tightness`` of the way from the robust constraint value of
+    the robust reward-optimal (randomised) policy to the best robust value of ``d_k`` alone,
+    as :func:`rcmdp.domains.random_cmdp` sets them on s,a sets."""
+    m = model.replace(rectangular="s", budget=kappa, ambiguity=ambiguity)
+    policy = m.solve(method="pi").policy
+    beta = []
+    for k in range(m.n_constraints):
+        key = ("d", k)
+        worst = m.robust_return(policy, reward=key)
+        best = float(m.p0 @ m.solve(reward=key, method="pi").v)
+        beta.append(worst + tightness * (best - worst))
+    return m.replace(beta=np.array(beta) if m.several_constraints else float(beta[0]))
+
+
+def _srect_cases():
+    from rcmdp.domains import random_cmdp
+
+    yield "s-rect L1 dense S=30 A=4, kappa 0.2", _s_rectangular(
+        random_cmdp(30, 4, seed=1), 0.2)  # fmt: skip
+    yield "s-rect Linf dense S=30 A=4, kappa 0.1", _s_rectangular(
+        random_cmdp(30, 4, seed=7), 0.1, "linf")  # fmt: skip
+    yield "s-rect L1 dense S=20 A=3, K=2, kappa 0.4", _s_rectangular(
+        random_cmdp(20, 3, n_constraints=2, seed=6), 0.4, tightness=0.3)  # fmt: skip
+    yield "navigation 8x8 s-rect L1, kappa 0.2, hazard constraint", _s_rectangular(
+        _navigation_cmdp(budget=0.0), 0.2)  # fmt: skip
+    yield "s-rect L1 dense S=30 A=4, kappa 0.6", _s_rectangular(
+        random_cmdp(30, 4, seed=2), 0.6)  # fmt: skip
+    yield "s-rect L1 sparse S=200 A=4, kappa 0.4", _s_rectangular(
+        random_cmdp(200, 4, sparse=True, seed=4), 0.4)  # fmt: skip
+
+
+def defaults(cases=None):
     import time
 
     from rcmdp.lyapunov import stability_constraint
 
+    cases = _default_cases() if cases is None else cases
     print("| problem | algorithm | reference | return | gap | worst violation | iterations "
           "| wall time | time to 1% |")  # fmt: skip
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     algorithms = ("pg", "rpg", "cpg", "rcpg", "rcac", "epirc")
-    for name, model in _default_cases():
+    for name, model in cases:
         runs = [(a, model, {}) for a in algorithms]
         if name.startswith("navigation"):
             runs.append(("lrcpg", model, {"goal": [model.n_states - 1]}))
@@ -271,7 +309,7 @@ def epigraph(family="all", seeds=20, restarts=200):
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", choices=["estimators", "lp", "defaults", "epigraph"])
+    ap.add_argument("--only", choices=["estimators", "lp", "defaults", "srect", "epigraph"])
     ap.add_argument("--family", choices=["all", "one", "five", "random"], default="all")
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--restarts", type=int, default=200)
@@ -285,3 +323,5 @@ if __name__ == "__main__":
         lp()
     if args.only in (None, "defaults"):
         defaults()
+    if args.only in (None, "srect"):
+        defaults(_srect_cases())

@@ -10,8 +10,10 @@ model once, in a fixed order, and the medians over the rounds give the ratios.
 Model: ``random_sparse(10^5, 4, 10)`` (section 3 of bench_python), gamma 0.95, budget 0.1,
 support "nominal"; weighted L1 with per-next-state weights from {0.5, 1, 2}. ``--dense``: the
 dense model of ``--only sets`` instead (S = 2000, A = 8, uniform rows, support "simplex").
-``--srect`` sweeps the s-rectangular L1 models instead (``kappa = psi`` and ``kappa = A psi``),
-each round beside the s,a L1 sweep.
+``--srect`` sweeps the s-rectangular models instead (L1 at ``kappa = psi`` and ``kappa = A psi``,
+then weighted L1, L-infinity, KL and L2 at ``kappa = psi``), each round beside the s,a L1 sweep;
+``--rounds`` applies to both. The s,a sets include the penalised KL nature (``kl_penalty``, its
+budget the temperature) and L2.
 """
 
 import argparse
@@ -49,6 +51,10 @@ def main():
             "l1": model(0.1),
             "kappa=psi": model(0.1, rectangular="s"),
             "kappa=A psi": model(A * 0.1, rectangular="s"),
+            "s-l1w": model(0.1, ambiguity="l1w", weights=w, rectangular="s"),
+            "s-linf": model(0.1, ambiguity="linf", rectangular="s"),
+            "s-kl": model(0.1, ambiguity="kl", rectangular="s"),
+            "s-l2": model(0.1, ambiguity="l2", rectangular="s"),
         }
     else:
         models = {
@@ -57,6 +63,8 @@ def main():
             "l1w": model(0.1, ambiguity="l1w", weights=w),
             "linf": model(0.1, ambiguity="linf"),
             "kl": model(0.1, ambiguity="kl"),
+            "kl_penalty": model(0.1, ambiguity="kl_penalty"),
+            "l2": model(0.1, ambiguity="l2"),
         }
     times = {name: [] for name in models}
     for model in models.values():

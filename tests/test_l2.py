@@ -180,8 +180,9 @@ def test_bad_input_and_model_files(tmp_path):
             rcmdp.RCMDP(P, r, GAMMA, bad, ambiguity="l2")
         with pytest.raises(ValueError, match="budget"):
             rcmdp.worst_case(np.array([0.5, 0.5]), np.array([0.0, 1.0]), bad, ambiguity="l2")
-    with pytest.raises(ValueError, match="rectangular"):
-        rcmdp.RCMDP(P, r, GAMMA, 0.1, ambiguity="l2", rectangular="s")
+    # s-rectangular L2 is served (tests/test_srect_smooth.py), with one budget per state.
+    with pytest.raises(ValueError, match="budget"):
+        rcmdp.RCMDP(P, r, GAMMA, np.full((2, 1), 0.1), ambiguity="l2", rectangular="s")
     with pytest.raises(ValueError, match="support"):
         rcmdp.RCMDP(sp.csr_array(P.reshape(2, 2)), r, GAMMA, 0.1, ambiguity="l2")
     m = rcmdp.RCMDP(P, np.array([[1.0], [0.0]]), GAMMA, 0.2, ambiguity="l2")
@@ -205,3 +206,37 @@ def test_long_rows_against_the_path_bisection():
             _, v_ref = path_oracle(pbar, z, psi)
             assert abs(value - v_ref) <= 1e-9 * (1 + abs(v_ref)), (k, psi)
             assert np.linalg.norm(p - pbar) <= psi * (1 + 1e-9) + 1e-15
+
+
+def test_rounding_level_agreement_on_hard_rows():
+    """Ties in ``z``, zeros of ``pbar`` below and above ``min z``, one-point supports, rows of one
+    candidate, and budgets from 0 past the simplex's diameter ``sqrt(2)``: the value agrees with
+    the path bisection to 1e-12 and the minimiser is in the ball and the simplex."""
+    rng = np.random.default_rng(6)
+    rows = []
+    for k in range(300):
+        n = int(rng.integers(1, 40))
+        pbar = rng.dirichlet(np.full(n, 0.5))
+        kind = k % 4
+        if kind == 0:
+            pbar = np.eye(n)[int(rng.integers(n))]  # a single support
+        elif kind == 1 and n > 1:
+            pbar[rng.random(n) < 0.5] = 0.0
+            if pbar.sum() == 0:
+                pbar[0] = 1.0
+            pbar /= pbar.sum()
+        z = rng.integers(-2, 3, size=n).astype(float)  # many ties
+        if kind == 2:
+            z = rng.normal(size=n)
+        rows.append((pbar, z))
+    rows.append((np.array([1.0]), np.array([3.0])))
+    rows.append((np.array([0.5, 0.5, 0.0]), np.array([1.0, 1.0, 1.0])))
+    rows.append((np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, 0.0])))
+    for k, (pbar, z) in enumerate(rows):
+        for psi in (0.0, 1e-12, 1e-7, 1e-3, 0.02, 0.1, 0.5, 1.0, np.sqrt(2.0), 3.0):
+            p, value = rcmdp.worst_case(pbar, z, psi, ambiguity="l2")
+            _, v_ref = path_oracle(pbar, z, psi)
+            assert abs(value - v_ref) <= 1e-12 * (1 + abs(v_ref)), (k, psi, value, v_ref)
+            assert p.min() >= 0 and abs(p.sum() - 1.0) <= 1e-12
+            assert np.linalg.norm(p - pbar) <= psi * (1 + 1e-9) + 1e-15, (k, psi)
+            assert abs(value - p @ z) <= 1e-12 * (1 + abs(value))

@@ -176,9 +176,10 @@ def test_bad_kl_budget_and_sparse_weighted_simplex():
     with pytest.raises(ValueError, match="^support"):
         rcmdp.RCMDP(sp.csr_array(P.reshape(2, 2)), np.zeros((2, 1)), 0.9, 0.1, ambiguity="l1w",
                     weights=np.ones(2))  # fmt: skip
-    # s-rectangular KL is refused (tests/test_srect.py covers the s-rectangular sets).
-    with pytest.raises(ValueError, match="^rectangular: .*'kl'"):
-        rcmdp.RCMDP(P, np.zeros((2, 1)), 0.9, 0.1, ambiguity="kl", rectangular="s")
+    # s-rectangular penalised KL is refused (tests/test_srect.py and test_srect_smooth.py cover
+    # the s-rectangular sets).
+    with pytest.raises(ValueError, match="^rectangular: .*'kl_penalty'"):
+        rcmdp.RCMDP(P, np.zeros((2, 1)), 0.9, 0.1, ambiguity="kl_penalty", rectangular="s")
 
 
 @pytest.mark.parametrize("ambiguity, sparse", [("l1w", True), ("linf", True), ("kl", True), ("kl", False)])

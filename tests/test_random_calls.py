@@ -419,7 +419,7 @@ KINDS: dict[str, Kind] = {
     "label": Kind(_const("run", "")),
     "lyapunov": Kind(_vector, arrays_odd(SHAPE_S)),
     # ambiguity sets (RCMDP(ambiguity=, weights=, rectangular=, bounds=), worst_case)
-    "ambiguity": Kind(_const("l1", "l1w", "linf", "kl", "kl_penalty", "l2"),
+    "ambiguity": Kind(_const("l1", "l1w", "linf", "kl", "kl_penalty", "l2", "burg"),
                       odd("L1", "l3", np.array(["l1"]))),
     "weights": Kind(
         lambda ctx: st.sampled_from([None, np.ones(ctx.S), np.full(ctx.S, 2.5)]),

@@ -313,8 +313,10 @@ def test_results_do_not_depend_on_the_thread_count():
 
 def test_bad_input_names_the_argument():
     P, r, kappa, w = model_arrays(1)
-    with pytest.raises(ValueError, match="^rectangular: .*'kl'"):
-        rcmdp.RCMDP(P, r, GAMMA, 0.1, ambiguity="kl", rectangular="s")
+    # The penalised KL nature has no budget to share (s-rectangular KL, L2 and Burg:
+    # tests/test_srect_smooth.py).
+    with pytest.raises(ValueError, match="^rectangular: .*'kl_penalty'"):
+        rcmdp.RCMDP(P, r, GAMMA, 0.1, ambiguity="kl_penalty", rectangular="s")
     with pytest.raises(ValueError, match=r"^budget: expected a float or shape \(5,\)"):
         rcmdp.RCMDP(P, r, GAMMA, np.full((S, A), 0.1), rectangular="s")
     with pytest.raises(ValueError, match="^budget: entry 3 is negative"):

@@ -75,8 +75,9 @@ def worst_case(pbar, z, budget, *, ambiguity="l1", weights=None, support=None):
     keeps ``pbar``'s zeros) or ``"kl_penalty"`` (``budget`` a temperature ``tau >= 0``: ``p``
     minimises ``p @ z + tau KL(p || pbar)``, the Gibbs tilt ``p ~ pbar exp(-z / tau)``, and
     ``value`` is that penalised minimum ``-tau log sum_j pbar_j exp(-z_j / tau)``, not ``p @ z``;
-    ``tau = 0``: the minimum of ``z`` over ``pbar``'s support) or ``"l2"`` (``||p - pbar||_2 <=
-    budget``). ``support``, a boolean mask, restricts where ``p`` may put mass (it
+    ``tau = 0``: the minimum of ``z`` over ``pbar``'s support), ``"l2"`` (``||p - pbar||_2 <=
+    budget``) or ``"burg"`` (``sum_j pbar_j log(pbar_j / p_j) <= budget``, i.e. ``KL(pbar ||
+    p)``; ``p`` keeps ``pbar``'s zeros). ``support``, a boolean mask, restricts where ``p`` may put mass (it
     must contain every state with ``pbar > 0``). All exact, without an LP; see
     the user guide (docs/ambiguity-sets.md) for the algorithms.
     """

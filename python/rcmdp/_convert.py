@@ -124,7 +124,7 @@ def shaping_arg(spec, name: str, n_states: int):
     return phi, finite_scalar(nxt, f"{name} next")
 
 
-AMBIGUITIES = ("l1", "l1w", "linf", "kl", "kl_penalty", "l2")
+AMBIGUITIES = ("l1", "l1w", "linf", "kl", "kl_penalty", "l2", "burg")
 RECTANGULARITIES = ("sa", "s")
 
 

@@ -133,7 +133,7 @@ class RCMDP:
         Initial distribution; uniform by default.
     support : "simplex" or "nominal"
         Where nature may move mass (see module docstring).
-    ambiguity : "l1", "l1w", "linf", "kl", "kl_penalty" or "l2"
+    ambiguity : "l1", "l1w", "linf", "kl", "kl_penalty", "l2" or "burg"
         The set around each row: ``||p - pbar||_1 <= budget`` (default), ``sum_j weights_j
         |p_j - pbar_j| <= budget``, ``max_j |p_j - pbar_j| <= budget``, or ``KL(p || pbar) <=
         budget`` (KL keeps ``pbar``'s support whatever ``support`` says). ``"kl_penalty"``: a
@@ -146,8 +146,9 @@ class RCMDP:
         the nominal MDP, and ``with_budget(0)`` gives the nominal MDP itself (as for ``bounds``).
         The tilt keeps ``pbar``'s support whatever ``support`` says; ``rectangular="s"`` is
         refused. ``"l2"``: ``||p - pbar||_2 <= budget`` (exact, by the projection path
-        ``proj_simplex(pbar - t z)``); a sparse P needs ``support="nominal"``; s,a-rectangular
-        only.
+        ``proj_simplex(pbar - t z)``); a sparse P needs ``support="nominal"``. ``"burg"``: the
+        Burg entropy ``sum_j pbar_j log(pbar_j / p_j) <= budget`` (``KL(pbar || p)``; keeps
+        ``pbar``'s support whatever ``support`` says).
     weights : with ``ambiguity="l1w"``, (S,) (per next state), (S, A, S) (dense P) or a sparse
         matrix with P's pattern; finite and > 0. A sparse P needs ``support="nominal"``.
     bounds : (lower, upper), optional; only with ``ambiguity="linf"``
@@ -160,7 +161,9 @@ class RCMDP:
     rectangular : "sa" or "s"
         ``"sa"``: s,a-rectangular sets (one budget per pair). ``"s"``: s-rectangular sets, one
         budget per state shared by its actions, ``sum_a ||p_a - pbar[s, a]|| <= kappa[s]``
-        (``ambiguity`` "l1", "l1w" or "linf"; exact, after Ho, Petrik & Wiesemann 2021). Their
+        (``ambiguity`` "l1", "l1w" or "linf", exact after Ho, Petrik & Wiesemann 2021; "kl":
+        ``sum_a KL(p_a || pbar[s, a]) <= kappa[s]`` and "l2": ``sum_a ||p_a - pbar[s, a]||_2 <=
+        kappa[s]``, by the level search of Ho, Petrik & Wiesemann 2022, to rounding). Their
         optimal policies are randomised: ``solve`` returns (S, A) probabilities,
         ``worst_case`` the kernel together with the policy it answers. Finite horizons,
         ``train`` and ``solve_constrained`` refuse them.
@@ -180,10 +183,10 @@ class RCMDP:
         self.support = choice(support, "support", SUPPORTS)
         self.ambiguity = choice(ambiguity, "ambiguity", AMBIGUITIES)
         self.rectangular = choice(rectangular, "rectangular", RECTANGULARITIES)
-        if self.rectangular == "s" and self.ambiguity in ("kl", "kl_penalty", "l2"):
+        if self.rectangular == "s" and self.ambiguity in ("kl_penalty", "burg"):
             raise ValueError(
                 "rectangular: s-rectangular sets (rectangular='s') are implemented for ambiguity "
-                f"'l1', 'l1w' and 'linf', not {self.ambiguity!r}"
+                f"'l1', 'l1w', 'linf', 'kl' and 'l2', not {self.ambiguity!r}"
             )
         self.gamma = gamma_value(gamma)
         n_states, n_actions, data, indptr, indices, csr = kernel_arrays(P)

@@ -10,6 +10,8 @@
 //! - [`ambiguity`]: the inner problems of every set (L1, weighted L1, L-infinity, KL).
 //! - [`srect`]: s-rectangular sets (one budget per state): exact piecewise-linear responses,
 //!   the randomised optimal policy of a state, nature's allocation against a policy.
+//! - [`srect_smooth`]: s-rectangular KL and L2 sets: smooth responses read along each
+//!   set's path, the same saddle point by a level search.
 //! - [`validate`]: the shared validators (distributions, finite entries, lengths, L1 weights).
 //! - [`policy`], [`csr`]: policies as the core reads them; owned CSR matrices.
 //! - [`model`]: borrowed, validated views of a model (dense or CSR kernels).
@@ -34,6 +36,7 @@ pub mod sample;
 pub mod simplex;
 pub mod solve;
 pub mod srect;
+pub mod srect_smooth;
 #[cfg(test)]
 mod testing;
 pub mod validate;

@@ -82,6 +82,9 @@ pub enum Ambiguity<'a> {
     /// [`Support::Nominal`] (in the simplex, ties among the states off the pattern would share
     /// the mass, so every state would be a candidate of every row).
     L2,
+    /// Burg entropy `sum_j pbar_j log(pbar_j / p_j) <= psi`, i.e. `KL(pbar || p)` (see
+    /// [`crate::ambiguity::Burg`]); nature keeps `pbar`'s support whatever [`Support`] says.
+    Burg,
 }
 
 /// Where nature may move probability mass.
@@ -370,7 +373,8 @@ impl<'a> Model<'a> {
 
     /// The same model with s-rectangular (or s,a-rectangular) sets. s-rectangular sets take
     /// one budget per state (uniform or [`Budget::PerState`]) and the L1, weighted-L1 or
-    /// L-infinity norm; call after [`Model::with_ambiguity`].
+    /// L-infinity norm, the KL divergence or the L2 distance (summed over the state's
+    /// actions); call after [`Model::with_ambiguity`].
     pub fn with_rectangular(self, rectangular: Rectangular) -> Result<Self> {
         if rectangular == Rectangular::State {
             if matches!(self.ambiguity, Ambiguity::Bounds { .. }) {
@@ -379,22 +383,16 @@ impl<'a> Model<'a> {
                     "explicit bounds define s,a-rectangular sets; s-rectangular sets (rectangular='s') take a budget, not bounds",
                 ));
             }
-            if matches!(self.ambiguity, Ambiguity::Kl) {
+            if matches!(self.ambiguity, Ambiguity::Burg) {
                 return Err(Error::invalid(
                     "rectangular",
-                    "s-rectangular sets (rectangular='s') are implemented for ambiguity 'l1', 'l1w' and 'linf', not 'kl'",
+                    "s-rectangular sets (rectangular='s') are implemented for ambiguity 'l1', 'l1w', 'linf', 'kl' and 'l2', not 'burg' (s,a-rectangular only)",
                 ));
             }
             if matches!(self.ambiguity, Ambiguity::KlPenalty) {
                 return Err(Error::invalid(
                     "rectangular",
-                    "s-rectangular sets (rectangular='s') are implemented for ambiguity 'l1', 'l1w' and 'linf', not 'kl_penalty'",
-                ));
-            }
-            if matches!(self.ambiguity, Ambiguity::L2) {
-                return Err(Error::invalid(
-                    "rectangular",
-                    "s-rectangular sets (rectangular='s') are implemented for ambiguity 'l1', 'l1w' and 'linf', not 'l2'",
+                    "s-rectangular sets (rectangular='s') are implemented for ambiguity 'l1', 'l1w', 'linf', 'kl' and 'l2', not 'kl_penalty' (a penalty, not a budget to share)",
                 ));
             }
             if let Budget::PerStateAction(_) = self.budget {

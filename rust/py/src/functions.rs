@@ -40,7 +40,7 @@ pub(crate) fn get_num_threads() -> usize {
 }
 
 /// The exact worst case of one row under `ambiguity` (`"l1"`, `"l1w"`, `"linf"`, `"kl"`,
-/// `"kl_penalty"`, `"l2"`; `"kl_penalty"`'s value is the penalised minimum `p . z + budget KL(p || pbar)`):
+/// `"kl_penalty"`, `"l2"`, `"burg"`; `"kl_penalty"`'s value is the penalised minimum `p . z + budget KL(p || pbar)`):
 /// `(p, value)`.
 #[pyfunction]
 #[pyo3(signature = (pbar, z, budget, ambiguity, weights=None, mask=None))]
@@ -69,9 +69,10 @@ pub(crate) fn worst_case<'py>(
         ("kl", _) => core::ambiguity::RowSet::Kl,
         ("kl_penalty", _) => core::ambiguity::RowSet::KlPenalty,
         ("l2", _) => core::ambiguity::RowSet::L2,
+        ("burg", _) => core::ambiguity::RowSet::Burg,
         _ => {
             return Err(PyValueError::new_err(format!(
-                "ambiguity: expected 'l1', 'l1w', 'linf', 'kl', 'kl_penalty' or 'l2', got {ambiguity:?}"
+                "ambiguity: expected 'l1', 'l1w', 'linf', 'kl', 'kl_penalty', 'l2' or 'burg', got {ambiguity:?}"
             )))
         }
     };

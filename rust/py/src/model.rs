@@ -57,6 +57,7 @@ pub(crate) enum AmbiguityKind {
     Kl,
     KlPenalty,
     L2,
+    Burg,
 }
 
 pub(crate) fn parse_rectangular(s: &str) -> PyResult<Rectangular> {
@@ -77,8 +78,9 @@ pub(crate) fn parse_ambiguity(s: &str) -> PyResult<AmbiguityKind> {
         "kl" => Ok(AmbiguityKind::Kl),
         "kl_penalty" => Ok(AmbiguityKind::KlPenalty),
         "l2" => Ok(AmbiguityKind::L2),
+        "burg" => Ok(AmbiguityKind::Burg),
         _ => Err(PyValueError::new_err(format!(
-            "ambiguity: expected 'l1', 'l1w', 'linf', 'kl', 'kl_penalty' or 'l2', got {s:?}"
+            "ambiguity: expected 'l1', 'l1w', 'linf', 'kl', 'kl_penalty', 'l2' or 'burg', got {s:?}"
         ))),
     }
 }
@@ -204,6 +206,7 @@ impl Model {
                 (AmbiguityKind::Kl, _) => core::Ambiguity::Kl,
                 (AmbiguityKind::KlPenalty, _) => core::Ambiguity::KlPenalty,
                 (AmbiguityKind::L2, _) => core::Ambiguity::L2,
+                (AmbiguityKind::Burg, _) => core::Ambiguity::Burg,
             },
             rectangular: self.rectangular,
             shaping_r: shaping(&v.phi_r, &self.shaping_r)?,

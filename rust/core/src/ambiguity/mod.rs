@@ -13,8 +13,10 @@
 //! or explicit bounds, greedy), [`Kl`] (Nilim & El Ghaoui 2005: exact one-dimensional dual),
 //! [`KlPenalty`] (the penalised KL nature: the Gibbs tilt in closed form; its value is the
 //! penalised minimum `p . z + tau KL(p || pbar)`, not `p . z`), [`L2`] (the projection path
-//! `proj_simplex(pbar - t z)`, exact on its piecewise-quadratic distance).
+//! `proj_simplex(pbar - t z)`, exact on its piecewise-quadratic distance), [`Burg`] (`KL(pbar ||
+//! p) <= psi`: a one-dimensional dual by Newton steps).
 
+mod burg;
 mod interval;
 mod interval_lanes;
 mod kl;
@@ -29,6 +31,8 @@ mod weighted_l1;
 mod weighted_l1_lanes;
 mod weighted_l1_shared;
 pub use crate::kernels::{Lanes, DUAL_LANES};
+pub use burg::Burg;
+pub(crate) use burg::{BurgRow, BurgTarget};
 pub use interval::Interval;
 pub use interval_lanes::{interval_values, INTERVAL_LANE_ROW};
 pub use kl::Kl;
@@ -37,6 +41,7 @@ pub use kl_penalty::{KlPenalty, SharedTilt};
 pub use kl_shared::SharedKl;
 pub use l1::L1;
 pub use l2::L2;
+pub(crate) use l2::{L2Row, Point as L2Point};
 pub use row::{worst_case, RowSet};
 pub(crate) use weighted_l1::lower_envelope;
 pub use weighted_l1::WeightedL1;

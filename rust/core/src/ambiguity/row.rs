@@ -1,5 +1,5 @@
 //! The one-row API: any set's worst case of one row, validated.
-use super::{InnerProblem, Interval, Kl, KlPenalty, WeightedL1, L1, L2};
+use super::{Burg, InnerProblem, Interval, Kl, KlPenalty, WeightedL1, L1, L2};
 use crate::error::Result;
 use crate::validate::check_l1_weights;
 /// Which set a one-row call uses (parameters validated by [`worst_case`]).
@@ -13,6 +13,8 @@ pub enum RowSet<'a> {
     KlPenalty,
     /// `||p - pbar||_2 <= psi`.
     L2,
+    /// `sum_j pbar_j log(pbar_j / p_j) <= psi`.
+    Burg,
 }
 
 /// The worst case of one dense row under `set` with budget `psi`; `mask` restricts where
@@ -46,6 +48,7 @@ pub fn worst_case(
         RowSet::Kl => Kl { psi }.solve(&pb, &zc, &order, &mut pc),
         RowSet::KlPenalty => KlPenalty { tau: psi }.solve(&pb, &zc, &order, &mut pc),
         RowSet::L2 => L2 { psi }.solve(&pb, &zc, &order, &mut pc),
+        RowSet::Burg => Burg { psi }.solve(&pb, &zc, &order, &mut pc),
     };
     let mut p = vec![0.0; n];
     for (k, &j) in allowed.iter().enumerate() {

@@ -24,6 +24,7 @@ mod operators;
 mod set_rows;
 mod shared_order;
 mod srows;
+mod srows_smooth;
 mod walk;
 
 /// Per-thread scratch of a sweep.
@@ -45,6 +46,8 @@ pub struct Scratch {
     minimiser: Vec<(u32, f64)>,
     /// s-rectangular models: the responses, policy and allocation of one state.
     state: srows::StateScratch,
+    /// s-rectangular KL and L2 states: their rows.
+    smooth: srows_smooth::SmoothScratch,
     /// [`merge_run`]'s output before it is copied back.
     merged: Vec<(u32, f64)>,
     /// Rows solved side by side ([`Sweep::dual_rows`]): `pbar`, `z` and `w`, entry-major.
@@ -310,7 +313,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
         // read its first state alone). KL reads no order at all.
         let kl = matches!(
             model.ambiguity,
-            Ambiguity::Kl | Ambiguity::KlPenalty | Ambiguity::L2
+            Ambiguity::Kl | Ambiguity::KlPenalty | Ambiguity::L2 | Ambiguity::Burg
         );
         let simplex = model.support == Support::Simplex;
         let shared_order = robust && !kl && (dense || (simplex && (other_set || per_row_sort)));

@@ -7,6 +7,7 @@ use super::Sweep;
 use super::PREFETCH_AHEAD;
 use super::SHORT_ROW;
 use crate::ambiguity::interval_values;
+use crate::ambiguity::Burg;
 use crate::ambiguity::InnerProblem;
 use crate::ambiguity::Interval;
 use crate::ambiguity::Kl;
@@ -36,8 +37,11 @@ impl<'m, 'v> Sweep<'m, 'v> {
         record: bool,
     ) -> f64 {
         let set = self.model.ambiguity;
-        let sorted = !matches!(set, Ambiguity::Kl | Ambiguity::KlPenalty | Ambiguity::L2);
-        let keeps_support = matches!(set, Ambiguity::Kl | Ambiguity::KlPenalty);
+        let sorted = !matches!(
+            set,
+            Ambiguity::Kl | Ambiguity::KlPenalty | Ambiguity::L2 | Ambiguity::Burg
+        );
+        let keeps_support = matches!(set, Ambiguity::Kl | Ambiguity::KlPenalty | Ambiguity::Burg);
         if let (RowView::Dense(p), false) = (view, self.gz.is_empty()) {
             // KL never leaves pbar's support, whatever the model's support says.
             if keeps_support || self.model.support == Support::Simplex {
@@ -99,6 +103,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             // `z = t + gamma v`: nature's penalty `gamma tau KL` is a temperature `gamma tau`.
             Ambiguity::KlPenalty => self.kl_penalty(psi).solve(pbar, z, order, p),
             Ambiguity::L2 => L2 { psi }.solve(pbar, z, order, p),
+            Ambiguity::Burg => Burg { psi }.solve(pbar, z, order, p),
             Ambiguity::L1 => unreachable!("L1 rows take the greedy fast path"),
         };
         if record {
@@ -333,6 +338,7 @@ impl<'m, 'v> Sweep<'m, 'v> {
             // `z = t + gamma v`: nature's penalty `gamma tau KL` is a temperature `gamma tau`.
             Ambiguity::KlPenalty => self.kl_penalty(psi).solve(pbar, z, order, p),
             Ambiguity::L2 => L2 { psi }.solve(pbar, z, order, p),
+            Ambiguity::Burg => Burg { psi }.solve(pbar, z, order, p),
             Ambiguity::L1 => unreachable!("L1 rows take the greedy fast path"),
         };
         if record {
@@ -512,7 +518,10 @@ impl<'m, 'v> Sweep<'m, 'v> {
         cand.clear();
         let g = self.model.gamma;
         let nominal_only = self.model.support == Support::Nominal
-            || matches!(self.model.ambiguity, Ambiguity::Kl | Ambiguity::KlPenalty);
+            || matches!(
+                self.model.ambiguity,
+                Ambiguity::Kl | Ambiguity::KlPenalty | Ambiguity::Burg
+            );
         let n_states = self.model.n_states;
         let weight = |pos: usize| match self.model.ambiguity {
             // One weight per next state (dense kernels only): position `row * S + j` reads `j`.

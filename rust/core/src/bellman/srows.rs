@@ -232,6 +232,10 @@ impl Sweep<'_, '_> {
 
     /// `(T v)(s)` of state `s`; its optimal policy is left in `scr.state.pi`.
     fn state_optimal(&self, s: usize, scr: &mut Scratch) -> f64 {
+        if let Some(div) = self.smooth_divergence() {
+            let (st, sm, cand) = (&mut scr.state, &mut scr.smooth, &mut scr.cand);
+            return self.smooth_state_optimal(s, div, sm, cand, &mut st.pi);
+        }
         let kappa = self.model.kappa(s);
         let lazy = kappa > 0.0 && (self.dense_in_place(s) || self.short_sparse_l1(s));
         if lazy && self.dense_in_place(s) {
@@ -268,6 +272,10 @@ impl Sweep<'_, '_> {
     /// Nature's allocation against the policy's row `pi` in state `s` (into `scr.state.xi`);
     /// returns `(T_pi v)(s)`.
     fn state_allocation(&self, s: usize, pi: &[f64], scr: &mut Scratch) -> f64 {
+        if let Some(div) = self.smooth_divergence() {
+            let (st, sm, cand) = (&mut scr.state, &mut scr.smooth, &mut scr.cand);
+            return self.smooth_state_allocation(s, div, pi, sm, cand, &mut st.xi);
+        }
         self.responses(s, scr);
         let st = &mut scr.state;
         st.xi.resize(self.model.n_actions, 0.0);

@@ -174,7 +174,13 @@ def test_no_policy_does_better_and_fixed_policies_match_slsqp(kind):
                 value = trial[s] @ (c + np.sum(K[s] * z, axis=1))
                 assert value <= tv[s] + 1e-10
                 ref = slsqp_state(kind, c, z, P[s], kappa, pi=trial[s])
-                assert value == pytest.approx(ref, abs=2e-6), (kappa, s)
+                # L2's epigraph form (e_a^2 >= ||p_a - pbar_a||^2) can stall SLSQP at the
+                # corners nature's allocation reaches (all budget to one action): there the
+                # kernel, checked inside the set below, may beat SLSQP, never the reverse.
+                if kind == "l2":
+                    assert value <= ref + 2e-6, (kappa, s)
+                else:
+                    assert value == pytest.approx(ref, abs=2e-6), (kappa, s)
                 total = sum(divergence(kind, K[s, a], P[s, a]) for a in range(A))
                 assert total <= kappa * (1 + 1e-9) + 1e-12
 

@@ -43,7 +43,6 @@ def slsqp_state(kind, c, z, pbar, kappa, pi=None):
     offs = np.concatenate([[0], np.cumsum(sizes)])
     npv = int(offs[-1])
     n_e = A if kind == "l2" else 0
-    nvar = npv + n_e + 1  # p, e, theta
 
     def rows(x):
         out = []

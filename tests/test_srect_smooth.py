@@ -221,6 +221,59 @@ def test_solve_is_the_fixed_point_and_vi_pi_agree(kind, layout):
     np.testing.assert_allclose(m.evaluate(pol, tol=1e-12), vi.v, atol=1e-8)
 
 
+@pytest.mark.parametrize("kind", KINDS)
+def test_uniform_and_sparse_policies_evaluate_and_differentiate(kind):
+    """Policies whose rows tie (uniform) or have zeros: nature's allocation against them once
+    rounded a KL budget below 0, which sent the row to another set's path (a panic). The
+    evaluation is nature's fixed point (SLSQP per state) and the gradient the central
+    differences of ``robust_return``."""
+    P, r = random_model(4, S=3, A=3)
+    S, A, _ = P.shape
+    one_hot = np.eye(A)[[0, 2, 1]]
+    half = np.array([[0.5, 0.5, 0.0], [0.0, 0.5, 0.5], [1 / 3, 1 / 3, 1 / 3]])
+    for kappa in (0.01, 0.3, 2.0):
+        m = rcmdp.RCMDP(P, r, GAMMA, kappa, ambiguity=kind, rectangular="s")
+        for pol in (np.full((S, A), 1 / A), one_hot, half):
+            ev = m.evaluate(pol, tol=1e-12)
+            for s in range(S):
+                c, z = state_data(P, r, ev, s)
+                ref = slsqp_state(kind, c, z, P[s], kappa, pi=pol[s])
+                if kind == "l2":  # SLSQP may stall above nature's corner (see above)
+                    assert ev[s] <= ref + 2e-6, (kappa, s)
+                else:
+                    assert ev[s] == pytest.approx(ref, abs=2e-6), (kappa, s)
+        # At the uniform policy nature's allocation can tie (a kink of the robust return):
+        # there the gradient lies between the one-sided differences; at a generic point it
+        # is the central difference.
+        h = 1e-6
+        for theta, generic in ((np.zeros((S, A)), False), (rng_theta(S, A), True)):
+            grad = m.policy_gradient(softmax(theta), reward="r", tol=1e-13).grad
+            base = ret(m, theta)
+            for s in range(S):
+                for a in range(A):
+                    step = np.zeros((S, A))
+                    step[s, a] = h
+                    fwd, bwd = (ret(m, theta + step) - base) / h, (base - ret(m, theta - step)) / h
+                    if generic:
+                        assert grad[s, a] == pytest.approx((fwd + bwd) / 2, abs=2e-5)
+                    else:
+                        lo, hi = min(fwd, bwd), max(fwd, bwd)
+                        assert lo - 2e-5 <= grad[s, a] <= hi + 2e-5, (kappa, s, a)
+
+
+def softmax(theta):
+    e = np.exp(theta - theta.max(axis=1, keepdims=True))
+    return e / e.sum(axis=1, keepdims=True)
+
+
+def ret(m, theta):
+    return m.robust_return(softmax(theta), reward="r", tol=1e-13)
+
+
+def rng_theta(S, A):
+    return np.random.default_rng(S * A).normal(size=(S, A))
+
+
 def test_bad_input_and_model_files(tmp_path):
     P, r = random_model(2, S=3, A=2)
     for refused in ("kl_penalty", "burg"):

@@ -121,8 +121,9 @@ impl<'a> Response<'a> {
                 if !s.is_finite() {
                     (r.end_budget(), r.zmin)
                 } else {
+                    // The tilt's KL rounds to a tiny negative number near alpha = 0.
                     let pt = r.point(s);
-                    (pt.kl, pt.value)
+                    (pt.kl.max(0.0), pt.value)
                 }
             }
             Row::L2(r) => {
@@ -143,7 +144,7 @@ impl<'a> Response<'a> {
                     (0.0, r.nominal)
                 } else {
                     let sums = r.sums(r.nu_for(BurgTarget::Rate(s)));
-                    (r.divergence(&sums), r.value_rate(&sums).0)
+                    (r.divergence(&sums).max(0.0), r.value_rate(&sums).0)
                 }
             }
         };

@@ -79,6 +79,10 @@ impl Sweep<'_, '_> {
             .map(|(pbar, z, c)| Response::new(div, pbar, z, *c))
             .collect();
         xi.resize(resp.len(), 0.0);
-        allocate(&resp, pi, self.model.kappa(s), xi)
+        let value = allocate(&resp, pi, self.model.kappa(s), xi);
+        // The rows' kernels are read at these budgets: a rounding below 0 would send a row
+        // to the nominal path of another set.
+        xi.iter_mut().for_each(|x| *x = x.max(0.0));
+        value
     }
 }

@@ -681,3 +681,17 @@ def numpy_polyak_step(pi, direction, x, q, target, alpha_max, halvings=30):
         else:
             hi = mid
     return moved(hi)
+
+
+def random_row_with_ties(rng):
+    """A random row of 1 to 8 entries: ``pbar`` with zeros (about 30% of the entries), ``z``
+    on a coarse grid (ties)."""
+    n = int(rng.integers(1, 9))
+    pbar = rng.dirichlet(np.ones(n))
+    if n > 1:
+        pbar[rng.random(n) < 0.3] = 0.0
+        if pbar.sum() == 0:
+            pbar[int(rng.integers(n))] = 1.0
+        pbar /= pbar.sum()
+    z = rng.integers(-3, 4, size=n).astype(float) * rng.choice([0.5, 1.0, 3.0])
+    return pbar, z

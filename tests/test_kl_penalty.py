@@ -7,6 +7,7 @@ here is computed independently in numpy / scipy."""
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from reference import random_row_with_ties
 from scipy.optimize import minimize
 from scipy.special import logsumexp
 
@@ -57,23 +58,11 @@ def slsqp(pbar, z, tau):
     return res.fun
 
 
-def random_row(rng):
-    n = int(rng.integers(1, 9))
-    pbar = rng.dirichlet(np.ones(n))
-    if n > 1:
-        pbar[rng.random(n) < 0.3] = 0.0
-        if pbar.sum() == 0:
-            pbar[int(rng.integers(n))] = 1.0
-        pbar /= pbar.sum()
-    # Ties: values on a coarse grid.
-    z = rng.integers(-3, 4, size=n).astype(float) * rng.choice([0.5, 1.0, 3.0])
-    return pbar, z
-
 
 def test_one_row_against_the_closed_form_and_slsqp():
     rng = np.random.default_rng(0)
     for k in range(200):
-        pbar, z = random_row(rng)
+        pbar, z = random_row_with_ties(rng)
         for tau in (0.0,) + TAUS:
             p, value = rcmdp.worst_case(pbar, z, tau, ambiguity="kl_penalty")
             p_ref, v_ref = closed_form(pbar, z, tau)

@@ -5,6 +5,7 @@ and scipy's SLSQP on the convex program itself."""
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from reference import random_row_with_ties
 from scipy.optimize import minimize
 
 import rcmdp
@@ -57,22 +58,11 @@ def slsqp_value(pbar, z, psi):
     return best
 
 
-def random_row(rng):
-    n = int(rng.integers(1, 9))
-    pbar = rng.dirichlet(np.ones(n))
-    if n > 1:
-        pbar[rng.random(n) < 0.3] = 0.0
-        if pbar.sum() == 0:
-            pbar[int(rng.integers(n))] = 1.0
-        pbar /= pbar.sum()
-    z = rng.integers(-3, 4, size=n).astype(float) * rng.choice([0.5, 1.0, 3.0])
-    return pbar, z
-
 
 def test_one_row_against_the_path_bisection_and_slsqp():
     rng = np.random.default_rng(0)
     for k in range(200):
-        pbar, z = random_row(rng)
+        pbar, z = random_row_with_ties(rng)
         for psi in (0.0,) + PSIS:
             p, value = rcmdp.worst_case(pbar, z, psi, ambiguity="l2")
             assert p.min() >= 0 and p.sum() == pytest.approx(1.0, abs=1e-12)
@@ -89,7 +79,7 @@ def test_one_row_against_the_path_bisection_and_slsqp():
 def test_nominal_support_keeps_pbar_support():
     rng = np.random.default_rng(1)
     for _ in range(50):
-        pbar, z = random_row(rng)
+        pbar, z = random_row_with_ties(rng)
         mask = pbar > 0
         p, value = rcmdp.worst_case(pbar, z, 0.3, ambiguity="l2", support=mask)
         assert np.all(p[~mask] == 0)

@@ -162,17 +162,12 @@ def check_against_in_process(model, sharded, seed, lam=0.0):
         K = model.worst_case(ev, lam=lam)
     K = (K.toarray() if sp.issparse(K) else K).reshape(S, A, S)
     fixed = (policy * reward).sum(1) + model.gamma * np.einsum("sa,sat,t->s", policy, K, ev)
-    if not (model.rectangular == "s" and model.ambiguity == "linf"):
-        # (s-rectangular L-infinity models: the in-process worst_case(v, policy=pi) and the
-        # core's T_pi v disagree in a few states, by up to 3e-2 on these instances, and the
-        # in-process evaluate misses T_pi's fixed point by 4e-2: reported, not this module's
-        # to fix; the sharded operators equal the in-process ones bit for bit above)
-        if model.ambiguity != "kl_penalty":  # its value adds the penalty to p . v
-            assert np.max(np.abs(fixed - ev)) <= 1e-8
-        ev0 = model.evaluate(policy, lam=lam, tol=1e-9)
-        assert np.max(np.abs(ev - ev0)) <= 2e-9
-        assert abs(sharded.robust_return(policy, lam=lam, tol=1e-9)
-                   - model.robust_return(policy, lam=lam, tol=1e-9)) <= 2e-9  # fmt: skip
+    if model.ambiguity != "kl_penalty":  # its value adds the penalty to p . v
+        assert np.max(np.abs(fixed - ev)) <= 1e-8
+    ev0 = model.evaluate(policy, lam=lam, tol=1e-9)
+    assert np.max(np.abs(ev - ev0)) <= 2e-9
+    assert abs(sharded.robust_return(policy, lam=lam, tol=1e-9)
+               - model.robust_return(policy, lam=lam, tol=1e-9)) <= 2e-9  # fmt: skip
 
 
 def assert_same_kernel(k, k0):

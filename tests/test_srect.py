@@ -338,3 +338,71 @@ def test_save_load_round_trip(tmp_path):
     assert back.rectangular == "s"
     np.testing.assert_array_equal(back.budget, kappa)
     np.testing.assert_array_equal(back.solve().v, m.solve().v)
+
+
+def tied_linf_model(seed, sparse, support, n_states=37, n_actions=3):
+    """Rows of small integer weights (ties and zeros in ``pbar``, many rows sharing entries
+    such as 1/16), per-state budgets 0, small, medium and past the diameter (2.5)."""
+    rng = np.random.default_rng(seed)
+    W = rng.integers(0, 4, size=(n_states, n_actions, n_states)).astype(float)
+    W[np.arange(n_states)[:, None], np.arange(n_actions)[None, :],
+      rng.integers(0, n_states, size=(n_states, n_actions))] += 1.0  # fmt: skip
+    P = W / W.sum(axis=2, keepdims=True)
+    r = rng.integers(-3, 4, size=(n_states, n_actions)) / 2.0
+    kappa = rng.choice([0.0, 0.02, 0.1, 0.5, 2.5], size=n_states)
+    kernel = sp.csr_array(P.reshape(n_states * n_actions, n_states)) if sparse else P
+    model = rcmdp.RCMDP(kernel, r, 0.5, kappa, support=support, ambiguity="linf",
+                        rectangular="s")  # fmt: skip
+    return model, P, r, kappa
+
+
+def one_block_operator(model, tmp_path):
+    """The core's block operators (rcmdp._core.BlockModel, as rcmdp.distributed runs them)
+    over one shard holding every state: ``evaluation`` is the core's ``T_pi v``."""
+    from rcmdp import _shards
+
+    model.save_shards(tmp_path / "m", ranges=[(0, model.n_states)])
+    manifest, glob = _shards.read_manifest(tmp_path / "m")
+    (entry,) = manifest["shards"]
+    arrays = _shards.load_npz(tmp_path / "m" / entry["file"], "shard 0")
+    shard = _shards.check_shard(0, arrays, manifest, 0, model.n_states)
+    return rcmdp._core.BlockModel(**_shards.block_args(shard, manifest, glob, 0, model.n_states))
+
+
+@pytest.mark.parametrize("sparse,support", [(False, "simplex"), (True, "simplex"), (True, "nominal")])
+def test_linf_policy_operator_and_answer_against_nature_lp(sparse, support, tmp_path):
+    """Nature's answer to a fixed randomised policy on s-rectangular L-infinity rows: the
+    core's ``T_pi v`` (its block operator) and the value of ``worst_case(v, policy=pi)``'s
+    kernel both equal nature's LP in every state. Regression: two events of a response a few
+    ulps apart made a piece of noise slope that hid the steeper pieces after it from the
+    greedy allocation, which stopped short (by about 1e-1 here)."""
+    n_states, n_actions = 37, 3
+    checked = 0
+    for seed in range(3):
+        model, P, r, kappa = tied_linf_model(seed, sparse, support)
+        block = one_block_operator(model, tmp_path / str(seed))
+        allowed = np.ones_like(P, dtype=bool) if support == "simplex" else P > 0
+        rng = np.random.default_rng(100 + seed)
+        for trial in range(3):
+            v = np.round(rng.normal(size=n_states) * 3, 1)  # ties
+            pol = rng.dirichlet(np.ones(n_actions), size=n_states)
+            if trial == 2:  # deterministic rows and zeros in the policy
+                pol[::3] = np.eye(n_actions)[rng.integers(0, n_actions, size=pol[::3].shape[0])]
+                pol[1::3, 0] = 0.0
+                pol /= pol.sum(axis=1, keepdims=True)
+            tpi = block.evaluation(v, np.ascontiguousarray(pol.reshape(-1)), 1.0, 0.0, None)
+            K = dense_of(model.worst_case(v, policy=pol)[0], n_states, n_actions)
+            answered = (pol * r).sum(1) + 0.5 * np.einsum("sa,sat,t->s", pol, K, v)
+            for s in range(n_states):
+                z = np.broadcast_to(0.5 * v, (n_actions, n_states)).copy()
+                lp = inner_lp(pol[s], r[s], z, P[s], allowed[s], kappa[s], "linf", None)
+                assert tpi[s] == pytest.approx(lp, abs=1e-9), (seed, trial, s, kappa[s])
+                assert answered[s] == pytest.approx(lp, abs=1e-9), (seed, trial, s, kappa[s])
+                dev = np.abs(K[s] - P[s]).max(axis=1)
+                assert dev.sum() <= kappa[s] + 1e-12
+                checked += 1
+    assert checked == 3 * 3 * n_states
+
+
+def dense_of(kernel, n_states, n_actions):
+    return (kernel.toarray() if sp.issparse(kernel) else kernel).reshape(n_states, n_actions, n_states)

@@ -424,39 +424,66 @@ fn level_segment(
 }
 
 /// Nature's allocation against a fixed policy: `min_{sum xi_a <= kappa} sum_a pi_a q_a(xi_a)`,
-/// greedily by the steepest weighted piece (each action's pieces in order; convexity makes
-/// that the global order). Writes the budgets into `xi`, returns the value.
+/// greedily by the steepest weighted piece of each action's lower convex hull (each action's
+/// pieces in order; convexity makes that the global order). The exact responses are convex,
+/// but rounding can leave a computed knot above the chord of its neighbours (two events a few
+/// ulps apart give a piece of length ~1e-17 whose slope is noise): read in order, such a
+/// shallow piece would hide the steeper ones after it from the greedy, which then stops
+/// short of nature's optimum. The hull drops exactly those knots, so a response whose
+/// computed slopes already increase is read as before. Writes the budgets into `xi`,
+/// returns the value.
 pub fn allocate(resp: &[Knots], pi: &[f64], kappa: f64, xi: &mut [f64]) -> f64 {
     xi.iter_mut().for_each(|x| *x = 0.0);
     let mut value: f64 = resp.iter().zip(pi).map(|(k, w)| w * k.nominal()).sum();
+    let hulls: Vec<Vec<usize>> = resp.iter().map(lower_hull).collect();
     let mut left = kappa;
+    // The position in each action's hull of the knot its budget has reached.
     let mut next = vec![0usize; resp.len()];
     while left > 0.0 {
         let mut best: Option<(usize, f64)> = None;
         for (a, k) in resp.iter().enumerate() {
-            if pi[a] <= 0.0 || next[a] >= k.n_pieces() {
+            if pi[a] <= 0.0 || next[a] + 1 >= hulls[a].len() {
                 continue;
             }
-            let j = next[a];
-            let slope = pi[a] * (k.q[j + 1] - k.q[j]) / (k.xi[j + 1] - k.xi[j]);
+            let (i, j) = (hulls[a][next[a]], hulls[a][next[a] + 1]);
+            let slope = pi[a] * (k.q[j] - k.q[i]) / (k.xi[j] - k.xi[i]);
             if best.is_none_or(|(_, s)| slope < s) {
                 best = Some((a, slope));
             }
         }
         let Some((a, slope)) = best else { break };
-        let j = next[a];
-        let length = resp[a].xi[j + 1] - resp[a].xi[j];
+        let (i, j) = (hulls[a][next[a]], hulls[a][next[a] + 1]);
+        let length = resp[a].xi[j] - resp[a].xi[i];
         let take = length.min(left);
         value += slope * take;
         xi[a] = if take < length {
-            resp[a].xi[j] + take
+            resp[a].xi[i] + take
         } else {
-            resp[a].xi[j + 1]
+            resp[a].xi[j]
         };
         left -= take;
         next[a] += 1;
     }
     value
+}
+
+/// The knots of the lower convex hull of a response, by index (the first and last always
+/// among them): a knot goes when the piece into it is shallower than the piece out of it.
+fn lower_hull(k: &Knots) -> Vec<usize> {
+    let slope = |i: usize, j: usize| (k.q[j] - k.q[i]) / (k.xi[j] - k.xi[i]);
+    let mut hull: Vec<usize> = Vec::with_capacity(k.xi.len());
+    for j in 0..k.xi.len() {
+        while hull.len() >= 2 {
+            let (h0, h1) = (hull[hull.len() - 2], hull[hull.len() - 1]);
+            if slope(h0, h1) > slope(h1, j) {
+                hull.pop();
+            } else {
+                break;
+            }
+        }
+        hull.push(j);
+    }
+    hull
 }
 
 #[cfg(test)]
@@ -546,6 +573,30 @@ mod tests {
             check_response(Norm::L1, &pbar, &z);
             check_response(Norm::Linf, &pbar, &z);
             check_response(Norm::WeightedL1(&w), &pbar, &z);
+        }
+    }
+
+    /// Long rows of small integer weights (many ties in pbar and z, zeros), as dense kernels
+    /// of tens of states give them.
+    #[test]
+    fn long_linf_responses_match_the_sets_solver() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..300 {
+            let n = 10 + (next() * 40.0) as usize;
+            let mut pbar: Vec<f64> = (0..n).map(|_| (next() * 4.0).floor()).collect();
+            pbar[(next() * n as f64) as usize] += 1.0;
+            let total: f64 = pbar.iter().sum();
+            pbar.iter_mut().for_each(|x| *x /= total);
+            let z: Vec<f64> = (0..n)
+                .map(|_| ((next() * 60.0).floor() - 30.0) / 20.0)
+                .collect();
+            check_response(Norm::Linf, &pbar, &z);
         }
     }
 

@@ -121,10 +121,6 @@ impl Knots {
         }
         (self.xi[k] - self.xi[k - 1]) / (self.q[k - 1] - self.q[k])
     }
-
-    fn n_pieces(&self) -> usize {
-        self.xi.len() - 1
-    }
 }
 
 impl Norm<'_> {

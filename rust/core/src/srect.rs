@@ -426,12 +426,23 @@ fn level_segment(
 /// ulps apart give a piece of length ~1e-17 whose slope is noise): read in order, such a
 /// shallow piece would hide the steeper ones after it from the greedy, which then stops
 /// short of nature's optimum. The hull drops exactly those knots, so a response whose
-/// computed slopes already increase is read as before. Writes the budgets into `xi`,
-/// returns the value.
-pub fn allocate(resp: &[Knots], pi: &[f64], kappa: f64, xi: &mut [f64]) -> f64 {
+/// computed slopes already increase is read as before. `hull: false` reads every knot
+/// (the L1 responses, whose pieces have lengths `2 pbar_j` and no such twins: their
+/// allocations stay as they were, bit for bit). Writes the budgets into `xi`, returns the
+/// value.
+pub fn allocate(resp: &[Knots], pi: &[f64], kappa: f64, hull: bool, xi: &mut [f64]) -> f64 {
     xi.iter_mut().for_each(|x| *x = 0.0);
     let mut value: f64 = resp.iter().zip(pi).map(|(k, w)| w * k.nominal()).sum();
-    let hulls: Vec<Vec<usize>> = resp.iter().map(lower_hull).collect();
+    let hulls: Vec<Vec<usize>> = resp
+        .iter()
+        .map(|k| {
+            if hull {
+                lower_hull(k)
+            } else {
+                (0..k.xi.len()).collect()
+            }
+        })
+        .collect();
     let mut left = kappa;
     // The position in each action's hull of the knot its budget has reached.
     let mut next = vec![0usize; resp.len()];
@@ -717,7 +728,7 @@ mod tests {
             let u = optimal_policy(&resp, kappa, &mut pi);
             // Nature's best allocation against pi gives u ...
             let mut xi = [0.0; 2];
-            let got = allocate(&resp, &pi, kappa, &mut xi);
+            let got = allocate(&resp, &pi, kappa, false, &mut xi);
             assert!((got - u).abs() < 1e-12, "kappa {kappa}: {got} vs {u}");
             assert!(xi.iter().sum::<f64>() <= kappa + 1e-15);
             // ... and no policy on a grid does better, nor any allocation against pi.
@@ -725,7 +736,7 @@ mod tests {
             for i in 0..=n {
                 let w = i as f64 / n as f64;
                 let mut x2 = [0.0; 2];
-                assert!(allocate(&resp, &[w, 1.0 - w], kappa, &mut x2) <= u + 1e-12);
+                assert!(allocate(&resp, &[w, 1.0 - w], kappa, false, &mut x2) <= u + 1e-12);
                 let x0 = kappa * w;
                 let direct = pi[0] * resp[0].value_at(x0) + pi[1] * resp[1].value_at(kappa - x0);
                 assert!(direct >= u - 1e-12);
@@ -740,7 +751,7 @@ mod tests {
         let resp = [a, b];
         let pi = [0.3, 0.7];
         let mut xi = [0.0; 2];
-        let v = allocate(&resp, &pi, 0.4, &mut xi);
+        let v = allocate(&resp, &pi, 0.4, false, &mut xi);
         let best = (0..=4000)
             .map(|i| {
                 let x = 0.4 * i as f64 / 4000.0;

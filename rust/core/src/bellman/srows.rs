@@ -275,7 +275,9 @@ impl Sweep<'_, '_> {
         self.responses(s, scr);
         let st = &mut scr.state;
         st.xi.resize(self.model.n_actions, 0.0);
-        allocate(&st.knots, pi, self.model.kappa(s), &mut st.xi)
+        // The L-infinity responses alone can carry rounding twins of an event (see [`allocate`]).
+        let hull = matches!(self.model.ambiguity, Ambiguity::Linf);
+        allocate(&st.knots, pi, self.model.kappa(s), hull, &mut st.xi)
     }
 
     /// Appends the rows of state `s` at the allocated budgets `scr.state.xi`, each scaled by

@@ -121,10 +121,6 @@ impl Knots {
         }
         (self.xi[k] - self.xi[k - 1]) / (self.q[k - 1] - self.q[k])
     }
-
-    fn n_pieces(&self) -> usize {
-        self.xi.len() - 1
-    }
 }
 
 impl Norm<'_> {
@@ -424,39 +420,77 @@ fn level_segment(
 }
 
 /// Nature's allocation against a fixed policy: `min_{sum xi_a <= kappa} sum_a pi_a q_a(xi_a)`,
-/// greedily by the steepest weighted piece (each action's pieces in order; convexity makes
-/// that the global order). Writes the budgets into `xi`, returns the value.
-pub fn allocate(resp: &[Knots], pi: &[f64], kappa: f64, xi: &mut [f64]) -> f64 {
+/// greedily by the steepest weighted piece of each action's lower convex hull (each action's
+/// pieces in order; convexity makes that the global order). The exact responses are convex,
+/// but rounding can leave a computed knot above the chord of its neighbours (two events a few
+/// ulps apart give a piece of length ~1e-17 whose slope is noise): read in order, such a
+/// shallow piece would hide the steeper ones after it from the greedy, which then stops
+/// short of nature's optimum. The hull drops exactly those knots, so a response whose
+/// computed slopes already increase is read as before. `hull: false` reads every knot
+/// (the L1 responses, whose pieces have lengths `2 pbar_j` and no such twins: their
+/// allocations stay as they were, bit for bit). Writes the budgets into `xi`, returns the
+/// value.
+pub fn allocate(resp: &[Knots], pi: &[f64], kappa: f64, hull: bool, xi: &mut [f64]) -> f64 {
     xi.iter_mut().for_each(|x| *x = 0.0);
     let mut value: f64 = resp.iter().zip(pi).map(|(k, w)| w * k.nominal()).sum();
+    let hulls: Vec<Vec<usize>> = resp
+        .iter()
+        .map(|k| {
+            if hull {
+                lower_hull(k)
+            } else {
+                (0..k.xi.len()).collect()
+            }
+        })
+        .collect();
     let mut left = kappa;
+    // The position in each action's hull of the knot its budget has reached.
     let mut next = vec![0usize; resp.len()];
     while left > 0.0 {
         let mut best: Option<(usize, f64)> = None;
         for (a, k) in resp.iter().enumerate() {
-            if pi[a] <= 0.0 || next[a] >= k.n_pieces() {
+            if pi[a] <= 0.0 || next[a] + 1 >= hulls[a].len() {
                 continue;
             }
-            let j = next[a];
-            let slope = pi[a] * (k.q[j + 1] - k.q[j]) / (k.xi[j + 1] - k.xi[j]);
+            let (i, j) = (hulls[a][next[a]], hulls[a][next[a] + 1]);
+            let slope = pi[a] * (k.q[j] - k.q[i]) / (k.xi[j] - k.xi[i]);
             if best.is_none_or(|(_, s)| slope < s) {
                 best = Some((a, slope));
             }
         }
         let Some((a, slope)) = best else { break };
-        let j = next[a];
-        let length = resp[a].xi[j + 1] - resp[a].xi[j];
+        let (i, j) = (hulls[a][next[a]], hulls[a][next[a] + 1]);
+        let length = resp[a].xi[j] - resp[a].xi[i];
         let take = length.min(left);
         value += slope * take;
         xi[a] = if take < length {
-            resp[a].xi[j] + take
+            resp[a].xi[i] + take
         } else {
-            resp[a].xi[j + 1]
+            resp[a].xi[j]
         };
         left -= take;
         next[a] += 1;
     }
     value
+}
+
+/// The knots of the lower convex hull of a response, by index (the first and last always
+/// among them): a knot goes when the piece into it is shallower than the piece out of it.
+fn lower_hull(k: &Knots) -> Vec<usize> {
+    let slope = |i: usize, j: usize| (k.q[j] - k.q[i]) / (k.xi[j] - k.xi[i]);
+    let mut hull: Vec<usize> = Vec::with_capacity(k.xi.len());
+    for j in 0..k.xi.len() {
+        while hull.len() >= 2 {
+            let (h0, h1) = (hull[hull.len() - 2], hull[hull.len() - 1]);
+            if slope(h0, h1) > slope(h1, j) {
+                hull.pop();
+            } else {
+                break;
+            }
+        }
+        hull.push(j);
+    }
+    hull
 }
 
 #[cfg(test)]
@@ -546,6 +580,30 @@ mod tests {
             check_response(Norm::L1, &pbar, &z);
             check_response(Norm::Linf, &pbar, &z);
             check_response(Norm::WeightedL1(&w), &pbar, &z);
+        }
+    }
+
+    /// Long rows of small integer weights (many ties in pbar and z, zeros), as dense kernels
+    /// of tens of states give them.
+    #[test]
+    fn long_linf_responses_match_the_sets_solver() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..300 {
+            let n = 10 + (next() * 40.0) as usize;
+            let mut pbar: Vec<f64> = (0..n).map(|_| (next() * 4.0).floor()).collect();
+            pbar[(next() * n as f64) as usize] += 1.0;
+            let total: f64 = pbar.iter().sum();
+            pbar.iter_mut().for_each(|x| *x /= total);
+            let z: Vec<f64> = (0..n)
+                .map(|_| ((next() * 60.0).floor() - 30.0) / 20.0)
+                .collect();
+            check_response(Norm::Linf, &pbar, &z);
         }
     }
 
@@ -670,7 +728,7 @@ mod tests {
             let u = optimal_policy(&resp, kappa, &mut pi);
             // Nature's best allocation against pi gives u ...
             let mut xi = [0.0; 2];
-            let got = allocate(&resp, &pi, kappa, &mut xi);
+            let got = allocate(&resp, &pi, kappa, false, &mut xi);
             assert!((got - u).abs() < 1e-12, "kappa {kappa}: {got} vs {u}");
             assert!(xi.iter().sum::<f64>() <= kappa + 1e-15);
             // ... and no policy on a grid does better, nor any allocation against pi.
@@ -678,7 +736,7 @@ mod tests {
             for i in 0..=n {
                 let w = i as f64 / n as f64;
                 let mut x2 = [0.0; 2];
-                assert!(allocate(&resp, &[w, 1.0 - w], kappa, &mut x2) <= u + 1e-12);
+                assert!(allocate(&resp, &[w, 1.0 - w], kappa, false, &mut x2) <= u + 1e-12);
                 let x0 = kappa * w;
                 let direct = pi[0] * resp[0].value_at(x0) + pi[1] * resp[1].value_at(kappa - x0);
                 assert!(direct >= u - 1e-12);
@@ -693,7 +751,7 @@ mod tests {
         let resp = [a, b];
         let pi = [0.3, 0.7];
         let mut xi = [0.0; 2];
-        let v = allocate(&resp, &pi, 0.4, &mut xi);
+        let v = allocate(&resp, &pi, 0.4, false, &mut xi);
         let best = (0..=4000)
             .map(|i| {
                 let x = 0.4 * i as f64 / 4000.0;

@@ -42,6 +42,9 @@ LONG_SOLVE = _interruptible(
     for s in range(n):
         P[s, 0, s] = 1.0; P[s, 1, min(s + 1, n - 1)] = 1.0; r[s, 0] = 0.1
     r[n - 1] = 1.0
+    # Every row dense (1e-12 to every state), so that the model stays on the dense path: a
+    # P this sparse would otherwise be swept as its sparse pattern, where PI stops early.
+    P += 1e-12; P /= P.sum(axis=2, keepdims=True)
     model = rcmdp.RCMDP(P, r, 0.999999, 0.01)
     """,
     'model.solve(method="{method}", tol=1e-9, max_iter=10**9)',
